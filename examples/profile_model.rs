@@ -1,0 +1,43 @@
+//! Per-operator time of a descriptor model in tract: `cargo run --release --example profile_model -- MODEL.onnx [RUNS]`.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use tract_onnx::prelude::*;
+
+fn main() -> TractResult<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let path = args.get(1).expect("usage: profile_model MODEL.onnx [RUNS]");
+    let runs: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let model = tract_onnx::onnx().model_for_path(path)?.into_optimized()?;
+    let plan = model.into_runnable()?;
+    let mut state = TypedSimpleState::new(&plan)?;
+    let input: Tensor = Tensor::zero::<f32>(&[1, 1, 151, 151])?;
+    let mut per_op: HashMap<String, (f64, usize)> = HashMap::new();
+    let mut totals = Vec::new();
+    for run in 0..runs {
+        let start = Instant::now();
+        let mut times: Vec<(String, f64)> = Vec::new();
+        state.run_plan_with_eval(tvec![input.clone().into()], |ctx, op_state, node, inputs| {
+            let t = Instant::now();
+            let r = tract_core::plan::eval(ctx, op_state, node, inputs);
+            times.push((format!("{} {}", node.op().name(), node.name), t.elapsed().as_secs_f64() * 1e3));
+            r
+        })?;
+        totals.push(start.elapsed().as_secs_f64() * 1e3);
+        if run > 0 {
+            for (name, ms) in times {
+                let e = per_op.entry(name).or_default();
+                e.0 += ms / (runs - 1) as f64;
+                e.1 += 1;
+            }
+        }
+    }
+    let mut rows: Vec<_> = per_op.into_iter().collect();
+    rows.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
+    println!("run totals (ms): {totals:.1?}");
+    for (name, (ms, n)) in rows.iter().take(40) {
+        println!("{ms:9.2} ms  {:5} calls/run  {name}", n / (runs - 1).max(1));
+    }
+    Ok(())
+}

@@ -1,0 +1,84 @@
+//! Subcommands of the binary; each file holds one.
+
+mod describe;
+mod eval_bev;
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use bevplace_edge::model::{DescriptorModel, ModelSpec};
+
+/// LiDAR place recognition and localisation with BEVPlace.
+#[derive(Parser)]
+#[command(name = "bevplace-edge", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Compute the global descriptor of one BEV image.
+    Describe(describe::DescribeArgs),
+    /// Recall of place recognition on a folder of BEV images with poses (the paper's protocol).
+    EvalBev(eval_bev::EvalBevArgs),
+}
+
+/// Model options shared by the subcommands that run the network.
+#[derive(Args, Clone)]
+pub struct ModelArgs {
+    /// ONNX model file (exported by tools/export).
+    #[arg(long, default_value = "models/bevplace-ref.onnx")]
+    model: PathBuf,
+    /// BEV image rows the model must take.
+    #[arg(long, default_value_t = 151)]
+    height: usize,
+    /// BEV image columns the model must take.
+    #[arg(long, default_value_t = 151)]
+    width: usize,
+    /// Descriptor length the model must give.
+    #[arg(long, default_value_t = 8192)]
+    descriptor_dim: usize,
+    /// Inference threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+impl ModelArgs {
+    fn spec(&self) -> ModelSpec {
+        let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        ModelSpec {
+            input_height: self.height,
+            input_width: self.width,
+            descriptor_dim: self.descriptor_dim,
+            threads: self.threads.unwrap_or(cores),
+        }
+    }
+
+    fn load(&self) -> anyhow::Result<DescriptorModel> {
+        Ok(DescriptorModel::load(&self.model, &self.spec())?)
+    }
+}
+
+/// Parse the command line and run the subcommand.
+pub fn run() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Describe(args) => describe::run(&args),
+        Command::EvalBev(args) => eval_bev::run(&args),
+    }
+}
+
+/// Median of a list of values (0 for an empty list).
+pub fn median(values: &mut [f64]) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    values.sort_by(f64::total_cmp);
+    let mid = values.len() / 2;
+    if values.len() % 2 == 1 {
+        values[mid]
+    } else {
+        (values[mid - 1] + values[mid]) / 2.0
+    }
+}

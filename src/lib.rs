@@ -1,0 +1,11 @@
+//! bevplace-edge: LiDAR place recognition and localisation with BEVPlace, for robot companion
+//! computers.
+//!
+//! Data flows one way: sensor -> scan -> BEV image -> descriptor -> match -> position -> outputs.
+
+pub mod bev;
+pub mod dataset;
+pub mod eval;
+pub mod model;
+pub mod npy;
+

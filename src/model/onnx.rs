@@ -1,0 +1,182 @@
+//! Loading, checking and running the exported ONNX descriptor graph with tract.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use tract_hir::infer::Factoid;
+use tract_onnx::prelude::*;
+
+use super::Descriptor;
+use crate::bev::BevImage;
+
+/// Errors of the descriptor model.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// The ONNX file could not be read or parsed.
+    #[error("cannot load model {path}: {reason}")]
+    Load {
+        /// The file.
+        path: PathBuf,
+        /// What failed (tract's message chain).
+        reason: String,
+    },
+    /// The graph does not have the input or output the configuration expects.
+    #[error("model {path} does not fit the configuration: {reason}")]
+    Shape {
+        /// The file.
+        path: PathBuf,
+        /// What differs.
+        reason: String,
+    },
+    /// The image given to the model has the wrong size.
+    #[error("BEV image is {got_h}x{got_w}, the model expects {want_h}x{want_w}")]
+    ImageSize {
+        /// Image rows.
+        got_h: usize,
+        /// Image columns.
+        got_w: usize,
+        /// Model rows.
+        want_h: usize,
+        /// Model columns.
+        want_w: usize,
+    },
+    /// Inference failed.
+    #[error("inference failed: {0}")]
+    Run(String),
+}
+
+/// What the configuration expects of a model.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelSpec {
+    /// BEV image rows.
+    pub input_height: usize,
+    /// BEV image columns.
+    pub input_width: usize,
+    /// Descriptor length.
+    pub descriptor_dim: usize,
+    /// Inference threads (1 = single-threaded).
+    pub threads: usize,
+}
+
+impl Default for ModelSpec {
+    fn default() -> Self {
+        ModelSpec { input_height: 151, input_width: 151, descriptor_dim: 8192, threads: 1 }
+    }
+}
+
+/// A loaded, checked and optimised descriptor model with its reusable run state.
+pub struct DescriptorModel {
+    spec: ModelSpec,
+    state: TypedSimpleState,
+    input: Arc<Tensor>,
+    path: PathBuf,
+}
+
+fn load_error(path: &Path) -> impl Fn(TractError) -> ModelError + '_ {
+    move |e| ModelError::Load { path: path.to_path_buf(), reason: format!("{e:#}") }
+}
+
+impl DescriptorModel {
+    /// Load `path`, check its input `[1, 1, H, W]` f32 and output `[1, D]` f32 against `spec`,
+    /// optimise it once and prepare a reusable state.
+    pub fn load(path: &Path, spec: &ModelSpec) -> Result<Self, ModelError> {
+        let shape_error = |reason: String| ModelError::Shape { path: path.to_path_buf(), reason };
+        if spec.threads == 0 {
+            return Err(shape_error("threads must be at least 1".into()));
+        }
+        let mut model = tract_onnx::onnx().model_for_path(path).map_err(load_error(path))?;
+        if model.inputs.len() != 1 || model.outputs.len() != 1 {
+            return Err(shape_error(format!(
+                "expected one input and one output, found {} and {}",
+                model.inputs.len(),
+                model.outputs.len()
+            )));
+        }
+        let want_in = [1, 1, spec.input_height, spec.input_width];
+        let declared = model.input_fact(0).map_err(load_error(path))?.clone();
+        let declared_shape = declared.shape.concretize();
+        if let Some(dims) = &declared_shape {
+            let dims: Vec<Option<i64>> = dims.iter().map(|d| d.to_i64().ok()).collect();
+            let fits = dims.len() == 4 && dims.iter().zip(want_in).all(|(d, w)| d.is_none_or(|d| d == w as i64));
+            if !fits {
+                return Err(shape_error(format!("input shape {dims:?}, configuration expects {want_in:?}")));
+            }
+        }
+        if let Some(dt) = declared.datum_type.concretize() {
+            if dt != f32::datum_type() {
+                return Err(shape_error(format!("input type {dt:?}, expected f32")));
+            }
+        }
+        model.set_input_fact(0, f32::fact(want_in).into()).map_err(load_error(path))?;
+        let typed = model.into_typed().map_err(load_error(path))?;
+        let out = typed.output_fact(0).map_err(load_error(path))?;
+        let out_shape: Vec<Option<i64>> = out.shape.iter().map(|d| d.to_i64().ok()).collect();
+        if out.datum_type != f32::datum_type() || out_shape != [Some(1), Some(spec.descriptor_dim as i64)] {
+            return Err(shape_error(format!(
+                "output {:?} {:?}, configuration expects f32 [1, {}]",
+                out.datum_type, out_shape, spec.descriptor_dim
+            )));
+        }
+        let optimized = typed.into_optimized().map_err(load_error(path))?;
+        let options = RunOptions {
+            executor: (spec.threads > 1).then(|| multithread::Executor::multithread(spec.threads)),
+            ..Default::default()
+        };
+        let plan = optimized.into_runnable_with_options(&options).map_err(load_error(path))?;
+        let state = TypedSimpleState::new(&plan).map_err(load_error(path))?;
+        let input = Arc::new(Tensor::zero::<f32>(&want_in).map_err(load_error(path))?);
+        Ok(DescriptorModel { spec: spec.clone(), state, input, path: path.to_path_buf() })
+    }
+
+    /// What the model was checked against.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+
+    /// The ONNX file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// A descriptor buffer of the right length.
+    pub fn new_descriptor(&self) -> Descriptor {
+        Descriptor::zeros(self.spec.descriptor_dim)
+    }
+
+    /// Compute the descriptor of `image` into `out`, reusing the input tensor and run state.
+    pub fn describe_into(&mut self, image: &BevImage, out: &mut Descriptor) -> Result<(), ModelError> {
+        let (h, w) = (self.spec.input_height, self.spec.input_width);
+        if image.height() != h || image.width() != w {
+            return Err(ModelError::ImageSize { got_h: image.height(), got_w: image.width(), want_h: h, want_w: w });
+        }
+        if out.values().len() != self.spec.descriptor_dim {
+            *out = self.new_descriptor();
+        }
+        if Arc::get_mut(&mut self.input).is_none() {
+            // tract kept a reference to the previous input: start a fresh buffer.
+            self.input = Arc::new(Tensor::zero::<f32>(&[1, 1, h, w]).map_err(run_error)?);
+        }
+        let input = Arc::get_mut(&mut self.input).ok_or_else(|| ModelError::Run("input buffer is shared".into()))?;
+        let mut view = input.try_as_plain_ram_mut().map_err(run_error)?;
+        let slots = view.as_slice_mut::<f32>().map_err(run_error)?;
+        for (slot, &px) in slots.iter_mut().zip(image.pixels()) {
+            *slot = px as f32;
+        }
+        let outputs = self.state.run(tvec![TValue::from_const(self.input.clone())]).map_err(run_error)?;
+        let plain = outputs[0].try_as_plain_ram().map_err(run_error)?;
+        let values = plain.as_slice::<f32>().map_err(run_error)?;
+        out.values_mut().copy_from_slice(values);
+        Ok(())
+    }
+
+    /// Compute the descriptor of `image`.
+    pub fn describe(&mut self, image: &BevImage) -> Result<Descriptor, ModelError> {
+        let mut out = self.new_descriptor();
+        self.describe_into(image, &mut out)?;
+        Ok(out)
+    }
+}
+
+fn run_error(e: TractError) -> ModelError {
+    ModelError::Run(format!("{e:#}"))
+}

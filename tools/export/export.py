@@ -1,0 +1,51 @@
+"""Export a BEVPlace checkpoint (or the seeded reference weights) to one ONNX graph.
+
+    python3 tools/export/export.py --checkpoint CKPT --out OUT.onnx [--size 151]
+    python3 tools/export/export.py --out OUT.onnx [--seed 0]      # seeded reference weights
+"""
+
+import argparse
+import hashlib
+import sys
+from pathlib import Path
+
+import onnx
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bevnet  # noqa: E402
+import graph  # noqa: E402
+import seeded  # noqa: E402
+
+
+def export(net, out, size, source):
+    """Write the ONNX model of net for size x size images; returns the written path."""
+    model = graph.build(graph.params_from_net(net), size, size, doc=f"BEVPlace descriptor; weights: {source}")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, out)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", help="torch.save checkpoint with the authors' state_dict keys")
+    ap.add_argument("--out", required=True, help="ONNX file to write")
+    ap.add_argument("--size", type=int, default=151, help="BEV image height and width in pixels")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the reference weights (without --checkpoint)")
+    args = ap.parse_args()
+    if args.size < 32:
+        ap.error("--size must be at least 32 pixels")
+    if args.checkpoint:
+        net = bevnet.load_checkpoint(args.checkpoint)
+        digest = hashlib.sha256(Path(args.checkpoint).read_bytes()).hexdigest()[:16]
+        source = f"checkpoint {Path(args.checkpoint).name} sha256:{digest}"
+    else:
+        net = seeded.seeded_net(args.seed, args.size)
+        source = f"seeded reference weights, seed {args.seed}"
+    path = export(net, args.out, args.size, source)
+    print(f"wrote {path} ({path.stat().st_size} bytes): {source}, input [1, 1, {args.size}, {args.size}]")
+
+
+if __name__ == "__main__":
+    main()
