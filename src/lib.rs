@@ -8,4 +8,5 @@ pub mod dataset;
 pub mod eval;
 pub mod model;
 pub mod npy;
+pub mod sensor;
 

@@ -1,0 +1,22 @@
+//! The Velodyne data path: UDP payloads in, calibrated points and full revolutions out.
+//!
+//! Stages, one file each: [`pcap`] (replay of recordings) -> [`packet`] (typed, validated
+//! views of payloads) -> [`decode`] (points of one packet, with a [`calibration`] and a
+//! [`model`]) -> [`assemble`] (revolutions and fault statistics). Bad input is counted and
+//! dropped at every stage; nothing here panics on data.
+
+pub mod assemble;
+pub mod calibration;
+pub mod decode;
+pub mod model;
+pub mod packet;
+pub mod pcap;
+
+pub use assemble::{AssemblerConfig, Scan, ScanAssembler, ScanStats};
+pub use calibration::{Calibration, CalibrationError, LaserCorrection};
+pub use decode::{
+    AzimuthWindow, DecodeError, DecodeSummary, Decoder, DecoderConfig, DualSelection, PacketPoints, Point, ReturnKind,
+};
+pub use model::SensorModel;
+pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
+pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats};

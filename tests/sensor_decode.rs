@@ -1,0 +1,434 @@
+//! Decoder tests on the real Velodyne captures in `../shared/datasets/velodyne`.
+//!
+//! The captures are reference material that is not part of the repository: when the folder is
+//! absent each test says so and passes, so a fresh clone still builds and tests green.
+//! Run with `--nocapture` to see the per-capture figures.
+
+use std::path::{Path, PathBuf};
+
+use bevplace_edge::sensor::assemble::{AssemblerConfig, ScanAssembler};
+use bevplace_edge::sensor::calibration::Calibration;
+use bevplace_edge::sensor::decode::{AzimuthWindow, Decoder, DecoderConfig, DualSelection, PacketPoints, Point};
+use bevplace_edge::sensor::model::SensorModel;
+use bevplace_edge::sensor::packet::{
+    DataPacket, NmeaError, PacketError, PositionPacket, PpsStatus, ProductId, ReturnMode, DATA_PACKET_LEN,
+    POSITION_PACKET_LEN,
+};
+use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, DATA_PORT, POSITION_PORT};
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/velodyne");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipping: {} not found (reference captures are not in the repository)", dir.display());
+        None
+    }
+}
+
+/// Data and position payloads of a capture, with a replay that must not fail.
+fn read_capture(path: &Path) -> (Vec<Vec<u8>>, Vec<Vec<u8>>) {
+    let mut replay = PcapReplay::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (mut data, mut position) = (Vec::new(), Vec::new());
+    while let Some(d) = replay.next_datagram() {
+        let d = d.unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        match d.dst_port {
+            DATA_PORT => data.push(d.payload.to_vec()),
+            POSITION_PORT => position.push(d.payload.to_vec()),
+            other => panic!("{}: unexpected port {other}", path.display()),
+        }
+    }
+    let st = replay.stats();
+    assert_eq!(st.malformed + st.not_ipv4 + st.not_udp + st.fragments, 0, "{st:?}");
+    (data, position)
+}
+
+fn decoder(model: SensorModel, calibration: Calibration, config: DecoderConfig) -> Decoder {
+    Decoder::new(model, calibration, config).expect("decoder")
+}
+
+/// (file, model as checked, data packets, position packets), from the README table.
+const CAPTURES: [(&str, SensorModel, usize, usize); 7] = [
+    ("pcap/velodyne_example.pcap", SensorModel::Vlp16, 84, 0),
+    ("pcap/velodyne_vlp16.pcap", SensorModel::Vlp16, 84, 16),
+    ("pcap/velodyne_vlp32.pcap", SensorModel::Hdl32e, 91, 9),
+    ("pcap/hdl32_example.pcap", SensorModel::Hdl32e, 876, 100),
+    ("pcap/single.pcap", SensorModel::Vlp16, 1, 0),
+    ("pcap/position.pcap", SensorModel::Vlp16, 0, 1),
+    ("nebula_vlp32/vlp32.synthetic-headers.pcap", SensorModel::Vlp32c, 379, 0),
+];
+
+#[test]
+fn captures_decode_with_expected_packet_counts() {
+    let Some(dir) = data_dir() else { return };
+    for (file, model, n_data, n_pos) in CAPTURES {
+        let (data, position) = read_capture(&dir.join(file));
+        assert_eq!((data.len(), position.len()), (n_data, n_pos), "{file}");
+        let dec = decoder(model, Calibration::builtin(model).unwrap(), DecoderConfig::default());
+        let mut out = PacketPoints::new();
+        let mut points = 0;
+        for p in &data {
+            let packet = DataPacket::new_checked(p).unwrap_or_else(|e| panic!("{file}: {e}"));
+            assert_eq!(packet.return_mode(), ReturnMode::Strongest, "{file}");
+            points += dec.decode(&packet, &mut out).unwrap_or_else(|e| panic!("{file}: {e}")).points;
+        }
+        for p in &position {
+            PositionPacket::new_checked(p).unwrap_or_else(|e| panic!("{file}: {e}"));
+        }
+        println!("{file}: {} data, {} position packets, {points} points", data.len(), position.len());
+    }
+}
+
+#[test]
+fn position_packets() {
+    let Some(dir) = data_dir() else { return };
+    let (_, position) = read_capture(&dir.join("pcap/position.pcap"));
+    let pos = PositionPacket::new_checked(&position[0]).unwrap();
+    assert_eq!(pos.pps_status(), PpsStatus::Locked);
+    let rmc = pos.rmc().unwrap();
+    assert_eq!((rmc.hour, rmc.minute, rmc.second), (21, 41, 6));
+    assert_eq!((rmc.day, rmc.month, rmc.year), (23, 7, 2015));
+    assert!(rmc.valid);
+    // The sentence is the last one received: the packet's own timestamp is a little later.
+    let skew = pos.timestamp_us() as i64 - rmc.micros_past_hour() as i64;
+    println!("position.pcap: {rmc:?}, timestamp {} us, skew {skew} us", pos.timestamp_us());
+    assert!((0..2_000_000).contains(&skew), "{skew}");
+
+    let (_, position) = read_capture(&dir.join("pcap/velodyne_vlp16.pcap"));
+    for p in &position {
+        let pos = PositionPacket::new_checked(p).unwrap();
+        assert_eq!(pos.rmc(), Err(NmeaError::Empty));
+    }
+    let (_, position) = read_capture(&dir.join("pcap/hdl32_example.pcap"));
+    let valid = position.iter().filter(|p| PositionPacket::new_checked(p).unwrap().rmc().is_ok()).count();
+    println!("hdl32_example.pcap: {valid} of {} position packets with a valid RMC", position.len());
+    assert_eq!(valid, position.len());
+}
+
+#[test]
+fn product_bytes_as_documented() {
+    let Some(dir) = data_dir() else { return };
+    let first_product = |file: &str| {
+        let (data, _) = read_capture(&dir.join(file));
+        DataPacket::new_checked(&data[0]).unwrap().product_id()
+    };
+    assert_eq!(first_product("pcap/velodyne_example.pcap"), ProductId::Vlp16);
+    // A VLP-16 that reports 0x21: the model must come from configuration.
+    assert_eq!(first_product("pcap/velodyne_vlp16.pcap"), ProductId::Hdl32e);
+    assert_eq!(first_product("pcap/hdl32_example.pcap"), ProductId::Hdl32e);
+    assert_eq!(first_product("nebula_vlp32/vlp32.synthetic-headers.pcap"), ProductId::Vlp32c);
+}
+
+fn assemble(
+    name: &str,
+    model: SensorModel,
+    calibration: Calibration,
+    decoder_config: DecoderConfig,
+    config: AssemblerConfig,
+    payloads: &[Vec<u8>],
+) -> (usize, Vec<usize>, bevplace_edge::sensor::assemble::ScanStats) {
+    let mut asm = ScanAssembler::new(decoder(model, calibration, decoder_config), config);
+    let mut sizes = Vec::new();
+    for p in payloads {
+        if let Some(scan) = asm.push(p) {
+            sizes.push(scan.points.len());
+        }
+    }
+    if let Some(scan) = asm.flush() {
+        sizes.push(scan.points.len());
+    }
+    let st = *asm.stats();
+    println!(
+        "{name}: {} packets, {} revolutions, points per revolution {:?}, incomplete {}, \
+         product mismatch {}, gaps {}",
+        st.packets, st.scans, sizes, st.incomplete_scans, st.product_mismatch, st.gaps
+    );
+    assert_eq!(st.decoded, payloads.len() as u64, "{name}: {st:?}");
+    assert_eq!(
+        st.wrong_length + st.bad_packets + st.unknown_product + st.duplicates + st.reordered,
+        0,
+        "{name}: {st:?}"
+    );
+    (payloads.len(), sizes, st)
+}
+
+#[test]
+fn revolutions_per_capture() {
+    let Some(dir) = data_dir() else { return };
+    for (file, model, _, _) in CAPTURES {
+        let (data, _) = read_capture(&dir.join(file));
+        if data.is_empty() {
+            continue;
+        }
+        let (_, sizes, st) = assemble(
+            file,
+            model,
+            Calibration::builtin(model).unwrap(),
+            DecoderConfig::default(),
+            AssemblerConfig::for_model(model),
+            &data,
+        );
+        if file == "pcap/hdl32_example.pcap" {
+            // 876 packets of 552.96 us at 10 Hz: 4.8 turns.
+            assert!(sizes.len() >= 3, "{sizes:?}");
+            assert_eq!(st.gaps, 0);
+        }
+        if file == "pcap/velodyne_vlp16.pcap" {
+            assert_eq!(st.product_mismatch, 84);
+        }
+    }
+
+    // Raw payload file: 1000 VLP-16 packets back to back.
+    let mut raw = RawReplay::open(&dir.join("raw/vlp16_recording.bin")).unwrap();
+    let mut data = Vec::new();
+    while let Some(p) = raw.next_payload() {
+        data.push(p.unwrap().to_vec());
+    }
+    assert_eq!((data.len(), raw.trailing_bytes()), (1000, 0));
+    let model = SensorModel::Vlp16;
+    let (_, sizes, _) = assemble(
+        "raw/vlp16_recording.bin",
+        model,
+        Calibration::builtin(model).unwrap(),
+        DecoderConfig::default(),
+        AssemblerConfig::for_model(model),
+        &data,
+    );
+    assert!(sizes.len() >= 10, "{sizes:?}");
+}
+
+fn read_pcd_xyz(path: &Path) -> Vec<[f32; 3]> {
+    let bytes = std::fs::read(path).unwrap();
+    let marker = b"DATA binary\n";
+    let start = bytes.windows(marker.len()).position(|w| w == marker).expect("binary pcd") + marker.len();
+    let header = std::str::from_utf8(&bytes[..start]).unwrap();
+    assert!(header.contains("FIELDS x y z\n") && header.contains("TYPE F F F\n"));
+    bytes[start..]
+        .chunks_exact(12)
+        .map(|c| {
+            let f = |o: usize| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]]);
+            [f(0), f(4), f(8)]
+        })
+        .collect()
+}
+
+/// Nebula's test settings: calib/nebula/VLP32.yaml, single strongest, scan phase 180,
+/// range 0.4..50 m, cloud angles 270..90 on the block azimuth.
+fn nebula_points(dir: &Path, interpolate: bool, packets: &[Vec<u8>]) -> Vec<Point> {
+    let cal = Calibration::from_file(&dir.join("calib/nebula/VLP32.yaml")).unwrap();
+    let config = DecoderConfig {
+        min_range_m: 0.4,
+        max_range_m: 50.0,
+        dual_selection: DualSelection::Strongest,
+        azimuth_window: Some(AzimuthWindow { start_cdeg: 27_000, end_cdeg: 9_000 }),
+        interpolate_azimuth: interpolate,
+    };
+    let dec = decoder(SensorModel::Vlp32c, cal, config);
+    let mut out = PacketPoints::new();
+    let mut points = Vec::new();
+    for p in packets {
+        dec.decode_payload(p, &mut out).unwrap();
+        points.extend_from_slice(&out);
+    }
+    points
+}
+
+#[test]
+fn nebula_vlp32c_matches_reference_cloud() {
+    let Some(dir) = data_dir() else { return };
+    let nebula = dir.join("nebula_vlp32");
+    let bytes = std::fs::read(nebula.join("vlp32.payloads.bin")).unwrap();
+    let all: Vec<Vec<u8>> = bytes.chunks_exact(DATA_PACKET_LEN).map(<[u8]>::to_vec).collect();
+    assert_eq!(all.len(), 379);
+    // The first bag message: packets up to the first timestamp jump (the sensor's field of
+    // view is set to 270..90 degrees, so it sends half turns 100 ms apart).
+    let ts = |p: &Vec<u8>| DataPacket::new_checked(p).unwrap().timestamp_us();
+    let first_len = all.windows(2).position(|w| ts(&w[1]).wrapping_sub(ts(&w[0])) > 10_000).unwrap() + 1;
+    let message = &all[..first_len];
+    let reference = read_pcd_xyz(&nebula.join("1713492677464078412.pcd"));
+
+    for interpolate in [true, false] {
+        let ours = nebula_points(&dir, interpolate, message);
+        assert_eq!(ours.len(), reference.len(), "point count");
+        let mut within_1cm = 0;
+        let mut polar_match = 0;
+        let mut worst = 0f32;
+        for (p, r) in ours.iter().zip(&reference) {
+            let d = ((p.x - r[0]).powi(2) + (p.y - r[1]).powi(2) + (p.z - r[2]).powi(2)).sqrt();
+            worst = worst.max(d);
+            if d < 0.01 {
+                within_1cm += 1;
+            }
+            // Range in the plane and height do not depend on the azimuth.
+            let rho = (p.x * p.x + p.y * p.y).sqrt();
+            let rho_ref = (r[0] * r[0] + r[1] * r[1]).sqrt();
+            if (rho - rho_ref).abs() < 1e-3 && (p.z - r[2]).abs() < 1e-3 {
+                polar_match += 1;
+            }
+        }
+        let n = ours.len() as f64;
+        println!(
+            "nebula VLP-32C, {} packets, {} points, azimuth {}: within 1 cm {:.2} %, \
+             range and height within 1 mm {:.2} %, worst {:.3} m",
+            message.len(),
+            ours.len(),
+            if interpolate { "interpolated (manual timing)" } else { "per block" },
+            100.0 * within_1cm as f64 / n,
+            100.0 * polar_match as f64 / n,
+            worst
+        );
+        assert!(polar_match as f64 / n > 0.999);
+        assert!(within_1cm as f64 / n > 0.5);
+    }
+
+    // Frame: nebula and ROS agree: azimuth 0 is +x (forward) and azimuth 90 is -y (right).
+    let ours = nebula_points(&dir, true, message);
+    for p in ours.iter().filter(|p| p.distance > 2.0) {
+        let az = p.azimuth_deg;
+        if !(2.0..=358.0).contains(&az) {
+            assert!(p.x > 0.0, "{p:?}");
+        }
+        if (85.0..89.0).contains(&az) {
+            assert!(p.y < 0.0, "{p:?}");
+        }
+        if (271.0..275.0).contains(&az) {
+            assert!(p.y > 0.0, "{p:?}");
+        }
+    }
+
+    // Half turns assemble when coverage is relaxed.
+    let model = SensorModel::Vlp32c;
+    let config = AssemblerConfig { cut_azimuth_deg: 180.0, min_coverage: 0.45, ..AssemblerConfig::for_model(model) };
+    let cal = Calibration::from_file(&dir.join("calib/nebula/VLP32.yaml")).unwrap();
+    let (_, sizes, _) = assemble("nebula_vlp32 (half turns)", model, cal, DecoderConfig::default(), config, &all);
+    assert_eq!(sizes.len(), 5, "{sizes:?}");
+}
+
+#[test]
+fn calibration_files_load() {
+    let Some(dir) = data_dir() else { return };
+    let cases: [(&str, Option<usize>); 31] = [
+        ("calib/nebula/HDL32.yaml", Some(32)),
+        ("calib/nebula/HDL64e_utexas.yaml", Some(64)),
+        ("calib/nebula/VLP32.yaml", Some(32)),
+        ("calib/nebula/HDL64e_s3.yaml", Some(64)),
+        ("calib/nebula/VLP16.yaml", Some(16)),
+        ("calib/nebula/HDL64e_s2.yaml", Some(64)),
+        ("calib/nebula/VLS128.yaml", Some(128)),
+        ("calib/nebula/VLP16_hires.yaml", Some(16)),
+        ("calib/nebula/VLP32MR.yaml", Some(32)),
+        ("calib/ros-velodyne/64e_utexas.yaml", Some(64)),
+        ("calib/ros-velodyne/VLP16db.yaml", Some(16)),
+        ("calib/ros-velodyne/angles-calibrated.yaml", Some(64)),
+        ("calib/ros-velodyne/32db.yaml", Some(32)),
+        ("calib/ros-velodyne/VLP16_hires_db.yaml", Some(16)),
+        ("calib/ros-velodyne/64e_s3-xiesc.yaml", Some(64)),
+        ("calib/ros-velodyne/64e_s2.1-sztaki.yaml", Some(64)),
+        ("calib/ros-velodyne/VLS128.yaml", Some(128)),
+        ("calib/ros-velodyne/angles.yaml", Some(64)),
+        ("calib/ros-velodyne/issue_84_float_intensities.yaml", Some(64)),
+        ("calib/ros-velodyne/VeloView-VLP-32C.yaml", Some(32)),
+        ("calib/ros-velodyne/64e_s2.1-sztaki.xml", Some(64)),
+        ("calib/ros-velodyne/32db.xml", Some(32)),
+        ("calib/ros-velodyne/test_db_without_intensities.xml", Some(64)),
+        ("calib/ros-velodyne/empty.xml", None),
+        ("calib/hdl64e_db_mdamien.xml", Some(64)),
+        ("calib/hdl64e_db_ajaayc.xml", Some(64)),
+        // VeloView's file lists laser id 68 twice and 38 never: rejected by validation.
+        ("calib/veloview/VLS-128.xml", None),
+        ("calib/veloview/VLP-32c.xml", Some(32)),
+        ("calib/veloview/VLP-16.xml", Some(16)),
+        ("calib/veloview/HDL-32.xml", Some(32)),
+        ("calib/veloview/HDL-64.xml", Some(64)),
+    ];
+    for (file, lasers) in cases {
+        let result = Calibration::from_file(&dir.join(file));
+        match (lasers, result) {
+            (Some(n), Ok(c)) => {
+                assert_eq!(c.num_lasers(), n, "{file}");
+                // Rings are a permutation of 0..n.
+                let mut rings: Vec<u16> = (0..n).map(|i| c.ring(i).unwrap()).collect();
+                rings.sort_unstable();
+                assert!(rings.iter().enumerate().all(|(i, r)| *r as usize == i), "{file}");
+            }
+            (None, Err(e)) => println!("{file}: rejected as expected: {e}"),
+            (Some(_), Err(e)) => panic!("{file}: {e}"),
+            (None, Ok(_)) => panic!("{file}: should have been rejected"),
+        }
+    }
+    // The same unit in both formats gives the same values.
+    let yaml = Calibration::from_file(&dir.join("calib/ros-velodyne/64e_s2.1-sztaki.yaml")).unwrap();
+    let xml = Calibration::from_file(&dir.join("calib/ros-velodyne/64e_s2.1-sztaki.xml")).unwrap();
+    for (a, b) in yaml.lasers().iter().zip(xml.lasers()) {
+        assert!((a.vert_correction - b.vert_correction).abs() < 1e-5);
+        assert!((a.rot_correction - b.rot_correction).abs() < 1e-5);
+        assert!((a.dist_correction - b.dist_correction).abs() < 1e-5);
+        assert!((a.vert_offset_correction - b.vert_offset_correction).abs() < 1e-5);
+    }
+    // Built-in VLP-32C angles equal the nebula file's.
+    let file = Calibration::from_file(&dir.join("calib/nebula/VLP32.yaml")).unwrap();
+    let builtin = Calibration::builtin(SensorModel::Vlp32c).unwrap();
+    for (a, b) in file.lasers().iter().zip(builtin.lasers()) {
+        assert!((a.vert_correction - b.vert_correction).abs() < 1e-5);
+        assert!((a.rot_correction - b.rot_correction).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn truncated_and_garbage_payloads_are_errors() {
+    let Some(dir) = data_dir() else { return };
+    let (data, position) = read_capture(&dir.join("pcap/hdl32_example.pcap"));
+    let model = SensorModel::Hdl32e;
+    let dec = decoder(model, Calibration::builtin(model).unwrap(), DecoderConfig::default());
+    let mut out = PacketPoints::new();
+    let good = &data[0];
+    for len in [0, 1, 99, 100, 1000, 1205] {
+        assert!(matches!(DataPacket::new_checked(&good[..len]), Err(PacketError::WrongLength { .. })));
+        assert!(dec.decode_payload(&good[..len], &mut out).is_err());
+    }
+    let mut longer = good.clone();
+    longer.push(0);
+    assert!(dec.decode_payload(&longer, &mut out).is_err());
+    assert!(PositionPacket::new_checked(&position[0][..POSITION_PACKET_LEN - 1]).is_err());
+
+    // Every single-byte corruption of a real packet either decodes or is an error.
+    let mut corrupted = good.clone();
+    let mut errors = 0;
+    for i in 0..DATA_PACKET_LEN {
+        for v in [0x00, 0xFF, 0x5A] {
+            let keep = corrupted[i];
+            corrupted[i] = v;
+            if dec.decode_payload(&corrupted, &mut out).is_err() {
+                errors += 1;
+            }
+            corrupted[i] = keep;
+        }
+    }
+    assert!(errors > 0);
+
+    // Pseudo-random garbage through the assembler: counted, never decoded.
+    let mut asm = ScanAssembler::new(dec, AssemblerConfig::for_model(model));
+    let mut seed = 0x9E37_79B9u32;
+    for n in 0..2000 {
+        let len = if n % 2 == 0 { DATA_PACKET_LEN } else { (seed % 2000) as usize };
+        let buf: Vec<u8> = (0..len)
+            .map(|_| {
+                seed ^= seed << 13;
+                seed ^= seed >> 17;
+                seed ^= seed << 5;
+                seed as u8
+            })
+            .collect();
+        assert!(asm.push(&buf).is_none());
+    }
+    let st = asm.stats();
+    assert_eq!(st.decoded, 0, "{st:?}");
+    assert_eq!(st.packets, 2000);
+
+    // A capture cut mid-record: the records before, one error, then the end.
+    let bytes = std::fs::read(dir.join("pcap/single.pcap")).unwrap();
+    let cut = &bytes[..bytes.len() - 7];
+    let mut replay = PcapReplay::new(std::io::Cursor::new(cut.to_vec())).unwrap();
+    assert!(matches!(replay.next_datagram(), Some(Err(_))));
+    assert!(replay.next_datagram().is_none());
+}
