@@ -9,4 +9,3 @@ pub mod eval;
 pub mod model;
 pub mod npy;
 pub mod sensor;
-

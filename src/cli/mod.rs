@@ -1,5 +1,6 @@
 //! Subcommands of the binary; each file holds one.
 
+mod bench;
 mod describe;
 mod eval_bev;
 
@@ -23,6 +24,8 @@ enum Command {
     Describe(describe::DescribeArgs),
     /// Recall of place recognition on a folder of BEV images with poses (the paper's protocol).
     EvalBev(eval_bev::EvalBevArgs),
+    /// Inference time of the model (median and p99).
+    Bench(bench::BenchArgs),
 }
 
 /// Model options shared by the subcommands that run the network.
@@ -66,6 +69,7 @@ pub fn run() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Describe(args) => describe::run(&args),
         Command::EvalBev(args) => eval_bev::run(&args),
+        Command::Bench(args) => bench::run(&args),
     }
 }
 

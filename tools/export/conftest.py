@@ -1,0 +1,6 @@
+"""Lets pytest import the exporter's modules from this folder."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
