@@ -6,6 +6,8 @@
 pub mod bev;
 pub mod dataset;
 pub mod eval;
+pub mod locate;
+pub mod map;
 pub mod model;
 pub mod npy;
 pub mod sensor;

@@ -2,7 +2,9 @@
 
 mod bench;
 mod describe;
+mod eval;
 mod eval_bev;
+mod map;
 
 use std::path::PathBuf;
 
@@ -26,6 +28,11 @@ enum Command {
     EvalBev(eval_bev::EvalBevArgs),
     /// Inference time of the model (median and p99).
     Bench(bench::BenchArgs),
+    /// Localisation quality of a map on a query set.
+    Eval(eval::EvalArgs),
+    /// Build or inspect map files.
+    #[command(subcommand)]
+    Map(map::MapCommand),
 }
 
 /// Model options shared by the subcommands that run the network.
@@ -70,6 +77,8 @@ pub fn run() -> anyhow::Result<()> {
         Command::Describe(args) => describe::run(&args),
         Command::EvalBev(args) => eval_bev::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Map(command) => map::run(&command),
+        Command::Eval(args) => eval::run(&args),
     }
 }
 

@@ -1,8 +1,12 @@
-//! Evaluation: place-recognition recall and the descriptor cache that makes re-runs instant.
+//! Evaluation: place-recognition recall, batch description and the descriptor cache that makes
+//! re-runs instant.
 
+mod batch;
 mod cache;
-
+mod localization;
 mod retrieval;
 
+pub use batch::{describe_paths, BatchError, Described};
 pub use cache::{content_key, CacheError, DescriptorCache};
+pub use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
 pub use retrieval::{recall, RecallReport};

@@ -1,0 +1,165 @@
+//! `eval`: localisation quality of a map on a query set (recall, precision-recall, position errors).
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use sha2::{Digest, Sha256};
+
+use bevplace_edge::dataset::{read_positions, FrameRange};
+use bevplace_edge::eval::{describe_paths, error_stats, evaluate_queries, precision_recall};
+use bevplace_edge::map::Map;
+
+use super::eval_bev::open_cache;
+use super::map::sorted_pngs;
+use super::ModelArgs;
+
+/// Arguments of `eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    /// Map file.
+    #[arg(long)]
+    map: PathBuf,
+    /// Folder of query BEV PNGs (sorted by name = frame order).
+    #[arg(long)]
+    bev_dir: PathBuf,
+    /// Poses of the query folder, KITTI layout.
+    #[arg(long)]
+    poses: PathBuf,
+    /// Query frames, end-exclusive (default: all).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Positive radius (m); default: the map's.
+    #[arg(long)]
+    positive_m: Option<f64>,
+    /// Descriptor cache folder.
+    #[arg(long, default_value = "target/descriptor-cache")]
+    cache_dir: PathBuf,
+    /// Write pr.csv, errors.csv and cdf.csv into this folder.
+    #[arg(long)]
+    plots: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(serde::Serialize)]
+struct Summary {
+    queries: usize,
+    answerable: usize,
+    recall_at_1: f64,
+    recall_at_1pct: f64,
+    max_f1: f64,
+    top1_error_mean_m: f64,
+    top1_error_median_m: f64,
+    top1_error_p90_m: f64,
+    estimate_error_mean_m: f64,
+    estimate_error_median_m: f64,
+    estimate_error_p90_m: f64,
+    trilaterated: usize,
+    map_entries: usize,
+    map_bytes: u64,
+    encoding: &'static str,
+}
+
+/// Run `eval`.
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let model_bytes =
+        std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
+    let map = Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?;
+    let images = sorted_pngs(&args.bev_dir)?;
+    let truth = read_positions(&args.poses)?;
+    anyhow::ensure!(images.len() == truth.len(), "{} images but {} poses", images.len(), truth.len());
+    let range = args.frames.unwrap_or(FrameRange { start: 0, end: images.len() });
+    anyhow::ensure!(
+        range.end <= images.len(),
+        "frames {}..{} requested, {} available",
+        range.start,
+        range.end,
+        images.len()
+    );
+    let spec = args.model.spec();
+    let mut cache = open_cache(&args.cache_dir, &args.model.model, spec.descriptor_dim)?;
+    let described =
+        describe_paths(&args.model.model, &spec, &images[range.start..range.end], &mut cache, false, |_, _| {})?;
+    let positive_m = args.positive_m.unwrap_or(map.header().positive_m);
+    let outcomes = evaluate_queries(&map, &described.descriptors, &truth[range.start..range.end], positive_m);
+    let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();
+    let share = |f: &dyn Fn(&&bevplace_edge::eval::QueryOutcome) -> bool| {
+        answerable.iter().filter(|o| f(o)).count() as f64 / answerable.len().max(1) as f64
+    };
+    let top1: Vec<f64> = answerable.iter().map(|o| o.top1_error_m).collect();
+    let est: Vec<f64> = answerable.iter().filter_map(|o| o.estimate_error_m).collect();
+    let (t_mean, t_med, t_p90) = error_stats(&top1);
+    let (e_mean, e_med, e_p90) = error_stats(&est);
+    let (curve, max_f1) = precision_recall(&outcomes);
+    let summary = Summary {
+        queries: outcomes.len(),
+        answerable: answerable.len(),
+        recall_at_1: share(&|o| o.top1_correct),
+        recall_at_1pct: share(&|o| o.in_top_1pct),
+        max_f1,
+        top1_error_mean_m: t_mean,
+        top1_error_median_m: t_med,
+        top1_error_p90_m: t_p90,
+        estimate_error_mean_m: e_mean,
+        estimate_error_median_m: e_med,
+        estimate_error_p90_m: e_p90,
+        trilaterated: answerable.iter().filter(|o| o.trilaterated).count(),
+        map_entries: map.entries().len(),
+        map_bytes: map.file_bytes(),
+        encoding: map.header().encoding.name(),
+    };
+    if let Some(dir) = &args.plots {
+        std::fs::create_dir_all(dir)?;
+        let mut pr = std::fs::File::create(dir.join("pr.csv"))?;
+        writeln!(pr, "threshold,precision,recall")?;
+        for p in &curve {
+            writeln!(pr, "{},{},{}", p.threshold, p.precision, p.recall)?;
+        }
+        let mut errors = std::fs::File::create(dir.join("errors.csv"))?;
+        writeln!(
+            errors,
+            "query,top_feature_distance,top1_correct,has_positive,top1_error_m,estimate_error_m,trilaterated"
+        )?;
+        for (i, o) in outcomes.iter().enumerate() {
+            let est = o.estimate_error_m.map(|e| e.to_string()).unwrap_or_default();
+            writeln!(
+                errors,
+                "{},{},{},{},{},{est},{}",
+                range.start + i,
+                o.top_feature_distance,
+                o.top1_correct,
+                o.has_positive,
+                o.top1_error_m,
+                o.trilaterated
+            )?;
+        }
+        let mut cdf = std::fs::File::create(dir.join("cdf.csv"))?;
+        writeln!(cdf, "error_m,top1_share,estimate_share")?;
+        for step in 0..=100 {
+            let x = step as f64 * 0.1;
+            let frac = |v: &[f64]| v.iter().filter(|&&e| e <= x).count() as f64 / v.len().max(1) as f64;
+            writeln!(cdf, "{x:.1},{},{}", frac(&top1), frac(&est))?;
+        }
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!("{} queries, {} with a map entry within {positive_m} m", summary.queries, summary.answerable);
+        println!(
+            "recall@1 {:.4}, recall@1% {:.4}, max F1 {:.4}",
+            summary.recall_at_1, summary.recall_at_1pct, summary.max_f1
+        );
+        println!("top-1 position error: mean {t_mean:.2} m, median {t_med:.2} m, p90 {t_p90:.2} m");
+        println!(
+            "estimated position error: mean {e_mean:.2} m, median {e_med:.2} m, p90 {e_p90:.2} m ({} trilaterated)",
+            summary.trilaterated
+        );
+        println!("map: {} entries, {} encoding, {} bytes", summary.map_entries, summary.encoding, summary.map_bytes);
+    }
+    Ok(())
+}

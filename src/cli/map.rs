@@ -1,0 +1,170 @@
+//! `map build` and `map info`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use sha2::{Digest, Sha256};
+
+use bevplace_edge::dataset::{read_positions, FrameRange};
+use bevplace_edge::eval::describe_paths;
+use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map};
+
+use super::eval_bev::open_cache;
+use super::ModelArgs;
+
+/// `map` subcommands.
+#[derive(Subcommand)]
+pub enum MapCommand {
+    /// Build a map from BEV images and their poses.
+    Build(BuildArgs),
+    /// Print a map's header and sizes; fails on any invalid file.
+    Info {
+        /// Map file.
+        map: PathBuf,
+    },
+}
+
+/// Arguments of `map build`.
+#[derive(Args)]
+pub struct BuildArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    /// Folder of BEV PNGs (sorted by name = frame order).
+    #[arg(long)]
+    bev_dir: PathBuf,
+    /// Poses, KITTI layout (one 3x4 pose per frame).
+    #[arg(long)]
+    poses: PathBuf,
+    /// Frames to put in the map, end-exclusive (default: all).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Descriptor encoding: f32, f16 or int8.
+    #[arg(long, default_value = "int8", value_parser = parse_encoding)]
+    encoding: Encoding,
+    /// Reference radius of the position estimator (m).
+    #[arg(long, default_value_t = 5.0)]
+    positive_m: f64,
+    /// Name of the map frame.
+    #[arg(long, default_value = "map")]
+    frame: String,
+    /// WGS84 tie of the map frame: LAT,LON,ALT,HEADING_DEG.
+    #[arg(long, value_parser = parse_origin)]
+    origin: Option<GeodeticOrigin>,
+    /// Descriptor cache folder.
+    #[arg(long, default_value = "target/descriptor-cache")]
+    cache_dir: PathBuf,
+    /// Output map file.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+fn parse_encoding(s: &str) -> Result<Encoding, String> {
+    Encoding::parse(s).ok_or_else(|| format!("unknown encoding '{s}' (f32, f16, int8)"))
+}
+
+fn parse_origin(s: &str) -> Result<GeodeticOrigin, String> {
+    let v: Vec<f64> =
+        s.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    let [lat_deg, lon_deg, alt_m, heading_deg] = v[..] else {
+        return Err("expected LAT,LON,ALT,HEADING_DEG".into());
+    };
+    if lat_deg.abs() > 90.0 || lon_deg.abs() > 180.0 || !alt_m.is_finite() || !heading_deg.is_finite() {
+        return Err("origin out of range".into());
+    }
+    Ok(GeodeticOrigin { lat_deg, lon_deg, alt_m, heading_deg })
+}
+
+/// Run a `map` subcommand.
+pub fn run(command: &MapCommand) -> anyhow::Result<()> {
+    match command {
+        MapCommand::Build(args) => build(args),
+        MapCommand::Info { map } => info(map),
+    }
+}
+
+/// PNG files of a folder, sorted by name.
+pub fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")))
+        .collect();
+    paths.sort();
+    Ok(paths)
+}
+
+fn build(args: &BuildArgs) -> anyhow::Result<()> {
+    let images = sorted_pngs(&args.bev_dir)?;
+    let positions = read_positions(&args.poses)?;
+    anyhow::ensure!(images.len() == positions.len(), "{} images but {} poses", images.len(), positions.len());
+    let range = args.frames.unwrap_or(FrameRange { start: 0, end: images.len() });
+    anyhow::ensure!(
+        range.end <= images.len(),
+        "frames {}..{} requested, {} available",
+        range.start,
+        range.end,
+        images.len()
+    );
+    let paths = &images[range.start..range.end];
+    let spec = args.model.spec();
+    let model_bytes =
+        std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
+    let mut cache = open_cache(&args.cache_dir, &args.model.model, spec.descriptor_dim)?;
+    let bar = ProgressBar::new(paths.len() as u64)
+        .with_style(ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left").expect("valid template"));
+    let described =
+        describe_paths(&args.model.model, &spec, paths, &mut cache, false, |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let input = BuildInput {
+        positions: &positions[range.start..range.end],
+        descriptors: &described.descriptors,
+        encoding: args.encoding,
+        model_sha256: Sha256::digest(&model_bytes).into(),
+        bev: r#"{"source":"bev images","cell_m":0.4}"#.to_string(),
+        frame: args.frame.clone(),
+        origin: args.origin,
+        positive_m: args.positive_m,
+        built_by: format!("bevplace-edge {} map build --bev-dir {}", env!("CARGO_PKG_VERSION"), args.bev_dir.display()),
+    };
+    let (body, report) = build_map(&input).map_err(anyhow::Error::msg)?;
+    body.write(&args.output)?;
+    println!(
+        "wrote {}: {} entries, {} encoding, {} fallback mappings (global alpha {:.3} beta {:.3} gamma {:.3})",
+        args.output.display(),
+        body.entries.len(),
+        body.header.encoding.name(),
+        report.fallbacks,
+        report.global.alpha,
+        report.global.beta,
+        report.global.gamma
+    );
+    Ok(())
+}
+
+fn info(path: &Path) -> anyhow::Result<()> {
+    let map = Map::load(path, None)?;
+    let h = map.header();
+    let entries = map.entries().len();
+    println!("map: {}", path.display());
+    println!("format version {}, {} bytes, {} entries", bevplace_edge::map::FORMAT_VERSION, map.file_bytes(), entries);
+    println!("model sha256 {}", hex(&h.model_sha256));
+    println!(
+        "descriptors: {} x {} {}, {} bytes ({:.0} bytes per entry)",
+        entries,
+        h.descriptor_dim,
+        h.encoding.name(),
+        map.descriptors().bytes(),
+        map.descriptors().bytes() as f64 / entries as f64
+    );
+    println!("frame '{}', origin {:?}", h.frame, h.origin);
+    println!(
+        "estimator: positive radius {} m, {} fallback mappings",
+        h.positive_m,
+        map.entries().iter().filter(|e| e.fallback).count()
+    );
+    println!("bev: {}", h.bev);
+    println!("built by: {}", h.built_by);
+    Ok(())
+}

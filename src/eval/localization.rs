@@ -1,0 +1,102 @@
+//! Localisation quality over a query set against a map: recall, precision-recall over the acceptance
+//! threshold, and position errors of the top-1 match and of the estimator.
+
+use crate::locate::{estimate, EstimateParams, FixQuality};
+use crate::map::Map;
+use crate::model::Descriptor;
+
+/// Outcome of one query.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct QueryOutcome {
+    /// Top-1 feature distance.
+    pub top_feature_distance: f64,
+    /// True when the top-1 entry lies within the positive radius of the ground truth.
+    pub top1_correct: bool,
+    /// True when some entry lies within the positive radius (the query is answerable).
+    pub has_positive: bool,
+    /// True when a positive is among the top 1% entries.
+    pub in_top_1pct: bool,
+    /// Distance from the top-1 entry's position to the ground truth (m).
+    pub top1_error_m: f64,
+    /// Distance from the estimated position to the ground truth (m); None when there was no fix.
+    pub estimate_error_m: Option<f64>,
+    /// True when the estimate was trilaterated (not a match-only fix).
+    pub trilaterated: bool,
+}
+
+/// A point of the precision-recall curve.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PrPoint {
+    /// Acceptance threshold on the top-1 feature distance.
+    pub threshold: f64,
+    /// Correct accepted / accepted.
+    pub precision: f64,
+    /// Correct accepted / answerable queries.
+    pub recall: f64,
+}
+
+fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Evaluate every query (descriptor, ground-truth position) against the map.
+pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], positive_m: f64) -> Vec<QueryOutcome> {
+    let params = EstimateParams { eps_m: positive_m, ..EstimateParams::for_map(map) };
+    let one_percent = ((map.entries().len() as f64 / 100.0).round() as usize).max(1);
+    let mut scratch = Vec::new();
+    let mut order: Vec<(f32, usize)> = Vec::new();
+    queries
+        .iter()
+        .zip(truth)
+        .map(|(q, &t)| {
+            let fix = estimate(map, q.values(), &params, &mut scratch);
+            let pos = |i: usize| [map.entries()[i].x, map.entries()[i].y];
+            let (top, top_d2) =
+                scratch.iter().copied().enumerate().min_by(|a, b| a.1.total_cmp(&b.1)).expect("non-empty map");
+            order.clear();
+            order.extend(scratch.iter().copied().zip(0..));
+            let k = one_percent.min(order.len());
+            order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+            QueryOutcome {
+                top_feature_distance: (top_d2 as f64).max(0.0).sqrt(),
+                top1_correct: planar(pos(top), t) < positive_m,
+                has_positive: map.within(t, positive_m).iter().any(|&i| planar(pos(i), t) < positive_m),
+                in_top_1pct: order[..k].iter().any(|&(_, i)| planar(pos(i), t) < positive_m),
+                top1_error_m: planar(pos(top), t),
+                estimate_error_m: fix.as_ref().ok().map(|f| planar(f.position, t)),
+                trilaterated: fix.as_ref().is_ok_and(|f| f.quality == FixQuality::Estimated),
+            }
+        })
+        .collect()
+}
+
+/// Precision-recall over every distinct acceptance threshold, and the best F1 on it.
+pub fn precision_recall(outcomes: &[QueryOutcome]) -> (Vec<PrPoint>, f64) {
+    let answerable = outcomes.iter().filter(|o| o.has_positive).count().max(1) as f64;
+    let mut sorted: Vec<&QueryOutcome> = outcomes.iter().collect();
+    sorted.sort_by(|a, b| a.top_feature_distance.total_cmp(&b.top_feature_distance));
+    let (mut accepted, mut correct, mut best_f1) = (0usize, 0usize, 0f64);
+    let mut curve = Vec::with_capacity(sorted.len());
+    for o in sorted {
+        accepted += 1;
+        correct += usize::from(o.top1_correct && o.has_positive);
+        let precision = correct as f64 / accepted as f64;
+        let recall = correct as f64 / answerable;
+        if precision + recall > 0.0 {
+            best_f1 = best_f1.max(2.0 * precision * recall / (precision + recall));
+        }
+        curve.push(PrPoint { threshold: o.top_feature_distance, precision, recall });
+    }
+    (curve, best_f1)
+}
+
+/// Mean, median and 90th percentile of a list (NaN for an empty one).
+pub fn error_stats(values: &[f64]) -> (f64, f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+    (v.iter().sum::<f64>() / v.len() as f64, q(0.5), q(0.9))
+}

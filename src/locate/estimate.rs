@@ -1,0 +1,126 @@
+//! The paper's position estimator over a loaded map.
+
+use super::trilaterate::{trilaterate, SolveError};
+use crate::map::Map;
+
+/// Estimator settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateParams {
+    /// Largest accepted top-1 feature distance (the loop-closure acceptance threshold).
+    pub accept_feature_distance: f64,
+    /// Reference radius around the top match (m); the map's positive radius by default.
+    pub eps_m: f64,
+    /// Standard deviation reported for a match-only fix (m).
+    pub match_only_sigma_m: f64,
+}
+
+impl EstimateParams {
+    /// Defaults for a map: accept every match, references within the map's positive radius.
+    pub fn for_map(map: &Map) -> Self {
+        EstimateParams {
+            accept_feature_distance: f64::INFINITY,
+            eps_m: map.header().positive_m,
+            match_only_sigma_m: map.header().positive_m,
+        }
+    }
+}
+
+/// How a fix was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum FixQuality {
+    /// Trilaterated from at least three references.
+    Estimated,
+    /// Fewer than three references: the top match's position, with a larger covariance.
+    MatchOnly,
+}
+
+/// A position fix in the map frame.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Fix {
+    /// Planar position (m).
+    pub position: [f64; 2],
+    /// Position covariance (m^2).
+    pub covariance: [[f64; 2]; 2],
+    /// How it was obtained.
+    pub quality: FixQuality,
+    /// Index of the top-1 map entry.
+    pub top_entry: usize,
+    /// Its feature distance.
+    pub top_feature_distance: f64,
+    /// References used.
+    pub references: usize,
+    /// References whose feature distance saturated their mapping (clamped).
+    pub clamped: usize,
+}
+
+/// Why there is no fix.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoFix {
+    /// The best match is too far in feature space: the place is not recognised.
+    #[error("not recognised: top-1 feature distance {0:.3} above the acceptance threshold")]
+    NotRecognised(f64),
+    /// The query descriptor does not fit the map.
+    #[error("query descriptor has {got} values, the map {want}")]
+    WrongDescriptor {
+        /// Query length.
+        got: usize,
+        /// Map length.
+        want: usize,
+    },
+    /// Trilateration failed.
+    #[error("position solver failed: {0}")]
+    Solver(SolveError),
+}
+
+/// Estimate the position of a query descriptor; `scratch` holds the distances (reused between calls).
+pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut Vec<f32>) -> Result<Fix, NoFix> {
+    let want = map.header().descriptor_dim as usize;
+    if query.len() != want {
+        return Err(NoFix::WrongDescriptor { got: query.len(), want });
+    }
+    map.distances_squared(query, scratch);
+    let (top, top_d2) = scratch
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, d)| (i, *d as f64))
+        .expect("a map has entries");
+    let top_d = top_d2.max(0.0).sqrt();
+    if top_d > params.accept_feature_distance {
+        return Err(NoFix::NotRecognised(top_d));
+    }
+    let entries = map.entries();
+    let start = [entries[top].x, entries[top].y];
+    let refs = map.within(start, params.eps_m);
+    let mut clamped = 0;
+    let observations: Vec<([f64; 2], f64)> = refs
+        .iter()
+        .map(|&k| {
+            let r = entries[k].mapping.geometric_distance((scratch[k] as f64).max(0.0).sqrt());
+            clamped += usize::from(r.clamped);
+            ([entries[k].x, entries[k].y], r.distance_m)
+        })
+        .collect();
+    if observations.len() < 3 {
+        let v = params.match_only_sigma_m.powi(2);
+        return Ok(Fix {
+            position: start,
+            covariance: [[v, 0.0], [0.0, v]],
+            quality: FixQuality::MatchOnly,
+            top_entry: top,
+            top_feature_distance: top_d,
+            references: observations.len(),
+            clamped,
+        });
+    }
+    let solution = trilaterate(&observations, start).map_err(NoFix::Solver)?;
+    Ok(Fix {
+        position: solution.position,
+        covariance: solution.covariance,
+        quality: FixQuality::Estimated,
+        top_entry: top,
+        top_feature_distance: top_d,
+        references: observations.len(),
+        clamped,
+    })
+}

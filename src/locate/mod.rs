@@ -1,0 +1,10 @@
+//! Position from a descriptor: top-1 retrieval, distance recovery through the references' mappings,
+//! trilateration. A fix always carries its quality.
+
+mod estimate;
+mod mapping;
+mod trilaterate;
+
+pub use estimate::{estimate, EstimateParams, Fix, FixQuality, NoFix};
+pub use mapping::{DistanceMapping, FitError, Recovered};
+pub use trilaterate::{trilaterate, Solution, SolveError};

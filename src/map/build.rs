@@ -1,0 +1,107 @@
+//! Building a map: fit each entry's distance mapping, encode the descriptors.
+
+use super::encoding::{EncodedDescriptors, Encoding};
+use super::file::{GeodeticOrigin, MapBody, MapEntry, MapHeader};
+use crate::locate::DistanceMapping;
+use crate::model::Descriptor;
+
+/// Neighbours (in space) of an entry whose distances feed its mapping fit.
+pub const FIT_RADIUS_M: f64 = 50.0;
+/// Most pairs of the pooled global fit.
+const GLOBAL_PAIRS: usize = 20_000;
+
+/// What a map is built from.
+pub struct BuildInput<'a> {
+    /// Planar positions (m), one per descriptor.
+    pub positions: &'a [[f64; 2]],
+    /// Descriptors.
+    pub descriptors: &'a [Descriptor],
+    /// Storage encoding.
+    pub encoding: Encoding,
+    /// SHA-256 of the model file.
+    pub model_sha256: [u8; 32],
+    /// BEV parameters as JSON.
+    pub bev: String,
+    /// Map frame name.
+    pub frame: String,
+    /// Optional geodetic tie.
+    pub origin: Option<GeodeticOrigin>,
+    /// Estimator reference radius (m).
+    pub positive_m: f64,
+    /// Free text recorded in the header.
+    pub built_by: String,
+}
+
+/// What building found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BuildReport {
+    /// Entries whose own fit failed and that use the global mapping.
+    pub fallbacks: usize,
+    /// The global mapping.
+    pub global: DistanceMapping,
+}
+
+fn distance(a: &Descriptor, b: &Descriptor) -> f64 {
+    (a.distance_squared(b) as f64).max(0.0).sqrt()
+}
+
+fn planar(a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Build the map body; errors when inputs disagree in length or no global fit is possible.
+pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
+    let n = input.positions.len();
+    if n == 0 || input.descriptors.len() != n {
+        return Err(format!("{n} positions for {} descriptors", input.descriptors.len()));
+    }
+    let dim = input.descriptors[0].values().len();
+    if input.descriptors.iter().any(|d| d.values().len() != dim) {
+        return Err("descriptors differ in length".into());
+    }
+    let step = ((n * n) / GLOBAL_PAIRS).max(1);
+    let pooled: Vec<(f64, f64)> = (0..n * n)
+        .step_by(step)
+        .filter(|k| k / n != k % n)
+        .map(|k| {
+            (
+                planar(&input.positions[k / n], &input.positions[k % n]),
+                distance(&input.descriptors[k / n], &input.descriptors[k % n]),
+            )
+        })
+        .collect();
+    let global = DistanceMapping::fit(&pooled).map_err(|e| format!("global distance mapping: {e}"))?;
+    let mut fallbacks = 0;
+    let mut entries = Vec::with_capacity(n);
+    for i in 0..n {
+        let pairs: Vec<(f64, f64)> = (0..n)
+            .filter(|&j| j != i && planar(&input.positions[i], &input.positions[j]) <= FIT_RADIUS_M)
+            .map(|j| {
+                (
+                    planar(&input.positions[i], &input.positions[j]),
+                    distance(&input.descriptors[i], &input.descriptors[j]),
+                )
+            })
+            .collect();
+        let (mapping, fallback) = match DistanceMapping::fit(&pairs) {
+            Ok(m) => (m, false),
+            Err(_) => (global, true),
+        };
+        fallbacks += usize::from(fallback);
+        let [x, y] = input.positions[i];
+        entries.push(MapEntry { x, y, z: None, yaw: None, mapping, fallback });
+    }
+    let header = MapHeader {
+        model_sha256: input.model_sha256,
+        descriptor_dim: dim as u32,
+        encoding: input.encoding,
+        bev: input.bev.clone(),
+        frame: input.frame.clone(),
+        origin: input.origin,
+        positive_m: input.positive_m,
+        fallback_mapping: global,
+        built_by: input.built_by.clone(),
+    };
+    let descriptors = EncodedDescriptors::encode(input.descriptors, input.encoding);
+    Ok((MapBody { header, entries, descriptors }, BuildReport { fallbacks, global }))
+}

@@ -1,0 +1,207 @@
+//! The map file: `BEVPMAP\0`, format version (u16), reserved (u16, zero), body length (u64),
+//! SHA-256 of the body, then the postcard-encoded body. Every field is checked on load.
+
+use std::path::Path;
+
+use sha2::{Digest, Sha256};
+
+use super::encoding::{EncodedDescriptors, Encoding};
+use crate::locate::DistanceMapping;
+
+/// First bytes of every map file.
+pub const MAGIC: [u8; 8] = *b"BEVPMAP\0";
+/// Version of the layout this build reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+const PREFIX_LEN: usize = 8 + 2 + 2 + 8 + 32;
+
+/// A WGS84 point the map frame is tied to, and the map frame's heading there.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GeodeticOrigin {
+    /// Latitude (degrees).
+    pub lat_deg: f64,
+    /// Longitude (degrees).
+    pub lon_deg: f64,
+    /// Altitude above the ellipsoid (m).
+    pub alt_m: f64,
+    /// Heading of the map frame's x axis, degrees clockwise from true north.
+    pub heading_deg: f64,
+}
+
+/// What a map was built with.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MapHeader {
+    /// SHA-256 of the ONNX model file whose descriptors the map holds.
+    pub model_sha256: [u8; 32],
+    /// Descriptor length.
+    pub descriptor_dim: u32,
+    /// Descriptor encoding.
+    pub encoding: Encoding,
+    /// The BEV projection parameters, as JSON.
+    pub bev: String,
+    /// Name of the map frame.
+    pub frame: String,
+    /// Optional tie of the map frame to WGS84.
+    pub origin: Option<GeodeticOrigin>,
+    /// Positive (reference) radius used by the estimator (m).
+    pub positive_m: f64,
+    /// Mapping used for entries whose own fit failed.
+    pub fallback_mapping: DistanceMapping,
+    /// Free text: the tool and inputs that built the map.
+    pub built_by: String,
+}
+
+/// One place of the map.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MapEntry {
+    /// Position in the map frame (m).
+    pub x: f64,
+    /// Position in the map frame (m).
+    pub y: f64,
+    /// Height, when known (m).
+    pub z: Option<f64>,
+    /// Heading, when known (rad).
+    pub yaw: Option<f64>,
+    /// This entry's feature-to-geometric distance mapping.
+    pub mapping: DistanceMapping,
+    /// True when `mapping` is the global fallback.
+    pub fallback: bool,
+}
+
+/// The whole content of a map file.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MapBody {
+    /// What the map was built with.
+    pub header: MapHeader,
+    /// Places.
+    pub entries: Vec<MapEntry>,
+    /// Their descriptors, in entry order.
+    pub descriptors: EncodedDescriptors,
+}
+
+/// Why a map file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum MapError {
+    /// The file could not be read or written.
+    #[error("map {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// The file is not a valid map.
+    #[error("map {path}: {reason}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The map was built with another model.
+    #[error("map {path} was built with model sha256 {map}, not with the configured model ({model})")]
+    ModelMismatch {
+        /// The file.
+        path: String,
+        /// The map's model hash (hex).
+        map: String,
+        /// The configured model's hash (hex).
+        model: String,
+    },
+}
+
+/// Lower-case hex of bytes.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl MapBody {
+    /// The file bytes of this map.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, postcard::Error> {
+        let body = postcard::to_allocvec(self)?;
+        let mut out = Vec::with_capacity(PREFIX_LEN + body.len());
+        out.extend_from_slice(&MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        out.extend_from_slice(&Sha256::digest(&body));
+        out.extend_from_slice(&body);
+        Ok(out)
+    }
+
+    /// Parse and check file bytes (`name` is used in messages).
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, MapError> {
+        let invalid = |reason: String| MapError::Invalid { path: name.to_string(), reason };
+        if bytes.len() < PREFIX_LEN {
+            return Err(invalid(format!("{} bytes, shorter than the {PREFIX_LEN}-byte header", bytes.len())));
+        }
+        if bytes[..8] != MAGIC {
+            return Err(invalid("not a bevplace-edge map (bad magic number)".into()));
+        }
+        let version = u16::from_le_bytes([bytes[8], bytes[9]]);
+        if version != FORMAT_VERSION {
+            return Err(invalid(format!("format version {version}, this build reads version {FORMAT_VERSION}")));
+        }
+        if bytes[10..12] != [0, 0] {
+            return Err(invalid("reserved header bytes are not zero".into()));
+        }
+        let body_len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
+        let body = &bytes[PREFIX_LEN..];
+        if body_len != body.len() as u64 {
+            return Err(invalid(format!("header says {body_len} body bytes, the file has {}", body.len())));
+        }
+        if Sha256::digest(body)[..] != bytes[20..52] {
+            return Err(invalid("checksum mismatch: the file is corrupt".into()));
+        }
+        let map: MapBody = postcard::from_bytes(body).map_err(|e| invalid(format!("cannot decode body: {e}")))?;
+        map.validate().map_err(invalid)?;
+        Ok(map)
+    }
+
+    /// Read and check a map file.
+    pub fn read(path: &Path) -> Result<Self, MapError> {
+        let name = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| MapError::Io { path: name.clone(), source })?;
+        MapBody::from_bytes(&bytes, &name)
+    }
+
+    /// Write the map file.
+    pub fn write(&self, path: &Path) -> Result<(), MapError> {
+        let name = path.display().to_string();
+        let bytes = self.to_bytes().map_err(|e| MapError::Invalid { path: name.clone(), reason: e.to_string() })?;
+        std::fs::write(path, bytes).map_err(|source| MapError::Io { path: name, source })
+    }
+
+    /// Check the content is self-consistent (sizes, finite values, valid mappings).
+    pub fn validate(&self) -> Result<(), String> {
+        let dim = self.header.descriptor_dim as usize;
+        if dim == 0 {
+            return Err("descriptor length is zero".into());
+        }
+        if self.descriptors.encoding() != self.header.encoding {
+            return Err("descriptor block does not match the header's encoding".into());
+        }
+        if !self.descriptors.is_consistent(self.entries.len(), dim) {
+            return Err(format!("descriptor block does not hold {} finite {dim}-d descriptors", self.entries.len()));
+        }
+        if !self.header.fallback_mapping.is_valid() || !(self.header.positive_m > 0.0) {
+            return Err("invalid estimator parameters".into());
+        }
+        for (i, e) in self.entries.iter().enumerate() {
+            let finite = e.x.is_finite()
+                && e.y.is_finite()
+                && e.z.is_none_or(f64::is_finite)
+                && e.yaw.is_none_or(f64::is_finite);
+            if !finite || !e.mapping.is_valid() {
+                return Err(format!("entry {i} has a non-finite position or an invalid mapping"));
+            }
+        }
+        if let Some(o) = self.header.origin {
+            let ok =
+                o.lat_deg.abs() <= 90.0 && o.lon_deg.abs() <= 180.0 && o.alt_m.is_finite() && o.heading_deg.is_finite();
+            if !ok {
+                return Err("geodetic origin out of range".into());
+            }
+        }
+        Ok(())
+    }
+}

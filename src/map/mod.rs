@@ -1,0 +1,88 @@
+//! The prebuilt map: entries with positions, descriptors and distance mappings, in one checked file.
+
+mod build;
+mod encoding;
+mod file;
+
+pub use build::{build_map, BuildInput, BuildReport};
+pub use encoding::{EncodedDescriptors, Encoding};
+pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, FORMAT_VERSION, MAGIC};
+
+use std::path::Path;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+/// A loaded, validated map with its spatial index.
+pub struct Map {
+    body: MapBody,
+    tree: ImmutableKdTree<f64, 2>,
+    file_bytes: u64,
+}
+
+impl Map {
+    /// Load `path`; with `model_sha256`, refuse a map built with another model.
+    pub fn load(path: &Path, model_sha256: Option<&[u8; 32]>) -> Result<Self, MapError> {
+        let body = MapBody::read(path)?;
+        if let Some(want) = model_sha256 {
+            if &body.header.model_sha256 != want {
+                return Err(MapError::ModelMismatch {
+                    path: path.display().to_string(),
+                    map: hex(&body.header.model_sha256),
+                    model: hex(want),
+                });
+            }
+        }
+        let file_bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+        Map::from_body(body, file_bytes, &path.display().to_string())
+    }
+
+    /// Index an already validated body.
+    pub fn from_body(body: MapBody, file_bytes: u64, name: &str) -> Result<Self, MapError> {
+        body.validate().map_err(|reason| MapError::Invalid { path: name.to_string(), reason })?;
+        if body.entries.is_empty() {
+            return Err(MapError::Invalid { path: name.to_string(), reason: "the map has no entries".into() });
+        }
+        let points: Vec<[f64; 2]> = body.entries.iter().map(|e| [e.x, e.y]).collect();
+        let tree = ImmutableKdTree::new_from_slice(&points).map_err(|e| MapError::Invalid {
+            path: name.to_string(),
+            reason: format!("cannot index positions: {e}"),
+        })?;
+        Ok(Map { body, tree, file_bytes })
+    }
+
+    /// Header.
+    pub fn header(&self) -> &MapHeader {
+        &self.body.header
+    }
+
+    /// Entries.
+    pub fn entries(&self) -> &[MapEntry] {
+        &self.body.entries
+    }
+
+    /// Encoded descriptors.
+    pub fn descriptors(&self) -> &EncodedDescriptors {
+        &self.body.descriptors
+    }
+
+    /// Size of the file it was loaded from (0 when built in memory).
+    pub fn file_bytes(&self) -> u64 {
+        self.file_bytes
+    }
+
+    /// Indices of the entries within `radius_m` of `position`.
+    pub fn within(&self, position: [f64; 2], radius_m: f64) -> Vec<usize> {
+        self.tree
+            .query(&position)
+            .within::<SquaredEuclidean<f64>>(radius_m * radius_m)
+            .execute()
+            .into_iter()
+            .map(|r| r.item as usize)
+            .collect()
+    }
+
+    /// Squared descriptor distances from `query` to every entry, into `out`.
+    pub fn distances_squared(&self, query: &[f32], out: &mut Vec<f32>) {
+        self.body.descriptors.distances_squared(query, out);
+    }
+}

@@ -1,0 +1,83 @@
+//! The map file rejects every corruption and every truncation with a clear error.
+
+use bevplace_edge::locate::DistanceMapping;
+use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, MapBody, MapError};
+use bevplace_edge::model::Descriptor;
+
+fn small_map(encoding: Encoding) -> MapBody {
+    let positions: Vec<[f64; 2]> = (0..24).map(|i| [i as f64 * 1.5, (i as f64 * 0.3).sin() * 4.0]).collect();
+    let descriptors: Vec<Descriptor> = (0..24)
+        .map(|i| {
+            let v: Vec<f32> = (0..16).map(|k| ((i as f32 * 0.2 + k as f32) * 0.7).sin()).collect();
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            Descriptor::from_values(v.iter().map(|x| x / n).collect())
+        })
+        .collect();
+    let input = BuildInput {
+        positions: &positions,
+        descriptors: &descriptors,
+        encoding,
+        model_sha256: [7; 32],
+        bev: "{}".into(),
+        frame: "test".into(),
+        origin: Some(GeodeticOrigin { lat_deg: 48.1, lon_deg: 11.5, alt_m: 520.0, heading_deg: 0.0 }),
+        positive_m: 5.0,
+        built_by: "tests/map_file.rs".into(),
+    };
+    build_map(&input).unwrap().0
+}
+
+#[test]
+fn round_trip_every_encoding() {
+    for enc in [Encoding::F32, Encoding::F16, Encoding::Int8] {
+        let body = small_map(enc);
+        let bytes = body.to_bytes().unwrap();
+        assert_eq!(MapBody::from_bytes(&bytes, "mem").unwrap(), body);
+    }
+}
+
+#[test]
+fn every_flipped_byte_and_every_truncation_is_rejected() {
+    let bytes = small_map(Encoding::Int8).to_bytes().unwrap();
+    let mut rejected = 0;
+    for i in 0..bytes.len() {
+        for mask in [0x01u8, 0xFF] {
+            let mut bad = bytes.clone();
+            bad[i] ^= mask;
+            match MapBody::from_bytes(&bad, "corrupt") {
+                Err(MapError::Invalid { reason, .. }) => {
+                    assert!(!reason.is_empty());
+                    rejected += 1;
+                }
+                other => panic!("byte {i} ^ {mask:#x} was not rejected: {other:?}"),
+            }
+        }
+    }
+    for len in 0..bytes.len() {
+        assert!(MapBody::from_bytes(&bytes[..len], "short").is_err(), "truncation to {len} bytes accepted");
+    }
+    let mut longer = bytes.clone();
+    longer.push(0);
+    assert!(MapBody::from_bytes(&longer, "long").is_err());
+    println!("{} bytes: all {rejected} single-byte corruptions and {} truncations rejected", bytes.len(), bytes.len());
+}
+
+#[test]
+fn map_of_another_model_is_refused() {
+    let dir = std::env::temp_dir().join(format!("mapfile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("m.map");
+    small_map(Encoding::F32).write(&path).unwrap();
+    assert!(Map::load(&path, Some(&[7; 32])).is_ok());
+    let err = Map::load(&path, Some(&[8; 32])).err().expect("another model");
+    assert!(matches!(err, MapError::ModelMismatch { .. }), "{err}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn invalid_content_behind_a_valid_checksum_is_rejected() {
+    let mut body = small_map(Encoding::F32);
+    body.entries[3].mapping = DistanceMapping { alpha: -1.0, beta: 1.0, gamma: 1.0 };
+    let bytes = body.to_bytes().unwrap();
+    assert!(MapBody::from_bytes(&bytes, "semantic").is_err());
+}
