@@ -10,4 +10,5 @@ pub mod locate;
 pub mod map;
 pub mod model;
 pub mod npy;
+pub mod scan;
 pub mod sensor;

@@ -1,5 +1,9 @@
 //! Bird's-eye-view density images: the representation the model eats.
 
 mod image;
+pub mod projection;
+pub mod voxel;
 
 pub use image::{BevImage, ImageError};
+pub use projection::{BevParamError, BevParams, BevProjector, CellIndex, Ground, ProjectionStats};
+pub use voxel::{VoxelDownsampler, VoxelOrigin};
