@@ -1,10 +1,13 @@
 //! Subcommands of the binary; each file holds one.
 
 mod bench;
+mod bev;
+mod capture;
 mod describe;
 mod eval;
 mod eval_bev;
 mod map;
+mod points;
 
 use std::path::PathBuf;
 
@@ -28,6 +31,10 @@ enum Command {
     EvalBev(eval_bev::EvalBevArgs),
     /// Inference time of the model (median and p99).
     Bench(bench::BenchArgs),
+    /// A BEV image from a point cloud file or the first revolution of a capture.
+    Bev(bev::BevArgs),
+    /// The decoded points of every revolution of a capture, one PCD each.
+    Points(points::PointsArgs),
     /// Localisation quality of a map on a query set.
     Eval(eval::EvalArgs),
     /// Build or inspect map files.
@@ -79,6 +86,8 @@ pub fn run() -> anyhow::Result<()> {
         Command::Bench(args) => bench::run(&args),
         Command::Map(command) => map::run(&command),
         Command::Eval(args) => eval::run(&args),
+        Command::Bev(args) => bev::run(&args),
+        Command::Points(args) => points::run(&args),
     }
 }
 

@@ -42,3 +42,23 @@ impl ScanError {
         ScanError::Format { path: path.to_string(), reason: reason.into() }
     }
 }
+
+/// Copy decoded sensor points into a cloud (x, y, z, intensity, ring, and as time the firing's offset
+/// after its packet's timestamp in seconds); returns how many did not fit.
+pub fn fill_from_sensor(points: &[crate::sensor::Point], cloud: &mut PointCloud) -> usize {
+    cloud.clear();
+    cloud.set_fields(true, true);
+    let mut dropped = 0;
+    for p in points {
+        let point = Point {
+            x: p.x,
+            y: p.y,
+            z: p.z,
+            intensity: p.intensity as f32,
+            ring: p.ring,
+            time: p.time_offset_us * 1e-6,
+        };
+        dropped += usize::from(cloud.push(point).is_err());
+    }
+    dropped
+}

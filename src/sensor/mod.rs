@@ -11,6 +11,7 @@ pub mod decode;
 pub mod model;
 pub mod packet;
 pub mod pcap;
+pub mod source;
 
 pub use assemble::{AssemblerConfig, Scan, ScanAssembler, ScanStats};
 pub use calibration::{Calibration, CalibrationError, LaserCorrection};
@@ -20,3 +21,4 @@ pub use decode::{
 pub use model::SensorModel;
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
 pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats};
+pub use source::{Capture, SourceError, DATA_PORT};

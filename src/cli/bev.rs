@@ -1,0 +1,99 @@
+//! `bev`: a BEV image from a KITTI .bin, a .pcd, or the first full revolution of a capture.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+
+use bevplace_edge::bev::{BevParams, BevProjector};
+use bevplace_edge::scan::{fill_from_sensor, kitti_bin, pcd, PointCloud};
+use bevplace_edge::sensor::Capture;
+
+use super::capture::CaptureArgs;
+
+/// Projection presets.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Preset {
+    /// The published facts (open3d voxel downsample at 0.4 m).
+    Default,
+    /// The variant that reproduces the published KITTI images (docs/bev.md).
+    KittiPublished,
+}
+
+/// Arguments of `bev`.
+#[derive(Args)]
+pub struct BevArgs {
+    /// .bin (KITTI), .pcd, or a capture (pcap, pcapng, raw payloads).
+    input: PathBuf,
+    /// Output PNG.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Projection preset.
+    #[arg(long, value_enum, default_value = "default")]
+    preset: Preset,
+    /// Projection parameters (TOML, the fields of BevParams); overrides --preset.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    #[command(flatten)]
+    decode: CaptureArgs,
+}
+
+const MAX_POINTS: usize = 4_000_000;
+
+fn load_cloud(args: &BevArgs, cloud: &mut PointCloud) -> anyhow::Result<()> {
+    let ext = args.input.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("bin") => {
+            kitti_bin::read(&args.input, cloud)?;
+        }
+        Some("pcd") => {
+            pcd::read(&args.input, cloud)?;
+        }
+        _ => {
+            let mut assembler = args.decode.assembler()?;
+            let mut capture = Capture::open(&args.input, args.decode.port)?;
+            while let Some(payload) = capture.next_payload() {
+                if let Some(scan) = assembler.push(payload?) {
+                    fill_from_sensor(scan.points, cloud);
+                    return Ok(());
+                }
+            }
+            let scan = assembler.flush().context("the capture holds no full revolution")?;
+            fill_from_sensor(scan.points, cloud);
+        }
+    }
+    Ok(())
+}
+
+/// Projection parameters from a TOML file.
+pub fn read_params(path: &Path) -> anyhow::Result<BevParams> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let params: BevParams = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    params.validate()?;
+    Ok(params)
+}
+
+/// Run `bev`.
+pub fn run(args: &BevArgs) -> anyhow::Result<()> {
+    let params = match (&args.params, args.preset) {
+        (Some(path), _) => read_params(path)?,
+        (None, Preset::Default) => BevParams::default(),
+        (None, Preset::KittiPublished) => BevParams::kitti_published_images(),
+    };
+    let mut cloud = PointCloud::with_capacity(MAX_POINTS);
+    load_cloud(args, &mut cloud)?;
+    let mut projector = BevProjector::new(params, cloud.len())?;
+    let stats = projector.project(cloud.points());
+    projector.image().write_png(&args.output)?;
+    println!(
+        "{}: {} points, {} cropped, {} ground, {} voxels, {} outside; wrote {}",
+        args.input.display(),
+        stats.input,
+        stats.cropped,
+        stats.ground,
+        stats.voxels,
+        stats.outside,
+        args.output.display()
+    );
+    Ok(())
+}
