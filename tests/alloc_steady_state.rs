@@ -1,0 +1,65 @@
+//! Packet -> points -> BEV makes no heap allocation per packet or per completed scan once warm.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use bevplace_edge::bev::{BevParams, BevProjector};
+use bevplace_edge::scan::{fill_from_sensor, PointCloud};
+use bevplace_edge::sensor::{AssemblerConfig, Calibration, Decoder, DecoderConfig, ScanAssembler, SensorModel};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn steady_state_packet_to_bev_does_not_allocate() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/velodyne/raw/vlp16_recording.bin");
+    let Ok(bytes) = std::fs::read(&path) else {
+        println!("SKIP: {} is not beside the checkout", path.display());
+        return;
+    };
+    let model = SensorModel::Vlp16;
+    let decoder = Decoder::new(model, Calibration::builtin(model).unwrap(), DecoderConfig::default()).unwrap();
+    let config = AssemblerConfig::for_model(model);
+    let mut assembler = ScanAssembler::new(decoder, config);
+    let mut cloud = PointCloud::with_capacity(config.max_points);
+    let mut projector = BevProjector::new(BevParams::default(), config.max_points).unwrap();
+    let (mut scans, mut packets_after_warmup, mut allocations_after_warmup) = (0usize, 0usize, 0usize);
+    let mut nonzero = 0usize;
+    for payload in bytes.chunks_exact(1206) {
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        if let Some(scan) = assembler.push(payload) {
+            fill_from_sensor(scan.points, &mut cloud);
+            projector.project(cloud.points());
+            nonzero = projector.image().pixels().iter().filter(|&&p| p > 0).count();
+            scans += 1;
+        }
+        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        if scans >= 2 {
+            packets_after_warmup += 1;
+            allocations_after_warmup += after - before;
+        }
+    }
+    println!("{scans} scans; after the first two: {packets_after_warmup} packets, {allocations_after_warmup} allocations; last BEV {nonzero} non-zero cells");
+    assert!(scans >= 6, "expected several revolutions, got {scans}");
+    assert!(nonzero > 100, "the BEV image is implausibly empty");
+    assert_eq!(allocations_after_warmup, 0);
+}
