@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 
 use bevplace_edge::bev::{BevParams, BevProjector};
 use bevplace_edge::scan::{fill_from_sensor, kitti_bin, pcd, PointCloud};
-use bevplace_edge::sensor::Capture;
+use bevplace_edge::sensor::{Capture, PayloadSource};
 
 use super::capture::CaptureArgs;
 
@@ -52,8 +52,8 @@ fn load_cloud(args: &BevArgs, cloud: &mut PointCloud) -> anyhow::Result<()> {
         _ => {
             let mut assembler = args.decode.assembler()?;
             let mut capture = Capture::open(&args.input, args.decode.port)?;
-            while let Some(payload) = capture.next_payload() {
-                if let Some(scan) = assembler.push(payload?) {
+            while let Some(received) = capture.next_payload()? {
+                if let Some(scan) = assembler.push(received.payload) {
                     fill_from_sensor(scan.points, cloud);
                     return Ok(());
                 }

@@ -18,7 +18,7 @@ use super::ModelArgs;
 #[derive(Subcommand)]
 pub enum MapCommand {
     /// Build a map from BEV images and their poses.
-    Build(BuildArgs),
+    Build(Box<BuildArgs>),
     /// Print a map's header and sizes; fails on any invalid file.
     Info {
         /// Map file.

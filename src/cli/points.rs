@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use bevplace_edge::scan::{fill_from_sensor, pcd, PointCloud};
-use bevplace_edge::sensor::Capture;
+use bevplace_edge::sensor::{Capture, PayloadSource};
 
 use super::capture::CaptureArgs;
 
@@ -35,8 +35,8 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
         println!("scan_{n:06}.pcd: {} points", cloud.len());
         Ok(())
     };
-    while let Some(payload) = capture.next_payload() {
-        if let Some(scan) = assembler.push(payload?) {
+    while let Some(received) = capture.next_payload()? {
+        if let Some(scan) = assembler.push(received.payload) {
             write(scan.points, written)?;
             written += 1;
         }

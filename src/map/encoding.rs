@@ -115,7 +115,7 @@ impl EncodedDescriptors {
     /// Squared Euclidean distance from `query` to every entry, written into `out` (resized once).
     pub fn distances_squared(&self, query: &[f32], out: &mut Vec<f32>) {
         let dim = query.len();
-        let entries = if dim == 0 { 0 } else { self.values() / dim };
+        let entries = self.values().checked_div(dim).unwrap_or(0);
         out.resize(entries, 0.0);
         for (i, slot) in out.iter_mut().enumerate() {
             *slot = match self {

@@ -183,7 +183,10 @@ impl MapBody {
         if !self.descriptors.is_consistent(self.entries.len(), dim) {
             return Err(format!("descriptor block does not hold {} finite {dim}-d descriptors", self.entries.len()));
         }
-        if !self.header.fallback_mapping.is_valid() || !(self.header.positive_m > 0.0) {
+        if !self.header.fallback_mapping.is_valid()
+            || !self.header.positive_m.is_finite()
+            || self.header.positive_m <= 0.0
+        {
             return Err("invalid estimator parameters".into());
         }
         for (i, e) in self.entries.iter().enumerate() {

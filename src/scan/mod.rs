@@ -3,8 +3,10 @@
 mod cloud;
 pub mod kitti_bin;
 pub mod pcd;
+pub mod source;
 
 pub use cloud::{CloudFull, Point, PointCloud};
+pub use source::{KittiBinFolder, PacketScans, ScanInfo, ScanSource, ScanSourceError};
 
 /// Errors reading or writing a point cloud file.
 #[derive(Debug, thiserror::Error)]

@@ -21,4 +21,4 @@ pub use decode::{
 pub use model::SensorModel;
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
 pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats};
-pub use source::{Capture, SourceError, DATA_PORT};
+pub use source::{Capture, Pace, PayloadSource, Received, SourceError, UdpConfig, UdpSource, DATA_PORT};
