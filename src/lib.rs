@@ -12,3 +12,4 @@ pub mod model;
 pub mod npy;
 pub mod scan;
 pub mod sensor;
+pub mod sim;

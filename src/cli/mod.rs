@@ -8,6 +8,7 @@ mod eval;
 mod eval_bev;
 mod map;
 mod points;
+mod simulate;
 
 use std::path::PathBuf;
 
@@ -35,6 +36,8 @@ enum Command {
     Bev(bev::BevArgs),
     /// The decoded points of every revolution of a capture, one PCD each.
     Points(points::PointsArgs),
+    /// Write a deterministic simulated Velodyne capture (pcap) and its KITTI poses.
+    Simulate(simulate::SimulateArgs),
     /// Localisation quality of a map on a query set.
     Eval(eval::EvalArgs),
     /// Build or inspect map files.
@@ -88,6 +91,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Eval(args) => eval::run(&args),
         Command::Bev(args) => bev::run(&args),
         Command::Points(args) => points::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
     }
 }
 

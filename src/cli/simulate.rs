@@ -1,0 +1,62 @@
+//! `simulate`: a deterministic simulated Velodyne capture (pcap) and its ground-truth poses.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+
+use bevplace_edge::sensor::calibration::Calibration;
+use bevplace_edge::sensor::model::SensorModel;
+use bevplace_edge::sim::{SimConfig, Simulation};
+
+/// Arguments of `simulate`.
+#[derive(Args)]
+pub struct SimulateArgs {
+    /// Sensor model: VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E (HDL-64E-S2/S3, VLS-128 need --calibration).
+    #[arg(long, default_value = "VLP-16")]
+    sensor: String,
+    /// Seed of the town and of all noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Revolutions (10 Hz) to simulate; default: the whole drive (about 1170).
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Output capture (pcap).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Output ground-truth poses (KITTI pose.txt layout).
+    #[arg(long)]
+    poses: PathBuf,
+    /// Calibration file (ROS YAML or db.xml) instead of the model's built-in angles.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+}
+
+/// Run `simulate`.
+pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
+    let model = SensorModel::from_name(&args.sensor).with_context(|| format!("unknown sensor `{}`", args.sensor))?;
+    let mut config = SimConfig::new(model, args.seed, &args.output);
+    config.frames = args.frames;
+    if let Some(path) = &args.calibration {
+        config.calibration = Some(Calibration::from_file(path).with_context(|| path.display().to_string())?);
+    }
+    let start = Instant::now();
+    for path in [&args.output, &args.poses] {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+        }
+    }
+    let summary = Simulation::new(&config)?.write(&args.output, &args.poses)?;
+    println!(
+        "{}: {} frames, {} packets, {} points, {:.1} MB in {:.1} s",
+        model.name(),
+        summary.frames,
+        summary.packets,
+        summary.points,
+        summary.pcap_bytes as f64 / 1e6,
+        start.elapsed().as_secs_f64()
+    );
+    println!("wrote {} and {}", summary.pcap_path.display(), summary.poses_path.display());
+    Ok(())
+}

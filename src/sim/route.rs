@@ -1,0 +1,347 @@
+//! The drive through the town: a closed loop driven twice, revisiting places.
+//!
+//! The loop follows street centre lines around a rectangle of blocks, counter-clockwise, with
+//! rounded corners; arc length `s` starts in the middle of its southern edge, heading east.
+//! The drive, at constant speed:
+//!
+//! 1. lap 1: the whole loop on the centre line;
+//! 2. lap 2, first quarter: on the centre line again (same place, same direction);
+//! 3. then a lane change over 30 m to `lateral_offset_m` (positive: left) up to half the loop;
+//! 4. a U-turn (half circle) to `reverse_offset_m`;
+//! 5. back along the first half of the loop in the opposite direction, to the start.
+//!
+//! Poses are planar (x, y, yaw) with z the ground height plus the sensor's mounting height.
+//! Lateral offsets are measured to the left of the loop's own direction.
+
+use core::f64::consts::{FRAC_PI_2, PI};
+use std::io::{self, Write};
+
+use super::world::{Ground, TownConfig};
+
+/// Lane change length (m).
+const LANE_CHANGE_M: f64 = 30.0;
+/// Step of the finite differences that give the heading (m).
+const HEADING_STEP_M: f64 = 0.05;
+
+/// Position and heading of the sensor at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Time since the start of the drive (s).
+    pub t: f64,
+    /// East (m).
+    pub x: f64,
+    /// North (m).
+    pub y: f64,
+    /// Up (m): ground height plus mounting height.
+    pub z: f64,
+    /// Heading, counter-clockwise from +x (rad).
+    pub yaw: f64,
+}
+
+impl Pose {
+    /// The KITTI `pose.txt` line of this pose relative to `origin` (`origin^-1 * self`):
+    /// 12 values of the row-major 3x4 matrix `[R | t]`; the planar position is values 3 and 7.
+    pub fn kitti_line(&self, origin: &Pose) -> String {
+        let (s0, c0) = origin.yaw.sin_cos();
+        let (dx, dy, dz) = (self.x - origin.x, self.y - origin.y, self.z - origin.z);
+        let (x, y) = (c0 * dx + s0 * dy, -s0 * dx + c0 * dy);
+        let (s, c) = (self.yaw - origin.yaw).sin_cos();
+        let m = [c, -s, 0.0, x, s, c, 0.0, y, 0.0, 0.0, 1.0, dz];
+        m.iter().map(|v| kitti_number(*v)).collect::<Vec<_>>().join(" ")
+    }
+}
+
+/// `%e` formatting as in KITTI files: `1.234560e+00`.
+fn kitti_number(v: f64) -> String {
+    let v = if v == 0.0 { 0.0 } else { v }; // no "-0"
+    let s = format!("{v:.6e}");
+    match s.split_once('e') {
+        Some((mantissa, exp)) => {
+            let e: i32 = exp.parse().unwrap_or(0);
+            format!("{mantissa}e{}{:02}", if e < 0 { '-' } else { '+' }, e.abs())
+        }
+        None => s,
+    }
+}
+
+/// Route settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RouteConfig {
+    /// Driving speed (m/s).
+    pub speed_mps: f64,
+    /// Sensor height above the ground (m).
+    pub mount_height_m: f64,
+    /// Corner radius of the loop (m).
+    pub corner_radius_m: f64,
+    /// Lateral offset of lap 2 after its first quarter (m, left positive).
+    pub lateral_offset_m: f64,
+    /// Lateral offset of the return leg driven in the opposite direction (m, left of the loop's direction).
+    pub reverse_offset_m: f64,
+}
+
+impl Default for RouteConfig {
+    fn default() -> Self {
+        RouteConfig {
+            speed_mps: 8.0,
+            mount_height_m: 1.73,
+            corner_radius_m: 8.0,
+            lateral_offset_m: 3.0,
+            reverse_offset_m: -1.5,
+        }
+    }
+}
+
+/// A piece of the loop's centre line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Piece {
+    Line {
+        start: [f64; 2],
+        heading: f64,
+        len: f64,
+    },
+    /// Counter-clockwise arc from angle `a0`.
+    Arc {
+        center: [f64; 2],
+        radius: f64,
+        a0: f64,
+        len: f64,
+    },
+}
+
+impl Piece {
+    fn len(&self) -> f64 {
+        match *self {
+            Piece::Line { len, .. } | Piece::Arc { len, .. } => len,
+        }
+    }
+
+    /// Point and heading at `u` metres into the piece.
+    fn at(&self, u: f64) -> ([f64; 2], f64) {
+        match *self {
+            Piece::Line { start, heading, .. } => {
+                let (s, c) = heading.sin_cos();
+                ([start[0] + u * c, start[1] + u * s], heading)
+            }
+            Piece::Arc { center, radius, a0, .. } => {
+                let a = a0 + u / radius;
+                let (s, c) = a.sin_cos();
+                ([center[0] + radius * c, center[1] + radius * s], a + FRAC_PI_2)
+            }
+        }
+    }
+}
+
+/// One stretch of the drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Leg {
+    /// Along the loop from arc length `s0` to `s1` (backwards when `s1 < s0`), the lateral
+    /// offset blending from `offset0` to `offset1` over the first [`LANE_CHANGE_M`].
+    Loop { s0: f64, s1: f64, offset0: f64, offset1: f64 },
+    /// A half circle from angle `a0`, clockwise (`dir` -1) or counter-clockwise (+1).
+    Turn { center: [f64; 2], radius: f64, a0: f64, dir: f64 },
+}
+
+/// The loop and the drive along it.
+#[derive(Debug, Clone)]
+pub struct Route {
+    config: RouteConfig,
+    ground: Ground,
+    pieces: Vec<Piece>,
+    loop_len: f64,
+    legs: Vec<(Leg, f64)>,
+    total_len: f64,
+}
+
+impl Route {
+    /// The drive around the blocks between street lines 1 and `blocks - 1` of the town
+    /// (the whole town's interior: at least 3 x 2 blocks are needed for a ring of blocks around it).
+    pub fn new(town: &TownConfig, ground: Ground, config: RouteConfig) -> Route {
+        let p = town.pitch();
+        let (xa, xb) = (p, (town.blocks_x.max(2) - 1) as f64 * p);
+        let (ya, yb) = (p, (town.blocks_y.max(2) - 1) as f64 * p);
+        let (xb, yb) = (xb.max(xa + 2.0 * p), yb.max(ya + p));
+        let r = config.corner_radius_m.clamp(0.5, (xb - xa).min(yb - ya) / 2.0);
+        let xm = (xa + xb) / 2.0;
+        let (w, h) = (xb - xa - 2.0 * r, yb - ya - 2.0 * r);
+        let q = FRAC_PI_2 * r;
+        let pieces = vec![
+            Piece::Line { start: [xm, ya], heading: 0.0, len: xb - r - xm },
+            Piece::Arc { center: [xb - r, ya + r], radius: r, a0: -FRAC_PI_2, len: q },
+            Piece::Line { start: [xb, ya + r], heading: FRAC_PI_2, len: h },
+            Piece::Arc { center: [xb - r, yb - r], radius: r, a0: 0.0, len: q },
+            Piece::Line { start: [xb - r, yb], heading: PI, len: w },
+            Piece::Arc { center: [xa + r, yb - r], radius: r, a0: FRAC_PI_2, len: q },
+            Piece::Line { start: [xa, yb - r], heading: -FRAC_PI_2, len: h },
+            Piece::Arc { center: [xa + r, ya + r], radius: r, a0: PI, len: q },
+            Piece::Line { start: [xa + r, ya], heading: 0.0, len: xm - xa - r },
+        ];
+        let loop_len: f64 = pieces.iter().map(Piece::len).sum();
+        let half = loop_len / 2.0;
+        let (lat, rev) = (config.lateral_offset_m, config.reverse_offset_m);
+        // The U-turn: a half circle joining offset `lat` to offset `rev` across the centre line at s = L/2
+        // (the middle of the northern edge, heading west; left is south).
+        // Leaving at offset `lat` (y = yb - lat) heading west, ending at y = yb - rev heading east.
+        let radius = ((lat - rev) / 2.0).abs().max(0.5);
+        let turn_center = [xm, yb - (lat + rev) / 2.0];
+        let (a0, dir) = if lat > rev { (-FRAC_PI_2, -1.0) } else { (FRAC_PI_2, 1.0) };
+        let legs = [
+            Leg::Loop { s0: 0.0, s1: loop_len, offset0: 0.0, offset1: 0.0 },
+            Leg::Loop { s0: 0.0, s1: loop_len / 4.0, offset0: 0.0, offset1: 0.0 },
+            Leg::Loop { s0: loop_len / 4.0, s1: half, offset0: 0.0, offset1: lat },
+            Leg::Turn { center: turn_center, radius, a0, dir },
+            Leg::Loop { s0: half, s1: 0.0, offset0: rev, offset1: rev },
+        ];
+        let legs: Vec<(Leg, f64)> = legs
+            .into_iter()
+            .map(|leg| {
+                let len = match leg {
+                    Leg::Loop { s0, s1, .. } => (s1 - s0).abs(),
+                    Leg::Turn { radius, .. } => PI * radius,
+                };
+                (leg, len)
+            })
+            .collect();
+        let total_len = legs.iter().map(|l| l.1).sum();
+        Route { config, ground, pieces, loop_len, legs, total_len }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &RouteConfig {
+        &self.config
+    }
+
+    /// Length of the loop (m).
+    pub fn loop_len(&self) -> f64 {
+        self.loop_len
+    }
+
+    /// Length of the whole drive (m).
+    pub fn total_len(&self) -> f64 {
+        self.total_len
+    }
+
+    /// Duration of the whole drive (s).
+    pub fn duration_s(&self) -> f64 {
+        self.total_len / self.config.speed_mps
+    }
+
+    /// Point and heading of the loop's centre line at arc length `s` (wrapped).
+    fn centre(&self, s: f64) -> ([f64; 2], f64) {
+        let mut s = s.rem_euclid(self.loop_len);
+        for piece in &self.pieces {
+            if s <= piece.len() {
+                return piece.at(s);
+            }
+            s -= piece.len();
+        }
+        let last = self.pieces[self.pieces.len() - 1];
+        last.at(last.len())
+    }
+
+    /// Planar position after driving `u` metres (clamped to the drive).
+    fn position(&self, u: f64) -> [f64; 2] {
+        let mut u = u.clamp(0.0, self.total_len);
+        for (i, (leg, len)) in self.legs.iter().enumerate() {
+            if u > *len && i + 1 < self.legs.len() {
+                u -= len;
+                continue;
+            }
+            let u = u.min(*len);
+            return match *leg {
+                Leg::Loop { s0, s1, offset0, offset1 } => {
+                    let s = if s1 >= s0 { s0 + u } else { s0 - u };
+                    let blend = smoothstep(u / LANE_CHANGE_M);
+                    let offset = offset0 + (offset1 - offset0) * blend;
+                    let (p, heading) = self.centre(s);
+                    let (sh, ch) = heading.sin_cos();
+                    [p[0] - offset * sh, p[1] + offset * ch]
+                }
+                Leg::Turn { center, radius, a0, dir } => {
+                    let a = a0 + dir * u / radius;
+                    let (s, c) = a.sin_cos();
+                    [center[0] + radius * c, center[1] + radius * s]
+                }
+            };
+        }
+        [0.0, 0.0]
+    }
+
+    /// The pose at time `t` seconds after the start (held at the end after the drive).
+    pub fn pose_at(&self, t: f64) -> Pose {
+        let u = t * self.config.speed_mps;
+        let p = self.position(u);
+        let (a, b) = (self.position(u - HEADING_STEP_M), self.position(u + HEADING_STEP_M));
+        let yaw = if u <= HEADING_STEP_M {
+            let c = self.position(HEADING_STEP_M);
+            (c[1] - p[1]).atan2(c[0] - p[0])
+        } else {
+            (b[1] - a[1]).atan2(b[0] - a[0])
+        };
+        let z = self.ground.height(p[0], p[1]) + self.config.mount_height_m;
+        Pose { t, x: p[0], y: p[1], z, yaw }
+    }
+
+    /// Writes one KITTI pose line per frame, relative to the first frame's pose.
+    pub fn write_kitti(poses: &[Pose], mut out: impl Write) -> io::Result<()> {
+        let Some(origin) = poses.first() else { return Ok(()) };
+        for p in poses {
+            writeln!(out, "{}", p.kitti_line(origin))?;
+        }
+        Ok(())
+    }
+}
+
+fn smoothstep(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn route() -> Route {
+        Route::new(&TownConfig::default(), Ground { z0: 0.0, gx: 0.0, gy: 0.0 }, RouteConfig::default())
+    }
+
+    #[test]
+    fn drive_is_continuous_and_closed() {
+        let r = route();
+        // 160 x 80 m rectangle with 8 m corners.
+        let want = 2.0 * (160.0 + 80.0) - 8.0 * 8.0 + 2.0 * PI * 8.0;
+        assert!((r.loop_len() - want).abs() < 1e-9, "{}", r.loop_len());
+        let n = (r.duration_s() * 100.0) as usize;
+        let mut prev = r.pose_at(0.0);
+        assert!((prev.x - 160.0).abs() < 1e-9 && (prev.y - 80.0).abs() < 1e-9 && prev.yaw.abs() < 1e-9);
+        for k in 1..=n {
+            let p = r.pose_at(k as f64 / 100.0);
+            let step = ((p.x - prev.x).powi(2) + (p.y - prev.y).powi(2)).sqrt();
+            // Speed is nominal along the loop: faster on the outside of corners.
+            assert!(step < 0.1, "jump of {step} m at {k}");
+            let dyaw = (p.yaw - prev.yaw + PI).rem_euclid(2.0 * PI) - PI;
+            assert!(dyaw.abs() < 0.3, "yaw jump {dyaw} at {k}");
+            prev = p;
+        }
+        // Ends at the start, facing the other way, on the reverse offset (1.5 m right of the loop: south).
+        let end = r.pose_at(r.duration_s());
+        assert!((end.x - 160.0).abs() < 1e-6 && (end.y - 78.5).abs() < 1e-6, "{end:?}");
+        assert!((end.yaw.abs() - PI).abs() < 1e-3, "{end:?}");
+        assert!((end.z - 1.73).abs() < 1e-12);
+    }
+
+    #[test]
+    fn kitti_lines() {
+        let o = Pose { t: 0.0, x: 10.0, y: 5.0, z: 1.0, yaw: FRAC_PI_2 };
+        assert_eq!(
+            o.kitti_line(&o),
+            "1.000000e+00 0.000000e+00 0.000000e+00 0.000000e+00 0.000000e+00 1.000000e+00 0.000000e+00 \
+             0.000000e+00 0.000000e+00 0.000000e+00 1.000000e+00 0.000000e+00"
+        );
+        // 2 m north of an origin facing north: 2 m forward (x) in the origin's frame.
+        let p = Pose { t: 0.0, x: 10.0, y: 7.0, z: 1.0, yaw: FRAC_PI_2 };
+        let v: Vec<f64> = p.kitti_line(&o).split(' ').map(|s| s.parse().unwrap()).collect();
+        assert!((v[3] - 2.0).abs() < 1e-9 && v[7].abs() < 1e-9);
+        assert_eq!(kitti_number(-1.5e-7), "-1.500000e-07");
+        assert_eq!(kitti_number(123.0), "1.230000e+02");
+    }
+}
