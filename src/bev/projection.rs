@@ -6,14 +6,14 @@
 //! `imwrite` of a float image does). Row = `half_cells - idx(x / cell_size)`, column = `half_cells - idx(y /
 //! cell_size)`, where `idx` is floor or truncation (see [`CellIndex`]).
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::voxel::{VoxelDownsampler, VoxelOrigin};
 use super::BevImage;
 use crate::scan::Point;
 
 /// How ground returns are removed before downsampling.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Ground {
     /// Keep every point.
@@ -27,7 +27,7 @@ pub enum Ground {
 }
 
 /// How a coordinate becomes a cell index.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CellIndex {
     /// `floor(v / cell_size)`.
@@ -39,7 +39,7 @@ pub enum CellIndex {
 
 /// Every number of the projection. The defaults are the facts published with the KITTI images; see
 /// [`BevParams::kitti_published_images`] for the variant that reproduces those images pixel for pixel.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BevParams {
     /// Keep points with `|x| < crop[0]`, `|y| < crop[1]`, `|z| < crop[2]`, metres.

@@ -1,10 +1,10 @@
 //! Voxel downsampling: one point per occupied voxel, at the mean of its points (open3d's `voxel_down_sample`,
 //! or PCL's `VoxelGrid` with a world-aligned grid), with buffers reused across calls.
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Where the voxel grid starts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum VoxelOrigin {
     /// open3d: the grid starts half a voxel below the cloud's minimum bound, so voxel index =

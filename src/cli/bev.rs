@@ -38,7 +38,8 @@ pub struct BevArgs {
     decode: CaptureArgs,
 }
 
-const MAX_POINTS: usize = 4_000_000;
+/// Most points of one cloud file.
+pub const MAX_POINTS: usize = 4_000_000;
 
 fn load_cloud(args: &BevArgs, cloud: &mut PointCloud) -> anyhow::Result<()> {
     let ext = args.input.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);

@@ -8,11 +8,10 @@ use clap::Args;
 use sha2::{Digest, Sha256};
 
 use bevplace_edge::dataset::{read_positions, FrameRange};
-use bevplace_edge::eval::{describe_paths, error_stats, evaluate_queries, precision_recall};
+use bevplace_edge::eval::{error_stats, evaluate_queries, precision_recall};
 use bevplace_edge::map::Map;
 
-use super::eval_bev::open_cache;
-use super::map::sorted_pngs;
+use super::input::{Frames, InputArgs};
 use super::ModelArgs;
 
 /// Arguments of `eval`.
@@ -23,10 +22,9 @@ pub struct EvalArgs {
     /// Map file.
     #[arg(long)]
     map: PathBuf,
-    /// Folder of query BEV PNGs (sorted by name = frame order).
-    #[arg(long)]
-    bev_dir: PathBuf,
-    /// Poses of the query folder, KITTI layout.
+    #[command(flatten)]
+    input: InputArgs,
+    /// Poses of the queries, KITTI layout.
     #[arg(long)]
     poses: PathBuf,
     /// Query frames, end-exclusive (default: all).
@@ -70,21 +68,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let model_bytes =
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
     let map = Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?;
-    let images = sorted_pngs(&args.bev_dir)?;
     let truth = read_positions(&args.poses)?;
-    anyhow::ensure!(images.len() == truth.len(), "{} images but {} poses", images.len(), truth.len());
-    let range = args.frames.unwrap_or(FrameRange { start: 0, end: images.len() });
-    anyhow::ensure!(
-        range.end <= images.len(),
-        "frames {}..{} requested, {} available",
-        range.start,
-        range.end,
-        images.len()
-    );
-    let spec = args.model.spec();
-    let mut cache = open_cache(&args.cache_dir, &args.model.model, spec.descriptor_dim)?;
-    let described =
-        describe_paths(&args.model.model, &spec, &images[range.start..range.end], &mut cache, false, |_, _| {})?;
+    let Frames { range, described, .. } =
+        args.input.describe(&args.model, &args.cache_dir, args.frames, truth.len(), |_, _| {})?;
     let positive_m = args.positive_m.unwrap_or(map.header().positive_m);
     let outcomes = evaluate_queries(&map, &described.descriptors, &truth[range.start..range.end], positive_m);
     let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();

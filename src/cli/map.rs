@@ -8,10 +8,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sha2::{Digest, Sha256};
 
 use bevplace_edge::dataset::{read_positions, FrameRange};
-use bevplace_edge::eval::describe_paths;
 use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map};
 
-use super::eval_bev::open_cache;
+use super::input::{Frames, InputArgs};
 use super::ModelArgs;
 
 /// `map` subcommands.
@@ -31,9 +30,8 @@ pub enum MapCommand {
 pub struct BuildArgs {
     #[command(flatten)]
     model: ModelArgs,
-    /// Folder of BEV PNGs (sorted by name = frame order).
-    #[arg(long)]
-    bev_dir: PathBuf,
+    #[command(flatten)]
+    input: InputArgs,
     /// Poses, KITTI layout (one 3x4 pose per frame).
     #[arg(long)]
     poses: PathBuf,
@@ -84,49 +82,34 @@ pub fn run(command: &MapCommand) -> anyhow::Result<()> {
     }
 }
 
-/// PNG files of a folder, sorted by name.
-pub fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")))
-        .collect();
-    paths.sort();
-    Ok(paths)
-}
-
 fn build(args: &BuildArgs) -> anyhow::Result<()> {
-    let images = sorted_pngs(&args.bev_dir)?;
     let positions = read_positions(&args.poses)?;
-    anyhow::ensure!(images.len() == positions.len(), "{} images but {} poses", images.len(), positions.len());
-    let range = args.frames.unwrap_or(FrameRange { start: 0, end: images.len() });
-    anyhow::ensure!(
-        range.end <= images.len(),
-        "frames {}..{} requested, {} available",
-        range.start,
-        range.end,
-        images.len()
-    );
-    let paths = &images[range.start..range.end];
-    let spec = args.model.spec();
     let model_bytes =
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
-    let mut cache = open_cache(&args.cache_dir, &args.model.model, spec.descriptor_dim)?;
-    let bar = ProgressBar::new(paths.len() as u64)
+    let bar = ProgressBar::new(0)
         .with_style(ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left").expect("valid template"));
-    let described =
-        describe_paths(&args.model.model, &spec, paths, &mut cache, false, |done, _| bar.set_position(done as u64))?;
+    let progress = |done: usize, todo: usize| {
+        bar.set_length(todo as u64);
+        bar.set_position(done as u64);
+    };
+    let Frames { range, described, bev, source } =
+        args.input.describe(&args.model, &args.cache_dir, args.frames, positions.len(), progress)?;
     bar.finish_and_clear();
     let input = BuildInput {
         positions: &positions[range.start..range.end],
         descriptors: &described.descriptors,
         encoding: args.encoding,
         model_sha256: Sha256::digest(&model_bytes).into(),
-        bev: r#"{"source":"bev images","cell_m":0.4}"#.to_string(),
+        bev,
         frame: args.frame.clone(),
         origin: args.origin,
         positive_m: args.positive_m,
-        built_by: format!("bevplace-edge {} map build --bev-dir {}", env!("CARGO_PKG_VERSION"), args.bev_dir.display()),
+        built_by: format!(
+            "bevplace-edge {} map build {source} frames {}..{}",
+            env!("CARGO_PKG_VERSION"),
+            range.start,
+            range.end
+        ),
     };
     let (body, report) = build_map(&input).map_err(anyhow::Error::msg)?;
     body.write(&args.output)?;

@@ -6,6 +6,7 @@ mod capture;
 mod describe;
 mod eval;
 mod eval_bev;
+mod input;
 mod map;
 mod points;
 mod simulate;
@@ -24,6 +25,8 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once per process: the size of the variants does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Compute the global descriptor of one BEV image.

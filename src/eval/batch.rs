@@ -42,21 +42,56 @@ pub struct Described {
 }
 
 /// Describe `paths` with the model at `model_path` on `spec.threads` workers; `progress(done, todo)`
-/// is called as images finish. With `recompute`, cached descriptors are computed again.
+/// is called as images finish. With `recompute`, cached descriptors are computed again. Cache keys
+/// are the PNG files' content hashes.
 pub fn describe_paths(
     model_path: &Path,
     spec: &ModelSpec,
     paths: &[PathBuf],
     cache: &mut DescriptorCache,
     recompute: bool,
-    mut progress: impl FnMut(usize, usize),
+    progress: impl FnMut(usize, usize),
 ) -> Result<Described, BatchError> {
     let mut keys = Vec::with_capacity(paths.len());
     for path in paths {
         let bytes = std::fs::read(path).map_err(|source| BatchError::Io { path: path.clone(), source })?;
         keys.push(content_key(&bytes));
     }
-    let todo: Vec<usize> = (0..paths.len()).filter(|&i| recompute || cache.get(&keys[i]).is_none()).collect();
+    let load = |i: usize| BevImage::read_png(&paths[i]).map_err(BatchError::from);
+    describe_keyed(model_path, spec, &keys, load, cache, recompute, progress)
+}
+
+/// Describe in-memory images; cache keys hash their size and pixels.
+pub fn describe_images(
+    model_path: &Path,
+    spec: &ModelSpec,
+    images: &[BevImage],
+    cache: &mut DescriptorCache,
+    progress: impl FnMut(usize, usize),
+) -> Result<Described, BatchError> {
+    let keys: Vec<[u8; 16]> = images
+        .iter()
+        .map(|img| {
+            let mut bytes = Vec::with_capacity(16 + img.pixels().len());
+            bytes.extend_from_slice(&(img.height() as u64).to_le_bytes());
+            bytes.extend_from_slice(&(img.width() as u64).to_le_bytes());
+            bytes.extend_from_slice(img.pixels());
+            content_key(&bytes)
+        })
+        .collect();
+    describe_keyed(model_path, spec, &keys, |i| Ok(images[i].clone()), cache, false, progress)
+}
+
+fn describe_keyed(
+    model_path: &Path,
+    spec: &ModelSpec,
+    keys: &[[u8; 16]],
+    load: impl Fn(usize) -> Result<BevImage, BatchError> + Sync,
+    cache: &mut DescriptorCache,
+    recompute: bool,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Described, BatchError> {
+    let todo: Vec<usize> = (0..keys.len()).filter(|&i| recompute || cache.get(&keys[i]).is_none()).collect();
     let workers = spec.threads.min(todo.len()).max(1);
     let worker_spec = ModelSpec { threads: 1, ..spec.clone() };
     let next = AtomicUsize::new(0);
@@ -65,7 +100,7 @@ pub fn describe_paths(
     std::thread::scope(|scope| -> Result<(), BatchError> {
         for _ in 0..workers {
             let tx = tx.clone();
-            let (next, worker_spec, todo) = (&next, &worker_spec, &todo);
+            let (next, worker_spec, todo, load) = (&next, &worker_spec, &todo, &load);
             scope.spawn(move || {
                 let mut model = match DescriptorModel::load(model_path, worker_spec) {
                     Ok(m) => m,
@@ -73,7 +108,7 @@ pub fn describe_paths(
                 };
                 loop {
                     let Some(&i) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else { return };
-                    let result = describe_one(&mut model, &paths[i]).map(|(d, ms)| (i, d, ms));
+                    let result = load(i).and_then(|image| describe_one(&mut model, &image)).map(|(d, ms)| (i, d, ms));
                     let failed = result.is_err();
                     if tx.send(result).is_err() || failed {
                         next.store(todo.len(), Ordering::Relaxed);
@@ -96,12 +131,11 @@ pub fn describe_paths(
     })?;
     cache.flush()?;
     let descriptors = keys.iter().map(|k| cache.get(k).cloned().expect("every image described")).collect();
-    Ok(Described { descriptors, times_ms, cached: paths.len() - todo.len() })
+    Ok(Described { descriptors, times_ms, cached: keys.len() - todo.len() })
 }
 
-fn describe_one(model: &mut DescriptorModel, path: &Path) -> Result<(Descriptor, f64), BatchError> {
-    let image = BevImage::read_png(path)?;
+fn describe_one(model: &mut DescriptorModel, image: &BevImage) -> Result<(Descriptor, f64), BatchError> {
     let start = Instant::now();
-    let d = model.describe(&image)?;
+    let d = model.describe(image)?;
     Ok((d, start.elapsed().as_secs_f64() * 1e3))
 }

@@ -1,12 +1,14 @@
 //! Evaluation: place-recognition recall, batch description and the descriptor cache that makes
 //! re-runs instant.
 
+#[cfg(feature = "onnx")]
 mod batch;
 mod cache;
 mod localization;
 mod retrieval;
 
-pub use batch::{describe_paths, BatchError, Described};
+#[cfg(feature = "onnx")]
+pub use batch::{describe_images, describe_paths, BatchError, Described};
 pub use cache::{content_key, CacheError, DescriptorCache};
 pub use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
 pub use retrieval::{recall, RecallReport};

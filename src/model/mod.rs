@@ -1,7 +1,9 @@
 //! The BEVPlace descriptor model: an exported ONNX graph run with tract.
 
 mod descriptor;
+#[cfg(feature = "onnx")]
 mod onnx;
 
 pub use descriptor::Descriptor;
+#[cfg(feature = "onnx")]
 pub use onnx::{DescriptorModel, ModelError, ModelSpec};

@@ -1,0 +1,126 @@
+//! The frames a map or an evaluation is made of: BEV PNGs, KITTI .bin scans or a capture's
+//! revolutions, described by the model (through the descriptor cache).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::Args;
+
+use bevplace_edge::bev::{BevImage, BevParams, BevProjector};
+use bevplace_edge::dataset::FrameRange;
+use bevplace_edge::eval::{describe_images, describe_paths, Described};
+use bevplace_edge::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
+use bevplace_edge::sensor::{AssemblerConfig, Capture};
+
+use super::bev::{read_params, Preset, MAX_POINTS};
+use super::capture::CaptureArgs;
+use super::eval_bev::open_cache;
+use super::ModelArgs;
+
+/// One of the three inputs and how to turn point clouds into BEV images.
+#[derive(Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["bev_dir", "bin_dir", "pcap"])))]
+pub struct InputArgs {
+    /// Folder of BEV PNGs (sorted by name = frame order).
+    #[arg(long)]
+    bev_dir: Option<PathBuf>,
+    /// Folder of KITTI .bin scans (sorted by name = frame order).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// A capture (pcap, pcapng or raw payloads): one frame per revolution.
+    #[arg(long)]
+    pcap: Option<PathBuf>,
+    /// Projection preset for point-cloud inputs.
+    #[arg(long, value_enum, default_value = "default")]
+    preset: Preset,
+    /// Projection parameters (TOML) for point-cloud inputs; overrides --preset.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    #[command(flatten)]
+    decode: CaptureArgs,
+}
+
+/// Described frames of an input.
+pub struct Frames {
+    /// The frames used.
+    pub range: FrameRange,
+    /// Their descriptors.
+    pub described: Described,
+    /// The projection parameters as JSON.
+    pub bev: String,
+    /// The input, as a command-line fragment.
+    pub source: String,
+}
+
+/// PNG files of a folder, sorted by name.
+pub fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")))
+        .collect();
+    paths.sort();
+    Ok(paths)
+}
+
+fn project_all(source: &mut dyn ScanSource, params: &BevParams, max_points: usize) -> anyhow::Result<Vec<BevImage>> {
+    let mut cloud = PointCloud::with_capacity(max_points);
+    let mut projector = BevProjector::new(params.clone(), max_points)?;
+    let mut images = Vec::new();
+    while let Some(info) = source.next_scan(&mut cloud)? {
+        anyhow::ensure!(info.dropped_points == 0, "scan {} has more than {max_points} points", info.index);
+        projector.project(cloud.points());
+        images.push(projector.image().clone());
+    }
+    Ok(images)
+}
+
+impl InputArgs {
+    /// The projection parameters.
+    pub fn params(&self) -> anyhow::Result<BevParams> {
+        Ok(match (&self.params, self.preset) {
+            (Some(path), _) => read_params(path)?,
+            (None, Preset::Default) => BevParams::default(),
+            (None, Preset::KittiPublished) => BevParams::kitti_published_images(),
+        })
+    }
+
+    /// Describe the frames `frames` (default all) of the input, which must have `poses` frames.
+    pub fn describe(
+        &self,
+        model: &ModelArgs,
+        cache_dir: &Path,
+        frames: Option<FrameRange>,
+        poses: usize,
+        progress: impl FnMut(usize, usize),
+    ) -> anyhow::Result<Frames> {
+        let spec = model.spec();
+        let mut cache = open_cache(cache_dir, &model.model, spec.descriptor_dim)?;
+        let check_range = |count: usize| -> anyhow::Result<FrameRange> {
+            anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
+            let range = frames.unwrap_or(FrameRange { start: 0, end: count });
+            anyhow::ensure!(range.end <= count, "frames {}..{} requested, {count} available", range.start, range.end);
+            Ok(range)
+        };
+        if let Some(dir) = &self.bev_dir {
+            let images = sorted_pngs(dir)?;
+            let range = check_range(images.len())?;
+            let described =
+                describe_paths(&model.model, &spec, &images[range.start..range.end], &mut cache, false, progress)?;
+            let bev = r#"{"source":"bev images"}"#.to_string();
+            return Ok(Frames { range, described, bev, source: format!("--bev-dir {}", dir.display()) });
+        }
+        let params = self.params()?;
+        let (images, source) = if let Some(dir) = &self.bin_dir {
+            (project_all(&mut KittiBinFolder::open(dir)?, &params, MAX_POINTS)?, format!("--bin-dir {}", dir.display()))
+        } else {
+            let path = self.pcap.as_ref().context("one of --bev-dir, --bin-dir, --pcap is required")?;
+            let max_points = AssemblerConfig::for_model(self.decode.model()?).max_points;
+            let mut scans = PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?);
+            (project_all(&mut scans, &params, max_points)?, format!("--pcap {}", path.display()))
+        };
+        let range = check_range(images.len())?;
+        let described = describe_images(&model.model, &spec, &images[range.start..range.end], &mut cache, progress)?;
+        Ok(Frames { range, described, bev: serde_json::to_string(&params)?, source })
+    }
+}
