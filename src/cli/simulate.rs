@@ -22,6 +22,9 @@ pub struct SimulateArgs {
     /// Revolutions (10 Hz) to simulate; default: the whole drive (about 1170).
     #[arg(long)]
     frames: Option<usize>,
+    /// First revolution written (the poses stay in the whole drive's frame).
+    #[arg(long, default_value_t = 0)]
+    start_frame: usize,
     /// Output capture (pcap).
     #[arg(short, long)]
     output: PathBuf,
@@ -38,6 +41,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let model = SensorModel::from_name(&args.sensor).with_context(|| format!("unknown sensor `{}`", args.sensor))?;
     let mut config = SimConfig::new(model, args.seed, &args.output);
     config.frames = args.frames;
+    config.start_frame = args.start_frame;
     if let Some(path) = &args.calibration {
         config.calibration = Some(Calibration::from_file(path).with_context(|| path.display().to_string())?);
     }

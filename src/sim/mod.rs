@@ -81,6 +81,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Revolutions to simulate (`--frames`); `None`: the whole drive (about 1170 at the defaults).
     pub frames: Option<usize>,
+    /// First revolution written (frames before it are skipped; poses stay in the drive's frame).
+    pub start_frame: usize,
     /// Output prefix (`--out`): writes `OUT.pcap` and `OUT_POSES.txt`.
     pub out: PathBuf,
     /// Calibration; `None`: the model's built-in angles (VLP-16, Puck Hi-Res, VLP-32C, HDL-32E).
@@ -103,6 +105,7 @@ impl SimConfig {
             model,
             seed,
             frames: None,
+            start_frame: 0,
             out: out.into(),
             calibration: None,
             town: TownConfig::default(),
@@ -160,6 +163,7 @@ pub struct Simulation {
     route: Route,
     lidar: Lidar,
     frames: usize,
+    start_frame: usize,
     start_unix_us: u64,
 }
 
@@ -183,10 +187,8 @@ impl Simulation {
         }
         let world = World::generate(config.seed, config.town);
         let route = Route::new(world.config(), *world.ground(), config.route);
-        let frames = match config.frames {
-            Some(n) => n,
-            None => (route.duration_s() * config.lidar.rotation_hz).floor() as usize,
-        };
+        let total = (route.duration_s() * config.lidar.rotation_hz).floor() as usize;
+        let frames = config.frames.unwrap_or(total.saturating_sub(config.start_frame));
         if frames == 0 || frames > 1_000_000 {
             return Err(SimError::Config("frames must be in 1..=1000000"));
         }
@@ -197,6 +199,7 @@ impl Simulation {
             route,
             lidar,
             frames,
+            start_frame: config.start_frame,
             start_unix_us: config.start_unix_us,
         })
     }
@@ -226,11 +229,16 @@ impl Simulation {
         self.frames
     }
 
-    /// Packets needed for all frames: every revolution, then one packet into the next so a scan
-    /// assembler sees the last one end.
+    /// Packets needed for all frames from the start frame: every revolution, then one packet into
+    /// the next so a scan assembler sees the last one end.
     pub fn packet_count(&self) -> u64 {
         let span_us = self.frames as f64 * self.lidar.revolution_us();
         (span_us / self.lidar.packet_period_us()).ceil() as u64 + 1
+    }
+
+    /// Index of the first packet written: the one holding the start frame's first firing.
+    pub fn first_packet(&self) -> u64 {
+        (self.start_frame as f64 * self.lidar.revolution_us() / self.lidar.packet_period_us()).floor() as u64
     }
 
     /// Sensor time of packet `n`, microseconds after the start.
@@ -258,7 +266,9 @@ impl Simulation {
     /// The ground-truth pose of each frame: the middle of its revolution.
     pub fn frame_poses(&self) -> Vec<Pose> {
         let rev_s = 1.0 / self.lidar.config().rotation_hz;
-        (0..self.frames).map(|k| self.route.pose_at((k as f64 + 0.5) * rev_s)).collect()
+        (self.start_frame..self.start_frame + self.frames)
+            .map(|k| self.route.pose_at((k as f64 + 0.5) * rev_s))
+            .collect()
     }
 
     /// Writes all packets to `pcap` and the frame poses (KITTI form) to `poses`.
@@ -267,14 +277,16 @@ impl Simulation {
         let mut out = PcapOut::new(BufWriter::new(create(pcap)?))?;
         let mut points = 0u64;
         let packets = self.packet_count();
-        for n in 0..packets {
+        let first = self.first_packet();
+        for n in first..first + packets {
             let p = self.packet(n);
             points += p.returns.len() as u64;
             out.write_datagram(p.capture_time, &p.payload)?;
         }
         out.finish()?;
         let mut w = BufWriter::new(create(poses)?);
-        Route::write_kitti(&self.frame_poses(), &mut w)?;
+        let frame0 = self.route.pose_at(0.5 / self.lidar.config().rotation_hz);
+        Route::write_kitti(&self.frame_poses(), &frame0, &mut w)?;
         w.flush()?;
         Ok(SimSummary {
             pcap_path: pcap.to_path_buf(),

@@ -281,9 +281,8 @@ impl Route {
         Pose { t, x: p[0], y: p[1], z, yaw }
     }
 
-    /// Writes one KITTI pose line per frame, relative to the first frame's pose.
-    pub fn write_kitti(poses: &[Pose], mut out: impl Write) -> io::Result<()> {
-        let Some(origin) = poses.first() else { return Ok(()) };
+    /// Writes one KITTI pose line per frame, relative to `origin` (the drive's first frame).
+    pub fn write_kitti(poses: &[Pose], origin: &Pose, mut out: impl Write) -> io::Result<()> {
         for p in poses {
             writeln!(out, "{}", p.kitti_line(origin))?;
         }
