@@ -4,8 +4,11 @@
 //! Data flows one way: sensor -> scan -> BEV image -> descriptor -> match -> position -> outputs.
 
 pub mod bev;
+pub mod config;
 pub mod dataset;
 pub mod eval;
+#[cfg(feature = "onnx")]
+pub mod live;
 pub mod locate;
 pub mod map;
 pub mod model;

@@ -69,10 +69,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
     let map = Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?;
     let truth = read_positions(&args.poses)?;
-    let Frames { range, described, .. } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, truth.len(), |_, _| {})?;
+    let Frames { indices, described, .. } =
+        args.input.describe(&args.model, &args.cache_dir, args.frames, 1, truth.len(), |_, _| {})?;
+    let truth: Vec<[f64; 2]> = indices.iter().map(|&i| truth[i]).collect();
     let positive_m = args.positive_m.unwrap_or(map.header().positive_m);
-    let outcomes = evaluate_queries(&map, &described.descriptors, &truth[range.start..range.end], positive_m);
+    let outcomes = evaluate_queries(&map, &described.descriptors, &truth, positive_m);
     let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();
     let share = |f: &dyn Fn(&&bevplace_edge::eval::QueryOutcome) -> bool| {
         answerable.iter().filter(|o| f(o)).count() as f64 / answerable.len().max(1) as f64
@@ -116,12 +117,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             writeln!(
                 errors,
                 "{},{},{},{},{},{est},{}",
-                range.start + i,
-                o.top_feature_distance,
-                o.top1_correct,
-                o.has_positive,
-                o.top1_error_m,
-                o.trilaterated
+                indices[i], o.top_feature_distance, o.top1_correct, o.has_positive, o.top1_error_m, o.trilaterated
             )?;
         }
         let mut cdf = std::fs::File::create(dir.join("cdf.csv"))?;

@@ -42,8 +42,8 @@ pub struct InputArgs {
 
 /// Described frames of an input.
 pub struct Frames {
-    /// The frames used.
-    pub range: FrameRange,
+    /// The frames used (indices into the input and its poses).
+    pub indices: Vec<usize>,
     /// Their descriptors.
     pub described: Described,
     /// The projection parameters as JSON.
@@ -85,30 +85,33 @@ impl InputArgs {
         })
     }
 
-    /// Describe the frames `frames` (default all) of the input, which must have `poses` frames.
+    /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
+    /// `poses` frames.
     pub fn describe(
         &self,
         model: &ModelArgs,
         cache_dir: &Path,
         frames: Option<FrameRange>,
+        step: usize,
         poses: usize,
         progress: impl FnMut(usize, usize),
     ) -> anyhow::Result<Frames> {
+        anyhow::ensure!(step > 0, "the frame step must be at least 1");
         let spec = model.spec();
         let mut cache = open_cache(cache_dir, &model.model, spec.descriptor_dim)?;
-        let check_range = |count: usize| -> anyhow::Result<FrameRange> {
+        let select = |count: usize| -> anyhow::Result<Vec<usize>> {
             anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
             let range = frames.unwrap_or(FrameRange { start: 0, end: count });
             anyhow::ensure!(range.end <= count, "frames {}..{} requested, {count} available", range.start, range.end);
-            Ok(range)
+            Ok(range.iter().step_by(step).collect())
         };
         if let Some(dir) = &self.bev_dir {
             let images = sorted_pngs(dir)?;
-            let range = check_range(images.len())?;
-            let described =
-                describe_paths(&model.model, &spec, &images[range.start..range.end], &mut cache, false, progress)?;
+            let indices = select(images.len())?;
+            let chosen: Vec<PathBuf> = indices.iter().map(|&i| images[i].clone()).collect();
+            let described = describe_paths(&model.model, &spec, &chosen, &mut cache, false, progress)?;
             let bev = r#"{"source":"bev images"}"#.to_string();
-            return Ok(Frames { range, described, bev, source: format!("--bev-dir {}", dir.display()) });
+            return Ok(Frames { indices, described, bev, source: format!("--bev-dir {}", dir.display()) });
         }
         let params = self.params()?;
         let (images, source) = if let Some(dir) = &self.bin_dir {
@@ -119,8 +122,9 @@ impl InputArgs {
             let mut scans = PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?);
             (project_all(&mut scans, &params, max_points)?, format!("--pcap {}", path.display()))
         };
-        let range = check_range(images.len())?;
-        let described = describe_images(&model.model, &spec, &images[range.start..range.end], &mut cache, progress)?;
-        Ok(Frames { range, described, bev: serde_json::to_string(&params)?, source })
+        let indices = select(images.len())?;
+        let chosen: Vec<BevImage> = indices.iter().map(|&i| images[i].clone()).collect();
+        let described = describe_images(&model.model, &spec, &chosen, &mut cache, progress)?;
+        Ok(Frames { indices, described, bev: serde_json::to_string(&params)?, source })
     }
 }

@@ -38,6 +38,9 @@ pub struct BuildArgs {
     /// Frames to put in the map, end-exclusive (default: all).
     #[arg(long)]
     frames: Option<FrameRange>,
+    /// Take every N-th frame of the range.
+    #[arg(long, default_value_t = 1)]
+    step: usize,
     /// Descriptor encoding: f32, f16 or int8.
     #[arg(long, default_value = "int8", value_parser = parse_encoding)]
     encoding: Encoding,
@@ -92,11 +95,12 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         bar.set_length(todo as u64);
         bar.set_position(done as u64);
     };
-    let Frames { range, described, bev, source } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, positions.len(), progress)?;
+    let Frames { indices, described, bev, source } =
+        args.input.describe(&args.model, &args.cache_dir, args.frames, args.step, positions.len(), progress)?;
+    let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| positions[i]).collect();
     bar.finish_and_clear();
     let input = BuildInput {
-        positions: &positions[range.start..range.end],
+        positions: &chosen,
         descriptors: &described.descriptors,
         encoding: args.encoding,
         model_sha256: Sha256::digest(&model_bytes).into(),
@@ -105,10 +109,12 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         origin: args.origin,
         positive_m: args.positive_m,
         built_by: format!(
-            "bevplace-edge {} map build {source} frames {}..{}",
+            "bevplace-edge {} map build {source}, {} frames from {} to {} every {}",
             env!("CARGO_PKG_VERSION"),
-            range.start,
-            range.end
+            indices.len(),
+            indices.first().copied().unwrap_or(0),
+            indices.last().copied().unwrap_or(0),
+            args.step
         ),
     };
     let (body, report) = build_map(&input).map_err(anyhow::Error::msg)?;

@@ -9,6 +9,7 @@ mod eval_bev;
 mod input;
 mod map;
 mod points;
+mod run;
 mod simulate;
 
 use std::path::PathBuf;
@@ -39,6 +40,8 @@ enum Command {
     Bev(bev::BevArgs),
     /// The decoded points of every revolution of a capture, one PCD each.
     Points(points::PointsArgs),
+    /// The live localizer: scans from the configured source, fixes to the configured outputs.
+    Run(run::RunArgs),
     /// Write a deterministic simulated Velodyne capture (pcap) and its KITTI poses.
     Simulate(simulate::SimulateArgs),
     /// Localisation quality of a map on a query set.
@@ -95,6 +98,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Bev(args) => bev::run(&args),
         Command::Points(args) => points::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Run(args) => run::run(&args),
     }
 }
 

@@ -30,7 +30,8 @@ impl EstimateParams {
 pub enum FixQuality {
     /// Trilaterated from at least three references.
     Estimated,
-    /// Fewer than three references: the top match's position, with a larger covariance.
+    /// Fewer than three references, or a trilateration that left the references' radius: the top
+    /// match's position, with a larger covariance.
     MatchOnly,
 }
 
@@ -101,19 +102,26 @@ pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut
             ([entries[k].x, entries[k].y], r.distance_m)
         })
         .collect();
+    let v = params.match_only_sigma_m.powi(2);
+    let match_only = Fix {
+        position: start,
+        covariance: [[v, 0.0], [0.0, v]],
+        quality: FixQuality::MatchOnly,
+        top_entry: top,
+        top_feature_distance: top_d,
+        references: observations.len(),
+        clamped,
+    };
     if observations.len() < 3 {
-        let v = params.match_only_sigma_m.powi(2);
-        return Ok(Fix {
-            position: start,
-            covariance: [[v, 0.0], [0.0, v]],
-            quality: FixQuality::MatchOnly,
-            top_entry: top,
-            top_feature_distance: top_d,
-            references: observations.len(),
-            clamped,
-        });
+        return Ok(match_only);
     }
     let solution = trilaterate(&observations, start).map_err(NoFix::Solver)?;
+    let moved = ((solution.position[0] - start[0]).powi(2) + (solution.position[1] - start[1]).powi(2)).sqrt();
+    if moved > params.eps_m {
+        // The references all lie within eps of the top match, and so must the query if the match is
+        // right: a solution further away says the recovered distances are not consistent.
+        return Ok(match_only);
+    }
     Ok(Fix {
         position: solution.position,
         covariance: solution.covariance,

@@ -45,6 +45,12 @@ pub trait PayloadSource {
     fn next_payload(&mut self) -> Result<Option<Received<'_>>, SourceError>;
 }
 
+impl<S: PayloadSource + ?Sized> PayloadSource for Box<S> {
+    fn next_payload(&mut self) -> Result<Option<Received<'_>>, SourceError> {
+        (**self).next_payload()
+    }
+}
+
 /// Live UDP reception settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UdpConfig {

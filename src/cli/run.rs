@@ -1,0 +1,65 @@
+//! `run`: the live localizer on the configured source, fixes to the configured outputs.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::Args;
+
+use bevplace_edge::config::Config;
+use bevplace_edge::live::{FixSink, JsonLines, Localizer};
+
+/// Arguments of `run`.
+#[derive(Args)]
+pub struct RunArgs {
+    /// Configuration file (see config/).
+    #[arg(long)]
+    config: PathBuf,
+    /// Override a configuration key: section.key=value (repeatable).
+    #[arg(long = "set")]
+    overrides: Vec<String>,
+    /// Also write every fix and no-fix as a JSON line to this file.
+    #[arg(long)]
+    fix_log: Option<PathBuf>,
+    /// Print the run summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Run `run`.
+pub fn run(args: &RunArgs) -> anyhow::Result<()> {
+    let config = Config::load(&args.config, &args.overrides)?;
+    let outputs = &config.outputs;
+    anyhow::ensure!(
+        outputs.mavlink.is_none() && outputs.nmea.is_none() && outputs.can.is_none() && outputs.udp.is_none(),
+        "the MAVLink, NMEA, DroneCAN and UDP outputs are not available in this build yet; use --fix-log"
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
+    }
+    let localizer = Localizer::new(config)?;
+    let mut sinks: Vec<Box<dyn FixSink>> = Vec::new();
+    if let Some(path) = &args.fix_log {
+        let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        sinks.push(Box::new(JsonLines::new(std::io::BufWriter::new(file))));
+    }
+    let report = localizer.run(&mut sinks, &stop)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} scans in {:.1} s: {} estimated fixes, {} match-only, {} no-fix; dropped {:?}; latency median {:.1} ms, p99 {:.1} ms",
+            report.scans,
+            report.duration_s,
+            report.fixes_estimated,
+            report.fixes_match_only,
+            report.no_fixes,
+            report.dropped,
+            report.latency_ms_median,
+            report.latency_ms_p99
+        );
+    }
+    Ok(())
+}

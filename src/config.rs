@@ -1,0 +1,527 @@
+//! The localizer's configuration file (TOML): every section, its defaults, command-line overrides
+//! (`--set section.key=value`) and validation. Unknown keys and bad values are errors at start.
+
+use std::net::{IpAddr, SocketAddr};
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::bev::BevParams;
+
+/// Errors reading the configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("config {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, a key is unknown or a value has the wrong type.
+    #[error("config {path}: {reason}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A `--set` override is malformed.
+    #[error("--set {0}: expected section.key=value")]
+    Override(String),
+    /// A value is out of range or inconsistent.
+    #[error("config: {0}")]
+    Invalid(String),
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The LiDAR.
+    pub sensor: SensorConfig,
+    /// Where packets come from.
+    pub source: SourceConfig,
+    /// BEV projection.
+    #[serde(default)]
+    pub bev: BevConfig,
+    /// Descriptor model.
+    pub model: ModelConfig,
+    /// Map and estimator.
+    pub map: MapConfig,
+    /// Stage queues.
+    #[serde(default)]
+    pub pipeline: PipelineConfig,
+    /// Tie of the map frame to WGS84 (overrides the map's own origin).
+    pub geodetic: Option<GeodeticConfig>,
+    /// Outputs; each is enabled by its presence.
+    #[serde(default)]
+    pub outputs: OutputsConfig,
+}
+
+/// Sensor model and decoding.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Model name (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128).
+    pub model: String,
+    /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
+    pub calibration: Option<PathBuf>,
+    /// Echo selection: strongest, last or dual.
+    #[serde(default = "default_return")]
+    pub return_mode: String,
+    /// Azimuth where revolutions are cut (degrees).
+    #[serde(default)]
+    pub cut_deg: f32,
+    /// Shortest range kept (m).
+    #[serde(default = "default_min_range")]
+    pub min_range_m: f32,
+    /// Longest range kept (m).
+    #[serde(default = "default_max_range")]
+    pub max_range_m: f32,
+    /// Share of a turn a revolution must cover (0..1).
+    #[serde(default = "default_coverage")]
+    pub min_coverage: f32,
+    /// Fewest points a scan must have to be localised.
+    #[serde(default = "default_min_points")]
+    pub min_points: usize,
+}
+
+fn default_return() -> String {
+    "strongest".into()
+}
+fn default_min_range() -> f32 {
+    0.4
+}
+fn default_max_range() -> f32 {
+    200.0
+}
+fn default_coverage() -> f32 {
+    0.95
+}
+fn default_min_points() -> usize {
+    2000
+}
+
+/// Packet source.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum SourceConfig {
+    /// Live UDP from the sensor.
+    Udp {
+        /// Local bind address.
+        bind: SocketAddr,
+        /// Accept packets only from this address.
+        sensor_ip: Option<IpAddr>,
+        /// Socket receive buffer (bytes).
+        #[serde(default = "default_rcvbuf")]
+        receive_buffer: usize,
+        /// Silence after which no-fix is reported (ms).
+        #[serde(default = "default_silence")]
+        silence_timeout_ms: u64,
+    },
+    /// A recorded capture replayed at its recorded pace.
+    Pcap {
+        /// The capture.
+        path: PathBuf,
+        /// Speed-up factor (1 = real time).
+        #[serde(default = "default_speed")]
+        speed: f64,
+        /// Start again at the end.
+        #[serde(default)]
+        r#loop: bool,
+        /// UDP destination port of data packets.
+        #[serde(default = "default_port")]
+        port: u16,
+    },
+}
+
+fn default_rcvbuf() -> usize {
+    4 << 20
+}
+fn default_silence() -> u64 {
+    500
+}
+fn default_speed() -> f64 {
+    1.0
+}
+fn default_port() -> u16 {
+    crate::sensor::DATA_PORT
+}
+
+/// BEV projection: a preset, or every parameter.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BevConfig {
+    /// `default` (the published facts) or `kitti-published` (reproduces the published KITTI images).
+    #[serde(default = "default_preset")]
+    pub preset: String,
+    /// Explicit parameters; replace the preset when given.
+    pub params: Option<BevParams>,
+}
+
+fn default_preset() -> String {
+    "default".into()
+}
+
+impl Default for BevConfig {
+    fn default() -> Self {
+        BevConfig { preset: default_preset(), params: None }
+    }
+}
+
+impl BevConfig {
+    /// The projection parameters this section selects.
+    pub fn resolve(&self) -> Result<BevParams, ConfigError> {
+        let params = match (&self.params, self.preset.as_str()) {
+            (Some(p), _) => p.clone(),
+            (None, "default") => BevParams::default(),
+            (None, "kitti-published") => BevParams::kitti_published_images(),
+            (None, other) => {
+                return Err(ConfigError::Invalid(format!("bev.preset '{other}' (default, kitti-published)")))
+            }
+        };
+        params.validate().map_err(|e| ConfigError::Invalid(format!("bev: {e}")))?;
+        Ok(params)
+    }
+}
+
+/// Descriptor model.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// ONNX file.
+    pub path: PathBuf,
+    /// Input rows.
+    #[serde(default = "default_side")]
+    pub input_height: usize,
+    /// Input columns.
+    #[serde(default = "default_side")]
+    pub input_width: usize,
+    /// Descriptor length.
+    #[serde(default = "default_dim")]
+    pub descriptor_dim: usize,
+    /// Inference threads.
+    #[serde(default = "default_threads")]
+    pub threads: usize,
+}
+
+fn default_side() -> usize {
+    151
+}
+fn default_dim() -> usize {
+    8192
+}
+fn default_threads() -> usize {
+    2
+}
+
+/// Map and estimator.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapConfig {
+    /// Map file.
+    pub path: PathBuf,
+    /// Largest accepted top-1 feature distance; above it the place is not recognised (no fix).
+    #[serde(default = "default_accept")]
+    pub accept_feature_distance: f64,
+    /// Reference radius (m); default: the map's.
+    pub eps_m: Option<f64>,
+}
+
+fn default_accept() -> f64 {
+    1.0
+}
+
+/// Stage queues.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Scans waiting between two stages at most; under overload the oldest is dropped.
+    #[serde(default = "default_depth")]
+    pub queue_depth: usize,
+    /// Seconds between health/latency log lines.
+    #[serde(default = "default_report")]
+    pub report_interval_s: f64,
+}
+
+fn default_depth() -> usize {
+    1
+}
+fn default_report() -> f64 {
+    10.0
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig { queue_depth: default_depth(), report_interval_s: default_report() }
+    }
+}
+
+/// WGS84 tie of the map frame.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeodeticConfig {
+    /// Latitude of the map origin (degrees).
+    pub lat_deg: f64,
+    /// Longitude of the map origin (degrees).
+    pub lon_deg: f64,
+    /// Ellipsoidal altitude of the map origin (m).
+    pub alt_m: f64,
+    /// Heading of the map x axis, degrees clockwise from north.
+    pub heading_deg: f64,
+}
+
+/// All outputs.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputsConfig {
+    /// MAVLink 2 over serial.
+    pub mavlink: Option<MavlinkConfig>,
+    /// NMEA 0183 over serial.
+    pub nmea: Option<NmeaConfig>,
+    /// DroneCAN over SocketCAN.
+    pub can: Option<CanConfig>,
+    /// JSON lines over UDP.
+    pub udp: Option<UdpOutputConfig>,
+}
+
+/// MAVLink output.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MavlinkConfig {
+    /// Serial device.
+    pub device: PathBuf,
+    /// Baud rate.
+    pub baud: u32,
+    /// Our system id.
+    #[serde(default = "default_sysid")]
+    pub system_id: u8,
+    /// Our component id (197 = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
+    #[serde(default = "default_compid")]
+    pub component_id: u8,
+    /// Messages to send: odometry, vision_position_estimate, gps_input.
+    #[serde(default = "default_messages")]
+    pub messages: Vec<String>,
+    /// Most fixes per second.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+}
+
+fn default_sysid() -> u8 {
+    1
+}
+fn default_compid() -> u8 {
+    197
+}
+fn default_messages() -> Vec<String> {
+    vec!["odometry".into()]
+}
+fn default_rate() -> f64 {
+    10.0
+}
+
+/// NMEA output.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NmeaConfig {
+    /// Serial device.
+    pub device: PathBuf,
+    /// Baud rate.
+    pub baud: u32,
+    /// Most fixes per second.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+}
+
+/// DroneCAN output.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanConfig {
+    /// SocketCAN interface (can0).
+    pub interface: String,
+    /// Our node id (1..=127).
+    pub node_id: u8,
+    /// Transfer priority (0 highest ..= 31).
+    #[serde(default = "default_priority")]
+    pub priority: u8,
+    /// Most fixes per second.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+}
+
+fn default_priority() -> u8 {
+    16
+}
+
+/// UDP JSON-lines output.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UdpOutputConfig {
+    /// Destination.
+    pub address: SocketAddr,
+    /// Most fixes per second.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+}
+
+/// Apply `section.key=value` to a TOML tree; the value is read as TOML (number, bool, string,
+/// array) and as a plain string when it is not valid TOML.
+pub fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
+    let (path, raw) = spec.split_once('=').ok_or_else(|| ConfigError::Override(spec.into()))?;
+    let keys: Vec<&str> = path.trim().split('.').collect();
+    if keys.iter().any(|k| k.is_empty()) {
+        return Err(ConfigError::Override(spec.into()));
+    }
+    let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").expect("parsed key"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    };
+    let (last, parents) = keys.split_last().expect("non-empty");
+    let mut table = tree;
+    for key in parents {
+        let entry = table.entry(key.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        table = entry.as_table_mut().ok_or_else(|| ConfigError::Override(format!("{spec}: {key} is not a section")))?;
+    }
+    table.insert(last.to_string(), value);
+    Ok(())
+}
+
+impl Config {
+    /// Read `path`, apply the overrides, check every value. Relative paths in the file are taken
+    /// relative to the working directory.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
+        Config::from_str_with(&text, &name, overrides)
+    }
+
+    /// Parse TOML text (see [`Config::load`]).
+    pub fn from_str_with(text: &str, name: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let parse = |e: toml::de::Error| ConfigError::Parse { path: name.to_string(), reason: e.to_string() };
+        let mut tree: toml::Table = toml::from_str(text).map_err(parse)?;
+        for spec in overrides {
+            apply_override(&mut tree, spec)?;
+        }
+        let config: Config = toml::Value::Table(tree).try_into().map_err(parse)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Range and consistency checks.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |s: String| Err(ConfigError::Invalid(s));
+        if crate::sensor::SensorModel::from_name(&self.sensor.model).is_none() {
+            return bad(format!("sensor.model '{}' is not a supported Velodyne model", self.sensor.model));
+        }
+        if !["strongest", "last", "dual"].contains(&self.sensor.return_mode.as_str()) {
+            return bad(format!("sensor.return_mode '{}' (strongest, last, dual)", self.sensor.return_mode));
+        }
+        let s = &self.sensor;
+        if !(s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m) || !(0.0..=1.0).contains(&s.min_coverage) {
+            return bad("sensor: need 0 <= min_range_m < max_range_m and 0 <= min_coverage <= 1".into());
+        }
+        if !(0.0..360.0).contains(&s.cut_deg) {
+            return bad("sensor.cut_deg must be within [0, 360)".into());
+        }
+        if let SourceConfig::Pcap { speed, .. } = self.source {
+            if !(speed.is_finite() && speed > 0.0) {
+                return bad("source.speed must be positive".into());
+            }
+        }
+        self.bev.resolve()?;
+        if self.model.threads == 0 || self.model.descriptor_dim == 0 {
+            return bad("model.threads and model.descriptor_dim must be positive".into());
+        }
+        if !(self.map.accept_feature_distance > 0.0) || self.map.eps_m.is_some_and(|e| !(e > 0.0)) {
+            return bad("map.accept_feature_distance and map.eps_m must be positive".into());
+        }
+        if self.pipeline.queue_depth == 0 || !(self.pipeline.report_interval_s > 0.0) {
+            return bad("pipeline.queue_depth and pipeline.report_interval_s must be positive".into());
+        }
+        if let Some(g) = self.geodetic {
+            if g.lat_deg.abs() > 90.0 || g.lon_deg.abs() > 180.0 || !g.alt_m.is_finite() || !g.heading_deg.is_finite() {
+                return bad("geodetic origin out of range".into());
+            }
+        }
+        let rates = [
+            self.outputs.mavlink.as_ref().map(|o| o.rate_hz),
+            self.outputs.nmea.as_ref().map(|o| o.rate_hz),
+            self.outputs.can.as_ref().map(|o| o.rate_hz),
+            self.outputs.udp.as_ref().map(|o| o.rate_hz),
+        ];
+        if rates.iter().flatten().any(|r| !(r.is_finite() && *r > 0.0)) {
+            return bad("every output's rate_hz must be positive".into());
+        }
+        if let Some(m) = &self.outputs.mavlink {
+            let known = ["odometry", "vision_position_estimate", "gps_input"];
+            if let Some(u) = m.messages.iter().find(|m| !known.contains(&m.as_str())) {
+                return bad(format!("outputs.mavlink.messages: unknown message '{u}' ({})", known.join(", ")));
+            }
+            if m.baud == 0 {
+                return bad("outputs.mavlink.baud must be positive".into());
+            }
+        }
+        if let Some(n) = &self.outputs.nmea {
+            if n.baud == 0 {
+                return bad("outputs.nmea.baud must be positive".into());
+            }
+        }
+        if let Some(c) = &self.outputs.can {
+            if !(1..=127).contains(&c.node_id) || c.priority > 31 {
+                return bad("outputs.can: node_id 1..=127, priority 0..=31".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+[sensor]
+model = "VLP-16"
+[source]
+kind = "pcap"
+path = "capture.pcap"
+[model]
+path = "m.onnx"
+[map]
+path = "m.map"
+"#;
+
+    #[test]
+    fn minimal_config_gets_defaults() {
+        let c = Config::from_str_with(MINIMAL, "t", &[]).unwrap();
+        assert_eq!(c.sensor.min_coverage, 0.95);
+        assert_eq!(c.pipeline.queue_depth, 1);
+        assert!(c.outputs.udp.is_none());
+    }
+
+    #[test]
+    fn overrides_set_nested_keys_and_typed_values() {
+        let sets = vec!["outputs.udp.address=127.0.0.1:9000".to_string(), "pipeline.queue_depth=3".to_string()];
+        let c = Config::from_str_with(MINIMAL, "t", &sets).unwrap();
+        assert_eq!(c.outputs.udp.unwrap().address, "127.0.0.1:9000".parse().unwrap());
+        assert_eq!(c.pipeline.queue_depth, 3);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_errors() {
+        assert!(Config::from_str_with(&format!("{MINIMAL}\n[extra]\nx = 1\n"), "t", &[]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &["sensor.colour=1".into()]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &["sensor.model=VLP-99".into()]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &["pipeline.queue_depth=0".into()]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &["sensor.min_range_m=\"near\"".into()]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &["noequals".into()]).is_err());
+        assert!(Config::from_str_with(
+            MINIMAL,
+            "t",
+            &["outputs.can.interface=can0".into(), "outputs.can.node_id=200".into()]
+        )
+        .is_err());
+    }
+}

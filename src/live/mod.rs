@@ -1,0 +1,12 @@
+//! The live localizer: configured stages in threads, bounded drop-oldest queues between them, fixes
+//! handed to sinks.
+
+mod pipeline;
+mod queue;
+mod setup;
+mod sink;
+
+pub use pipeline::{localizer_from, Localizer, RunError, RunReport};
+pub use queue::LatestQueue;
+pub use setup::{assembler, payload_source, SetupError};
+pub use sink::{FixSink, JsonLines, LiveFix, NoFixReason};

@@ -1,0 +1,322 @@
+//! The live localizer: source -> assemble -> BEV -> inference -> match/estimate -> sinks, one thread
+//! per stage with drop-oldest queues between them, so an overloaded pipeline localises the newest
+//! scan and counts what it skipped.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use sha2::{Digest, Sha256};
+
+use super::queue::LatestQueue;
+use super::setup::{assembler, payload_source, SetupError};
+use super::sink::{FixSink, LiveFix, NoFixReason};
+use crate::bev::{BevImage, BevProjector};
+use crate::config::Config;
+use crate::locate::{estimate, EstimateParams, FixQuality, NoFix};
+use crate::map::{Map, MapError};
+use crate::model::{Descriptor, DescriptorModel, ModelError, ModelSpec};
+use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
+use crate::sensor::{AssemblerConfig, SensorModel, SourceError};
+
+/// Errors that stop the localizer before it runs.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A stage could not be built.
+    #[error(transparent)]
+    Setup(#[from] SetupError),
+    /// The model could not be loaded.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The map could not be loaded.
+    #[error(transparent)]
+    Map(#[from] MapError),
+    /// A configured file could not be read.
+    #[error("{0}")]
+    Io(String),
+    /// The configuration is inconsistent with the model or map.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct RunReport {
+    /// Scans assembled.
+    pub scans: u64,
+    /// Fixes trilaterated.
+    pub fixes_estimated: u64,
+    /// Match-only fixes.
+    pub fixes_match_only: u64,
+    /// No-fix outputs.
+    pub no_fixes: u64,
+    /// Scans dropped in front of the BEV, inference and estimate stages.
+    pub dropped: [u64; 3],
+    /// Median latency from a scan's last packet to its fix (ms).
+    pub latency_ms_median: f64,
+    /// 99th percentile of that latency (ms).
+    pub latency_ms_p99: f64,
+    /// Wall time of the run (s).
+    pub duration_s: f64,
+    /// Sink send failures.
+    pub sink_errors: u64,
+}
+
+struct Job<T> {
+    scan: u64,
+    payload: T,
+    done_at: Instant,
+    wall_us: u64,
+}
+
+enum Item<T> {
+    Work(Job<T>),
+    NoFix { scan: Option<u64>, reason: NoFixReason, wall_us: u64 },
+}
+
+fn now_us() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
+}
+
+const POLL: Duration = Duration::from_millis(50);
+
+/// A configured localizer, ready to run.
+pub struct Localizer {
+    config: Config,
+    map: Arc<Map>,
+    model_spec: ModelSpec,
+}
+
+impl Localizer {
+    /// Load and check the model and map the configuration names.
+    pub fn new(config: Config) -> Result<Self, RunError> {
+        let model_bytes = std::fs::read(&config.model.path)
+            .map_err(|e| RunError::Io(format!("{}: {e}", config.model.path.display())))?;
+        let map = Map::load(&config.map.path, Some(&Sha256::digest(&model_bytes).into()))?;
+        let model_spec = ModelSpec {
+            input_height: config.model.input_height,
+            input_width: config.model.input_width,
+            descriptor_dim: config.model.descriptor_dim,
+            threads: config.model.threads,
+        };
+        let side = config.bev.resolve().map_err(|e| RunError::Invalid(e.to_string()))?.side();
+        if side != model_spec.input_height || side != model_spec.input_width {
+            return Err(RunError::Invalid(format!(
+                "the BEV image is {side}x{side}, the model takes {}x{}",
+                model_spec.input_height, model_spec.input_width
+            )));
+        }
+        DescriptorModel::load(&config.model.path, &model_spec)?;
+        Ok(Localizer { config, map: Arc::new(map), model_spec })
+    }
+
+    /// The loaded map.
+    pub fn map(&self) -> &Map {
+        &self.map
+    }
+
+    /// Run until the source ends or `stop` is set; every fix goes to every sink.
+    pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &AtomicBool) -> Result<RunReport, RunError> {
+        let started = Instant::now();
+        let cfg = &self.config;
+        let model =
+            SensorModel::from_name(&cfg.sensor.model).ok_or_else(|| RunError::Invalid("sensor.model".into()))?;
+        let max_points = AssemblerConfig::for_model(model).max_points;
+        let mut scans = PacketScans::new(payload_source(&cfg.source, model)?, assembler(&cfg.sensor)?);
+        let mut projector =
+            BevProjector::new(cfg.bev.resolve().map_err(|e| RunError::Invalid(e.to_string()))?, max_points)
+                .map_err(|e| RunError::Invalid(e.to_string()))?;
+        let mut describer = DescriptorModel::load(&cfg.model.path, &self.model_spec)?;
+        let depth = cfg.pipeline.queue_depth;
+        let (q_bev, q_model, q_match) = (LatestQueue::new(depth), LatestQueue::new(depth), LatestQueue::new(depth));
+        let pool = LatestQueue::new(depth + 3);
+        for _ in 0..depth + 3 {
+            pool.push(PointCloud::with_capacity(max_points));
+        }
+        let params = EstimateParams {
+            accept_feature_distance: cfg.map.accept_feature_distance,
+            eps_m: cfg.map.eps_m.unwrap_or(self.map.header().positive_m),
+            ..EstimateParams::for_map(&self.map)
+        };
+        let min_points = cfg.sensor.min_points;
+        let mut report = RunReport::default();
+        let mut latencies = Vec::new();
+        let mut scan_count = 0;
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                receive_stage(&mut scans, &pool, &q_bev, min_points, stop, &mut scan_count);
+                q_bev.close();
+            });
+            scope.spawn(|| {
+                bev_stage(&mut projector, &q_bev, &pool, &q_model);
+                q_model.close();
+            });
+            scope.spawn(|| {
+                model_stage(&mut describer, &q_model, &q_match);
+                q_match.close();
+            });
+            estimate_stage(&self.map, &params, &q_match, sinks, &mut report, &mut latencies);
+        });
+        report.scans = scan_count;
+        report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
+        latencies.sort_by(f64::total_cmp);
+        let pick =
+            |q: f64| latencies.get(((latencies.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
+        report.latency_ms_median = pick(0.5);
+        report.latency_ms_p99 = pick(0.99);
+        report.duration_s = started.elapsed().as_secs_f64();
+        let s = scans.assembler().stats();
+        log::info!(
+            "source: {} packets, {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered, {} gaps, {} incomplete scans",
+            s.packets, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
+        );
+        Ok(report)
+    }
+}
+
+fn receive_stage<S: ScanSource>(
+    scans: &mut S,
+    pool: &LatestQueue<PointCloud>,
+    out: &LatestQueue<Item<PointCloud>>,
+    min_points: usize,
+    stop: &AtomicBool,
+    count: &mut u64,
+) {
+    while !stop.load(Ordering::Relaxed) {
+        let mut cloud = match pool.pop_timeout(POLL) {
+            Ok(Some(c)) => c,
+            Ok(None) => continue,
+            Err(()) => return,
+        };
+        match scans.next_scan(&mut cloud) {
+            Ok(Some(info)) => {
+                let (done_at, wall_us) = (Instant::now(), now_us());
+                *count += 1;
+                if cloud.len() < min_points {
+                    pool.push(cloud);
+                    out.push(Item::NoFix {
+                        scan: Some(info.index),
+                        reason: NoFixReason::TooFewPoints(info.index as usize),
+                        wall_us,
+                    });
+                    continue;
+                }
+                if let Some(Item::Work(old)) =
+                    out.push(Item::Work(Job { scan: info.index, payload: cloud, done_at, wall_us }))
+                {
+                    pool.push(old.payload);
+                }
+            }
+            Ok(None) => return,
+            Err(ScanSourceError::Payload(SourceError::Silence(_))) => {
+                pool.push(cloud);
+                log::warn!("sensor silent");
+                out.push(Item::NoFix { scan: None, reason: NoFixReason::SensorSilence, wall_us: now_us() });
+            }
+            Err(e) => {
+                log::error!("source failed: {e}");
+                return;
+            }
+        }
+    }
+}
+
+fn bev_stage(
+    projector: &mut BevProjector,
+    input: &LatestQueue<Item<PointCloud>>,
+    pool: &LatestQueue<PointCloud>,
+    out: &LatestQueue<Item<BevImage>>,
+) {
+    while let Ok(item) = input.pop_timeout(POLL) {
+        let Some(item) = item else { continue };
+        out.push(match item {
+            Item::Work(job) => {
+                projector.project(job.payload.points());
+                pool.push(job.payload);
+                Item::Work(Job {
+                    scan: job.scan,
+                    payload: projector.image().clone(),
+                    done_at: job.done_at,
+                    wall_us: job.wall_us,
+                })
+            }
+            Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
+        });
+    }
+}
+
+fn model_stage(model: &mut DescriptorModel, input: &LatestQueue<Item<BevImage>>, out: &LatestQueue<Item<Descriptor>>) {
+    let mut descriptor = model.new_descriptor();
+    while let Ok(item) = input.pop_timeout(POLL) {
+        let Some(item) = item else { continue };
+        out.push(match item {
+            Item::Work(job) => match model.describe_into(&job.payload, &mut descriptor) {
+                Ok(()) => Item::Work(Job {
+                    scan: job.scan,
+                    payload: descriptor.clone(),
+                    done_at: job.done_at,
+                    wall_us: job.wall_us,
+                }),
+                Err(e) => {
+                    log::error!("scan {}: {e}", job.scan);
+                    Item::NoFix {
+                        scan: Some(job.scan),
+                        reason: NoFixReason::Model(e.to_string()),
+                        wall_us: job.wall_us,
+                    }
+                }
+            },
+            Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
+        });
+    }
+}
+
+fn estimate_stage(
+    map: &Map,
+    params: &EstimateParams,
+    input: &LatestQueue<Item<Descriptor>>,
+    sinks: &mut [Box<dyn FixSink>],
+    report: &mut RunReport,
+    latencies: &mut Vec<f64>,
+) {
+    let mut scratch = Vec::with_capacity(map.entries().len());
+    while let Ok(item) = input.pop_timeout(POLL) {
+        let Some(item) = item else { continue };
+        let out = match item {
+            Item::Work(job) => {
+                let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(|e| match e {
+                    NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
+                    NoFix::Solver(s) => NoFixReason::Solver(s.to_string()),
+                    NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
+                });
+                let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
+                latencies.push(latency);
+                LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
+            }
+            Item::NoFix { scan, reason, wall_us } => {
+                LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }
+            }
+        };
+        match out.quality() {
+            Some(FixQuality::Estimated) => report.fixes_estimated += 1,
+            Some(FixQuality::MatchOnly) => report.fixes_match_only += 1,
+            None => report.no_fixes += 1,
+        }
+        for sink in sinks.iter_mut() {
+            if let Err(e) = sink.send(&out) {
+                report.sink_errors += 1;
+                log::warn!("output {}: {e}", sink.name());
+            }
+        }
+    }
+}
+
+/// Load the configuration file at `path` with overrides and build the localizer.
+pub fn localizer_from(
+    path: &Path,
+    overrides: &[String],
+) -> Result<Localizer, Box<dyn std::error::Error + Send + Sync>> {
+    let config = Config::load(path, overrides)?;
+    Ok(Localizer::new(config)?)
+}

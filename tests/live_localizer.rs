@@ -1,0 +1,85 @@
+//! The live localizer end to end: the shipped replay demo against the simulator's ground truth, and
+//! a silent sensor producing no-fix messages, never a position.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use bevplace_edge::config::Config;
+use bevplace_edge::dataset::read_positions;
+use bevplace_edge::live::{FixSink, LiveFix, Localizer, NoFixReason};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+struct Collect {
+    fixes: Arc<Mutex<Vec<LiveFix>>>,
+    stop_after_silences: Option<(usize, Arc<AtomicBool>)>,
+}
+
+impl FixSink for Collect {
+    fn name(&self) -> &str {
+        "collect"
+    }
+    fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
+        let mut all = self.fixes.lock().unwrap();
+        all.push(fix.clone());
+        if let Some((n, stop)) = &self.stop_after_silences {
+            if all.iter().filter(|f| f.fix == Err(NoFixReason::SensorSilence)).count() >= *n {
+                stop.store(true, Ordering::Relaxed);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn demo_config(overrides: &[&str]) -> Config {
+    std::env::set_current_dir(root()).unwrap();
+    let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap()
+}
+
+#[test]
+fn replay_demo_fixes_follow_the_ground_truth() {
+    let localizer = Localizer::new(demo_config(&["source.speed=1000.0", "pipeline.queue_depth=64"])).unwrap();
+    let fixes = Arc::new(Mutex::new(Vec::new()));
+    let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect { fixes: fixes.clone(), stop_after_silences: None })];
+    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let truth = read_positions(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
+    let fixes = fixes.lock().unwrap();
+    let mut errors: Vec<f64> = fixes
+        .iter()
+        .filter_map(|f| {
+            let fix = f.fix.as_ref().ok()?;
+            let t = truth[f.scan? as usize];
+            Some(((fix.position[0] - t[0]).powi(2) + (fix.position[1] - t[1]).powi(2)).sqrt())
+        })
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let median = errors.get(errors.len() / 2).copied().unwrap_or(f64::NAN);
+    println!(
+        "{report:?}\n{} fixes of {} outputs; position error median {median:.2} m, max {:.2} m",
+        errors.len(),
+        fixes.len(),
+        errors.last().copied().unwrap_or(f64::NAN)
+    );
+    assert_eq!(report.scans as usize, truth.len(), "one scan per simulated revolution");
+    assert_eq!(report.dropped, [0, 0, 0], "a deep queue drops nothing");
+    assert!(errors.len() * 2 >= truth.len(), "fewer than half the scans gave a fix");
+    assert!(median < 5.0, "median error {median} m is beyond the positive radius");
+}
+
+#[test]
+fn silent_sensor_gives_no_fix_and_never_a_position() {
+    let config = demo_config(&["source={kind=\"udp\", bind=\"127.0.0.1:0\", silence_timeout_ms=50}"]);
+    let localizer = Localizer::new(config).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let fixes = Arc::new(Mutex::new(Vec::new()));
+    let mut sinks: Vec<Box<dyn FixSink>> =
+        vec![Box::new(Collect { fixes: fixes.clone(), stop_after_silences: Some((3, stop.clone())) })];
+    localizer.run(&mut sinks, &stop).unwrap();
+    let fixes = fixes.lock().unwrap();
+    assert!(fixes.len() >= 3);
+    assert!(fixes.iter().all(|f| f.fix == Err(NoFixReason::SensorSilence)), "{fixes:?}");
+}
