@@ -28,7 +28,9 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.output)?;
     let mut cloud = PointCloud::with_capacity(assembler.decoder().model().lasers() * 4_000);
     let mut written = 0usize;
+    let mut spread = Spread::default();
     let mut write = |points: &[bevplace_edge::sensor::Point], n: usize| -> anyhow::Result<()> {
+        points.iter().for_each(|p| spread.add(p));
         let dropped = fill_from_sensor(points, &mut cloud);
         anyhow::ensure!(dropped == 0, "revolution {n} has more points than the buffer holds");
         pcd::write(&args.output.join(format!("scan_{n:06}.pcd")), &cloud)?;
@@ -45,10 +47,37 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
         write(scan.points, written)?;
         written += 1;
     }
+    if written > 0 {
+        println!(
+            "range {:.2}..{:.2} m, elevation {:.2}..{:.2} deg over the revolutions written",
+            spread.range.0, spread.range.1, spread.elevation.0, spread.elevation.1
+        );
+    }
     let s = assembler.stats();
     println!(
         "{written} revolutions from {} packets ({} points); dropped: {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered; {} gaps; {} incomplete revolutions",
         s.packets, s.points, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
     );
     Ok(())
+}
+
+/// Range and elevation extremes of the points written.
+struct Spread {
+    range: (f32, f32),
+    elevation: (f32, f32),
+}
+
+impl Default for Spread {
+    fn default() -> Self {
+        Spread { range: (f32::INFINITY, f32::NEG_INFINITY), elevation: (f32::INFINITY, f32::NEG_INFINITY) }
+    }
+}
+
+impl Spread {
+    fn add(&mut self, p: &bevplace_edge::sensor::Point) {
+        let r = (p.x * p.x + p.y * p.y + p.z * p.z).sqrt();
+        let e = p.z.atan2((p.x * p.x + p.y * p.y).sqrt()).to_degrees();
+        self.range = (self.range.0.min(r), self.range.1.max(r));
+        self.elevation = (self.elevation.0.min(e), self.elevation.1.max(e));
+    }
 }
