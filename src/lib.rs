@@ -13,6 +13,7 @@ pub mod locate;
 pub mod map;
 pub mod model;
 pub mod npy;
+pub mod output;
 pub mod scan;
 pub mod sensor;
 pub mod sim;

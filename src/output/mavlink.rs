@@ -1,0 +1,297 @@
+//! MAVLink 2 frames for autopilots: HEARTBEAT, ODOMETRY, VISION_POSITION_ESTIMATE and GPS_INPUT.
+//!
+//! Frames are serialised by the `mavlink` crate (common dialect) into one reused buffer; each call returns
+//! the finished frame as a slice, valid until the next call. Sequence numbers increment per frame.
+//!
+//! Local messages (ODOMETRY, VISION_POSITION_ESTIMATE) are in NED axes: map x, y, z (ENU-like) are rotated by
+//! [`MapAxes`] into north, east, down. ODOMETRY says MAV_FRAME_LOCAL_FRD / MAV_FRAME_BODY_FRD, as ArduPilot
+//! and PX4 take for external vision; with the map yaw configured the FRD frame is north-aligned. Both are
+//! sent only for a valid fix with a known yaw: roll and pitch are not estimated and go out as 0, and
+//! every unknown covariance entry (z, roll, pitch, yaw, and all of the velocity) is NaN.
+
+use super::fix::{drms_m, OutputFix, OutputQuality};
+use super::geodetic::MapAxes;
+use mavlink::dialects::common::{
+    GpsFixType, GpsInputIgnoreFlags, MavAutopilot, MavEstimatorType, MavFrame, MavModeFlag, MavState, MavType,
+    GPS_INPUT_DATA, HEARTBEAT_DATA, ODOMETRY_DATA, VISION_POSITION_ESTIMATE_DATA,
+};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MessageData};
+
+/// Unix time of the GPS epoch, 1980-01-06T00:00:00Z.
+const GPS_EPOCH_UNIX_S: u64 = 315_964_800;
+
+/// MAVLink output settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MavlinkConfig {
+    /// Our MAVLink system id (usually the autopilot's, e.g. 1).
+    pub system_id: u8,
+    /// Our component id (e.g. 197, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY, or 191 onboard computer).
+    pub component_id: u8,
+    /// Orientation of the map axes, for the NED conversion.
+    pub axes: MapAxes,
+    /// GPS_INPUT gps_id (instance).
+    pub gps_id: u8,
+    /// satellites_visible in GPS_INPUT. 0 by default: no satellites are used. ArduPilot's EKF GPS checks
+    /// (EK3_GPS_CHECK) need 6 or more, so either relax that check or set this on purpose.
+    pub satellites_reported: u8,
+    /// GPS minus UTC in seconds for the GPS week fields (18 since 2017-01-01).
+    pub gps_leap_seconds: u8,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        MavlinkConfig {
+            system_id: 1,
+            component_id: 197,
+            axes: MapAxes::default(),
+            gps_id: 0,
+            satellites_reported: 0,
+            gps_leap_seconds: 18,
+        }
+    }
+}
+
+/// Encodes fixes as MAVLink 2 frames.
+pub struct MavlinkEncoder {
+    config: MavlinkConfig,
+    sequence: u8,
+    raw: MAVLinkV2MessageRaw,
+}
+
+impl MavlinkEncoder {
+    /// A new encoder; the first frame has sequence number 0.
+    pub fn new(config: MavlinkConfig) -> Self {
+        MavlinkEncoder { config, sequence: 0, raw: MAVLinkV2MessageRaw::new() }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MavlinkConfig {
+        &self.config
+    }
+
+    fn frame<D: MessageData>(&mut self, data: &D) -> &[u8] {
+        let header = MavHeader {
+            system_id: u32::from(self.config.system_id),
+            component_id: self.config.component_id,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.raw.serialize_message_data(header, data);
+        self.raw.raw_bytes()
+    }
+
+    /// HEARTBEAT (0): MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE.
+    pub fn heartbeat(&mut self) -> &[u8] {
+        let data = HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        };
+        self.frame(&data)
+    }
+
+    /// ODOMETRY (331) in LOCAL_FRD (north-aligned via the map axes); None for no fix or unknown yaw.
+    pub fn odometry(&mut self, fix: &OutputFix) -> Option<&[u8]> {
+        let pose = LocalPose::of(fix, &self.config.axes)?;
+        let data = ODOMETRY_DATA {
+            time_usec: fix.time_unix_us,
+            x: pose.ned[0] as f32,
+            y: pose.ned[1] as f32,
+            z: pose.ned[2] as f32,
+            q: pose.quaternion(),
+            vx: f32::NAN,
+            vy: f32::NAN,
+            vz: f32::NAN,
+            rollspeed: f32::NAN,
+            pitchspeed: f32::NAN,
+            yawspeed: f32::NAN,
+            pose_covariance: pose.covariance(),
+            velocity_covariance: [f32::NAN; 21],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            reset_counter: fix.reset_counter,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
+            quality: quality_percent(fix),
+        };
+        Some(self.frame(&data))
+    }
+
+    /// VISION_POSITION_ESTIMATE (102) in NED; None for no fix or unknown yaw.
+    pub fn vision_position_estimate(&mut self, fix: &OutputFix) -> Option<&[u8]> {
+        let pose = LocalPose::of(fix, &self.config.axes)?;
+        let data = VISION_POSITION_ESTIMATE_DATA {
+            usec: fix.time_unix_us,
+            x: pose.ned[0] as f32,
+            y: pose.ned[1] as f32,
+            z: pose.ned[2] as f32,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: pose.yaw_ned as f32,
+            covariance: pose.covariance(),
+            reset_counter: fix.reset_counter,
+        };
+        Some(self.frame(&data))
+    }
+
+    /// GPS_INPUT (232) for ArduPilot's GPS_TYPE=14 (MAV). A no-fix record, or a valid fix without a
+    /// geodetic position, is sent as fix_type 1 (no fix) with zero position and every optional field ignored.
+    ///
+    /// A valid fix is a 3D fix; hdop is a pseudo-DOP, the DRMS horizontal sigma in metres over a 1 m range
+    /// error; horiz_accuracy is the DRMS; velocities, speed accuracy, vdop and vertical accuracy are flagged
+    /// as ignored. yaw (cdeg, 36000 = north) is filled when the fix has one.
+    pub fn gps_input(&mut self, fix: &OutputFix) -> &[u8] {
+        let leap = u64::from(self.config.gps_leap_seconds);
+        let gps_us = (fix.time_unix_us + leap * 1_000_000).saturating_sub(GPS_EPOCH_UNIX_S * 1_000_000);
+        let gps_ms = gps_us / 1000;
+        let time_week = (gps_ms / 604_800_000) as u16;
+        let time_week_ms = (gps_ms % 604_800_000) as u32;
+        let unused = GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_VEL_HORIZ
+            | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_VEL_VERT
+            | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+            | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_VDOP
+            | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY;
+        let mut data = GPS_INPUT_DATA {
+            time_usec: fix.time_unix_us,
+            time_week_ms,
+            lat: 0,
+            lon: 0,
+            alt: 0.0,
+            hdop: f32::from(u16::MAX),
+            vdop: f32::from(u16::MAX),
+            vn: 0.0,
+            ve: 0.0,
+            vd: 0.0,
+            speed_accuracy: 0.0,
+            horiz_accuracy: 0.0,
+            vert_accuracy: 0.0,
+            ignore_flags: unused
+                | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_ALT
+                | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_HDOP
+                | GpsInputIgnoreFlags::GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY,
+            time_week,
+            gps_id: self.config.gps_id,
+            fix_type: GpsFixType::GPS_FIX_TYPE_NO_FIX,
+            satellites_visible: 0,
+            yaw: 0,
+        };
+        if let Some(g) = fix.valid_geodetic() {
+            let drms = drms_m(&fix.covariance_xy);
+            data.lat = (g.lat_deg * 1e7).round() as i32;
+            data.lon = (g.lon_deg * 1e7).round() as i32;
+            data.alt = g.msl_alt_m() as f32;
+            data.hdop = drms as f32;
+            data.horiz_accuracy = drms as f32;
+            data.ignore_flags = unused;
+            data.fix_type = GpsFixType::GPS_FIX_TYPE_3D_FIX;
+            data.satellites_visible = self.config.satellites_reported;
+            if let Some(yaw) = fix.yaw_rad {
+                let deg = self.config.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
+                let cdeg = (deg * 100.0).round() as u16;
+                data.yaw = if cdeg == 0 || cdeg > 36_000 { 36_000 } else { cdeg };
+            }
+        }
+        self.frame(&data)
+    }
+}
+
+/// ODOMETRY quality in percent: 100 - 10 per metre of DRMS sigma, at least 1; a match-only fix is capped at
+/// 50. (-1, odometry failed, is never sent: a no-fix sends no ODOMETRY.)
+pub fn quality_percent(fix: &OutputFix) -> i8 {
+    let from_sigma = (100.0 - 10.0 * drms_m(&fix.covariance_xy)).clamp(1.0, 100.0);
+    let cap = match fix.quality {
+        OutputQuality::Estimated => 100.0,
+        OutputQuality::MatchOnly => 50.0,
+    };
+    from_sigma.min(cap).round() as i8
+}
+
+/// A valid local pose in NED.
+struct LocalPose {
+    ned: [f64; 3],
+    yaw_ned: f64,
+    cov_ne: [[f64; 2]; 2],
+}
+
+impl LocalPose {
+    fn of(fix: &OutputFix, axes: &MapAxes) -> Option<Self> {
+        if !fix.valid {
+            return None;
+        }
+        let yaw = fix.yaw_rad?;
+        Some(LocalPose {
+            ned: axes.map_to_ned(fix.local),
+            yaw_ned: axes.yaw_map_to_ned(yaw),
+            cov_ne: axes.cov_map_to_ne(&fix.covariance_xy),
+        })
+    }
+
+    /// Yaw-only rotation body FRD -> local FRD, (w, x, y, z).
+    fn quaternion(&self) -> [f32; 4] {
+        let (s, c) = (0.5 * self.yaw_ned).sin_cos();
+        [c as f32, 0.0, 0.0, s as f32]
+    }
+
+    /// The 6x6 upper triangle (x, y, z, roll, pitch, yaw), row-major: x-x [0], x-y [1], y-y [6] known, the
+    /// rest NaN.
+    fn covariance(&self) -> [f32; 21] {
+        let mut cov = [f32::NAN; 21];
+        cov[0] = self.cov_ne[0][0] as f32;
+        cov[1] = self.cov_ne[0][1] as f32;
+        cov[6] = self.cov_ne[1][1] as f32;
+        cov
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::output::fix::Geodetic;
+
+    fn fix() -> OutputFix {
+        OutputFix {
+            time_unix_us: 1_700_000_000_123_456,
+            valid: true,
+            local: [10.0, 20.0, 1.5],
+            yaw_rad: Some(0.3),
+            covariance_xy: [[0.04, 0.01], [0.01, 0.09]],
+            quality: OutputQuality::Estimated,
+            geodetic: Some(Geodetic { lat_deg: 47.1, lon_deg: 8.2, alt_m: 500.0, geoid_separation_m: 48.0 }),
+            reset_counter: 2,
+        }
+    }
+
+    #[test]
+    fn frames_are_mavlink2_with_incrementing_sequence() {
+        let mut enc = MavlinkEncoder::new(MavlinkConfig { system_id: 7, component_id: 42, ..Default::default() });
+        let hb = enc.heartbeat().to_vec();
+        assert_eq!((hb[0], hb[2], hb[4], hb[5], hb[6]), (0xFD, 0, 0, 7, 42));
+        assert_eq!(&hb[7..10], &[0, 0, 0]);
+        let odo = enc.odometry(&fix()).unwrap().to_vec();
+        assert_eq!(odo[4], 1);
+        assert_eq!(u32::from_le_bytes([odo[7], odo[8], odo[9], 0]), 331);
+        assert_eq!(odo.len(), 10 + usize::from(odo[1]) + 2);
+        let gps = enc.gps_input(&fix()).to_vec();
+        assert_eq!(gps[4], 2);
+        assert_eq!(u32::from_le_bytes([gps[7], gps[8], gps[9], 0]), 232);
+    }
+
+    #[test]
+    fn no_fix_sends_no_local_pose() {
+        let mut enc = MavlinkEncoder::new(MavlinkConfig::default());
+        assert!(enc.odometry(&OutputFix::no_fix(5)).is_none());
+        assert!(enc.vision_position_estimate(&OutputFix { yaw_rad: None, ..fix() }).is_none());
+        assert_eq!(enc.heartbeat()[4], 0, "a skipped message takes no sequence number");
+    }
+
+    #[test]
+    fn quality_mapping() {
+        assert_eq!(quality_percent(&OutputFix { covariance_xy: [[0.0; 2]; 2], ..fix() }), 100);
+        assert_eq!(quality_percent(&OutputFix { covariance_xy: [[9.0, 0.0], [0.0, 16.0]], ..fix() }), 50);
+        assert_eq!(quality_percent(&OutputFix { covariance_xy: [[900.0, 0.0], [0.0, 0.0]], ..fix() }), 1);
+        let match_only = OutputFix { quality: OutputQuality::MatchOnly, covariance_xy: [[0.0; 2]; 2], ..fix() };
+        assert_eq!(quality_percent(&match_only), 50);
+    }
+}

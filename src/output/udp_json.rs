@@ -1,0 +1,130 @@
+//! One JSON object per fix, one line per datagram, sent over UDP.
+//!
+//! Fields: `time_unix_us`, `valid`, `reset_counter`, and for a valid fix `quality` ("estimated" or
+//! "match_only"), `local` ([x, y, z] m, map frame), `covariance_xy` (m²), `yaw_rad` (when known) and
+//! `lat_deg`, `lon_deg`, `alt_m` (ellipsoidal), `alt_msl_m` (when geodetic). A no-fix line carries no
+//! position at all.
+
+use super::fix::{OutputFix, OutputQuality};
+use serde::Serialize;
+use std::io;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+
+/// The serialised view of a fix.
+#[derive(Debug, Serialize)]
+pub struct JsonFix {
+    /// UTC microseconds since the Unix epoch.
+    pub time_unix_us: u64,
+    /// False for no fix.
+    pub valid: bool,
+    /// Estimate reset counter.
+    pub reset_counter: u8,
+    /// How the fix was produced.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub quality: Option<OutputQuality>,
+    /// Map frame position, m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub local: Option<[f64; 3]>,
+    /// Map frame (x, y) covariance, m².
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub covariance_xy: Option<[[f64; 2]; 2]>,
+    /// Map frame yaw, rad.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub yaw_rad: Option<f64>,
+    /// WGS84 latitude, degrees.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lat_deg: Option<f64>,
+    /// WGS84 longitude, degrees.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lon_deg: Option<f64>,
+    /// Ellipsoidal height, m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alt_m: Option<f64>,
+    /// Height above mean sea level, m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alt_msl_m: Option<f64>,
+}
+
+impl From<&OutputFix> for JsonFix {
+    fn from(fix: &OutputFix) -> Self {
+        let valid = fix.valid;
+        let g = fix.valid_geodetic();
+        JsonFix {
+            time_unix_us: fix.time_unix_us,
+            valid,
+            reset_counter: fix.reset_counter,
+            quality: valid.then_some(fix.quality),
+            local: valid.then_some(fix.local),
+            covariance_xy: valid.then_some(fix.covariance_xy),
+            yaw_rad: if valid { fix.yaw_rad } else { None },
+            lat_deg: g.map(|g| g.lat_deg),
+            lon_deg: g.map(|g| g.lon_deg),
+            alt_m: g.map(|g| g.alt_m),
+            alt_msl_m: g.map(|g| g.msl_alt_m()),
+        }
+    }
+}
+
+/// Writes `fix` as one JSON line (with the trailing newline) into `out`, replacing its contents.
+pub fn write_line(fix: &OutputFix, out: &mut Vec<u8>) -> io::Result<()> {
+    out.clear();
+    serde_json::to_writer(&mut *out, &JsonFix::from(fix)).map_err(io::Error::other)?;
+    out.push(b'\n');
+    Ok(())
+}
+
+/// Sends fixes as JSON lines to one UDP address; reuses one line buffer.
+pub struct UdpJsonSender {
+    socket: UdpSocket,
+    target: SocketAddr,
+    line: Vec<u8>,
+}
+
+impl UdpJsonSender {
+    /// Binds `bind` (e.g. "0.0.0.0:0") and sends to `target`.
+    pub fn new(bind: impl ToSocketAddrs, target: SocketAddr) -> io::Result<Self> {
+        Ok(UdpJsonSender { socket: UdpSocket::bind(bind)?, target, line: Vec::with_capacity(512) })
+    }
+
+    /// Sends one datagram holding one line.
+    pub fn send(&mut self, fix: &OutputFix) -> io::Result<()> {
+        write_line(fix, &mut self.line)?;
+        self.socket.send_to(&self.line, self.target)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::output::fix::Geodetic;
+
+    #[test]
+    fn loopback_lines() {
+        let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+        let mut tx = UdpJsonSender::new("127.0.0.1:0", rx.local_addr().unwrap()).unwrap();
+        let fix = OutputFix {
+            time_unix_us: 42,
+            valid: true,
+            local: [1.0, 2.0, 3.0],
+            yaw_rad: Some(0.5),
+            covariance_xy: [[1.0, 0.0], [0.0, 2.0]],
+            quality: OutputQuality::MatchOnly,
+            geodetic: Some(Geodetic { lat_deg: 1.5, lon_deg: 2.5, alt_m: 10.0, geoid_separation_m: 4.0 }),
+            reset_counter: 3,
+        };
+        tx.send(&fix).unwrap();
+        tx.send(&OutputFix::no_fix(43)).unwrap();
+        let mut buf = [0u8; 1024];
+        let n = rx.recv(&mut buf).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+        assert_eq!(buf[n - 1], b'\n');
+        assert_eq!(v["quality"], "match_only");
+        assert_eq!(v["local"][2], 3.0);
+        assert_eq!(v["alt_msl_m"], 6.0);
+        let n = rx.recv(&mut buf).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+        assert_eq!(v, serde_json::json!({"time_unix_us": 43, "valid": false, "reset_counter": 0}));
+    }
+}
