@@ -419,14 +419,15 @@ impl Config {
             return bad(format!("sensor.return_mode '{}' (strongest, last, dual)", self.sensor.return_mode));
         }
         let s = &self.sensor;
-        if !(s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m) || !(0.0..=1.0).contains(&s.min_coverage) {
+        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m;
+        if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
             return bad("sensor: need 0 <= min_range_m < max_range_m and 0 <= min_coverage <= 1".into());
         }
         if !(0.0..360.0).contains(&s.cut_deg) {
             return bad("sensor.cut_deg must be within [0, 360)".into());
         }
         if let SourceConfig::Pcap { speed, .. } = self.source {
-            if !(speed.is_finite() && speed > 0.0) {
+            if !positive(speed) {
                 return bad("source.speed must be positive".into());
             }
         }
@@ -434,10 +435,10 @@ impl Config {
         if self.model.threads == 0 || self.model.descriptor_dim == 0 {
             return bad("model.threads and model.descriptor_dim must be positive".into());
         }
-        if !(self.map.accept_feature_distance > 0.0) || self.map.eps_m.is_some_and(|e| !(e > 0.0)) {
+        if !positive(self.map.accept_feature_distance) || self.map.eps_m.is_some_and(|e| !positive(e)) {
             return bad("map.accept_feature_distance and map.eps_m must be positive".into());
         }
-        if self.pipeline.queue_depth == 0 || !(self.pipeline.report_interval_s > 0.0) {
+        if self.pipeline.queue_depth == 0 || !positive(self.pipeline.report_interval_s) {
             return bad("pipeline.queue_depth and pipeline.report_interval_s must be positive".into());
         }
         if let Some(g) = self.geodetic {
@@ -451,7 +452,7 @@ impl Config {
             self.outputs.can.as_ref().map(|o| o.rate_hz),
             self.outputs.udp.as_ref().map(|o| o.rate_hz),
         ];
-        if rates.iter().flatten().any(|r| !(r.is_finite() && *r > 0.0)) {
+        if rates.iter().flatten().any(|r| !positive(*r)) {
             return bad("every output's rate_hz must be positive".into());
         }
         if let Some(m) = &self.outputs.mavlink {
@@ -475,6 +476,11 @@ impl Config {
         }
         Ok(())
     }
+}
+
+/// Finite and above zero.
+fn positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
 }
 
 #[cfg(test)]
