@@ -28,14 +28,32 @@ pub struct BevArgs {
     /// Output PNG.
     #[arg(short, long)]
     output: PathBuf,
+    #[command(flatten)]
+    projection: ProjectionArgs,
+    #[command(flatten)]
+    decode: CaptureArgs,
+}
+
+/// How point clouds become BEV images.
+#[derive(Args, Clone)]
+pub struct ProjectionArgs {
     /// Projection preset.
     #[arg(long, value_enum, default_value = "default")]
     preset: Preset,
     /// Projection parameters (TOML, the fields of BevParams); overrides --preset.
     #[arg(long)]
     params: Option<PathBuf>,
-    #[command(flatten)]
-    decode: CaptureArgs,
+}
+
+impl ProjectionArgs {
+    /// The parameters these options select.
+    pub fn resolve(&self) -> anyhow::Result<BevParams> {
+        Ok(match (&self.params, self.preset) {
+            (Some(path), _) => read_params(path)?,
+            (None, Preset::Default) => BevParams::default(),
+            (None, Preset::KittiPublished) => BevParams::kitti_published_images(),
+        })
+    }
 }
 
 /// Most points of one cloud file.
@@ -67,7 +85,7 @@ fn load_cloud(args: &BevArgs, cloud: &mut PointCloud) -> anyhow::Result<()> {
 }
 
 /// Projection parameters from a TOML file.
-pub fn read_params(path: &Path) -> anyhow::Result<BevParams> {
+fn read_params(path: &Path) -> anyhow::Result<BevParams> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let params: BevParams = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
     params.validate()?;
@@ -76,11 +94,7 @@ pub fn read_params(path: &Path) -> anyhow::Result<BevParams> {
 
 /// Run `bev`.
 pub fn run(args: &BevArgs) -> anyhow::Result<()> {
-    let params = match (&args.params, args.preset) {
-        (Some(path), _) => read_params(path)?,
-        (None, Preset::Default) => BevParams::default(),
-        (None, Preset::KittiPublished) => BevParams::kitti_published_images(),
-    };
+    let params = args.projection.resolve()?;
     let mut cloud = PointCloud::with_capacity(MAX_POINTS);
     load_cloud(args, &mut cloud)?;
     let mut projector = BevProjector::new(params, cloud.len())?;

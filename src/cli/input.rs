@@ -12,7 +12,7 @@ use bevplace_edge::eval::{describe_images, describe_paths, Described};
 use bevplace_edge::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
 use bevplace_edge::sensor::{AssemblerConfig, Capture};
 
-use super::bev::{read_params, Preset, MAX_POINTS};
+use super::bev::{ProjectionArgs, MAX_POINTS};
 use super::capture::CaptureArgs;
 use super::eval_bev::open_cache;
 use super::ModelArgs;
@@ -30,12 +30,8 @@ pub struct InputArgs {
     /// A capture (pcap, pcapng or raw payloads): one frame per revolution.
     #[arg(long)]
     pcap: Option<PathBuf>,
-    /// Projection preset for point-cloud inputs.
-    #[arg(long, value_enum, default_value = "default")]
-    preset: Preset,
-    /// Projection parameters (TOML) for point-cloud inputs; overrides --preset.
-    #[arg(long)]
-    params: Option<PathBuf>,
+    #[command(flatten)]
+    projection: ProjectionArgs,
     #[command(flatten)]
     decode: CaptureArgs,
 }
@@ -76,15 +72,6 @@ fn project_all(source: &mut dyn ScanSource, params: &BevParams, max_points: usiz
 }
 
 impl InputArgs {
-    /// The projection parameters.
-    pub fn params(&self) -> anyhow::Result<BevParams> {
-        Ok(match (&self.params, self.preset) {
-            (Some(path), _) => read_params(path)?,
-            (None, Preset::Default) => BevParams::default(),
-            (None, Preset::KittiPublished) => BevParams::kitti_published_images(),
-        })
-    }
-
     /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
     /// `poses` frames.
     pub fn describe(
@@ -113,7 +100,7 @@ impl InputArgs {
             let bev = r#"{"source":"bev images"}"#.to_string();
             return Ok(Frames { indices, described, bev, source: format!("--bev-dir {}", dir.display()) });
         }
-        let params = self.params()?;
+        let params = self.projection.resolve()?;
         let (images, source) = if let Some(dir) = &self.bin_dir {
             (project_all(&mut KittiBinFolder::open(dir)?, &params, MAX_POINTS)?, format!("--bin-dir {}", dir.display()))
         } else {
