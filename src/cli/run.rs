@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Args;
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixSink, JsonLines, Localizer};
+use bevplace_edge::live::{configured_sinks, JsonLines, Localizer};
 
 /// Arguments of `run`.
 #[derive(Args)]
@@ -30,17 +30,13 @@ pub struct RunArgs {
 /// Run `run`.
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let config = Config::load(&args.config, &args.overrides)?;
-    let outputs = &config.outputs;
-    anyhow::ensure!(
-        outputs.mavlink.is_none() && outputs.nmea.is_none() && outputs.can.is_none() && outputs.udp.is_none(),
-        "the MAVLink, NMEA, DroneCAN and UDP outputs are not available in this build yet; use --fix-log"
-    );
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
     }
+    let outputs = config.clone();
     let localizer = Localizer::new(config)?;
-    let mut sinks: Vec<Box<dyn FixSink>> = Vec::new();
+    let mut sinks = configured_sinks(&outputs, localizer.map().header().origin).map_err(anyhow::Error::msg)?;
     if let Some(path) = &args.fix_log {
         let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
         sinks.push(Box::new(JsonLines::new(std::io::BufWriter::new(file))));

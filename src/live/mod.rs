@@ -1,11 +1,13 @@
 //! The live localizer: configured stages in threads, bounded drop-oldest queues between them, fixes
 //! handed to sinks.
 
+mod outputs;
 mod pipeline;
 mod queue;
 mod setup;
 mod sink;
 
+pub use outputs::{configured_sinks, FixConverter};
 pub use pipeline::{localizer_from, Localizer, RunError, RunReport};
 pub use queue::LatestQueue;
 pub use setup::{assembler, payload_source, SetupError};
