@@ -38,6 +38,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let localizer = Localizer::new(config)?;
     let mut sinks = configured_sinks(&outputs, localizer.map().header().origin).map_err(anyhow::Error::msg)?;
     if let Some(path) = &args.fix_log {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
         let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
         sinks.push(Box::new(JsonLines::new(std::io::BufWriter::new(file))));
     }
