@@ -77,12 +77,14 @@ fn corrupt_model_file_is_a_clear_error() {
 fn paper_model(shared: &Path) -> Option<PathBuf> {
     let out = root().join("target/models/bevplace-paper.onnx");
     let ckpt = shared.join("checkpoints/bevplace_paper_kitti.pth.tar");
-    let fresh = |p: &Path| {
-        let (Ok(a), Ok(b)) = (std::fs::metadata(p), std::fs::metadata(root().join("tools/export/graph.py"))) else {
-            return false;
-        };
-        a.modified().ok() >= b.modified().ok()
-    };
+    // The cached conversion is reused only when it is newer than every exporter source file.
+    let newest_source = std::fs::read_dir(root().join("tools/export"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "py"))
+        .filter_map(|e| e.metadata().ok()?.modified().ok())
+        .max();
+    let fresh = |p: &Path| std::fs::metadata(p).ok().and_then(|m| m.modified().ok()) >= newest_source;
     if fresh(&out) {
         return Some(out);
     }
