@@ -120,6 +120,18 @@ fn be16(b: &[u8], o: usize) -> u16 {
     u16::from_be_bytes([b[o], b[o + 1]])
 }
 
+/// The IPv4 packet behind a Linux cooked-capture header of `len` bytes whose protocol field sits at
+/// `protocol_at`.
+fn after_cooked_header(frame: &[u8], len: usize, protocol_at: usize) -> Result<&[u8], FrameError> {
+    if frame.len() < len {
+        return Err(FrameError::Truncated);
+    }
+    if be16(frame, protocol_at) != 0x0800 {
+        return Err(FrameError::NotIpv4);
+    }
+    Ok(&frame[len..])
+}
+
 /// Unwraps one captured frame of link type `link` down to its UDP payload.
 pub fn parse_udp_frame(link: DataLink, frame: &[u8]) -> Result<UdpFrame<'_>, FrameError> {
     let ip = match link {
@@ -144,24 +156,8 @@ pub fn parse_udp_frame(link: DataLink, frame: &[u8]) -> Result<UdpFrame<'_>, Fra
             }
             rest
         }
-        DataLink::LINUX_SLL => {
-            if frame.len() < 16 {
-                return Err(FrameError::Truncated);
-            }
-            if be16(frame, 14) != 0x0800 {
-                return Err(FrameError::NotIpv4);
-            }
-            &frame[16..]
-        }
-        DataLink::LINUX_SLL2 => {
-            if frame.len() < 20 {
-                return Err(FrameError::Truncated);
-            }
-            if be16(frame, 0) != 0x0800 {
-                return Err(FrameError::NotIpv4);
-            }
-            &frame[20..]
-        }
+        DataLink::LINUX_SLL => after_cooked_header(frame, 16, 14)?,
+        DataLink::LINUX_SLL2 => after_cooked_header(frame, 20, 0)?,
         DataLink::NULL => {
             if frame.len() < 4 {
                 return Err(FrameError::Truncated);
