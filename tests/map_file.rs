@@ -15,6 +15,7 @@ fn small_map(encoding: Encoding) -> MapBody {
         .collect();
     let input = BuildInput {
         positions: &positions,
+        z_yaw: None,
         descriptors: &descriptors,
         encoding,
         model_sha256: [7; 32],

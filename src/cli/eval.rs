@@ -8,7 +8,7 @@ use clap::Args;
 use sha2::{Digest, Sha256};
 
 use bevplace_edge::dataset::{read_positions, FrameRange};
-use bevplace_edge::eval::{error_stats, evaluate_queries, precision_recall};
+use bevplace_edge::eval::{error_stats, evaluate_queries, precision_recall, write_plots};
 use bevplace_edge::map::Map;
 
 use super::input::{Frames, InputArgs};
@@ -36,7 +36,7 @@ pub struct EvalArgs {
     /// Descriptor cache folder.
     #[arg(long, default_value = "target/descriptor-cache")]
     cache_dir: PathBuf,
-    /// Write pr.csv, errors.csv and cdf.csv into this folder.
+    /// Write pr.csv, errors.csv, cdf.csv and the PNG plots (cdf, pr, distances) into this folder.
     #[arg(long)]
     plots: Option<PathBuf>,
     /// Print one JSON object instead of text.
@@ -58,6 +58,9 @@ struct Summary {
     estimate_error_median_m: f64,
     estimate_error_p90_m: f64,
     trilaterated: usize,
+    reference_distance_error_p10_m: f64,
+    reference_distance_error_median_m: f64,
+    reference_distance_error_p90_m: f64,
     map_entries: usize,
     map_bytes: u64,
     encoding: &'static str,
@@ -83,6 +86,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let (t_mean, t_med, t_p90) = error_stats(&top1);
     let (e_mean, e_med, e_p90) = error_stats(&est);
     let (curve, max_f1) = precision_recall(&outcomes);
+    let mut recovery: Vec<f64> =
+        answerable.iter().flat_map(|o| o.reference_distances.iter().map(|(t, r)| r - t)).collect();
+    recovery.sort_by(f64::total_cmp);
+    let quantile = |p: f64| recovery.get((p * recovery.len().saturating_sub(1) as f64).round() as usize).copied();
+    let quantile = |p: f64| quantile(p).unwrap_or(f64::NAN);
     let summary = Summary {
         queries: outcomes.len(),
         answerable: answerable.len(),
@@ -96,6 +104,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         estimate_error_median_m: e_med,
         estimate_error_p90_m: e_p90,
         trilaterated: answerable.iter().filter(|o| o.trilaterated).count(),
+        reference_distance_error_p10_m: quantile(0.1),
+        reference_distance_error_median_m: quantile(0.5),
+        reference_distance_error_p90_m: quantile(0.9),
         map_entries: map.entries().len(),
         map_bytes: map.file_bytes(),
         encoding: map.header().encoding.name(),
@@ -127,6 +138,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             let frac = |v: &[f64]| v.iter().filter(|&&e| e <= x).count() as f64 / v.len().max(1) as f64;
             writeln!(cdf, "{x:.1},{},{}", frac(&top1), frac(&est))?;
         }
+        match write_plots(dir, &outcomes, &curve) {
+            Ok(files) => {
+                log::info!("plots: {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "))
+            }
+            Err(e) => log::warn!("CSV written, PNG plots not: {e}"),
+        }
     }
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
@@ -140,6 +157,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         println!(
             "estimated position error: mean {e_mean:.2} m, median {e_med:.2} m, p90 {e_p90:.2} m ({} trilaterated)",
             summary.trilaterated
+        );
+        println!(
+            "recovered minus true reference distance: p10 {:.2} m, median {:.2} m, p90 {:.2} m",
+            summary.reference_distance_error_p10_m,
+            summary.reference_distance_error_median_m,
+            summary.reference_distance_error_p90_m
         );
         println!("map: {} entries, {} encoding, {} bytes", summary.map_entries, summary.encoding, summary.map_bytes);
     }

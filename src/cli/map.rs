@@ -7,7 +7,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use sha2::{Digest, Sha256};
 
-use bevplace_edge::dataset::{read_positions, FrameRange};
+use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map};
 
 use super::input::{Frames, InputArgs};
@@ -86,7 +86,7 @@ pub fn run(command: &MapCommand) -> anyhow::Result<()> {
 }
 
 fn build(args: &BuildArgs) -> anyhow::Result<()> {
-    let positions = read_positions(&args.poses)?;
+    let poses = read_poses(&args.poses)?;
     let model_bytes =
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
     let bar = ProgressBar::new(0)
@@ -96,11 +96,13 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         bar.set_position(done as u64);
     };
     let Frames { indices, described, bev, source } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, args.step, positions.len(), progress)?;
-    let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| positions[i]).collect();
+        args.input.describe(&args.model, &args.cache_dir, args.frames, args.step, poses.len(), progress)?;
+    let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| poses[i].position).collect();
+    let z_yaw: Vec<[f64; 2]> = indices.iter().map(|&i| [poses[i].z, poses[i].yaw]).collect();
     bar.finish_and_clear();
     let input = BuildInput {
         positions: &chosen,
+        z_yaw: Some(&z_yaw),
         descriptors: &described.descriptors,
         encoding: args.encoding,
         model_sha256: Sha256::digest(&model_bytes).into(),

@@ -135,8 +135,24 @@ impl BevSequence {
     }
 }
 
+/// A pose from a KITTI-layout pose file: position and heading about the vertical axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Planar position (m): columns 3 and 7.
+    pub position: [f64; 2],
+    /// Height (m): column 11.
+    pub z: f64,
+    /// Heading (rad, counter-clockwise from the x axis): atan2 of the rotation's first column.
+    pub yaw: f64,
+}
+
 /// Planar positions from a KITTI-layout pose file (12 numbers a line; columns 3 and 7).
 pub fn read_positions(path: &Path) -> Result<Vec<[f64; 2]>, DatasetError> {
+    Ok(read_poses(path)?.into_iter().map(|p| p.position).collect())
+}
+
+/// Poses from a KITTI-layout pose file (12 numbers a line: a row-major 3x4 [R | t]).
+pub fn read_poses(path: &Path) -> Result<Vec<Pose>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
     let mut out = Vec::new();
     for (n, line) in text.lines().enumerate() {
@@ -155,7 +171,7 @@ pub fn read_positions(path: &Path) -> Result<Vec<[f64; 2]>, DatasetError> {
         if values.iter().any(|v| !v.is_finite()) {
             return Err(bad("non-finite value".into()));
         }
-        out.push([values[3], values[7]]);
+        out.push(Pose { position: [values[3], values[7]], z: values[11], yaw: values[4].atan2(values[0]) });
     }
     Ok(out)
 }
@@ -179,6 +195,9 @@ mod tests {
         let path = dir.join("pose.txt");
         std::fs::write(&path, "1 0 0 2.5 0 1 0 0 0 0 1 -3.5\n1 0 0 1 0 1 0 7 0 0 1 0\n").unwrap();
         assert_eq!(read_positions(&path).unwrap(), vec![[2.5, 0.0], [1.0, 7.0]]);
+        std::fs::write(&path, "0 -1 0 2.5 1 0 0 0 0 0 1 -3.5\n").unwrap();
+        let pose = read_poses(&path).unwrap()[0];
+        assert_eq!((pose.z, pose.yaw), (-3.5, std::f64::consts::FRAC_PI_2));
         std::fs::write(&path, "1 0 0 2.5\n").unwrap();
         assert!(read_positions(&path).is_err());
         std::fs::write(&path, "1 0 0 nan 0 1 0 0 0 0 1 0\n").unwrap();

@@ -2,4 +2,4 @@
 
 mod kitti_bev;
 
-pub use kitti_bev::{read_positions, BevSequence, DatasetError, FrameRange};
+pub use kitti_bev::{read_poses, read_positions, BevSequence, DatasetError, FrameRange, Pose};

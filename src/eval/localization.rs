@@ -1,7 +1,7 @@
 //! Localisation quality over a query set against a map: recall, precision-recall over the acceptance
 //! threshold, and position errors of the top-1 match and of the estimator.
 
-use crate::locate::{estimate, EstimateParams, FixQuality};
+use crate::locate::{estimate, references, EstimateParams, FixQuality};
 use crate::map::Map;
 use crate::model::Descriptor;
 
@@ -22,6 +22,8 @@ pub struct QueryOutcome {
     pub estimate_error_m: Option<f64>,
     /// True when the estimate was trilaterated (not a match-only fix).
     pub trilaterated: bool,
+    /// Per reference of the top match: (true distance to the query, recovered distance), metres.
+    pub reference_distances: Vec<(f64, f64)>,
 }
 
 /// A point of the precision-recall curve.
@@ -65,6 +67,10 @@ pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], p
                 top1_error_m: planar(pos(top), t),
                 estimate_error_m: fix.as_ref().ok().map(|f| planar(f.position, t)),
                 trilaterated: fix.as_ref().is_ok_and(|f| f.quality == FixQuality::Estimated),
+                reference_distances: references(map, top, &scratch, params.eps_m)
+                    .iter()
+                    .map(|r| (planar(r.position, t), r.distance_m))
+                    .collect(),
             }
         })
         .collect()

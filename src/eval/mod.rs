@@ -5,10 +5,12 @@
 mod batch;
 mod cache;
 mod localization;
+mod plots;
 mod retrieval;
 
 #[cfg(feature = "onnx")]
 pub use batch::{describe_images, describe_paths, BatchError, Described};
 pub use cache::{content_key, CacheError, DescriptorCache};
 pub use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
+pub use plots::{write_plots, PlotError};
 pub use retrieval::{recall, RecallReport};

@@ -73,6 +73,33 @@ pub enum NoFix {
     Solver(SolveError),
 }
 
+/// One reference of a query: a map entry near the top match and the geometric distance recovered
+/// from its feature distance to the query.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    /// Map entry index.
+    pub entry: usize,
+    /// Its planar position.
+    pub position: [f64; 2],
+    /// Recovered geometric distance to the query (m).
+    pub distance_m: f64,
+    /// True when the feature distance saturated the entry's mapping.
+    pub clamped: bool,
+}
+
+/// The references of a query whose squared feature distances to every entry are `distances_squared`:
+/// the `top` entry and every entry within `eps_m` of it, with their recovered distances.
+pub fn references(map: &Map, top: usize, distances_squared: &[f32], eps_m: f64) -> Vec<Reference> {
+    let entries = map.entries();
+    map.within([entries[top].x, entries[top].y], eps_m)
+        .into_iter()
+        .map(|k| {
+            let r = entries[k].mapping.geometric_distance((distances_squared[k] as f64).max(0.0).sqrt());
+            Reference { entry: k, position: [entries[k].x, entries[k].y], distance_m: r.distance_m, clamped: r.clamped }
+        })
+        .collect()
+}
+
 /// Estimate the position of a query descriptor; `scratch` holds the distances (reused between calls).
 pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut Vec<f32>) -> Result<Fix, NoFix> {
     let want = map.header().descriptor_dim as usize;
@@ -92,16 +119,9 @@ pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut
     }
     let entries = map.entries();
     let start = [entries[top].x, entries[top].y];
-    let refs = map.within(start, params.eps_m);
-    let mut clamped = 0;
-    let observations: Vec<([f64; 2], f64)> = refs
-        .iter()
-        .map(|&k| {
-            let r = entries[k].mapping.geometric_distance((scratch[k] as f64).max(0.0).sqrt());
-            clamped += usize::from(r.clamped);
-            ([entries[k].x, entries[k].y], r.distance_m)
-        })
-        .collect();
+    let refs = references(map, top, scratch, params.eps_m);
+    let clamped = refs.iter().filter(|r| r.clamped).count();
+    let observations: Vec<([f64; 2], f64)> = refs.iter().map(|r| (r.position, r.distance_m)).collect();
     let v = params.match_only_sigma_m.powi(2);
     let match_only = Fix {
         position: start,

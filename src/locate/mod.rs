@@ -5,6 +5,6 @@ mod estimate;
 mod mapping;
 mod trilaterate;
 
-pub use estimate::{estimate, EstimateParams, Fix, FixQuality, NoFix};
+pub use estimate::{estimate, references, EstimateParams, Fix, FixQuality, NoFix, Reference};
 pub use mapping::{DistanceMapping, FitError, Recovered};
 pub use trilaterate::{trilaterate, Solution, SolveError};

@@ -14,6 +14,8 @@ const GLOBAL_PAIRS: usize = 20_000;
 pub struct BuildInput<'a> {
     /// Planar positions (m), one per descriptor.
     pub positions: &'a [[f64; 2]],
+    /// Height and yaw (m, rad) per descriptor, when known.
+    pub z_yaw: Option<&'a [[f64; 2]]>,
     /// Descriptors.
     pub descriptors: &'a [Descriptor],
     /// Storage encoding.
@@ -55,6 +57,9 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
     if n == 0 || input.descriptors.len() != n {
         return Err(format!("{n} positions for {} descriptors", input.descriptors.len()));
     }
+    if input.z_yaw.is_some_and(|v| v.len() != n) {
+        return Err(format!("{n} positions, but heights and yaws for a different count"));
+    }
     let dim = input.descriptors[0].values().len();
     if input.descriptors.iter().any(|d| d.values().len() != dim) {
         return Err("descriptors differ in length".into());
@@ -89,7 +94,8 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
         };
         fallbacks += usize::from(fallback);
         let [x, y] = input.positions[i];
-        entries.push(MapEntry { x, y, z: None, yaw: None, mapping, fallback });
+        let (z, yaw) = input.z_yaw.map_or((None, None), |v| (Some(v[i][0]), Some(v[i][1])));
+        entries.push(MapEntry { x, y, z, yaw, mapping, fallback });
     }
     let header = MapHeader {
         model_sha256: input.model_sha256,
