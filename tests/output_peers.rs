@@ -9,37 +9,13 @@ use bevplace_edge::output::mavlink::{quality_percent, MavlinkConfig, MavlinkEnco
 use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
 use bevplace_edge::output::{Geodetic, OutputFix, OutputQuality};
 use serde_json::Value;
-use std::fs::File;
-use std::io::{self, BufRead, BufReader, Read, Write};
-use std::os::fd::FromRawFd;
-use std::path::PathBuf;
+
+mod common;
+use common::{peers_dir, python_has, run_serial_peer};
+use std::io::{self, Write};
 use std::process::{Command, Stdio};
 
 const YAW_AXES: f64 = 0.4;
-
-fn peers_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools").join("peers")
-}
-
-/// True when python3 imports every module; otherwise prints SKIP with the reason.
-fn python_has(test: &str, modules: &str) -> bool {
-    match Command::new("python3").arg("-c").arg(format!("import {modules}")).output() {
-        Err(err) => {
-            println!("SKIP {test}: python3 not runnable ({err})");
-            false
-        }
-        Ok(out) if !out.status.success() => {
-            let stderr = String::from_utf8_lossy(&out.stderr);
-            let why = stderr.trim().lines().last().unwrap_or("");
-            println!(
-                "SKIP {test}: python3 lacks {modules} ({}); pip install -r tools/peers/requirements.txt",
-                why.trim()
-            );
-            false
-        }
-        Ok(_) => true,
-    }
-}
 
 fn plane() -> LocalTangentPlane {
     let origin = Geodetic { lat_deg: 47.397_742, lon_deg: 8.545_594, alt_m: 488.0, geoid_separation_m: 48.3 };
@@ -65,76 +41,6 @@ fn fixes() -> Vec<OutputFix> {
         make(2, [9000.0, 9000.0, 40.0], None, OutputQuality::Estimated, [[0.25, 0.0], [0.0, 0.25]]),
         OutputFix::no_fix(1_714_000_000_300_000),
     ]
-}
-
-struct Pty {
-    master: File,
-    _slave: File,
-    path: String,
-}
-
-/// An openpty pair with the slave in raw mode; we keep the slave open so written bytes wait for the peer.
-fn open_pty() -> io::Result<Pty> {
-    let (mut master, mut slave) = (-1, -1);
-    // SAFETY: openpty writes two descriptors; the name, termios and winsize pointers may be null.
-    let rc =
-        unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
-    if rc != 0 {
-        return Err(io::Error::last_os_error());
-    }
-    // SAFETY: both descriptors are fresh and owned by us from here on.
-    let (master_file, slave_file) = unsafe { (File::from_raw_fd(master), File::from_raw_fd(slave)) };
-    let mut name = [0 as libc::c_char; 256];
-    // SAFETY: termios is plain data; the descriptor is valid; the name buffer has the given length.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        if libc::tcgetattr(slave, &mut t) != 0 {
-            return Err(io::Error::last_os_error());
-        }
-        libc::cfmakeraw(&mut t);
-        if libc::tcsetattr(slave, libc::TCSANOW, &t) != 0 {
-            return Err(io::Error::last_os_error());
-        }
-        if libc::ttyname_r(slave, name.as_mut_ptr(), name.len()) != 0 {
-            return Err(io::Error::last_os_error());
-        }
-    }
-    // SAFETY: ttyname_r wrote a NUL-terminated string.
-    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }.to_string_lossy().into_owned();
-    Ok(Pty { master: master_file, _slave: slave_file, path })
-}
-
-/// Runs `script DEVICE COUNT` on the slave side, writes `bytes` to the master once it says READY, and
-/// returns the JSON lines it printed (the last one is its summary).
-fn run_serial_peer(script: &str, bytes: &[u8], count: usize) -> Vec<Value> {
-    assert!(bytes.len() < 4000, "keep the stream below the pty buffer");
-    let mut pty = open_pty().expect("openpty");
-    let mut child = Command::new("python3")
-        .arg(peers_dir().join(script))
-        .arg(&pty.path)
-        .arg(count.to_string())
-        .arg("10")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn python3");
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
-    let mut first = String::new();
-    stdout.read_line(&mut first).unwrap();
-    if first.trim() != "READY" {
-        let mut err = String::new();
-        child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-        panic!("{script} did not start: {first} {err}");
-    }
-    pty.master.write_all(bytes).unwrap();
-    pty.master.flush().unwrap();
-    let lines: Vec<Value> =
-        stdout.lines().map(|l| serde_json::from_str(&l.unwrap()).expect("peer prints JSON")).collect();
-    let status = child.wait().unwrap();
-    let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert!(status.success(), "{script} failed: {err}");
-    lines
 }
 
 fn num(v: &Value) -> f64 {

@@ -53,10 +53,12 @@ pub struct RunReport {
     pub no_fixes: u64,
     /// Scans dropped in front of the BEV, inference and estimate stages.
     pub dropped: [u64; 3],
-    /// Median latency from a scan's last packet to its fix (ms).
+    /// Median latency from a scan's last packet to its fix written by the last output (ms).
     pub latency_ms_median: f64,
     /// 99th percentile of that latency (ms).
     pub latency_ms_p99: f64,
+    /// Median latency of the first and of the last third of the fixes (ms): equal under steady load.
+    pub latency_ms_median_thirds: [f64; 2],
     /// Wall time of the run (s).
     pub duration_s: f64,
     /// Sink send failures.
@@ -160,11 +162,13 @@ impl Localizer {
         });
         report.scans = scan_count;
         report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
-        latencies.sort_by(f64::total_cmp);
-        let pick =
-            |q: f64| latencies.get(((latencies.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
-        report.latency_ms_median = pick(0.5);
-        report.latency_ms_p99 = pick(0.99);
+        let third = latencies.len() / 3;
+        report.latency_ms_median_thirds = [
+            quantile(&mut latencies[..third].to_vec(), 0.5),
+            quantile(&mut latencies[latencies.len() - third..].to_vec(), 0.5),
+        ];
+        report.latency_ms_median = quantile(&mut latencies, 0.5);
+        report.latency_ms_p99 = quantile(&mut latencies, 0.99);
         report.duration_s = started.elapsed().as_secs_f64();
         let s = scans.assembler().stats();
         log::info!(
@@ -173,6 +177,12 @@ impl Localizer {
         );
         Ok(report)
     }
+}
+
+/// The q-quantile (nearest rank) of `values`, sorting them; NaN when empty.
+fn quantile(values: &mut [f64], q: f64) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values.get(((values.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN)
 }
 
 fn receive_stage<S: ScanSource>(
@@ -283,15 +293,16 @@ fn estimate_stage(
     let mut scratch = Vec::with_capacity(map.entries().len());
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
+        let mut done_at = None;
         let out = match item {
             Item::Work(job) => {
+                done_at = Some(job.done_at);
                 let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(|e| match e {
                     NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
                     NoFix::Solver(s) => NoFixReason::Solver(s.to_string()),
                     NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
                 });
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
-                latencies.push(latency);
                 LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
             }
             Item::NoFix { scan, reason, wall_us } => {
@@ -308,6 +319,9 @@ fn estimate_stage(
                 report.sink_errors += 1;
                 log::warn!("output {}: {e}", sink.name());
             }
+        }
+        if let Some(done_at) = done_at {
+            latencies.push(done_at.elapsed().as_secs_f64() * 1e3);
         }
     }
 }

@@ -28,7 +28,7 @@ pub struct LiveFix {
     pub time_unix_us: u64,
     /// The position, or why there is none.
     pub fix: Result<Fix, NoFixReason>,
-    /// From the scan's last packet to this fix leaving the estimator (ms).
+    /// From the scan's last packet to this fix leaving the estimator, before the outputs (ms).
     pub latency_ms: Option<f64>,
 }
 

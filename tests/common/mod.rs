@@ -1,0 +1,106 @@
+//! Helpers shared by the peer tests: Python peers on pseudo-terminals.
+
+#![allow(dead_code)]
+
+use serde_json::Value;
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, Read, Write};
+use std::os::fd::FromRawFd;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+pub fn peers_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools").join("peers")
+}
+
+/// True when python3 imports every module; otherwise prints SKIP with the reason.
+pub fn python_has(test: &str, modules: &str) -> bool {
+    match Command::new("python3").arg("-c").arg(format!("import {modules}")).output() {
+        Err(err) => {
+            println!("SKIP {test}: python3 not runnable ({err})");
+            false
+        }
+        Ok(out) if !out.status.success() => {
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            let why = stderr.trim().lines().last().unwrap_or("");
+            println!(
+                "SKIP {test}: python3 lacks {modules} ({}); pip install -r tools/peers/requirements.txt",
+                why.trim()
+            );
+            false
+        }
+        Ok(_) => true,
+    }
+}
+
+pub struct Pty {
+    /// The master side.
+    pub master: File,
+    /// The slave side, kept open so written bytes wait for a reader.
+    pub slave: File,
+    /// The slave's device path.
+    pub path: String,
+}
+
+/// An openpty pair with the slave in raw mode; we keep the slave open so written bytes wait for the peer.
+pub fn open_pty() -> io::Result<Pty> {
+    let (mut master, mut slave) = (-1, -1);
+    // SAFETY: openpty writes two descriptors; the name, termios and winsize pointers may be null.
+    let rc =
+        unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
+    if rc != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    // SAFETY: both descriptors are fresh and owned by us from here on.
+    let (master_file, slave_file) = unsafe { (File::from_raw_fd(master), File::from_raw_fd(slave)) };
+    let mut name = [0 as libc::c_char; 256];
+    // SAFETY: termios is plain data; the descriptor is valid; the name buffer has the given length.
+    unsafe {
+        let mut t: libc::termios = std::mem::zeroed();
+        if libc::tcgetattr(slave, &mut t) != 0 {
+            return Err(io::Error::last_os_error());
+        }
+        libc::cfmakeraw(&mut t);
+        if libc::tcsetattr(slave, libc::TCSANOW, &t) != 0 {
+            return Err(io::Error::last_os_error());
+        }
+        if libc::ttyname_r(slave, name.as_mut_ptr(), name.len()) != 0 {
+            return Err(io::Error::last_os_error());
+        }
+    }
+    // SAFETY: ttyname_r wrote a NUL-terminated string.
+    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }.to_string_lossy().into_owned();
+    Ok(Pty { master: master_file, slave: slave_file, path })
+}
+
+/// Runs `script DEVICE COUNT` on the slave side, writes `bytes` to the master once it says READY, and
+/// returns the JSON lines it printed (the last one is its summary).
+pub fn run_serial_peer(script: &str, bytes: &[u8], count: usize) -> Vec<Value> {
+    let mut pty = open_pty().expect("openpty");
+    let mut child = Command::new("python3")
+        .arg(peers_dir().join(script))
+        .arg(&pty.path)
+        .arg(count.to_string())
+        .arg("10")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn python3");
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut first = String::new();
+    stdout.read_line(&mut first).unwrap();
+    if first.trim() != "READY" {
+        let mut err = String::new();
+        child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+        panic!("{script} did not start: {first} {err}");
+    }
+    pty.master.write_all(bytes).unwrap();
+    pty.master.flush().unwrap();
+    let lines: Vec<Value> =
+        stdout.lines().map(|l| serde_json::from_str(&l.unwrap()).expect("peer prints JSON")).collect();
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(status.success(), "{script} failed: {err}");
+    lines
+}

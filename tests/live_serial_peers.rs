@@ -1,0 +1,156 @@
+//! The live localizer's serial outputs as wired by `run`: the replay demo runs with MAVLink and NMEA
+//! sinks on pseudo-terminals (opened by tokio-serial like a real port), the bytes that came out are
+//! handed to pymavlink and pynmea2, and what they decode must be one message per fix with the values
+//! of the fixes the pipeline produced. A missing python3 or package prints SKIP (tools/peers).
+
+use std::io::Read;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use bevplace_edge::config::Config;
+use bevplace_edge::live::Localizer;
+use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix};
+use bevplace_edge::map::GeodeticOrigin;
+use serde_json::Value;
+
+mod common;
+use common::{open_pty, python_has, run_serial_peer, Pty};
+
+const ORIGIN: GeodeticOrigin =
+    GeodeticOrigin { lat_deg: 47.397_742, lon_deg: 8.545_594, alt_m: 488.0, heading_deg: 30.0 };
+
+struct Collect(Arc<Mutex<Vec<LiveFix>>>);
+
+impl FixSink for Collect {
+    fn name(&self) -> &str {
+        "collect"
+    }
+    fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
+        self.0.lock().unwrap().push(fix.clone());
+        Ok(())
+    }
+}
+
+/// Reads everything the localizer writes to the pty until every slave descriptor is closed.
+fn drain(mut master: std::fs::File) -> JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut bytes = Vec::new();
+        let mut chunk = [0u8; 4096];
+        while let Ok(n) = master.read(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+            bytes.extend_from_slice(&chunk[..n]);
+        }
+        bytes
+    })
+}
+
+/// Message ids of a MAVLink 2 byte stream, by its framing (STX 0xFD, payload length, 12 + len + 2 bytes,
+/// 13 more when signed); any other byte fails the test.
+fn mavlink_ids(bytes: &[u8]) -> Vec<u32> {
+    let mut ids = Vec::new();
+    let mut at = 0;
+    while at < bytes.len() {
+        assert_eq!(bytes[at], 0xFD, "byte {at} is not a MAVLink 2 start");
+        let len = bytes[at + 1] as usize;
+        let signed = bytes[at + 2] & 1 == 1;
+        ids.push(u32::from_le_bytes([bytes[at + 7], bytes[at + 8], bytes[at + 9], 0]));
+        at += 12 + len + if signed { 13 } else { 0 };
+    }
+    assert_eq!(at, bytes.len(), "a truncated frame at the end");
+    ids
+}
+
+fn replay(mavlink: &Pty, nmea: &Pty) -> Vec<LiveFix> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    std::env::set_current_dir(&root).unwrap();
+    let overrides: Vec<String> = [
+        "source.speed=1000.0".to_string(),
+        "pipeline.queue_depth=64".into(),
+        format!(
+            "geodetic={{lat_deg={}, lon_deg={}, alt_m={}, heading_deg={}}}",
+            ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, ORIGIN.heading_deg
+        ),
+        format!("outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"gps_input\"], rate_hz=1e6}}", mavlink.path),
+        format!("outputs.nmea={{device=\"{}\", baud=115200, rate_hz=1e6}}", nmea.path),
+    ]
+    .to_vec();
+    let config = Config::load(&root.join("config/replay-demo.toml"), &overrides).unwrap();
+    let localizer = Localizer::new(config.clone()).unwrap();
+    let mut sinks = configured_sinks(&config, localizer.map().header().origin).unwrap();
+    let fixes = Arc::new(Mutex::new(Vec::new()));
+    sinks.push(Box::new(Collect(fixes.clone())));
+    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    assert_eq!(report.sink_errors, 0, "{report:?}");
+    drop(sinks);
+    let fixes = fixes.lock().unwrap().clone();
+    fixes
+}
+
+fn int(v: &Value) -> i64 {
+    v.as_i64().unwrap_or_else(|| panic!("not an integer: {v}"))
+}
+
+#[test]
+fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
+    if !python_has("live serial peers", "pymavlink.dialects.v20.common, pynmea2") {
+        return;
+    }
+    let (mavlink, nmea) = (open_pty().unwrap(), open_pty().unwrap());
+    let mavlink_reader = drain(mavlink.master.try_clone().unwrap());
+    let nmea_reader = drain(nmea.master.try_clone().unwrap());
+    let fixes = replay(&mavlink, &nmea);
+    let (Pty { slave: s1, master: m1, .. }, Pty { slave: s2, master: m2, .. }) = (mavlink, nmea);
+    drop((s1, s2, m1, m2));
+    let (mav_bytes, nmea_bytes) = (mavlink_reader.join().unwrap(), nmea_reader.join().unwrap());
+
+    let mut converter = FixConverter::new(Some(ORIGIN)).unwrap();
+    let expected: Vec<_> = fixes.iter().map(|f| converter.convert(f)).collect();
+    let valid = expected.iter().filter(|f| f.valid).count();
+    assert!(valid * 2 >= expected.len(), "{valid} valid fixes of {}", expected.len());
+
+    let ids = mavlink_ids(&mav_bytes);
+    let lines = run_serial_peer("mavlink_peer.py", &mav_bytes, ids.len());
+    let (summary, messages) = lines.split_last().unwrap();
+    assert_eq!((summary["messages"].as_u64(), int(&summary["errors"])), (Some(ids.len() as u64), 0), "{summary}");
+    let gps: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 232).collect();
+    assert!(messages.iter().any(|m| m["_msgid"] == 0), "no HEARTBEAT");
+    assert_eq!(gps.len(), expected.len(), "one GPS_INPUT per fix and no-fix");
+    for (m, want) in gps.iter().zip(&expected) {
+        match want.geodetic.filter(|_| want.valid) {
+            Some(g) => {
+                assert_eq!(int(&m["fix_type"]), 3);
+                assert_eq!(int(&m["lat"]), (g.lat_deg * 1e7).round() as i64);
+                assert_eq!(int(&m["lon"]), (g.lon_deg * 1e7).round() as i64);
+            }
+            None => assert_eq!(int(&m["fix_type"]), 1),
+        }
+    }
+
+    let sentence_count = nmea_bytes.iter().filter(|&&b| b == b'\n').count();
+    let lines = run_serial_peer("nmea_peer.py", &nmea_bytes, sentence_count);
+    let (summary, sentences) = lines.split_last().unwrap();
+    assert_eq!(summary["sentences"].as_u64(), Some(sentence_count as u64), "{summary}");
+    let gga: Vec<&Value> = sentences.iter().filter(|s| s["type"] == "GGA").collect();
+    assert_eq!(gga.len(), expected.len(), "one GGA per fix and no-fix");
+    assert_eq!(sentence_count, 3 * expected.len(), "GGA, RMC and GST per fix");
+    let tol = 1e-5 / 60.0 * 0.51;
+    for (s, want) in gga.iter().zip(&expected) {
+        match want.geodetic.filter(|_| want.valid) {
+            Some(g) => {
+                let (lat, lon) = (s["latitude"].as_f64().unwrap(), s["longitude"].as_f64().unwrap());
+                assert!((lat - g.lat_deg).abs() <= tol && (lon - g.lon_deg).abs() <= tol, "{s} vs {g:?}");
+            }
+            None => assert_eq!(s["gps_qual"].as_u64(), Some(0)),
+        }
+    }
+    println!(
+        "{} fixes ({valid} valid): {} MAVLink frames ({} GPS_INPUT) and {sentence_count} NMEA sentences decoded by the peers",
+        expected.len(),
+        ids.len(),
+        gps.len()
+    );
+}
