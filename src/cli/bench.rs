@@ -1,4 +1,5 @@
-//! `bench`: inference time of the model on BEV images (median and p99 over repeated runs).
+//! `bench`: inference time of the model on BEV images (median and p99 over repeated runs), or with
+//! `--capture` every stage of the scan path over a replayed capture (see `bench_capture`).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -7,7 +8,7 @@ use clap::Args;
 
 use bevplace_edge::bev::BevImage;
 
-use super::{median, ModelArgs};
+use super::{bench_capture, median, ModelArgs};
 
 /// Arguments of `bench`.
 #[derive(Args)]
@@ -20,9 +21,79 @@ pub struct BenchArgs {
     /// Timed runs (after one warm-up run).
     #[arg(long, default_value_t = 20)]
     runs: usize,
+    /// Time every stage over this capture (pcap, pcapng or raw payloads) instead of images.
+    #[arg(long)]
+    capture: Option<PathBuf>,
+    /// Run configuration giving the sensor, BEV, map and outputs for `--capture` (its model is
+    /// replaced by `--model`).
+    #[arg(long, default_value = "config/replay-demo.toml")]
+    config: PathBuf,
+    /// Replays of the capture for `--capture`.
+    #[arg(long, default_value_t = 1)]
+    passes: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(serde::Serialize)]
+struct StageReport {
+    model: String,
+    capture: String,
+    threads: usize,
+    scans: usize,
+    stages: Vec<StageLine>,
+    inference_ms_median: f64,
+    total_ms_median: f64,
+    total_ms_p99: f64,
+}
+
+#[derive(serde::Serialize)]
+struct StageLine {
+    stage: &'static str,
+    median_ms: f64,
+    p99_ms: f64,
+}
+
+fn p99(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted[((sorted.len() as f64 * 0.99).ceil() as usize).clamp(1, sorted.len()) - 1]
+}
+
+fn run_capture(args: &BenchArgs, capture: &std::path::Path) -> anyhow::Result<()> {
+    anyhow::ensure!(args.passes > 0, "--passes must be at least 1");
+    let times = bench_capture::measure(&args.model, &args.config, capture, args.passes)?;
+    let column = |k: usize| times.rows.iter().map(|r| r[k]).collect::<Vec<f64>>();
+    let stages: Vec<StageLine> = bench_capture::STAGES
+        .iter()
+        .enumerate()
+        .map(|(k, &stage)| {
+            let mut v = column(k);
+            StageLine { stage, p99_ms: p99(&v), median_ms: median(&mut v) }
+        })
+        .collect();
+    let mut totals: Vec<f64> = times.rows.iter().map(|r| r.iter().sum()).collect();
+    let report = StageReport {
+        model: args.model.model.display().to_string(),
+        capture: capture.display().to_string(),
+        threads: args.model.spec().threads,
+        scans: times.rows.len(),
+        inference_ms_median: stages[3].median_ms,
+        total_ms_p99: p99(&totals),
+        total_ms_median: median(&mut totals),
+        stages,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!("{} scans of {}, model {}, {} threads", report.scans, report.capture, report.model, report.threads);
+    for s in &report.stages {
+        println!("{:>10}: median {:9.3} ms, p99 {:9.3} ms", s.stage, s.median_ms, s.p99_ms);
+    }
+    println!("{:>10}: median {:9.3} ms, p99 {:9.3} ms", "total", report.total_ms_median, report.total_ms_p99);
+    Ok(())
 }
 
 #[derive(serde::Serialize)]
@@ -36,6 +107,9 @@ struct Report {
 
 /// Run `bench`.
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+    if let Some(capture) = &args.capture {
+        return run_capture(args, capture);
+    }
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
     let paths = if args.images.is_empty() {
         ["scene_a", "scene_b", "scene_c"]
@@ -55,11 +129,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         model.describe_into(&images[i % images.len()], &mut out)?;
         times.push(start.elapsed().as_secs_f64() * 1e3);
     }
-    let p99 = {
-        let mut sorted = times.clone();
-        sorted.sort_by(f64::total_cmp);
-        sorted[((sorted.len() as f64 * 0.99).ceil() as usize).clamp(1, sorted.len()) - 1]
-    };
+    let p99 = p99(&times);
     let report = Report {
         model: args.model.model.display().to_string(),
         threads: model.spec().threads,

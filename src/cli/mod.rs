@@ -1,6 +1,7 @@
 //! Subcommands of the binary; each file holds one.
 
 mod bench;
+mod bench_capture;
 mod bev;
 mod capture;
 mod describe;
@@ -72,7 +73,7 @@ pub struct ModelArgs {
 }
 
 impl ModelArgs {
-    fn spec(&self) -> ModelSpec {
+    pub(crate) fn spec(&self) -> ModelSpec {
         let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
         ModelSpec {
             input_height: self.height,
@@ -82,7 +83,7 @@ impl ModelArgs {
         }
     }
 
-    fn load(&self) -> anyhow::Result<DescriptorModel> {
+    pub(crate) fn load(&self) -> anyhow::Result<DescriptorModel> {
         Ok(DescriptorModel::load(&self.model, &self.spec())?)
     }
 }

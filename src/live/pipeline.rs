@@ -14,7 +14,7 @@ use super::setup::{assembler, payload_source, SetupError};
 use super::sink::{FixSink, LiveFix, NoFixReason};
 use crate::bev::{BevImage, BevProjector};
 use crate::config::Config;
-use crate::locate::{estimate, EstimateParams, FixQuality, NoFix};
+use crate::locate::{estimate, EstimateParams, FixQuality};
 use crate::map::{Map, MapError};
 use crate::model::{Descriptor, DescriptorModel, ModelError, ModelSpec};
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
@@ -297,11 +297,7 @@ fn estimate_stage(
         let out = match item {
             Item::Work(job) => {
                 done_at = Some(job.done_at);
-                let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(|e| match e {
-                    NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
-                    NoFix::Solver(s) => NoFixReason::Solver(s.to_string()),
-                    NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
-                });
+                let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(NoFixReason::from);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
                 LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
             }

@@ -2,7 +2,7 @@
 
 use std::io::Write;
 
-use crate::locate::{Fix, FixQuality};
+use crate::locate::{Fix, FixQuality, NoFix};
 
 /// Why a scan gave no position.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -17,6 +17,16 @@ pub enum NoFixReason {
     Solver(String),
     /// The model failed on the scan.
     Model(String),
+}
+
+impl From<NoFix> for NoFixReason {
+    fn from(e: NoFix) -> Self {
+        match e {
+            NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
+            NoFix::Solver(s) => NoFixReason::Solver(s.to_string()),
+            NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
+        }
+    }
 }
 
 /// One output of the pipeline.

@@ -102,6 +102,13 @@ pub fn references(map: &Map, top: usize, distances_squared: &[f32], eps_m: f64) 
 
 /// Estimate the position of a query descriptor; `scratch` holds the distances (reused between calls).
 pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut Vec<f32>) -> Result<Fix, NoFix> {
+    let (top, top_d) = retrieve(map, query, scratch)?;
+    locate(map, top, top_d, scratch, params)
+}
+
+/// Retrieval: the squared feature distances to every entry into `scratch`, and the top-1 entry with
+/// its feature distance.
+pub fn retrieve(map: &Map, query: &[f32], scratch: &mut Vec<f32>) -> Result<(usize, f64), NoFix> {
     let want = map.header().descriptor_dim as usize;
     if query.len() != want {
         return Err(NoFix::WrongDescriptor { got: query.len(), want });
@@ -113,7 +120,11 @@ pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut
         .min_by(|a, b| a.1.total_cmp(b.1))
         .map(|(i, d)| (i, *d as f64))
         .expect("a map has entries");
-    let top_d = top_d2.max(0.0).sqrt();
+    Ok((top, top_d2.max(0.0).sqrt()))
+}
+
+/// The position from a retrieval: acceptance, references, trilateration (see the module docs).
+pub fn locate(map: &Map, top: usize, top_d: f64, scratch: &[f32], params: &EstimateParams) -> Result<Fix, NoFix> {
     if top_d > params.accept_feature_distance {
         return Err(NoFix::NotRecognised(top_d));
     }

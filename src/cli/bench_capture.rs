@@ -1,0 +1,134 @@
+//! `bench --capture`: per-stage time of the whole scan path over a replayed capture, one stage after
+//! the other on this thread (no queues), with the sensor, BEV, map and model of a run configuration.
+//!
+//! Stages per scan: decode (the scan's packets decoded by a standalone decoder), assemble (the
+//! assembler's push of those packets minus that decode time: order checks, cut, point copy), BEV
+//! (point cloud fill and projection), inference, match (distances to every map entry, top-1),
+//! estimate (references, trilateration) and encode (MAVLink GPS_INPUT + ODOMETRY + VISION_POSITION_ESTIMATE,
+//! NMEA GGA + RMC + GST, DroneCAN Fix2). The capture is read into memory first.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use sha2::{Digest, Sha256};
+
+use bevplace_edge::bev::BevProjector;
+use bevplace_edge::config::Config;
+use bevplace_edge::live::{assembler, FixConverter, LiveFix};
+use bevplace_edge::locate::{locate, retrieve, EstimateParams};
+use bevplace_edge::map::Map;
+use bevplace_edge::model::DescriptorModel;
+use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
+use bevplace_edge::output::mavlink::{MavlinkConfig, MavlinkEncoder};
+use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
+use bevplace_edge::scan::{fill_from_sensor, PointCloud};
+use bevplace_edge::sensor::{AssemblerConfig, Capture, PacketPoints, PayloadSource, SensorModel};
+
+use super::ModelArgs;
+
+/// Stage names, in pipeline order.
+pub const STAGES: [&str; 7] = ["decode", "assemble", "bev", "inference", "match", "estimate", "encode"];
+
+/// Per-scan stage times (ms), one row per scan.
+pub struct StageTimes {
+    /// Rows of `STAGES.len()` values.
+    pub rows: Vec<[f64; 7]>,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn read_payloads(path: &Path, port: u16) -> anyhow::Result<Vec<Vec<u8>>> {
+    let mut capture = Capture::open(path, port).with_context(|| format!("opening {}", path.display()))?;
+    let mut payloads = Vec::new();
+    while let Some(received) = capture.next_payload()? {
+        payloads.push(received.payload.to_vec());
+    }
+    Ok(payloads)
+}
+
+/// Replay `capture` `passes` times through every stage with the configuration at `config_path`.
+pub fn measure(
+    model_args: &ModelArgs,
+    config_path: &Path,
+    capture: &Path,
+    passes: usize,
+) -> anyhow::Result<StageTimes> {
+    let config = Config::load(config_path, &[])?;
+    let model_bytes = std::fs::read(&model_args.model).with_context(|| model_args.model.display().to_string())?;
+    let map = Map::load(&config.map.path, Some(&Sha256::digest(&model_bytes).into()))?;
+    let mut model: DescriptorModel = model_args.load()?;
+    let mut descriptor = model.new_descriptor();
+    let sensor = SensorModel::from_name(&config.sensor.model).context("sensor.model")?;
+    let max_points = AssemblerConfig::for_model(sensor).max_points;
+    let mut projector = BevProjector::new(config.bev.resolve()?, max_points)?;
+    let mut cloud = PointCloud::with_capacity(max_points);
+    let params = EstimateParams {
+        accept_feature_distance: config.map.accept_feature_distance,
+        eps_m: config.map.eps_m.unwrap_or(map.header().positive_m),
+        ..EstimateParams::for_map(&map)
+    };
+    let origin = config.geodetic.map(|g| bevplace_edge::map::GeodeticOrigin {
+        lat_deg: g.lat_deg,
+        lon_deg: g.lon_deg,
+        alt_m: g.alt_m,
+        heading_deg: g.heading_deg,
+    });
+    let mut converter = FixConverter::new(origin.or(map.header().origin)).map_err(anyhow::Error::msg)?;
+    let mut mavlink = MavlinkEncoder::new(MavlinkConfig { axes: converter.axes(), ..MavlinkConfig::default() });
+    let nmea = NmeaEncoder::new(NmeaConfig { axes: converter.axes(), ..NmeaConfig::default() });
+    let dronecan = DroneCanConfig { axes: converter.axes(), ..DroneCanConfig::default() };
+
+    let port = match &config.source {
+        bevplace_edge::config::SourceConfig::Pcap { port, .. } => *port,
+        _ => 2368,
+    };
+    let payloads = read_payloads(capture, port)?;
+    let mut asm = assembler(&config.sensor)?;
+    let decoder = asm.decoder().clone();
+    let mut packet_points = PacketPoints::new();
+    let mut scratch = Vec::with_capacity(map.entries().len());
+    let mut rows = Vec::new();
+    let (mut decode_ms, mut push_ms) = (0.0, 0.0);
+    for _ in 0..passes {
+        for payload in &payloads {
+            let t = Instant::now();
+            let _ = decoder.decode_payload(payload, &mut packet_points);
+            decode_ms += ms(t.elapsed());
+            let t = Instant::now();
+            let scan = asm.push(payload);
+            push_ms += ms(t.elapsed());
+            let Some(scan) = scan else { continue };
+            let t = Instant::now();
+            fill_from_sensor(scan.points, &mut cloud);
+            projector.project(cloud.points());
+            let bev_ms = ms(t.elapsed());
+            let t = Instant::now();
+            model.describe_into(projector.image(), &mut descriptor)?;
+            let inference_ms = ms(t.elapsed());
+            let t = Instant::now();
+            let retrieved = retrieve(&map, descriptor.values(), &mut scratch);
+            let match_ms = ms(t.elapsed());
+            let t = Instant::now();
+            let fix = retrieved.and_then(|(top, d)| locate(&map, top, d, &scratch, &params));
+            let estimate_ms = ms(t.elapsed());
+            let live = LiveFix { scan: None, time_unix_us: 0, fix: fix.map_err(|e| e.into()), latency_ms: None };
+            let t = Instant::now();
+            let out = converter.convert(&live);
+            let mut bytes = mavlink.gps_input(&out).len();
+            bytes += mavlink.odometry(&out).map_or(0, <[u8]>::len);
+            bytes += mavlink.vision_position_estimate(&out).map_or(0, <[u8]>::len);
+            bytes += [nmea.gga(&out), nmea.rmc(&out), nmea.gst(&out)].iter().map(|s| s.len()).sum::<usize>();
+            bytes += fix2_payload(&out, &dronecan).len();
+            let encode_ms = ms(t.elapsed());
+            std::hint::black_box(bytes);
+            let assemble_ms = (push_ms - decode_ms).max(0.0);
+            rows.push([decode_ms, assemble_ms, bev_ms, inference_ms, match_ms, estimate_ms, encode_ms]);
+            (decode_ms, push_ms) = (0.0, 0.0);
+        }
+    }
+    anyhow::ensure!(!rows.is_empty(), "{}: no complete revolution", capture.display());
+    Ok(StageTimes { rows })
+}
