@@ -4,7 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-use bevplace_edge::locate::{estimate, DistanceMapping, EstimateParams};
+use bevplace_edge::locate::{estimate, DistanceMapping, EstimateParams, Scratch};
 use bevplace_edge::map::{EncodedDescriptors, Encoding, Map, MapBody, MapEntry, MapHeader};
 use bevplace_edge::model::Descriptor;
 
@@ -66,7 +66,7 @@ fn bench_locate(c: &mut Criterion) {
     ] {
         let map = synthetic_map(entries, encoding);
         let params = EstimateParams::for_map(&map);
-        let mut scratch = Vec::with_capacity(entries);
+        let mut scratch = Scratch::for_map(&map);
         group.bench_with_input(BenchmarkId::new(encoding.name(), entries), &entries, |b, _| {
             b.iter(|| estimate(&map, query.values(), &params, &mut scratch).ok())
         });

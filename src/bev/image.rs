@@ -55,6 +55,14 @@ impl BevImage {
         BevImage { height, width, pixels: vec![0; height * width] }
     }
 
+    /// Become a copy of `other`, reusing this image's buffer (no allocation when it is large enough).
+    pub fn copy_from(&mut self, other: &BevImage) {
+        self.height = other.height;
+        self.width = other.width;
+        self.pixels.clear();
+        self.pixels.extend_from_slice(&other.pixels);
+    }
+
     /// An image from row-major pixels; `None` when the length does not match.
     pub fn from_pixels(height: usize, width: usize, pixels: Vec<u8>) -> Option<Self> {
         (pixels.len() == height * width).then_some(BevImage { height, width, pixels })

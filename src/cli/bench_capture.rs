@@ -16,7 +16,7 @@ use sha2::{Digest, Sha256};
 use bevplace_edge::bev::BevProjector;
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{assembler, FixConverter, LiveFix};
-use bevplace_edge::locate::{locate, retrieve, EstimateParams};
+use bevplace_edge::locate::{locate, retrieve, EstimateParams, Scratch};
 use bevplace_edge::map::Map;
 use bevplace_edge::model::DescriptorModel;
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
@@ -89,7 +89,7 @@ pub fn measure(
     let mut asm = assembler(&config.sensor)?;
     let decoder = asm.decoder().clone();
     let mut packet_points = PacketPoints::new();
-    let mut scratch = Vec::with_capacity(map.entries().len());
+    let mut scratch = Scratch::for_map(&map);
     let mut rows = Vec::new();
     let (mut decode_ms, mut push_ms) = (0.0, 0.0);
     for _ in 0..passes {
@@ -112,7 +112,7 @@ pub fn measure(
             let retrieved = retrieve(&map, descriptor.values(), &mut scratch);
             let match_ms = ms(t.elapsed());
             let t = Instant::now();
-            let fix = retrieved.and_then(|(top, d)| locate(&map, top, d, &scratch, &params));
+            let fix = retrieved.and_then(|(top, d)| locate(&map, top, d, &params, &mut scratch));
             let estimate_ms = ms(t.elapsed());
             let live = LiveFix { scan: None, time_unix_us: 0, fix: fix.map_err(|e| e.into()), latency_ms: None };
             let t = Instant::now();

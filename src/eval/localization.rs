@@ -1,7 +1,7 @@
 //! Localisation quality over a query set against a map: recall, precision-recall over the acceptance
 //! threshold, and position errors of the top-1 match and of the estimator.
 
-use crate::locate::{estimate, references, EstimateParams, FixQuality};
+use crate::locate::{estimate, references, EstimateParams, FixQuality, Scratch};
 use crate::map::Map;
 use crate::model::Descriptor;
 
@@ -45,7 +45,7 @@ fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
 pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], positive_m: f64) -> Vec<QueryOutcome> {
     let params = EstimateParams { eps_m: positive_m, ..EstimateParams::for_map(map) };
     let one_percent = ((map.entries().len() as f64 / 100.0).round() as usize).max(1);
-    let mut scratch = Vec::new();
+    let mut scratch = Scratch::for_map(map);
     let mut order: Vec<(f32, usize)> = Vec::new();
     queries
         .iter()
@@ -53,10 +53,15 @@ pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], p
         .map(|(q, &t)| {
             let fix = estimate(map, q.values(), &params, &mut scratch);
             let pos = |i: usize| [map.entries()[i].x, map.entries()[i].y];
-            let (top, top_d2) =
-                scratch.iter().copied().enumerate().min_by(|a, b| a.1.total_cmp(&b.1)).expect("non-empty map");
+            let (top, top_d2) = scratch
+                .distances()
+                .iter()
+                .copied()
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("non-empty map");
             order.clear();
-            order.extend(scratch.iter().copied().zip(0..));
+            order.extend(scratch.distances().iter().copied().zip(0..));
             let k = one_percent.min(order.len());
             order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
             QueryOutcome {
@@ -67,7 +72,7 @@ pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], p
                 top1_error_m: planar(pos(top), t),
                 estimate_error_m: fix.as_ref().ok().map(|f| planar(f.position, t)),
                 trilaterated: fix.as_ref().is_ok_and(|f| f.quality == FixQuality::Estimated),
-                reference_distances: references(map, top, &scratch, params.eps_m)
+                reference_distances: references(map, top, scratch.distances(), params.eps_m)
                     .iter()
                     .map(|r| (planar(r.position, t), r.distance_m))
                     .collect(),

@@ -6,9 +6,11 @@ mod pipeline;
 mod queue;
 mod setup;
 mod sink;
+mod stage;
 
 pub use outputs::{configured_sinks, FixConverter};
 pub use pipeline::{localizer_from, Localizer, RunError, RunReport};
 pub use queue::LatestQueue;
 pub use setup::{assembler, payload_source, SetupError};
 pub use sink::{FixSink, JsonLines, LiveFix, NoFixReason};
+pub use stage::{current_stage, Stage};

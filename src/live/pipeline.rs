@@ -12,9 +12,10 @@ use sha2::{Digest, Sha256};
 use super::queue::LatestQueue;
 use super::setup::{assembler, payload_source, SetupError};
 use super::sink::{FixSink, LiveFix, NoFixReason};
+use super::stage::{enter, Stage};
 use crate::bev::{BevImage, BevProjector};
 use crate::config::Config;
-use crate::locate::{estimate, EstimateParams, FixQuality};
+use crate::locate::{estimate, EstimateParams, FixQuality, Scratch};
 use crate::map::{Map, MapError};
 use crate::model::{Descriptor, DescriptorModel, ModelError, ModelSpec};
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
@@ -95,7 +96,10 @@ impl Localizer {
     pub fn new(config: Config) -> Result<Self, RunError> {
         let model_bytes = std::fs::read(&config.model.path)
             .map_err(|e| RunError::Io(format!("{}: {e}", config.model.path.display())))?;
-        let map = Map::load(&config.map.path, Some(&Sha256::digest(&model_bytes).into()))?;
+        let mut map = Map::load(&config.map.path, Some(&Sha256::digest(&model_bytes).into()))?;
+        if let Some(eps) = config.map.eps_m {
+            map.set_neighbour_radius(eps);
+        }
         let model_spec = ModelSpec {
             input_height: config.model.input_height,
             input_width: config.model.input_width,
@@ -132,9 +136,15 @@ impl Localizer {
         let mut describer = DescriptorModel::load(&cfg.model.path, &self.model_spec)?;
         let depth = cfg.pipeline.queue_depth;
         let (q_bev, q_model, q_match) = (LatestQueue::new(depth), LatestQueue::new(depth), LatestQueue::new(depth));
-        let pool = LatestQueue::new(depth + 3);
+        // Buffer pools, filled once: a stage takes a buffer, the next gives it back (also when a
+        // queue drops it), so the scan path allocates nothing per scan.
+        let (pool, images, descriptors) =
+            (LatestQueue::new(depth + 3), LatestQueue::new(depth + 3), LatestQueue::new(depth + 3));
+        let side = projector.params().side();
         for _ in 0..depth + 3 {
             pool.push(PointCloud::with_capacity(max_points));
+            images.push(BevImage::zeros(side, side));
+            descriptors.push(Descriptor::zeros(self.model_spec.descriptor_dim));
         }
         let params = EstimateParams {
             accept_feature_distance: cfg.map.accept_feature_distance,
@@ -143,32 +153,36 @@ impl Localizer {
         };
         let min_points = cfg.sensor.min_points;
         let mut report = RunReport::default();
-        let mut latencies = Vec::new();
+        let mut latencies = LatencyLog::with_capacity(LATENCY_WINDOW);
         let mut scan_count = 0;
         std::thread::scope(|scope| {
             scope.spawn(|| {
+                enter(Stage::Receive);
                 receive_stage(&mut scans, &pool, &q_bev, min_points, stop, &mut scan_count);
                 q_bev.close();
             });
             scope.spawn(|| {
-                bev_stage(&mut projector, &q_bev, &pool, &q_model);
+                enter(Stage::Bev);
+                bev_stage(&mut projector, &q_bev, &pool, &images, &q_model);
                 q_model.close();
             });
             scope.spawn(|| {
-                model_stage(&mut describer, &q_model, &q_match);
+                enter(Stage::Model);
+                model_stage(&mut describer, &q_model, &images, &descriptors, &q_match);
                 q_match.close();
             });
-            estimate_stage(&self.map, &params, &q_match, sinks, &mut report, &mut latencies);
+            let previous = enter(Stage::Estimate);
+            estimate_stage(&self.map, &params, &q_match, &descriptors, sinks, &mut report, &mut latencies);
+            enter(previous);
         });
         report.scans = scan_count;
         report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
-        let third = latencies.len() / 3;
-        report.latency_ms_median_thirds = [
-            quantile(&mut latencies[..third].to_vec(), 0.5),
-            quantile(&mut latencies[latencies.len() - third..].to_vec(), 0.5),
-        ];
-        report.latency_ms_median = quantile(&mut latencies, 0.5);
-        report.latency_ms_p99 = quantile(&mut latencies, 0.99);
+        let mut window = latencies.in_order();
+        let third = window.len() / 3;
+        report.latency_ms_median_thirds =
+            [quantile(&mut window[..third].to_vec(), 0.5), quantile(&mut window[window.len() - third..].to_vec(), 0.5)];
+        report.latency_ms_median = quantile(&mut window, 0.5);
+        report.latency_ms_p99 = quantile(&mut window, 0.99);
         report.duration_s = started.elapsed().as_secs_f64();
         let s = scans.assembler().stats();
         log::info!(
@@ -176,6 +190,36 @@ impl Localizer {
             s.packets, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
         );
         Ok(report)
+    }
+}
+
+/// Fixes whose latency the run summary keeps (the most recent ones).
+const LATENCY_WINDOW: usize = 100_000;
+
+/// The latencies of the most recent fixes, in memory reserved at start.
+struct LatencyLog {
+    values: Vec<f64>,
+    next: usize,
+}
+
+impl LatencyLog {
+    fn with_capacity(capacity: usize) -> Self {
+        LatencyLog { values: Vec::with_capacity(capacity), next: 0 }
+    }
+
+    fn push(&mut self, latency_ms: f64) {
+        if self.values.len() < self.values.capacity() {
+            self.values.push(latency_ms);
+        } else {
+            self.values[self.next] = latency_ms;
+            self.next = (self.next + 1) % self.values.len();
+        }
+    }
+
+    /// Oldest first.
+    fn in_order(&self) -> Vec<f64> {
+        let (newer, older) = self.values.split_at(self.next);
+        older.iter().chain(newer).copied().collect()
     }
 }
 
@@ -212,11 +256,7 @@ fn receive_stage<S: ScanSource>(
                     });
                     continue;
                 }
-                if let Some(Item::Work(old)) =
-                    out.push(Item::Work(Job { scan: info.index, payload: cloud, done_at, wall_us }))
-                {
-                    pool.push(old.payload);
-                }
+                push_recycling(out, pool, Item::Work(Job { scan: info.index, payload: cloud, done_at, wall_us }));
             }
             Ok(None) => return,
             Err(ScanSourceError::Payload(SourceError::Silence(_))) => {
@@ -232,53 +272,84 @@ fn receive_stage<S: ScanSource>(
     }
 }
 
+/// Take a buffer from `pool`, waiting; `None` once the pool is closed.
+fn take<T>(pool: &LatestQueue<T>) -> Option<T> {
+    loop {
+        match pool.pop_timeout(POLL) {
+            Ok(Some(item)) => return Some(item),
+            Ok(None) => continue,
+            Err(()) => return None,
+        }
+    }
+}
+
+/// Push `item` to `out`; a work item it displaces gives its buffer back to `pool`.
+fn push_recycling<T>(out: &LatestQueue<Item<T>>, pool: &LatestQueue<T>, item: Item<T>) {
+    if let Some(Item::Work(old)) = out.push(item) {
+        pool.push(old.payload);
+    }
+}
+
 fn bev_stage(
     projector: &mut BevProjector,
     input: &LatestQueue<Item<PointCloud>>,
-    pool: &LatestQueue<PointCloud>,
+    clouds: &LatestQueue<PointCloud>,
+    images: &LatestQueue<BevImage>,
     out: &LatestQueue<Item<BevImage>>,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
-        out.push(match item {
+        let next = match item {
             Item::Work(job) => {
                 projector.project(job.payload.points());
-                pool.push(job.payload);
-                Item::Work(Job {
-                    scan: job.scan,
-                    payload: projector.image().clone(),
-                    done_at: job.done_at,
-                    wall_us: job.wall_us,
-                })
+                clouds.push(job.payload);
+                let Some(mut image) = take(images) else { return };
+                image.copy_from(projector.image());
+                Item::Work(Job { scan: job.scan, payload: image, done_at: job.done_at, wall_us: job.wall_us })
             }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
-        });
+        };
+        push_recycling(out, images, next);
     }
 }
 
-fn model_stage(model: &mut DescriptorModel, input: &LatestQueue<Item<BevImage>>, out: &LatestQueue<Item<Descriptor>>) {
-    let mut descriptor = model.new_descriptor();
+fn model_stage(
+    model: &mut DescriptorModel,
+    input: &LatestQueue<Item<BevImage>>,
+    images: &LatestQueue<BevImage>,
+    descriptors: &LatestQueue<Descriptor>,
+    out: &LatestQueue<Item<Descriptor>>,
+) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
-        out.push(match item {
-            Item::Work(job) => match model.describe_into(&job.payload, &mut descriptor) {
-                Ok(()) => Item::Work(Job {
-                    scan: job.scan,
-                    payload: descriptor.clone(),
-                    done_at: job.done_at,
-                    wall_us: job.wall_us,
-                }),
-                Err(e) => {
-                    log::error!("scan {}: {e}", job.scan);
-                    Item::NoFix {
-                        scan: Some(job.scan),
-                        reason: NoFixReason::Model(e.to_string()),
+        let next = match item {
+            Item::Work(job) => {
+                let Some(mut descriptor) = take(descriptors) else { return };
+                enter(Stage::Inference);
+                let described = model.describe_into(&job.payload, &mut descriptor);
+                enter(Stage::Model);
+                images.push(job.payload);
+                match described {
+                    Ok(()) => Item::Work(Job {
+                        scan: job.scan,
+                        payload: descriptor,
+                        done_at: job.done_at,
                         wall_us: job.wall_us,
+                    }),
+                    Err(e) => {
+                        descriptors.push(descriptor);
+                        log::error!("scan {}: {e}", job.scan);
+                        Item::NoFix {
+                            scan: Some(job.scan),
+                            reason: NoFixReason::Model(e.to_string()),
+                            wall_us: job.wall_us,
+                        }
                     }
                 }
-            },
+            }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
-        });
+        };
+        push_recycling(out, descriptors, next);
     }
 }
 
@@ -286,11 +357,12 @@ fn estimate_stage(
     map: &Map,
     params: &EstimateParams,
     input: &LatestQueue<Item<Descriptor>>,
+    descriptors: &LatestQueue<Descriptor>,
     sinks: &mut [Box<dyn FixSink>],
     report: &mut RunReport,
-    latencies: &mut Vec<f64>,
+    latencies: &mut LatencyLog,
 ) {
-    let mut scratch = Vec::with_capacity(map.entries().len());
+    let mut scratch = Scratch::for_map(map);
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
         let mut done_at = None;
@@ -298,6 +370,7 @@ fn estimate_stage(
             Item::Work(job) => {
                 done_at = Some(job.done_at);
                 let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(NoFixReason::from);
+                descriptors.push(job.payload);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
                 LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
             }

@@ -14,7 +14,7 @@ pub enum NoFixReason {
     /// The top-1 match is too far in feature space.
     NotRecognised(f64),
     /// Trilateration failed.
-    Solver(String),
+    Solver(crate::locate::SolveError),
     /// The model failed on the scan.
     Model(String),
 }
@@ -23,7 +23,7 @@ impl From<NoFix> for NoFixReason {
     fn from(e: NoFix) -> Self {
         match e {
             NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
-            NoFix::Solver(s) => NoFixReason::Solver(s.to_string()),
+            NoFix::Solver(s) => NoFixReason::Solver(s),
             NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
         }
     }

@@ -87,34 +87,67 @@ pub struct Reference {
     pub clamped: bool,
 }
 
+/// Work buffers of the estimator, sized for a map once so that estimating allocates nothing.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    distances: Vec<f32>,
+    observations: Vec<([f64; 2], f64)>,
+}
+
+impl Scratch {
+    /// Buffers for `map` (its entry count and largest neighbourhood).
+    pub fn for_map(map: &Map) -> Self {
+        Scratch {
+            distances: Vec::with_capacity(map.entries().len()),
+            observations: Vec::with_capacity(map.max_neighbours()),
+        }
+    }
+
+    /// Squared feature distances of the last query to every entry.
+    pub fn distances(&self) -> &[f32] {
+        &self.distances
+    }
+}
+
+/// The entries within `eps_m` of entry `top`: the map's precomputed neighbourhood when its radius is
+/// `eps_m` (no allocation), else a k-d tree query.
+fn reference_entries(map: &Map, top: usize, eps_m: f64) -> std::borrow::Cow<'_, [u32]> {
+    if map.neighbour_radius() == eps_m {
+        std::borrow::Cow::Borrowed(map.neighbours(top))
+    } else {
+        let e = &map.entries()[top];
+        std::borrow::Cow::Owned(map.within([e.x, e.y], eps_m).into_iter().map(|i| i as u32).collect())
+    }
+}
+
+fn reference(map: &Map, k: usize, distances_squared: &[f32]) -> Reference {
+    let e = &map.entries()[k];
+    let r = e.mapping.geometric_distance((distances_squared[k] as f64).max(0.0).sqrt());
+    Reference { entry: k, position: [e.x, e.y], distance_m: r.distance_m, clamped: r.clamped }
+}
+
 /// The references of a query whose squared feature distances to every entry are `distances_squared`:
 /// the `top` entry and every entry within `eps_m` of it, with their recovered distances.
 pub fn references(map: &Map, top: usize, distances_squared: &[f32], eps_m: f64) -> Vec<Reference> {
-    let entries = map.entries();
-    map.within([entries[top].x, entries[top].y], eps_m)
-        .into_iter()
-        .map(|k| {
-            let r = entries[k].mapping.geometric_distance((distances_squared[k] as f64).max(0.0).sqrt());
-            Reference { entry: k, position: [entries[k].x, entries[k].y], distance_m: r.distance_m, clamped: r.clamped }
-        })
-        .collect()
+    reference_entries(map, top, eps_m).iter().map(|&k| reference(map, k as usize, distances_squared)).collect()
 }
 
-/// Estimate the position of a query descriptor; `scratch` holds the distances (reused between calls).
-pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut Vec<f32>) -> Result<Fix, NoFix> {
+/// Estimate the position of a query descriptor; `scratch` is reused between calls.
+pub fn estimate(map: &Map, query: &[f32], params: &EstimateParams, scratch: &mut Scratch) -> Result<Fix, NoFix> {
     let (top, top_d) = retrieve(map, query, scratch)?;
-    locate(map, top, top_d, scratch, params)
+    locate(map, top, top_d, params, scratch)
 }
 
 /// Retrieval: the squared feature distances to every entry into `scratch`, and the top-1 entry with
 /// its feature distance.
-pub fn retrieve(map: &Map, query: &[f32], scratch: &mut Vec<f32>) -> Result<(usize, f64), NoFix> {
+pub fn retrieve(map: &Map, query: &[f32], scratch: &mut Scratch) -> Result<(usize, f64), NoFix> {
     let want = map.header().descriptor_dim as usize;
     if query.len() != want {
         return Err(NoFix::WrongDescriptor { got: query.len(), want });
     }
-    map.distances_squared(query, scratch);
+    map.distances_squared(query, &mut scratch.distances);
     let (top, top_d2) = scratch
+        .distances
         .iter()
         .enumerate()
         .min_by(|a, b| a.1.total_cmp(b.1))
@@ -124,15 +157,20 @@ pub fn retrieve(map: &Map, query: &[f32], scratch: &mut Vec<f32>) -> Result<(usi
 }
 
 /// The position from a retrieval: acceptance, references, trilateration (see the module docs).
-pub fn locate(map: &Map, top: usize, top_d: f64, scratch: &[f32], params: &EstimateParams) -> Result<Fix, NoFix> {
+pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratch: &mut Scratch) -> Result<Fix, NoFix> {
     if top_d > params.accept_feature_distance {
         return Err(NoFix::NotRecognised(top_d));
     }
     let entries = map.entries();
     let start = [entries[top].x, entries[top].y];
-    let refs = references(map, top, scratch, params.eps_m);
-    let clamped = refs.iter().filter(|r| r.clamped).count();
-    let observations: Vec<([f64; 2], f64)> = refs.iter().map(|r| (r.position, r.distance_m)).collect();
+    let mut clamped = 0;
+    scratch.observations.clear();
+    for &k in reference_entries(map, top, params.eps_m).iter() {
+        let r = reference(map, k as usize, &scratch.distances);
+        clamped += usize::from(r.clamped);
+        scratch.observations.push((r.position, r.distance_m));
+    }
+    let observations = &scratch.observations;
     let v = params.match_only_sigma_m.powi(2);
     let match_only = Fix {
         position: start,
@@ -146,7 +184,7 @@ pub fn locate(map: &Map, top: usize, top_d: f64, scratch: &[f32], params: &Estim
     if observations.len() < 3 {
         return Ok(match_only);
     }
-    let solution = trilaterate(&observations, start).map_err(NoFix::Solver)?;
+    let solution = trilaterate(observations, start).map_err(NoFix::Solver)?;
     let moved = ((solution.position[0] - start[0]).powi(2) + (solution.position[1] - start[1]).powi(2)).sqrt();
     if moved > params.eps_m {
         // The references all lie within eps of the top match, and so must the query if the match is

@@ -5,6 +5,8 @@ mod estimate;
 mod mapping;
 mod trilaterate;
 
-pub use estimate::{estimate, locate, references, retrieve, EstimateParams, Fix, FixQuality, NoFix, Reference};
+pub use estimate::{
+    estimate, locate, references, retrieve, EstimateParams, Fix, FixQuality, NoFix, Reference, Scratch,
+};
 pub use mapping::{DistanceMapping, FitError, Recovered};
 pub use trilaterate::{trilaterate, Solution, SolveError};

@@ -21,7 +21,7 @@ pub struct Solution {
 }
 
 /// Why trilateration gave no solution.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, thiserror::Error)]
 pub enum SolveError {
     /// Fewer than three references.
     #[error("{0} references, at least 3 needed")]

@@ -17,6 +17,15 @@ pub struct Map {
     body: MapBody,
     tree: ImmutableKdTree<f64, 2>,
     file_bytes: u64,
+    neighbourhoods: Neighbourhoods,
+}
+
+/// For every entry, the entries within a fixed radius of it (itself included), computed once so that
+/// the estimator finds a match's references without allocating.
+struct Neighbourhoods {
+    radius_m: f64,
+    offsets: Vec<u32>,
+    items: Vec<u32>,
 }
 
 impl Map {
@@ -47,7 +56,42 @@ impl Map {
             path: name.to_string(),
             reason: format!("cannot index positions: {e}"),
         })?;
-        Ok(Map { body, tree, file_bytes })
+        let mut map = Map {
+            body,
+            tree,
+            file_bytes,
+            neighbourhoods: Neighbourhoods { radius_m: 0.0, offsets: vec![0], items: Vec::new() },
+        };
+        map.set_neighbour_radius(map.body.header.positive_m);
+        Ok(map)
+    }
+
+    /// Recompute the neighbourhoods [`Map::neighbours`] returns for another radius (m).
+    pub fn set_neighbour_radius(&mut self, radius_m: f64) {
+        let mut offsets = Vec::with_capacity(self.body.entries.len() + 1);
+        let mut items = Vec::new();
+        offsets.push(0);
+        for e in &self.body.entries {
+            items.extend(self.within([e.x, e.y], radius_m).into_iter().map(|i| i as u32));
+            offsets.push(items.len() as u32);
+        }
+        self.neighbourhoods = Neighbourhoods { radius_m, offsets, items };
+    }
+
+    /// The radius of [`Map::neighbours`] (m): the positive radius unless set otherwise.
+    pub fn neighbour_radius(&self) -> f64 {
+        self.neighbourhoods.radius_m
+    }
+
+    /// Entries within the neighbour radius of entry `i` (itself included).
+    pub fn neighbours(&self, i: usize) -> &[u32] {
+        let n = &self.neighbourhoods;
+        &n.items[n.offsets[i] as usize..n.offsets[i + 1] as usize]
+    }
+
+    /// The largest neighbourhood.
+    pub fn max_neighbours(&self) -> usize {
+        self.neighbourhoods.offsets.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0)
     }
 
     /// Header.

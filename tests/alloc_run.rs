@@ -1,0 +1,145 @@
+//! `run`'s pipeline on the shipped replay capture under a counting allocator: once warm, a scan costs
+//! no allocation outside the inference call (receive, assemble, BEV, match, estimate, MAVLink and
+//! NMEA frames written to serial ports), and the inference call's allocations per scan stay bounded
+//! (tract's state is reused, so they do not grow).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::io::Read;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use bevplace_edge::config::Config;
+use bevplace_edge::live::{configured_sinks, current_stage, FixSink, LiveFix, Localizer, Stage};
+
+mod common;
+use common::open_pty;
+
+struct Counting;
+
+static INFERENCE: AtomicU64 = AtomicU64::new(0);
+static PIPELINE: AtomicU64 = AtomicU64::new(0);
+static BYTES_IN_INFERENCE: AtomicU64 = AtomicU64::new(0);
+/// Allocations per stage (index: `Stage as usize`).
+static BY_STAGE: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
+
+fn count(size: usize) {
+    let stage = current_stage();
+    BY_STAGE[stage as usize].fetch_add(1, Ordering::Relaxed);
+    match stage {
+        Stage::Inference => {
+            INFERENCE.fetch_add(1, Ordering::Relaxed);
+            BYTES_IN_INFERENCE.fetch_add(size as u64, Ordering::Relaxed);
+        }
+        Stage::None => {}
+        _ => {
+            PIPELINE.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count(layout.size());
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count(new_size);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Records the counters at every fix, into room reserved up front.
+struct Snapshots(Arc<Mutex<Vec<(u64, u64, u64)>>>);
+
+impl FixSink for Snapshots {
+    fn name(&self) -> &str {
+        "snapshots"
+    }
+    fn send(&mut self, _fix: &LiveFix) -> std::io::Result<()> {
+        let mut v = self.0.lock().unwrap();
+        if v.len() < v.capacity() {
+            v.push((
+                PIPELINE.load(Ordering::Relaxed),
+                INFERENCE.load(Ordering::Relaxed),
+                BYTES_IN_INFERENCE.load(Ordering::Relaxed),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Reads and discards what the pty receives, without allocating, until every slave is closed.
+fn discard(mut master: std::fs::File) -> std::thread::JoinHandle<usize> {
+    std::thread::spawn(move || {
+        let (mut total, mut chunk) = (0, [0u8; 4096]);
+        while let Ok(n) = master.read(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+            total += n;
+        }
+        total
+    })
+}
+
+#[test]
+fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    std::env::set_current_dir(&root).unwrap();
+    let (mavlink, nmea) = (open_pty().unwrap(), open_pty().unwrap());
+    let readers = [discard(mavlink.master.try_clone().unwrap()), discard(nmea.master.try_clone().unwrap())];
+    let overrides = vec![
+        "source.speed=1000.0".to_string(),
+        "pipeline.queue_depth=64".into(),
+        "model.threads=1".into(),
+        "geodetic={lat_deg=47.4, lon_deg=8.5, alt_m=488.0, heading_deg=0.0}".into(),
+        format!(
+            "outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"gps_input\", \"odometry\"], rate_hz=1e6}}",
+            mavlink.path
+        ),
+        format!("outputs.nmea={{device=\"{}\", baud=115200, rate_hz=1e6}}", nmea.path),
+    ];
+    let config = Config::load(&root.join("config/replay-demo.toml"), &overrides).unwrap();
+    let localizer = Localizer::new(config.clone()).unwrap();
+    let mut sinks = configured_sinks(&config, None).unwrap();
+    let snapshots = Arc::new(Mutex::new(Vec::with_capacity(1000)));
+    sinks.push(Box::new(Snapshots(snapshots.clone())));
+    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    drop(sinks);
+    drop((mavlink, nmea));
+    let written: usize = readers.into_iter().map(|r| r.join().unwrap()).sum();
+
+    let snaps = snapshots.lock().unwrap().clone();
+    assert_eq!(snaps.len() as u64, report.scans, "one output per scan: {report:?}");
+    assert!(snaps.len() >= 20, "{report:?}");
+    assert!(written > 0, "the serial outputs wrote nothing");
+    let by_stage: Vec<u64> = BY_STAGE.iter().map(|c| c.load(Ordering::Relaxed)).collect();
+    println!("allocations by stage over the run (none, receive, bev, model, inference, estimate): {by_stage:?}");
+    let warm = 3;
+    let per_scan: Vec<(u64, u64, u64)> =
+        snaps.windows(2).map(|w| (w[1].0 - w[0].0, w[1].1 - w[0].1, w[1].2 - w[0].2)).collect();
+    let steady = &per_scan[warm..];
+    let pipeline: u64 = steady.iter().map(|s| s.0).sum();
+    let inference: Vec<u64> = steady.iter().map(|s| s.1).collect();
+    let (min, max) = (*inference.iter().min().unwrap(), *inference.iter().max().unwrap());
+    let bytes = steady.iter().map(|s| s.2).max().unwrap();
+    println!(
+        "{} scans, {written} bytes to the serial ports; warm-up (first {warm}): {} pipeline and {} inference allocations; \
+         after: {pipeline} pipeline allocations in {} scans, inference allocations per scan {min}..{max} (at most {bytes} bytes)",
+        snaps.len(),
+        snaps[warm].0,
+        snaps[warm].1,
+        steady.len()
+    );
+    assert_eq!(pipeline, 0, "allocations outside inference after warm-up: {per_scan:?}");
+    let first_half_max = inference[..inference.len() / 2].iter().max().unwrap();
+    let second_half_max = inference[inference.len() / 2..].iter().max().unwrap();
+    assert!(second_half_max <= first_half_max, "inference allocations grow: {inference:?}");
+}
