@@ -1,4 +1,5 @@
-//! Per-operator time of a descriptor model in tract: `cargo run --release --example profile_model -- MODEL.onnx [RUNS]`.
+//! Per-operator time of a descriptor model in tract: `cargo run --release --example profile_model -- MODEL.onnx [RUNS] [TOP] [THREADS]`
+//! (TOP: how many of the slowest operators to list, default 40; THREADS: default 1).
 
 use std::collections::HashMap;
 use std::time::Instant;
@@ -7,10 +8,16 @@ use tract_onnx::prelude::*;
 
 fn main() -> TractResult<()> {
     let args: Vec<String> = std::env::args().collect();
-    let path = args.get(1).expect("usage: profile_model MODEL.onnx [RUNS]");
+    let path = args.get(1).expect("usage: profile_model MODEL.onnx [RUNS] [TOP] [THREADS]");
     let runs: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let top: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(40);
+    let threads: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
     let model = tract_onnx::onnx().model_for_path(path)?.into_optimized()?;
-    let plan = model.into_runnable()?;
+    let options = RunOptions {
+        executor: (threads > 1).then(|| multithread::Executor::multithread(threads)),
+        ..Default::default()
+    };
+    let plan = model.into_runnable_with_options(&options)?;
     let mut state = TypedSimpleState::new(&plan)?;
     let input: Tensor = Tensor::zero::<f32>(&[1, 1, 151, 151])?;
     let mut per_op: HashMap<String, (f64, usize)> = HashMap::new();
@@ -36,7 +43,7 @@ fn main() -> TractResult<()> {
     let mut rows: Vec<_> = per_op.into_iter().collect();
     rows.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
     println!("run totals (ms): {totals:.1?}");
-    for (name, (ms, n)) in rows.iter().take(40) {
+    for (name, (ms, n)) in rows.iter().take(top) {
         println!("{ms:9.2} ms  {:5} calls/run  {name}", n / (runs - 1).max(1));
     }
     Ok(())

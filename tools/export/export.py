@@ -2,6 +2,9 @@
 
     python3 tools/export/export.py --checkpoint CKPT --out OUT.onnx [--size 151]
     python3 tools/export/export.py --out OUT.onnx [--seed 0]      # seeded reference weights
+
+--fast writes the fast layout (graph_fast.py: the same descriptors up to float rounding, several
+times faster group CNN in tract); without it the plain layout the committed models use.
 """
 
 import argparse
@@ -18,9 +21,12 @@ import graph  # noqa: E402
 import seeded  # noqa: E402
 
 
-def export(net, out, size, source):
+def export(net, out, size, source, layout="plain"):
     """Write the ONNX model of net for size x size images; returns the written path."""
-    model = graph.build(graph.params_from_net(net), size, size, doc=f"BEVPlace descriptor; weights: {source}")
+    doc = f"BEVPlace descriptor; weights: {source}"
+    if layout != "plain":
+        doc += f"; {layout} layout"
+    model = graph.build(graph.params_from_net(net), size, size, doc=doc, layout=layout)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(model, out)
@@ -33,6 +39,7 @@ def main():
     ap.add_argument("--out", required=True, help="ONNX file to write")
     ap.add_argument("--size", type=int, default=151, help="BEV image height and width in pixels")
     ap.add_argument("--seed", type=int, default=0, help="seed of the reference weights (without --checkpoint)")
+    ap.add_argument("--fast", action="store_true", help="write the fast layout (graph_fast.py)")
     args = ap.parse_args()
     if args.size < 32:
         ap.error("--size must be at least 32 pixels")
@@ -43,8 +50,10 @@ def main():
     else:
         net = seeded.seeded_net(args.seed, args.size)
         source = f"seeded reference weights, seed {args.seed}"
-    path = export(net, args.out, args.size, source)
-    print(f"wrote {path} ({path.stat().st_size} bytes): {source}, input [1, 1, {args.size}, {args.size}]")
+    layout = "fast" if args.fast else "plain"
+    path = export(net, args.out, args.size, source, layout)
+    size = f"[1, 1, {args.size}, {args.size}]"
+    print(f"wrote {path} ({path.stat().st_size} bytes): {source}, {layout} layout, input {size}")
 
 
 if __name__ == "__main__":

@@ -126,14 +126,8 @@ def params_from_net(net):
     return p
 
 
-def build(params, height=151, width=151, doc=""):
-    """The ONNX model for images of height x width."""
-    g = GraphBuilder()
-    warps = geometry.warps(height, width)
-    groups = _size_groups(warps)
-    pts = geometry.keypoints(height, width)
-    n = pts.shape[0]
-
+def _blur_and_warp(g, height, width, warps, groups):
+    """Cumulative blur and the 25 warps as one gather: ([2, all warped pixels], spans per group)."""
     # Cumulative blur of the gray image: blurred[s] is blurred s times.
     k = geometry.gaussian_kernel_1d()
     kernel = np.outer(k, k).astype(np.float32)[None, None]
@@ -159,7 +153,13 @@ def build(params, height=151, width=151, doc=""):
     gray = g.op("ReduceSum", [g.op("Mul", [gathered, weight_c]), g.ints([0])], keepdims=1)
     inside = g.op("ReduceSum", [weight_c, g.ints([0])], "inside", keepdims=1)
     warped = g.op("Concat", [gray, inside], "warped", axis=0)  # [2, all pixels]
+    return warped, spans
 
+
+def _features(g, warped, spans, params, warps, groups, extractor=None, channels_last=False):
+    """The light CNN on every warp group: ([32, all feature pixels], {warp: (offset, fh, fw)});
+    channels_last gives [all feature pixels, 32] instead."""
+    extractor = extractor or _extractor
     w0 = _first_conv_weights(params["w0"])
     cnn = dict(params, w0=w0)
     features, feat_offsets, offset = [], {}, 0
@@ -168,17 +168,23 @@ def build(params, height=151, width=151, doc=""):
         part = g.op("Slice", [warped, g.ints([start]), g.ints([end]), g.ints([1])])
         part = g.op("Reshape", [part, g.ints([2, len(members), h, w])])
         part = g.op("Transpose", [part], perm=[1, 0, 2, 3])
-        feat = _extractor(g, part, cnn)
+        feat = extractor(g, part, cnn)
         fh, fw = geometry.feature_size(h, w)
         feat = g.op("Reshape", [feat, g.ints([len(members), 32, fh * fw])])
-        feat = g.op("Transpose", [feat], perm=[1, 0, 2])
-        features.append(g.op("Reshape", [feat, g.ints([32, len(members) * fh * fw])]))
+        if channels_last:
+            feat = g.op("Transpose", [feat], perm=[0, 2, 1])
+            features.append(g.op("Reshape", [feat, g.ints([len(members) * fh * fw, 32])]))
+        else:
+            feat = g.op("Transpose", [feat], perm=[1, 0, 2])
+            features.append(g.op("Reshape", [feat, g.ints([32, len(members) * fh * fw])]))
         for b, wi in enumerate(members):
             feat_offsets[wi] = (offset + b * fh * fw, fh, fw)
         offset += len(members) * fh * fw
-    all_feats = g.op("Concat", features, "features", axis=1)
+    return g.op("Concat", features, "features", axis=0 if channels_last else 1), feat_offsets
 
-    # Keypoint sampling of every warp's features, warp-major: column = warp * n + keypoint.
+
+def _sample_tables(warps, feat_offsets, pts):
+    """Keypoint sampling tables, warp-major: column = warp * n + keypoint (index int64, weight float64 [4, 25 n])."""
     s_index, s_weight = [], []
     for wi, warp in enumerate(warps):
         base, fh, fw = feat_offsets[wi]
@@ -186,10 +192,63 @@ def build(params, height=151, width=151, doc=""):
         idx, wt = geometry.bilinear_table(ix, iy, fw, fh)
         s_index.append(idx + base)
         s_weight.append(wt)
-    sampled = g.op(
-        "Gather", [all_feats, g.const(np.concatenate(s_index, 1).astype(np.int32), "sample_index")], axis=1
+    return np.concatenate(s_index, 1), np.concatenate(s_weight, 1)
+
+
+def _netvlad_and_output(g, local, params, softmax=None):
+    """NetVLAD on local features [n, 128] and the final L2 norm into the `descriptor` output
+    (softmax(g, logits) replaces the Softmax node when given)."""
+    logits = g.op("MatMul", [local, g.const(params["vlad_w"].T.astype(np.float32), "vlad_w")])
+    assign = softmax(g, logits) if softmax else g.op("Softmax", [logits], axis=1)
+    vlad = g.op("MatMul", [g.op("Transpose", [assign], perm=[1, 0]), local])
+    mass = g.op("Transpose", [g.op("ReduceSum", [assign, g.ints([0])], keepdims=1)], perm=[1, 0])
+    vlad = g.op("Sub", [vlad, g.op("Mul", [mass, g.const(params["centroids"].astype(np.float32), "centroids")])])
+    vlad = _l2_normalize(g, vlad, axis=1, eps=1e-12)
+    vlad = g.op("Reshape", [vlad, g.ints([1, 64 * 128])])
+    norm = g.op("ReduceL2", [vlad], "norm", axes=[1], keepdims=1)
+    norm = g.op("Max", [norm, g.const(np.array(1e-12, np.float32), "eps")])
+    g.nodes.append(helper.make_node("Div", [vlad, norm], ["descriptor"], name="descriptor"))
+
+
+def _finish(g, height, width, doc):
+    graph = helper.make_graph(
+        g.nodes,
+        "bevplace",
+        [helper.make_tensor_value_info("bev", TensorProto.FLOAT, [1, 1, height, width])],
+        [helper.make_tensor_value_info("descriptor", TensorProto.FLOAT, [1, 64 * 128])],
+        g.initializers,
     )
-    sampled = g.op("Mul", [sampled, g.const(np.concatenate(s_weight, 1).astype(np.float32), "sample_weight")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="bevplace-edge")
+    model.doc_string = doc
+    onnx.checker.check_model(model)
+    return model
+
+
+def build(params, height=151, width=151, doc="", layout="plain"):
+    """The ONNX model for images of height x width.
+
+    layout "plain" is the graph described above (the committed models use it); "fast" computes the
+    same maths with the group CNN in a layout tract runs faster (graph_fast.py).
+    """
+    if layout == "fast":
+        import graph_fast  # noqa: PLC0415 (imports this module)
+
+        return graph_fast.build(params, height, width, doc)
+    if layout != "plain":
+        raise ValueError(f"unknown layout {layout!r}")
+    g = GraphBuilder()
+    warps = geometry.warps(height, width)
+    groups = _size_groups(warps)
+    pts = geometry.keypoints(height, width)
+    n = pts.shape[0]
+
+    warped, spans = _blur_and_warp(g, height, width, warps, groups)
+    all_feats, feat_offsets = _features(g, warped, spans, params, warps, groups)
+
+    # Keypoint sampling of every warp's features, warp-major: column = warp * n + keypoint.
+    s_index, s_weight = _sample_tables(warps, feat_offsets, pts)
+    sampled = g.op("Gather", [all_feats, g.const(s_index.astype(np.int32), "sample_index")], axis=1)
+    sampled = g.op("Mul", [sampled, g.const(s_weight.astype(np.float32), "sample_weight")])
     sampled = g.op("ReduceSum", [sampled, g.ints([1])], keepdims=0)  # [32, 25 n]
     sampled = g.op("Reshape", [sampled, g.ints([32, 25, n])])
     group = g.op("Transpose", [sampled], perm=[2, 0, 1])
@@ -202,26 +261,5 @@ def build(params, height=151, width=151, doc=""):
     local = g.op("Reshape", [g.op("MatMul", [x1, x2]), g.ints([n, 128])])
     local = _l2_normalize(g, local, axis=1, eps=1e-6)
 
-    # NetVLAD.
-    logits = g.op("MatMul", [local, g.const(params["vlad_w"].T.astype(np.float32), "vlad_w")])
-    assign = g.op("Softmax", [logits], axis=1)
-    vlad = g.op("MatMul", [g.op("Transpose", [assign], perm=[1, 0]), local])
-    mass = g.op("Transpose", [g.op("ReduceSum", [assign, g.ints([0])], keepdims=1)], perm=[1, 0])
-    vlad = g.op("Sub", [vlad, g.op("Mul", [mass, g.const(params["centroids"].astype(np.float32), "centroids")])])
-    vlad = _l2_normalize(g, vlad, axis=1, eps=1e-12)
-    vlad = g.op("Reshape", [vlad, g.ints([1, 64 * 128])])
-    norm = g.op("ReduceL2", [vlad], "norm", axes=[1], keepdims=1)
-    norm = g.op("Max", [norm, g.const(np.array(1e-12, np.float32), "eps")])
-    g.nodes.append(helper.make_node("Div", [vlad, norm], ["descriptor"], name="descriptor"))
-
-    graph = helper.make_graph(
-        g.nodes,
-        "bevplace",
-        [helper.make_tensor_value_info("bev", TensorProto.FLOAT, [1, 1, height, width])],
-        [helper.make_tensor_value_info("descriptor", TensorProto.FLOAT, [1, 64 * 128])],
-        g.initializers,
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="bevplace-edge")
-    model.doc_string = doc
-    onnx.checker.check_model(model)
-    return model
+    _netvlad_and_output(g, local, params)
+    return _finish(g, height, width, doc)

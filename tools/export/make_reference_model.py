@@ -5,6 +5,11 @@
 Writes models/bevplace-ref.onnx and models/fixtures/bevplace-ref/: input PNGs (an empty image, a
 saturated one, synthetic scenes and a 90-degree-rotated pair), expected.npy (float32 [k, 8192], the
 PyTorch reference path's descriptors) and manifest.json.
+
+    python3 tools/export/make_reference_model.py --fast [--models models]
+
+writes only the fast layout of the same weights, <models>/local/bevplace-ref-fast.onnx (git-ignored),
+and checks it against the committed fixtures with onnxruntime; the committed files stay untouched.
 """
 
 import argparse
@@ -39,12 +44,36 @@ def fixture_images():
     ]
 
 
+def make_fast(net, models):
+    """The fast layout of the reference weights, checked against the committed fixtures."""
+    import onnxruntime as ort
+
+    source = f"seeded reference weights, seed {SEED}"
+    out = export.export(net, models / "local" / "bevplace-ref-fast.onnx", SIZE, source, "fast")
+    fixtures = models / "fixtures" / "bevplace-ref"
+    manifest = json.loads((fixtures / "manifest.json").read_text())
+    expected = np.load(fixtures / manifest["expected"])
+    sess = ort.InferenceSession(str(out))
+    worst = 0.0
+    for i, name in enumerate(manifest["images"]):
+        gray = reference.read_gray(fixtures / name)
+        got = sess.run(None, {"bev": gray[None, None].astype(np.float32)})[0][0]
+        worst = max(worst, float(np.abs(got - expected[i]).max()))
+    print(f"wrote {out}; max abs difference to the fixtures {worst:.2e}")
+    if worst > 1e-5:
+        raise SystemExit("fast layout does not reproduce the fixtures")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--models", default="models", help="models folder")
+    ap.add_argument("--fast", action="store_true", help="write only the fast layout into <models>/local/")
     args = ap.parse_args()
     models = Path(args.models)
     net = seeded.seeded_net(SEED, SIZE)
+    if args.fast:
+        make_fast(net, models)
+        return
     onnx_path = export.export(net, models / "bevplace-ref.onnx", SIZE, f"seeded reference weights, seed {SEED}")
     fixtures = models / "fixtures" / "bevplace-ref"
     fixtures.mkdir(parents=True, exist_ok=True)
