@@ -194,6 +194,12 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
         if messages.iter().any(|m| m == "gps_input") {
             needs_origin("outputs.mavlink gps_input")?;
         }
+        if messages.iter().any(|m| m == "odometry" || m == "vision_position_estimate") {
+            log::warn!(
+                "outputs.mavlink: ODOMETRY and VISION_POSITION_ESTIMATE need a heading, which BEVPlace does not \
+                 estimate; they are sent only for fixes with a yaw (GPS_INPUT carries the position)"
+            );
+        }
         let converter = converter()?;
         let encoder = MavlinkEncoder::new(MavlinkConfig {
             system_id: *system_id,
