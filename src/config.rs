@@ -202,9 +202,17 @@ pub struct ModelConfig {
     /// Descriptor length.
     #[serde(default = "default_dim")]
     pub descriptor_dim: usize,
-    /// Inference threads.
+    /// Threads of one inference call.
     #[serde(default = "default_threads")]
     pub threads: usize,
+    /// Inference workers, each with its own copy of the model, describing scans side by side
+    /// (throughput; the latency of one scan stays that of one call).
+    #[serde(default = "default_workers")]
+    pub workers: usize,
+}
+
+fn default_workers() -> usize {
+    1
 }
 
 fn default_side() -> usize {
@@ -435,6 +443,9 @@ impl Config {
         if self.model.threads == 0 || self.model.descriptor_dim == 0 {
             return bad("model.threads and model.descriptor_dim must be positive".into());
         }
+        if !(1..=16).contains(&self.model.workers) {
+            return bad("model.workers must be 1 to 16".into());
+        }
         if !positive(self.map.accept_feature_distance) || self.map.eps_m.is_some_and(|e| !positive(e)) {
             return bad("map.accept_feature_distance and map.eps_m must be positive".into());
         }
@@ -521,6 +532,8 @@ path = "m.map"
         assert!(Config::from_str_with(MINIMAL, "t", &["sensor.colour=1".into()]).is_err());
         assert!(Config::from_str_with(MINIMAL, "t", &["sensor.model=VLP-99".into()]).is_err());
         assert!(Config::from_str_with(MINIMAL, "t", &["pipeline.queue_depth=0".into()]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &["model.workers=0".into()]).is_err());
+        assert_eq!(Config::from_str_with(MINIMAL, "t", &["model.workers=2".into()]).unwrap().model.workers, 2);
         assert!(Config::from_str_with(MINIMAL, "t", &["sensor.min_range_m=\"near\"".into()]).is_err());
         assert!(Config::from_str_with(MINIMAL, "t", &["noequals".into()]).is_err());
         assert!(Config::from_str_with(

@@ -64,6 +64,8 @@ pub struct RunReport {
     pub duration_s: f64,
     /// Sink send failures.
     pub sink_errors: u64,
+    /// Scans described after a newer one had gone out (parallel workers), dropped as stale.
+    pub out_of_order: u64,
 }
 
 struct Job<T> {
@@ -133,15 +135,19 @@ impl Localizer {
         let mut projector =
             BevProjector::new(cfg.bev.resolve().map_err(|e| RunError::Invalid(e.to_string()))?, max_points)
                 .map_err(|e| RunError::Invalid(e.to_string()))?;
-        let mut describer = DescriptorModel::load(&cfg.model.path, &self.model_spec)?;
+        let mut describers = (0..cfg.model.workers)
+            .map(|_| DescriptorModel::load(&cfg.model.path, &self.model_spec))
+            .collect::<Result<Vec<_>, _>>()?;
         let depth = cfg.pipeline.queue_depth;
         let (q_bev, q_model, q_match) = (LatestQueue::new(depth), LatestQueue::new(depth), LatestQueue::new(depth));
+        // One buffer per queue slot, per worker and one spare per stage.
+        let buffers = depth + cfg.model.workers + 3;
         // Buffer pools, filled once: a stage takes a buffer, the next gives it back (also when a
         // queue drops it), so the scan path allocates nothing per scan.
         let (pool, images, descriptors) =
-            (LatestQueue::new(depth + 3), LatestQueue::new(depth + 3), LatestQueue::new(depth + 3));
+            (LatestQueue::new(buffers), LatestQueue::new(buffers), LatestQueue::new(buffers));
         let side = projector.params().side();
-        for _ in 0..depth + 3 {
+        for _ in 0..buffers {
             pool.push(PointCloud::with_capacity(max_points));
             images.push(BevImage::zeros(side, side));
             descriptors.push(Descriptor::zeros(self.model_spec.descriptor_dim));
@@ -167,8 +173,15 @@ impl Localizer {
                 q_model.close();
             });
             scope.spawn(|| {
-                enter(Stage::Model);
-                model_stage(&mut describer, &q_model, &images, &descriptors, &q_match);
+                std::thread::scope(|workers| {
+                    for describer in describers.iter_mut() {
+                        let (q_model, images, descriptors, q_match) = (&q_model, &images, &descriptors, &q_match);
+                        workers.spawn(move || {
+                            enter(Stage::Model);
+                            model_stage(describer, q_model, images, descriptors, q_match);
+                        });
+                    }
+                });
                 q_match.close();
             });
             let previous = enter(Stage::Estimate);
@@ -363,11 +376,18 @@ fn estimate_stage(
     latencies: &mut LatencyLog,
 ) {
     let mut scratch = Scratch::for_map(map);
+    let mut newest = None;
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
         let mut done_at = None;
         let out = match item {
+            Item::Work(job) if newest.is_some_and(|n| job.scan < n) => {
+                report.out_of_order += 1;
+                descriptors.push(job.payload);
+                continue;
+            }
             Item::Work(job) => {
+                newest = Some(job.scan);
                 done_at = Some(job.done_at);
                 let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(NoFixReason::from);
                 descriptors.push(job.payload);
@@ -375,6 +395,7 @@ fn estimate_stage(
                 LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
             }
             Item::NoFix { scan, reason, wall_us } => {
+                newest = newest.max(scan);
                 LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }
             }
         };
