@@ -185,7 +185,18 @@ impl Localizer {
                 q_match.close();
             });
             let previous = enter(Stage::Estimate);
-            estimate_stage(&self.map, &params, &q_match, &descriptors, sinks, &mut report, &mut latencies);
+            let interval = Duration::from_secs_f64(cfg.pipeline.report_interval_s);
+            let mut progress = Progress::new(interval);
+            estimate_stage(
+                &self.map,
+                &params,
+                &q_match,
+                &descriptors,
+                sinks,
+                &mut report,
+                &mut latencies,
+                &mut progress,
+            );
             enter(previous);
         });
         report.scans = scan_count;
@@ -366,6 +377,56 @@ fn model_stage(
     }
 }
 
+/// The periodic progress line: outputs and latency since the last one (no allocation between lines).
+struct Progress {
+    interval: Duration,
+    since: Instant,
+    fixes: u64,
+    no_fixes: u64,
+    latency_count: u64,
+    latency_sum_ms: f64,
+    latency_max_ms: f64,
+}
+
+impl Progress {
+    fn new(interval: Duration) -> Self {
+        Progress {
+            interval,
+            since: Instant::now(),
+            fixes: 0,
+            no_fixes: 0,
+            latency_count: 0,
+            latency_sum_ms: 0.0,
+            latency_max_ms: 0.0,
+        }
+    }
+
+    fn record(&mut self, fix: bool, latency_ms: Option<f64>) {
+        if fix {
+            self.fixes += 1;
+        } else {
+            self.no_fixes += 1;
+        }
+        if let Some(l) = latency_ms {
+            self.latency_count += 1;
+            self.latency_sum_ms += l;
+            self.latency_max_ms = self.latency_max_ms.max(l);
+        }
+        if self.since.elapsed() >= self.interval {
+            let latency_mean = self.latency_sum_ms / self.latency_count.max(1) as f64;
+            log::info!(
+                "last {:.1} s: {} fixes, {} no-fix; latency to the outputs mean {latency_mean:.0} ms, max {:.0} ms",
+                self.since.elapsed().as_secs_f64(),
+                self.fixes,
+                self.no_fixes,
+                self.latency_max_ms
+            );
+            *self = Progress::new(self.interval);
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn estimate_stage(
     map: &Map,
     params: &EstimateParams,
@@ -374,6 +435,7 @@ fn estimate_stage(
     sinks: &mut [Box<dyn FixSink>],
     report: &mut RunReport,
     latencies: &mut LatencyLog,
+    progress: &mut Progress,
 ) {
     let mut scratch = Scratch::for_map(map);
     let mut newest = None;
@@ -410,9 +472,11 @@ fn estimate_stage(
                 log::warn!("output {}: {e}", sink.name());
             }
         }
-        if let Some(done_at) = done_at {
-            latencies.push(done_at.elapsed().as_secs_f64() * 1e3);
+        let latency = done_at.map(|t| t.elapsed().as_secs_f64() * 1e3);
+        if let Some(l) = latency {
+            latencies.push(l);
         }
+        progress.record(out.quality().is_some(), latency);
     }
 }
 
