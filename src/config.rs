@@ -397,6 +397,27 @@ pub fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigEr
 }
 
 impl Config {
+    /// The WGS84 tie of the map frame: `[geodetic]` when configured, else the map's own origin.
+    pub fn origin_or(&self, map_origin: Option<crate::map::GeodeticOrigin>) -> Option<crate::map::GeodeticOrigin> {
+        self.geodetic
+            .map(|g| crate::map::GeodeticOrigin {
+                lat_deg: g.lat_deg,
+                lon_deg: g.lon_deg,
+                alt_m: g.alt_m,
+                heading_deg: g.heading_deg,
+            })
+            .or(map_origin)
+    }
+
+    /// The estimator settings of the `[map]` section for `map` (eps defaults to its positive radius).
+    pub fn estimate_params(&self, map: &crate::map::Map) -> crate::locate::EstimateParams {
+        crate::locate::EstimateParams {
+            accept_feature_distance: self.map.accept_feature_distance,
+            eps_m: self.map.eps_m.unwrap_or(map.header().positive_m),
+            ..crate::locate::EstimateParams::for_map(map)
+        }
+    }
+
     /// Read `path`, apply the overrides, check every value. Relative paths in the file are taken
     /// relative to the working directory.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {

@@ -16,7 +16,7 @@ use sha2::{Digest, Sha256};
 use bevplace_edge::bev::BevProjector;
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{assembler, FixConverter, LiveFix};
-use bevplace_edge::locate::{locate, retrieve, EstimateParams, Scratch};
+use bevplace_edge::locate::{locate, retrieve, Scratch};
 use bevplace_edge::map::Map;
 use bevplace_edge::model::DescriptorModel;
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
@@ -65,18 +65,8 @@ pub fn measure(
     let max_points = AssemblerConfig::for_model(sensor).max_points;
     let mut projector = BevProjector::new(config.bev.resolve()?, max_points)?;
     let mut cloud = PointCloud::with_capacity(max_points);
-    let params = EstimateParams {
-        accept_feature_distance: config.map.accept_feature_distance,
-        eps_m: config.map.eps_m.unwrap_or(map.header().positive_m),
-        ..EstimateParams::for_map(&map)
-    };
-    let origin = config.geodetic.map(|g| bevplace_edge::map::GeodeticOrigin {
-        lat_deg: g.lat_deg,
-        lon_deg: g.lon_deg,
-        alt_m: g.alt_m,
-        heading_deg: g.heading_deg,
-    });
-    let mut converter = FixConverter::new(origin.or(map.header().origin)).map_err(anyhow::Error::msg)?;
+    let params = config.estimate_params(&map);
+    let mut converter = FixConverter::new(config.origin_or(map.header().origin)).map_err(anyhow::Error::msg)?;
     let mut mavlink = MavlinkEncoder::new(MavlinkConfig { axes: converter.axes(), ..MavlinkConfig::default() });
     let nmea = NmeaEncoder::new(NmeaConfig { axes: converter.axes(), ..NmeaConfig::default() });
     let dronecan = DroneCanConfig { axes: converter.axes(), ..DroneCanConfig::default() };

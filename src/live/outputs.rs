@@ -177,10 +177,7 @@ impl FixSink for UdpSink {
 /// The sinks the configuration enables. The map's own origin is used unless `[geodetic]` overrides
 /// it; outputs that carry WGS84 positions (GPS_INPUT, NMEA, DroneCAN) need one.
 pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> Result<Vec<Box<dyn FixSink>>, String> {
-    let origin = config
-        .geodetic
-        .map(|g| GeodeticOrigin { lat_deg: g.lat_deg, lon_deg: g.lon_deg, alt_m: g.alt_m, heading_deg: g.heading_deg })
-        .or(map_origin);
+    let origin = config.origin_or(map_origin);
     let converter = || FixConverter::new(origin);
     let needs_origin = |what: &str| -> Result<(), String> {
         if origin.is_none() {

@@ -152,11 +152,7 @@ impl Localizer {
             images.push(BevImage::zeros(side, side));
             descriptors.push(Descriptor::zeros(self.model_spec.descriptor_dim));
         }
-        let params = EstimateParams {
-            accept_feature_distance: cfg.map.accept_feature_distance,
-            eps_m: cfg.map.eps_m.unwrap_or(self.map.header().positive_m),
-            ..EstimateParams::for_map(&self.map)
-        };
+        let params = cfg.estimate_params(&self.map);
         let min_points = cfg.sensor.min_points;
         let mut report = RunReport::default();
         let mut latencies = LatencyLog::with_capacity(LATENCY_WINDOW);
