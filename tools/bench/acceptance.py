@@ -1,0 +1,121 @@
+"""The speed table of one invocation: median per-image inference of the fast and the plain export in
+tract (our binary's `bench`), of onnxruntime on both, and of the authors' steps in PyTorch
+(tools/export/reference.py with their layers), all on the same images and thread count; then the
+end-to-end scan path (`bench --capture`: decode .. encode) with each layout of a model of the same
+architecture. Rounds alternate the runtimes, so slow phases of a noisy machine hit all of them.
+
+    python3 tools/bench/acceptance.py --plain P.onnx --fast F.onnx --image IMG... \
+        [--checkpoint C] [--e2e-plain M.onnx:CONFIG] [--e2e-fast M.onnx:CONFIG] [--threads 2]
+
+Prints a Markdown table, and with --json one object per row.
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tools" / "export"))
+
+
+def tract_images(binary, model, images, threads, runs):
+    cmd = [str(binary), "bench", "--model", str(model), "--threads", str(threads), "--runs", str(runs), "--json"]
+    for image in images:
+        cmd += ["--image", str(image)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT).stdout
+    report = json.loads(out.strip().splitlines()[-1])
+    return report["inference_ms_median"]
+
+
+def tract_capture(binary, model, config, threads, passes):
+    cmd = [str(binary), "bench", "--model", str(model), "--threads", str(threads), "--config", str(config)]
+    cmd += ["--capture", "models/demo/sim-vlp16.pcap", "--passes", str(passes), "--json"]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT).stdout
+    report = json.loads(out.strip().splitlines()[-1])
+    return report["total_ms_median"], report["inference_ms_median"]
+
+
+def timed(fn, inputs, runs):
+    fn(inputs[0])
+    times = []
+    for i in range(runs):
+        start = time.perf_counter()
+        fn(inputs[i % len(inputs)])
+        times.append((time.perf_counter() - start) * 1e3)
+    return float(np.median(times))
+
+
+def onnxruntime(model, grays, threads, runs):
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    inputs = [g.astype(np.float32)[None, None] for g in grays]
+    return timed(lambda x: sess.run(None, {"bev": x}), inputs, runs)
+
+
+def pytorch(checkpoint, grays, threads, runs):
+    import torch
+
+    import bevnet
+    import reference
+
+    torch.set_num_threads(threads)
+    net = bevnet.load_checkpoint(checkpoint)
+    return timed(lambda g: reference.forward(net, g), grays, runs)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--plain", required=True)
+    ap.add_argument("--fast", required=True)
+    ap.add_argument("--image", action="append", required=True, help="BEV PNG (repeatable)")
+    ap.add_argument("--checkpoint", help="PyTorch checkpoint for the authors' steps (omit to skip)")
+    ap.add_argument("--e2e-plain", help="MODEL:CONFIG for `bench --capture`, plain layout")
+    ap.add_argument("--e2e-fast", help="MODEL:CONFIG for `bench --capture`, fast layout")
+    ap.add_argument("--binary", default=str(ROOT / "target" / "release" / "bevplace-edge"))
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--runs", type=int, default=10, help="timed runs per runtime and round")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    grays = [cv2.imread(p, cv2.IMREAD_GRAYSCALE) for p in args.image]
+    rows = {}
+
+    def add(name, value):
+        rows.setdefault(name, []).append(value)
+
+    for _ in range(args.rounds):
+        add("tract, fast export", tract_images(args.binary, args.fast, args.image, args.threads, args.runs))
+        add("tract, plain export", tract_images(args.binary, args.plain, args.image, args.threads, args.runs))
+        add("onnxruntime, plain export", onnxruntime(args.plain, grays, args.threads, args.runs))
+        add("onnxruntime, fast export", onnxruntime(args.fast, grays, args.threads, args.runs))
+        if args.checkpoint:
+            add("PyTorch, the authors' steps", pytorch(args.checkpoint, grays, args.threads, args.runs))
+        for label, spec in (("fast", args.e2e_fast), ("plain", args.e2e_plain)):
+            if spec:
+                model, config = spec.split(":")
+                total, inference = tract_capture(args.binary, model, config, args.threads, 1)
+                add(f"end to end (bench --capture), {label} export", total)
+                add(f"  of which inference, {label} export", inference)
+    base = float(np.median(rows["onnxruntime, plain export"]))
+    print(f"{args.threads} threads, {len(args.image)} images, {args.rounds} rounds of {args.runs} runs\n")
+    print("| what | median ms per scan (per round) | vs onnxruntime plain |")
+    print("|---|---|---|")
+    for name, values in rows.items():
+        med = float(np.median(values))
+        per_round = " / ".join(f"{v:.1f}" for v in values)
+        print(f"| {name} | {med:.1f} ({per_round}) | {med / base:.2f}x |")
+        if args.json:
+            print(json.dumps({"what": name, "median_ms": med, "rounds_ms": values}))
+
+
+if __name__ == "__main__":
+    main()
