@@ -1,4 +1,4 @@
-//! tract reproduces PyTorch: the shipped reference model against its committed fixtures, and (when
+//! tract reproduces PyTorch: the shipped reference model (both layouts) against its committed fixtures, and (when
 //! ../shared and torch are available) the paper checkpoint against the authors' descriptors.
 
 use std::path::{Path, PathBuf};
@@ -38,11 +38,13 @@ fn reference_model_reproduces_pytorch_fixtures() {
     let images: Vec<PathBuf> =
         manifest["images"].as_array().unwrap().iter().map(|v| fixtures.join(v.as_str().unwrap())).collect();
     let expected = npy::read_f32(&fixtures.join("expected.npy")).unwrap();
-    let mut model = DescriptorModel::load(&root().join("models/bevplace-ref.onnx"), &ModelSpec::default()).unwrap();
-    let (min_cos, max_abs, _) = compare(&mut model, &images, &expected);
-    println!("reference model vs PyTorch fixtures: min cosine {min_cos:.9}, max abs diff {max_abs:.3e}");
-    assert!(min_cos >= 0.999_999, "min cosine {min_cos}");
-    assert!(max_abs <= 1e-4, "max abs difference {max_abs}");
+    for file in ["models/bevplace-ref.onnx", "models/bevplace-ref-fast.onnx"] {
+        let mut model = DescriptorModel::load(&root().join(file), &ModelSpec::default()).unwrap();
+        let (min_cos, max_abs, _) = compare(&mut model, &images, &expected);
+        println!("{file} vs PyTorch fixtures: min cosine {min_cos:.9}, max abs diff {max_abs:.3e}");
+        assert!(min_cos >= 0.999_999, "{file}: min cosine {min_cos}");
+        assert!(max_abs <= 1e-4, "{file}: max abs difference {max_abs}");
+    }
 }
 
 #[test]

@@ -56,7 +56,7 @@ enum Command {
 #[derive(Args, Clone)]
 pub struct ModelArgs {
     /// ONNX model file (exported by tools/export).
-    #[arg(long, default_value = "models/bevplace-ref.onnx")]
+    #[arg(long, default_value = "models/bevplace-ref-fast.onnx")]
     model: PathBuf,
     /// BEV image rows the model must take.
     #[arg(long, default_value_t = 151)]

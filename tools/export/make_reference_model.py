@@ -8,8 +8,9 @@ PyTorch reference path's descriptors) and manifest.json.
 
     python3 tools/export/make_reference_model.py --fast [--models models]
 
-writes only the fast layout of the same weights, <models>/local/bevplace-ref-fast.onnx (git-ignored),
-and checks it against the committed fixtures with onnxruntime; the committed files stay untouched.
+writes only the fast layout of the same weights (tools/export/graph_fast.py), <models>/bevplace-ref-fast.onnx,
+the model the shipped configs and demo map use, and checks it against the committed fixtures with
+onnxruntime; the other committed files stay untouched.
 """
 
 import argparse
@@ -49,7 +50,7 @@ def make_fast(net, models):
     import onnxruntime as ort
 
     source = f"seeded reference weights, seed {SEED}"
-    out = export.export(net, models / "local" / "bevplace-ref-fast.onnx", SIZE, source, "fast")
+    out = export.export(net, models / "bevplace-ref-fast.onnx", SIZE, source, "fast")
     fixtures = models / "fixtures" / "bevplace-ref"
     manifest = json.loads((fixtures / "manifest.json").read_text())
     expected = np.load(fixtures / manifest["expected"])
@@ -67,7 +68,7 @@ def make_fast(net, models):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--models", default="models", help="models folder")
-    ap.add_argument("--fast", action="store_true", help="write only the fast layout into <models>/local/")
+    ap.add_argument("--fast", action="store_true", help="write only the fast layout, <models>/bevplace-ref-fast.onnx")
     args = ap.parse_args()
     models = Path(args.models)
     net = seeded.seeded_net(SEED, SIZE)

@@ -86,6 +86,13 @@ def test_plain_export_is_byte_identical_to_committed_model(tmp_path):
     assert out.read_bytes() == (ROOT / "models" / "bevplace-ref.onnx").read_bytes()
 
 
+def test_fast_export_is_byte_identical_to_committed_model(tmp_path):
+    """The fast exporter writes models/bevplace-ref-fast.onnx exactly (the demo map depends on its sha256)."""
+    net = seeded.seeded_net(0, 151)
+    out = export.export(net, tmp_path / "fast.onnx", 151, "seeded reference weights, seed 0", layout="fast")
+    assert out.read_bytes() == (ROOT / "models" / "bevplace-ref-fast.onnx").read_bytes()
+
+
 def test_fast_export_flag(tmp_path):
     out = export.export(seeded.seeded_net(0, 151), tmp_path / "fast.onnx", 151, "seeded, seed 0", layout="fast")
     model = onnx.load(out)
