@@ -374,6 +374,27 @@ pub struct UdpOutputConfig {
     pub rate_hz: f64,
 }
 
+/// The `(table, key)` pairs that name files; relative ones in a config file are taken from its folder.
+const FILE_KEYS: [(&str, &str); 4] =
+    [("sensor", "calibration"), ("source", "path"), ("model", "path"), ("map", "path")];
+
+fn resolve_file_paths(tree: &mut toml::Table, folder: &Path) -> Result<(), ConfigError> {
+    for (table, key) in FILE_KEYS {
+        let Some(toml::Value::String(value)) = tree.get_mut(table).and_then(|t| t.get_mut(key)) else {
+            continue;
+        };
+        if Path::new(value.as_str()).is_absolute() {
+            continue;
+        }
+        let joined = folder.join(value.as_str());
+        let Some(joined) = joined.to_str() else {
+            return Err(ConfigError::Invalid(format!("{table}.{key}: {} is not valid UTF-8", joined.display())));
+        };
+        *value = joined.to_string();
+    }
+    Ok(())
+}
+
 /// Apply `section.key=value` to a TOML tree; the value is read as TOML (number, bool, string,
 /// array) and as a plain string when it is not valid TOML.
 pub fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
@@ -418,18 +439,28 @@ impl Config {
         }
     }
 
-    /// Read `path`, apply the overrides, check every value. Relative paths in the file are taken
-    /// relative to the working directory.
+    /// Read `path`, apply the overrides, check every value. Relative file paths written in the
+    /// file (`FILE_KEYS`) are taken from the file's folder, so a config finds the model and map
+    /// beside it wherever it is started from; paths given in overrides stay relative to the
+    /// working directory.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
-        Config::from_str_with(&text, &name, overrides)
+        let folder = path.parent().unwrap_or(Path::new(""));
+        Config::parse(&text, &name, Some(folder), overrides)
     }
 
-    /// Parse TOML text (see [`Config::load`]).
+    /// Parse TOML text; relative paths stay relative to the working directory (see [`Config::load`]).
     pub fn from_str_with(text: &str, name: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        Config::parse(text, name, None, overrides)
+    }
+
+    fn parse(text: &str, name: &str, folder: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
         let parse = |e: toml::de::Error| ConfigError::Parse { path: name.to_string(), reason: e.to_string() };
         let mut tree: toml::Table = toml::from_str(text).map_err(parse)?;
+        if let Some(folder) = folder {
+            resolve_file_paths(&mut tree, folder)?;
+        }
         for spec in overrides {
             apply_override(&mut tree, spec)?;
         }
@@ -545,6 +576,24 @@ path = "m.map"
         let c = Config::from_str_with(MINIMAL, "t", &sets).unwrap();
         assert_eq!(c.outputs.udp.unwrap().address, "127.0.0.1:9000".parse().unwrap());
         assert_eq!(c.pipeline.queue_depth, 3);
+    }
+
+    #[test]
+    fn file_paths_are_taken_from_the_config_folder_and_overrides_from_the_working_directory() {
+        let dir = std::env::temp_dir().join(format!("bev-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("robot.toml");
+        std::fs::write(&file, MINIMAL.replace("\"m.onnx\"", "\"/opt/bev/m.onnx\"")).unwrap();
+        let c = Config::load(&file, &["map.path=other.map".into()]).unwrap();
+        assert_eq!(c.model.path, PathBuf::from("/opt/bev/m.onnx"));
+        assert_eq!(c.map.path, PathBuf::from("other.map"));
+        match &c.source {
+            SourceConfig::Pcap { path, .. } => assert_eq!(path, &dir.join("capture.pcap")),
+            other => panic!("{other:?}"),
+        }
+        let c = Config::load(&file, &[]).unwrap();
+        assert_eq!(c.map.path, dir.join("m.map"));
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
