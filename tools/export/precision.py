@@ -26,9 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import synth  # noqa: E402
 
-# Float32 islands of the f16 graph. Empty by default: the converter already keeps Max (the norm
-# clamps) in f32; add op types here (e.g. "InstanceNormalization", "ReduceL2") if accuracy needs it.
-F16_BLOCK: list[str] = []
+# Float32 islands of the f16 graph (besides the converter's own list, which keeps Max, the norm
+# clamps): the normalisations and reductions. With them in f16, tract's descriptor of the paper
+# model on aarch64 with FP16 arithmetic (qemu-user -cpu max) had cosine -0.03 to fp32; with them in
+# f32, 0.99999 (plain layout; docs/model.md).
+F16_BLOCK = ["InstanceNormalization", "ReduceL2", "ReduceMean", "Softmax", "Exp", "Sqrt", "Reciprocal"]
 # Ops that get QDQ pairs in the int8 graph. MatMul is left out: quantising the bilinear outer
 # product and NetVLAD products drops the paper model's cosine to fp32 to about 0.22.
 INT8_OPS = ["Conv"]
@@ -59,10 +61,35 @@ def calibration_images(n, size):
     return [synth.bev_image(seed, size).astype(np.float32)[None, None] for seed in range(n)]
 
 
+def unshare_blocked_initializers(model, block):
+    """Give blocked nodes their own copy of every initializer they share with other nodes.
+
+    The converter keeps an initializer float32 when any blocked node reads it, so a shared one
+    (the exporter reuses equal constants, e.g. a zero vector as InstanceNormalization's B and as a
+    convolution's bias) would leave the other reader with mixed float16 / float32 inputs.
+    """
+    inits = {t.name: t for t in model.graph.initializer}
+    readers = {}
+    for node in model.graph.node:
+        for name in node.input:
+            readers.setdefault(name, []).append(node)
+    for node in model.graph.node:
+        if node.op_type not in block:
+            continue
+        for k, name in enumerate(node.input):
+            if name in inits and any(r.op_type not in block for r in readers[name]):
+                copy = onnx.TensorProto()
+                copy.CopyFrom(inits[name])
+                copy.name = f"{name}_f32_{node.name}"
+                model.graph.initializer.append(copy)
+                node.input[k] = copy.name
+
+
 def to_f16(model, block=None):
     from onnxconverter_common import float16
 
     block = list(float16.DEFAULT_OP_BLOCK_LIST) + list(F16_BLOCK if block is None else block)
+    unshare_blocked_initializers(model, block)
     out = float16.convert_float_to_float16(model, keep_io_types=True, op_block_list=block)
     # The converter casts a blocked output node's result to float16 (keep_io_types or not): refuse.
     f32 = onnx.TensorProto.FLOAT
