@@ -11,13 +11,11 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use sha2::{Digest, Sha256};
 
 use bevplace_edge::bev::BevProjector;
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{assembler, FixConverter, LiveFix};
+use bevplace_edge::live::{assembler, configured_map, FixConverter, LiveFix};
 use bevplace_edge::locate::{locate, retrieve, Scratch};
-use bevplace_edge::map::Map;
 use bevplace_edge::model::DescriptorModel;
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
 use bevplace_edge::output::mavlink::{MavlinkConfig, MavlinkEncoder};
@@ -58,7 +56,7 @@ pub fn measure(
 ) -> anyhow::Result<StageTimes> {
     let config = Config::load(config_path, &[])?;
     let model_bytes = std::fs::read(&model_args.model).with_context(|| model_args.model.display().to_string())?;
-    let map = Map::load(&config.map.path, Some(&Sha256::digest(&model_bytes).into()))?;
+    let map = configured_map(&config, &model_bytes)?;
     let mut model: DescriptorModel = model_args.load()?;
     let mut descriptor = model.new_descriptor();
     let sensor = SensorModel::from_name(&config.sensor.model).context("sensor.model")?;

@@ -11,6 +11,6 @@ mod stage;
 pub use outputs::{configured_sinks, FixConverter};
 pub use pipeline::{localizer_from, Localizer, RunError, RunReport};
 pub use queue::LatestQueue;
-pub use setup::{assembler, payload_source, SetupError};
+pub use setup::{assembler, configured_map, payload_source, SetupError};
 pub use sink::{FixSink, JsonLines, LiveFix, NoFixReason};
 pub use stage::{current_stage, Stage};

@@ -7,10 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use sha2::{Digest, Sha256};
-
 use super::queue::LatestQueue;
-use super::setup::{assembler, payload_source, SetupError};
+use super::setup::{assembler, configured_map, payload_source, SetupError};
 use super::sink::{FixSink, LiveFix, NoFixReason};
 use super::stage::{enter, Stage};
 use crate::bev::{BevImage, BevProjector};
@@ -98,10 +96,7 @@ impl Localizer {
     pub fn new(config: Config) -> Result<Self, RunError> {
         let model_bytes = std::fs::read(&config.model.path)
             .map_err(|e| RunError::Io(format!("{}: {e}", config.model.path.display())))?;
-        let mut map = Map::load(&config.map.path, Some(&Sha256::digest(&model_bytes).into()))?;
-        if let Some(eps) = config.map.eps_m {
-            map.set_neighbour_radius(eps);
-        }
+        let map = configured_map(&config, &model_bytes)?;
         let model_spec = ModelSpec {
             input_height: config.model.input_height,
             input_width: config.model.input_width,

@@ -2,7 +2,10 @@
 
 use std::time::Duration;
 
-use crate::config::{SensorConfig, SourceConfig};
+use sha2::{Digest, Sha256};
+
+use crate::config::{Config, SensorConfig, SourceConfig};
+use crate::map::{Map, MapError};
 use crate::sensor::{
     AssemblerConfig, Calibration, Capture, Decoder, DecoderConfig, DualSelection, Pace, PayloadSource, ScanAssembler,
     SensorModel, SourceError, UdpConfig, UdpSource,
@@ -20,6 +23,16 @@ pub enum SetupError {
     /// The source could not be opened.
     #[error("source: {0}")]
     Source(#[from] SourceError),
+}
+
+/// The configured map, checked against the model file's bytes, with its reference
+/// neighbourhoods precomputed for the configured `map.eps_m` (the estimator then allocates nothing).
+pub fn configured_map(config: &Config, model_bytes: &[u8]) -> Result<Map, MapError> {
+    let mut map = Map::load(&config.map.path, Some(&Sha256::digest(model_bytes).into()))?;
+    if let Some(eps) = config.map.eps_m {
+        map.set_neighbour_radius(eps);
+    }
+    Ok(map)
 }
 
 /// The scan assembler a sensor section describes.
