@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use bevplace_edge::bev::{BevParams, BevProjector};
 use bevplace_edge::scan::{fill_from_sensor, PointCloud};
-use bevplace_edge::sensor::{AssemblerConfig, Calibration, Decoder, DecoderConfig, ScanAssembler, SensorModel};
+use bevplace_edge::sensor::{
+    AssemblerConfig, Calibration, Capture, Decoder, DecoderConfig, PayloadSource, ScanAssembler, SensorModel,
+};
 
 struct Counting;
 
@@ -31,11 +33,12 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn steady_state_packet_to_bev_does_not_allocate() {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/velodyne/raw/vlp16_recording.bin");
-    let Ok(bytes) = std::fs::read(&path) else {
-        println!("SKIP: {} is not beside the checkout", path.display());
-        return;
-    };
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/demo/sim-vlp16.pcap");
+    let mut capture = Capture::open(&path, bevplace_edge::sensor::DATA_PORT).expect("the shipped demo capture");
+    let mut payloads = Vec::new();
+    while let Some(received) = capture.next_payload().expect("demo capture reads") {
+        payloads.push(received.payload.to_vec());
+    }
     let model = SensorModel::Vlp16;
     let decoder = Decoder::new(model, Calibration::builtin(model).unwrap(), DecoderConfig::default()).unwrap();
     let config = AssemblerConfig::for_model(model);
@@ -44,7 +47,7 @@ fn steady_state_packet_to_bev_does_not_allocate() {
     let mut projector = BevProjector::new(BevParams::default(), config.max_points).unwrap();
     let (mut scans, mut packets_after_warmup, mut allocations_after_warmup) = (0usize, 0usize, 0usize);
     let mut nonzero = 0usize;
-    for payload in bytes.chunks_exact(1206) {
+    for payload in &payloads {
         let before = ALLOCATIONS.load(Ordering::Relaxed);
         if let Some(scan) = assembler.push(payload) {
             fill_from_sensor(scan.points, &mut cloud);

@@ -8,9 +8,8 @@ use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::{Descriptor, DescriptorModel, ModelSpec};
 use bevplace_edge::npy;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+mod common;
+use common::{root, skip};
 
 /// (min cosine, max abs difference) of tract's descriptors against expected ones.
 fn compare(model: &mut DescriptorModel, images: &[PathBuf], expected: &npy::NpyF32) -> (f64, f32, Vec<f64>) {
@@ -92,7 +91,10 @@ fn paper_model(shared: &Path) -> Option<PathBuf> {
     }
     let has_torch = Command::new("python3").args(["-c", "import torch, onnx"]).status().is_ok_and(|s| s.success());
     if !has_torch {
-        println!("SKIP paper checkpoint: python3 with torch and onnx is not installed (pip install -r tools/export/requirements.txt)");
+        skip(
+            "paper_checkpoint_reproduces_authors_descriptors",
+            "python3 with torch and onnx is not installed (pip install -r tools/export/requirements.txt)",
+        );
         return None;
     }
     let status = Command::new("python3")
@@ -109,11 +111,9 @@ fn paper_model(shared: &Path) -> Option<PathBuf> {
 
 #[test]
 fn paper_checkpoint_reproduces_authors_descriptors() {
-    let shared = root().join("../shared");
-    if !shared.join("reference/manifest.json").exists() {
-        println!("SKIP paper checkpoint: ../shared/reference is not beside the checkout");
-        return;
-    }
+    let test = "paper_checkpoint_reproduces_authors_descriptors";
+    let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
+    let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
     let Some(model_path) = paper_model(&shared) else { return };
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(shared.join("reference/manifest.json")).unwrap()).unwrap();

@@ -1,4 +1,4 @@
-//! Helpers shared by the peer tests: Python peers on pseudo-terminals.
+//! Helpers shared by the integration tests: honest skips, ../shared, Python peers on pseudo-terminals.
 
 #![allow(dead_code)]
 
@@ -9,6 +9,40 @@ use std::os::fd::FromRawFd;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
+/// Say that `test` cannot run and why: one `SKIP <test>: <reason>` line on stdout (seen with
+/// `--nocapture`) and, when `BEVPLACE_SKIP_LOG` names a file, the same line appended to it, so that
+/// CI can refuse a run that skipped anything.
+pub fn skip(test: &str, reason: &str) {
+    let line = format!("SKIP {test}: {reason}");
+    println!("{line}");
+    if let Some(path) = std::env::var_os("BEVPLACE_SKIP_LOG") {
+        let written = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .and_then(|mut f| writeln!(f, "{line}"));
+        if let Err(e) = written {
+            panic!("cannot append to BEVPLACE_SKIP_LOG {}: {e}", PathBuf::from(path).display());
+        }
+    }
+}
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `../shared/<relative>` beside the checkout, or `None` after a [`skip`] line for `test`.
+pub fn shared_path(test: &str, relative: &str) -> Option<PathBuf> {
+    let path = root().join("..").join("shared").join(relative);
+    if path.exists() {
+        Some(path)
+    } else {
+        skip(test, &format!("{} is not beside the checkout", path.display()));
+        None
+    }
+}
+
 pub fn peers_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools").join("peers")
 }
@@ -17,16 +51,13 @@ pub fn peers_dir() -> PathBuf {
 pub fn python_has(test: &str, modules: &str) -> bool {
     match Command::new("python3").arg("-c").arg(format!("import {modules}")).output() {
         Err(err) => {
-            println!("SKIP {test}: python3 not runnable ({err})");
+            skip(test, &format!("python3 not runnable ({err})"));
             false
         }
         Ok(out) if !out.status.success() => {
             let stderr = String::from_utf8_lossy(&out.stderr);
             let why = stderr.trim().lines().last().unwrap_or("");
-            println!(
-                "SKIP {test}: python3 lacks {modules} ({}); pip install -r tools/peers/requirements.txt",
-                why.trim()
-            );
+            skip(test, &format!("python3 lacks {modules} ({}); pip install -r tools/peers/requirements.txt", why.trim()));
             false
         }
         Ok(_) => true,
