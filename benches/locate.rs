@@ -4,7 +4,8 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-use bevplace_edge::locate::{estimate, DistanceMapping, EstimateParams, Scratch};
+use bevplace_edge::locate::{estimate, EstimateParams, Scratch};
+use bevplace_edge::map::DistanceMapping;
 use bevplace_edge::map::{EncodedDescriptors, Encoding, Map, MapBody, MapEntry, MapHeader};
 use bevplace_edge::model::Descriptor;
 
@@ -41,10 +42,10 @@ fn synthetic_map(entries: usize, encoding: Encoding) -> Map {
         model_sha256: [0; 32],
         descriptor_dim: DIM as u32,
         encoding,
-        bev: "{}".into(),
+        projection: Some(bevplace_edge::bev::BevParams::default()),
         frame: "bench".into(),
         origin: None,
-        positive_m: 5.0,
+        reference_radius_m: 5.0,
         fallback_mapping: mapping,
         built_by: "benches/locate.rs".into(),
     };

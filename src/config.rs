@@ -1,12 +1,14 @@
 //! The localizer's configuration file (TOML): every section, its defaults, command-line overrides
-//! (`--set section.key=value`) and validation. Unknown keys and bad values are errors at start.
+//! (`--set section.key=value`) and validation. Unknown keys and bad values are errors at start; names
+//! (sensor model, echo mode, BEV preset, MAVLink messages) become typed values here, once.
 
 use std::net::{IpAddr, SocketAddr};
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::bev::BevParams;
+use crate::bev::{BevParams, Preset};
+use crate::sensor::{AzimuthWindow, DualSelection, SensorModel};
 
 /// Errors reading the configuration.
 #[derive(Debug, thiserror::Error)]
@@ -65,12 +67,13 @@ pub struct Config {
 #[serde(deny_unknown_fields)]
 pub struct SensorConfig {
     /// Model name (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128).
-    pub model: String,
+    #[serde(deserialize_with = "sensor_model")]
+    pub model: SensorModel,
     /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
     pub calibration: Option<PathBuf>,
-    /// Echo selection: strongest, last or dual.
-    #[serde(default = "default_return")]
-    pub return_mode: String,
+    /// Echo selection.
+    #[serde(default)]
+    pub return_mode: ReturnMode,
     /// Azimuth where revolutions are cut (degrees).
     #[serde(default)]
     pub cut_deg: f32,
@@ -86,10 +89,74 @@ pub struct SensorConfig {
     /// Fewest points a scan must have to be localised.
     #[serde(default = "default_min_points")]
     pub min_points: usize,
+    /// Keep only this azimuth sector, degrees `[from, to]` (wraps through 0 when from > to).
+    pub azimuth_window_deg: Option<[f32; 2]>,
 }
 
-fn default_return() -> String {
-    "strongest".into()
+impl SensorConfig {
+    /// Defaults for `model` (what a config naming only the model gets).
+    pub fn for_model(model: SensorModel) -> Self {
+        SensorConfig {
+            model,
+            calibration: None,
+            return_mode: ReturnMode::default(),
+            cut_deg: 0.0,
+            min_range_m: default_min_range(),
+            max_range_m: default_max_range(),
+            min_coverage: default_coverage(),
+            min_points: default_min_points(),
+            azimuth_window_deg: None,
+        }
+    }
+
+    /// The azimuth window in the decoder's units.
+    pub fn azimuth_window(&self) -> Option<AzimuthWindow> {
+        let cdeg = |d: f32| ((d * 100.0).round() as u16) % 36_000;
+        self.azimuth_window_deg.map(|[a, b]| AzimuthWindow { start_cdeg: cdeg(a), end_cdeg: cdeg(b) })
+    }
+}
+
+fn sensor_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SensorModel, D::Error> {
+    let name = String::deserialize(d)?;
+    SensorModel::from_name(&name)
+        .ok_or_else(|| serde::de::Error::custom(format!("'{name}' is not a supported Velodyne model")))
+}
+
+/// Which echoes of a dual-return sensor are kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReturnMode {
+    /// The strongest return.
+    #[default]
+    Strongest,
+    /// The last return.
+    Last,
+    /// Both returns of dual-return packets.
+    Dual,
+}
+
+impl ReturnMode {
+    /// The decoder's selection.
+    pub fn selection(self) -> DualSelection {
+        match self {
+            ReturnMode::Strongest => DualSelection::Strongest,
+            ReturnMode::Last => DualSelection::Last,
+            ReturnMode::Dual => DualSelection::Both,
+        }
+    }
+}
+
+impl std::str::FromStr for ReturnMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "strongest" => Ok(ReturnMode::Strongest),
+            "last" => Ok(ReturnMode::Last),
+            "dual" => Ok(ReturnMode::Dual),
+            other => Err(format!("return mode '{other}' (strongest, last, dual)")),
+        }
+    }
 }
 fn default_min_range() -> f32 {
     0.4
@@ -151,37 +218,20 @@ fn default_port() -> u16 {
 }
 
 /// BEV projection: a preset, or every parameter.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BevConfig {
     /// `default` (the published facts) or `kitti-published` (reproduces the published KITTI images).
-    #[serde(default = "default_preset")]
-    pub preset: String,
+    #[serde(default)]
+    pub preset: Preset,
     /// Explicit parameters; replace the preset when given.
     pub params: Option<BevParams>,
 }
 
-fn default_preset() -> String {
-    "default".into()
-}
-
-impl Default for BevConfig {
-    fn default() -> Self {
-        BevConfig { preset: default_preset(), params: None }
-    }
-}
-
 impl BevConfig {
-    /// The projection parameters this section selects.
+    /// The projection parameters this section selects (the one place a preset is resolved).
     pub fn resolve(&self) -> Result<BevParams, ConfigError> {
-        let params = match (&self.params, self.preset.as_str()) {
-            (Some(p), _) => p.clone(),
-            (None, "default") => BevParams::default(),
-            (None, "kitti-published") => BevParams::kitti_published_images(),
-            (None, other) => {
-                return Err(ConfigError::Invalid(format!("bev.preset '{other}' (default, kitti-published)")))
-            }
-        };
+        let params = self.params.clone().unwrap_or_else(|| self.preset.params());
         params.validate().map_err(|e| ConfigError::Invalid(format!("bev: {e}")))?;
         Ok(params)
     }
@@ -232,10 +282,9 @@ pub struct MapConfig {
     /// Map file.
     pub path: PathBuf,
     /// Largest accepted top-1 feature distance; above it the place is not recognised (no fix).
+    /// (The estimator's reference radius is the map's own, chosen at `map build`.)
     #[serde(default = "default_accept")]
     pub accept_feature_distance: f64,
-    /// Reference radius (m); default: the map's.
-    pub eps_m: Option<f64>,
 }
 
 fn default_accept() -> f64 {
@@ -309,9 +358,11 @@ pub struct MavlinkConfig {
     /// Our component id (197 = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
     #[serde(default = "default_compid")]
     pub component_id: u8,
-    /// Messages to send: odometry, vision_position_estimate, gps_input.
+    /// Messages to send, each for the fixes it can carry: ODOMETRY for every fix (a NaN quaternion
+    /// when the heading is unknown), VISION_POSITION_ESTIMATE only with a heading, GPS_INPUT for
+    /// every fix (needs a geodetic origin).
     #[serde(default = "default_messages")]
-    pub messages: Vec<String>,
+    pub messages: Vec<MavlinkMessage>,
     /// Most fixes per second.
     #[serde(default = "default_rate")]
     pub rate_hz: f64,
@@ -323,8 +374,20 @@ fn default_sysid() -> u8 {
 fn default_compid() -> u8 {
     197
 }
-fn default_messages() -> Vec<String> {
-    vec!["odometry".into()]
+fn default_messages() -> Vec<MavlinkMessage> {
+    vec![MavlinkMessage::Odometry]
+}
+
+/// A MAVLink message the output can send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MavlinkMessage {
+    /// ODOMETRY (ArduPilot/PX4 external navigation).
+    Odometry,
+    /// VISION_POSITION_ESTIMATE (needs a heading).
+    VisionPositionEstimate,
+    /// GPS_INPUT (a GPS for the autopilot; every fix).
+    GpsInput,
 }
 fn default_rate() -> f64 {
     10.0
@@ -430,11 +493,10 @@ impl Config {
             .or(map_origin)
     }
 
-    /// The estimator settings of the `[map]` section for `map` (eps defaults to its positive radius).
+    /// The estimator settings of the `[map]` section for `map`.
     pub fn estimate_params(&self, map: &crate::map::Map) -> crate::locate::EstimateParams {
         crate::locate::EstimateParams {
             accept_feature_distance: self.map.accept_feature_distance,
-            eps_m: self.map.eps_m.unwrap_or(map.header().positive_m),
             ..crate::locate::EstimateParams::for_map(map)
         }
     }
@@ -472,12 +534,6 @@ impl Config {
     /// Range and consistency checks.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
-        if crate::sensor::SensorModel::from_name(&self.sensor.model).is_none() {
-            return bad(format!("sensor.model '{}' is not a supported Velodyne model", self.sensor.model));
-        }
-        if !["strongest", "last", "dual"].contains(&self.sensor.return_mode.as_str()) {
-            return bad(format!("sensor.return_mode '{}' (strongest, last, dual)", self.sensor.return_mode));
-        }
         let s = &self.sensor;
         let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m;
         if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
@@ -485,6 +541,9 @@ impl Config {
         }
         if !(0.0..360.0).contains(&s.cut_deg) {
             return bad("sensor.cut_deg must be within [0, 360)".into());
+        }
+        if s.azimuth_window_deg.is_some_and(|w| w.iter().any(|d| !(0.0..=360.0).contains(d))) {
+            return bad("sensor.azimuth_window_deg: both ends within [0, 360]".into());
         }
         if let SourceConfig::Pcap { speed, .. } = self.source {
             if !positive(speed) {
@@ -498,8 +557,8 @@ impl Config {
         if !(1..=16).contains(&self.model.workers) {
             return bad("model.workers must be 1 to 16".into());
         }
-        if !positive(self.map.accept_feature_distance) || self.map.eps_m.is_some_and(|e| !positive(e)) {
-            return bad("map.accept_feature_distance and map.eps_m must be positive".into());
+        if !positive(self.map.accept_feature_distance) {
+            return bad("map.accept_feature_distance must be positive".into());
         }
         if self.pipeline.queue_depth == 0 || !positive(self.pipeline.report_interval_s) {
             return bad("pipeline.queue_depth and pipeline.report_interval_s must be positive".into());
@@ -519,9 +578,8 @@ impl Config {
             return bad("every output's rate_hz must be positive".into());
         }
         if let Some(m) = &self.outputs.mavlink {
-            let known = ["odometry", "vision_position_estimate", "gps_input"];
-            if let Some(u) = m.messages.iter().find(|m| !known.contains(&m.as_str())) {
-                return bad(format!("outputs.mavlink.messages: unknown message '{u}' ({})", known.join(", ")));
+            if m.messages.is_empty() {
+                return bad("outputs.mavlink.messages is empty: the output would send only heartbeats".into());
             }
             if m.baud == 0 {
                 return bad("outputs.mavlink.baud must be positive".into());

@@ -15,5 +15,7 @@ pub mod model;
 pub mod npy;
 pub mod output;
 pub mod scan;
+#[cfg(feature = "onnx")]
+pub mod scan_path;
 pub mod sensor;
 pub mod sim;

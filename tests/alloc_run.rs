@@ -1,7 +1,8 @@
 //! `run`'s pipeline on the shipped replay capture under a counting allocator: once warm, a scan costs
-//! no allocation outside the inference call (receive, assemble, BEV, match, estimate, MAVLink and
-//! NMEA frames written to serial ports), and the inference call's allocations per scan stay bounded
-//! (tract's state is reused, so they do not grow).
+//! no allocation outside the inference call (receive, assemble, BEV, match, estimate, and every sink:
+//! MAVLink and NMEA frames written to serial ports, JSON lines to a file, JSON over UDP, DroneCAN
+//! frames to a CAN transport), and the inference call's allocations per scan stay bounded (tract's
+//! state is reused, so they do not grow).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::io::Read;
@@ -10,7 +11,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{configured_sinks, current_stage, FixSink, LiveFix, Localizer, Stage};
+use bevplace_edge::live::{
+    configured_sinks, current_stage, dronecan_sink, FixSink, JsonLines, LiveFix, Localizer, Stage,
+};
+use bevplace_edge::output::dronecan::CanTransport;
 
 mod common;
 use common::open_pty;
@@ -75,6 +79,17 @@ impl FixSink for Snapshots {
     }
 }
 
+/// Counts the CAN frames it is given (a CAN bus that is not there in this kernel).
+struct CountingBus(Arc<AtomicU64>);
+
+impl CanTransport for CountingBus {
+    fn send(&mut self, _id: u32, data: &[u8]) -> std::io::Result<()> {
+        assert!(data.len() <= 8);
+        self.0.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+}
+
 /// Reads and discards what the pty receives, without allocating, until every slave is closed.
 fn discard(mut master: std::fs::File) -> std::thread::JoinHandle<usize> {
     std::thread::spawn(move || {
@@ -95,6 +110,8 @@ fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
     std::env::set_current_dir(&root).unwrap();
     let (mavlink, nmea) = (open_pty().unwrap(), open_pty().unwrap());
     let readers = [discard(mavlink.master.try_clone().unwrap()), discard(nmea.master.try_clone().unwrap())];
+    let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    udp.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
     let overrides = vec![
         "source.speed=1000.0".to_string(),
         "pipeline.queue_depth=64".into(),
@@ -105,21 +122,37 @@ fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
             mavlink.path
         ),
         format!("outputs.nmea={{device=\"{}\", baud=115200, rate_hz=1e6}}", nmea.path),
+        format!("outputs.udp={{address=\"{}\", rate_hz=1e6}}", udp.local_addr().unwrap()),
+        "outputs.can={interface=\"test0\", node_id=42, rate_hz=1e6}".into(),
     ];
     let config = Config::load(&root.join("config/replay-demo.toml"), &overrides).unwrap();
     let localizer = Localizer::new(config.clone()).unwrap();
-    let mut sinks = configured_sinks(&config, None).unwrap();
+    let can = config.outputs.can.clone().unwrap();
+    let mut without_can = config.clone();
+    without_can.outputs.can = None;
+    let mut sinks = configured_sinks(&without_can, None).unwrap();
+    let frames = Arc::new(AtomicU64::new(0));
+    sinks.push(dronecan_sink(&can, config.origin_or(None), CountingBus(frames.clone())).unwrap());
+    let log_path = std::env::temp_dir().join(format!("bev-alloc-run-{}.jsonl", std::process::id()));
+    sinks.push(Box::new(JsonLines::new(std::fs::File::create(&log_path).unwrap())));
     let snapshots = Arc::new(Mutex::new(Vec::with_capacity(1000)));
     sinks.push(Box::new(Snapshots(snapshots.clone())));
     let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
     drop(sinks);
     drop((mavlink, nmea));
     let written: usize = readers.into_iter().map(|r| r.join().unwrap()).sum();
+    let mut datagram = [0u8; 4096];
+    let udp_bytes = udp.recv(&mut datagram).expect("the UDP output sent datagrams");
+    let log_lines = std::fs::read_to_string(&log_path).unwrap().lines().count();
+    std::fs::remove_file(&log_path).unwrap();
 
     let snaps = snapshots.lock().unwrap().clone();
     assert_eq!(snaps.len() as u64, report.scans, "one output per scan: {report:?}");
     assert!(snaps.len() >= 20, "{report:?}");
     assert!(written > 0, "the serial outputs wrote nothing");
+    assert!(udp_bytes > 0, "the UDP output sent nothing");
+    assert_eq!(log_lines as u64, report.scans, "one JSON line per output");
+    assert!(frames.load(Ordering::Relaxed) > 0, "the DroneCAN output sent no frame");
     let by_stage: Vec<u64> = BY_STAGE.iter().map(|c| c.load(Ordering::Relaxed)).collect();
     println!("allocations by stage over the run (none, receive, bev, model, inference, estimate): {by_stage:?}");
     let warm = 3;

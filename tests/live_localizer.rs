@@ -83,3 +83,34 @@ fn silent_sensor_gives_no_fix_and_never_a_position() {
     assert!(fixes.len() >= 3);
     assert!(fixes.iter().all(|f| f.fix == Err(NoFixReason::SensorSilence)), "{fixes:?}");
 }
+
+/// The demo map was built with the kitti-published projection: `run` with the default projection is
+/// refused, and the message names both.
+#[test]
+fn run_refuses_a_map_built_with_another_projection() {
+    let err = Localizer::new(demo_config(&["bev.preset=default"])).err().expect("projection mismatch must fail");
+    let message = err.to_string();
+    println!("{message}");
+    assert!(message.contains("preset kitti-published"), "{message}");
+    assert!(message.contains("preset default"), "{message}");
+    let with_params = demo_config(&["bev.params={cap=3}"]);
+    let message = Localizer::new(with_params).err().expect("explicit parameters differ too").to_string();
+    assert!(message.contains("preset kitti-published") && message.contains("\"cap\":3"), "{message}");
+}
+
+/// `eval` on the demo capture with the default projection against the kitti-published demo map is
+/// refused before any descriptor is computed.
+#[test]
+fn eval_refuses_a_map_built_with_another_projection() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_bevplace-edge"))
+        .current_dir(root())
+        .args(["eval", "--map", "models/demo/sim-vlp16.map", "--pcap", "models/demo/sim-vlp16.pcap"])
+        .args(["--poses", "models/demo/sim-vlp16_poses.txt", "--cache-dir"])
+        .arg(std::env::temp_dir().join(format!("bev-eval-cache-{}", std::process::id())))
+        .output()
+        .expect("run bevplace-edge");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("{stderr}");
+    assert!(!out.status.success());
+    assert!(stderr.contains("preset kitti-published") && stderr.contains("preset default"), "{stderr}");
+}

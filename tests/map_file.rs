@@ -1,6 +1,6 @@
 //! The map file rejects every corruption and every truncation with a clear error.
 
-use bevplace_edge::locate::DistanceMapping;
+use bevplace_edge::map::DistanceMapping;
 use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, MapBody, MapError};
 use bevplace_edge::model::Descriptor;
 
@@ -19,10 +19,10 @@ fn small_map(encoding: Encoding) -> MapBody {
         descriptors: &descriptors,
         encoding,
         model_sha256: [7; 32],
-        bev: "{}".into(),
+        projection: Some(bevplace_edge::bev::BevParams::default()),
         frame: "test".into(),
         origin: Some(GeodeticOrigin { lat_deg: 48.1, lon_deg: 11.5, alt_m: 520.0, heading_deg: 0.0 }),
-        positive_m: 5.0,
+        reference_radius_m: 5.0,
         built_by: "tests/map_file.rs".into(),
     };
     build_map(&input).unwrap().0
@@ -81,4 +81,28 @@ fn invalid_content_behind_a_valid_checksum_is_rejected() {
     body.entries[3].mapping = DistanceMapping { alpha: -1.0, beta: 1.0, gamma: 1.0 };
     let bytes = body.to_bytes().unwrap();
     assert!(MapBody::from_bytes(&bytes, "semantic").is_err());
+}
+
+#[test]
+fn a_map_of_the_previous_format_is_refused_with_how_to_rebuild_it() {
+    let mut bytes = small_map(Encoding::Int8).to_bytes().unwrap();
+    bytes[8..10].copy_from_slice(&1u16.to_le_bytes());
+    let err = MapBody::from_bytes(&bytes, "old.map").expect_err("a version 1 map").to_string();
+    assert!(err.contains("format version 1") && err.contains("map build"), "{err}");
+}
+
+#[test]
+fn the_projection_is_checked_and_an_invalid_one_is_rejected() {
+    use bevplace_edge::bev::BevParams;
+    let map = Map::from_body(small_map(Encoding::F32), 0, "mem").unwrap();
+    assert!(map.check_projection(&BevParams::default(), "mem").is_ok());
+    let err = map.check_projection(&BevParams::kitti_published_images(), "mem").err().unwrap().to_string();
+    assert!(err.contains("preset default") && err.contains("preset kitti-published"), "{err}");
+    let mut body = small_map(Encoding::F32);
+    body.header.projection = Some(BevParams { cell_size: -1.0, ..BevParams::default() });
+    assert!(MapBody::from_bytes(&body.to_bytes().unwrap(), "bad projection").is_err());
+    let mut unstated = small_map(Encoding::F32);
+    unstated.header.projection = None;
+    let map = Map::from_body(unstated, 0, "mem").unwrap();
+    assert!(map.check_projection(&BevParams::default(), "mem").unwrap_err().to_string().contains("unstated"));
 }

@@ -130,9 +130,13 @@ fn pymavlink_parses_our_stream_over_a_pty() {
                     pos.check(key, num(&m[key]), p[k], 1e-3 + p[k].abs() * 1e-7);
                 }
                 let q: Vec<f64> = m["q"].as_array().unwrap().iter().map(num).collect();
-                ang.check("q.w", q[0], (0.5 * yaw).cos(), 1e-6);
-                ang.check("q.z", q[3], (0.5 * yaw).sin(), 1e-6);
-                assert_eq!((q[1], q[2]), (0.0, 0.0));
+                if fix.yaw_rad.is_some() {
+                    ang.check("q.w", q[0], (0.5 * yaw).cos(), 1e-6);
+                    ang.check("q.z", q[3], (0.5 * yaw).sin(), 1e-6);
+                    assert_eq!((q[1], q[2]), (0.0, 0.0));
+                } else {
+                    assert!(q.iter().all(|v| v.is_nan()), "a fix without heading has a NaN quaternion: {q:?}");
+                }
                 let pc: Vec<f64> = m["pose_covariance"].as_array().unwrap().iter().map(num).collect();
                 cov.check("cov nn", pc[0], ne(0, 0), 1e-6);
                 cov.check("cov ne", pc[1], ne(0, 1), 1e-6);

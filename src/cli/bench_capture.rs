@@ -12,16 +12,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-use bevplace_edge::bev::BevProjector;
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{assembler, configured_map, FixConverter, LiveFix};
-use bevplace_edge::locate::{locate, retrieve, Scratch};
-use bevplace_edge::model::DescriptorModel;
+use bevplace_edge::live::{FixConverter, LiveFix};
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
 use bevplace_edge::output::mavlink::{MavlinkConfig, MavlinkEncoder};
 use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
 use bevplace_edge::scan::{fill_from_sensor, PointCloud};
-use bevplace_edge::sensor::{AssemblerConfig, Capture, PacketPoints, PayloadSource, SensorModel};
+use bevplace_edge::scan_path::{ScanPathSetup, StageTimes as PathTimes};
+use bevplace_edge::sensor::{Capture, PacketPoints, PayloadSource};
 
 use super::ModelArgs;
 
@@ -47,38 +45,37 @@ fn read_payloads(path: &Path, port: u16) -> anyhow::Result<Vec<Vec<u8>>> {
     Ok(payloads)
 }
 
-/// Replay `capture` `passes` times through every stage with the configuration at `config_path`.
+/// Replay `capture` `passes` times through the scan path of the configuration at `config_path`
+/// (with the model of `model_args`).
 pub fn measure(
     model_args: &ModelArgs,
     config_path: &Path,
     capture: &Path,
     passes: usize,
 ) -> anyhow::Result<StageTimes> {
-    let config = Config::load(config_path, &[])?;
-    let model_bytes = std::fs::read(&model_args.model).with_context(|| model_args.model.display().to_string())?;
-    let map = configured_map(&config, &model_bytes)?;
-    let mut model: DescriptorModel = model_args.load()?;
-    let mut descriptor = model.new_descriptor();
-    let sensor = SensorModel::from_name(&config.sensor.model).context("sensor.model")?;
-    let max_points = AssemblerConfig::for_model(sensor).max_points;
-    let mut projector = BevProjector::new(config.bev.resolve()?, max_points)?;
-    let mut cloud = PointCloud::with_capacity(max_points);
-    let params = config.estimate_params(&map);
-    let mut converter = FixConverter::new(config.origin_or(map.header().origin)).map_err(anyhow::Error::msg)?;
+    let mut config = Config::load(config_path, &[])?;
+    config.model.path = model_args.model.clone();
+    if let Some(threads) = model_args.threads {
+        config.model.threads = threads;
+    }
+    let setup = ScanPathSetup::load(&config)?;
+    let mut path = setup.scan_path()?;
+    let mut cloud = PointCloud::with_capacity(setup.max_points());
+    let mut converter = FixConverter::new(config.origin_or(setup.map().header().origin)).map_err(anyhow::Error::msg)?;
     let mut mavlink = MavlinkEncoder::new(MavlinkConfig { axes: converter.axes(), ..MavlinkConfig::default() });
     let nmea = NmeaEncoder::new(NmeaConfig { axes: converter.axes(), ..NmeaConfig::default() });
     let dronecan = DroneCanConfig { axes: converter.axes(), ..DroneCanConfig::default() };
 
     let port = match &config.source {
         bevplace_edge::config::SourceConfig::Pcap { port, .. } => *port,
-        _ => 2368,
+        _ => bevplace_edge::sensor::DATA_PORT,
     };
     let payloads = read_payloads(capture, port)?;
-    let mut asm = assembler(&config.sensor)?;
+    let mut asm = setup.assembler()?;
     let decoder = asm.decoder().clone();
     let mut packet_points = PacketPoints::new();
-    let mut scratch = Scratch::for_map(&map);
     let mut rows = Vec::new();
+    let mut times = PathTimes::default();
     let (mut decode_ms, mut push_ms) = (0.0, 0.0);
     for _ in 0..passes {
         for payload in &payloads {
@@ -91,18 +88,9 @@ pub fn measure(
             let Some(scan) = scan else { continue };
             let t = Instant::now();
             fill_from_sensor(scan.points, &mut cloud);
-            projector.project(cloud.points());
-            let bev_ms = ms(t.elapsed());
-            let t = Instant::now();
-            model.describe_into(projector.image(), &mut descriptor)?;
-            let inference_ms = ms(t.elapsed());
-            let t = Instant::now();
-            let retrieved = retrieve(&map, descriptor.values(), &mut scratch);
-            let match_ms = ms(t.elapsed());
-            let t = Instant::now();
-            let fix = retrieved.and_then(|(top, d)| locate(&map, top, d, &params, &mut scratch));
-            let estimate_ms = ms(t.elapsed());
-            let live = LiveFix { scan: None, time_unix_us: 0, fix: fix.map_err(|e| e.into()), latency_ms: None };
+            let fill_ms = ms(t.elapsed());
+            let fix = path.step(&cloud, &mut times);
+            let live = LiveFix { scan: None, time_unix_us: 0, fix, latency_ms: None };
             let t = Instant::now();
             let out = converter.convert(&live);
             let mut bytes = mavlink.gps_input(&out).len();
@@ -113,7 +101,15 @@ pub fn measure(
             let encode_ms = ms(t.elapsed());
             std::hint::black_box(bytes);
             let assemble_ms = (push_ms - decode_ms).max(0.0);
-            rows.push([decode_ms, assemble_ms, bev_ms, inference_ms, match_ms, estimate_ms, encode_ms]);
+            rows.push([
+                decode_ms,
+                assemble_ms,
+                fill_ms + ms(times.bev),
+                ms(times.inference),
+                ms(times.retrieve),
+                ms(times.estimate),
+                encode_ms,
+            ]);
             (decode_ms, push_ms) = (0.0, 0.0);
         }
     }

@@ -3,22 +3,15 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use clap::{Args, ValueEnum};
+use clap::Args;
 
-use bevplace_edge::bev::{BevParams, BevProjector};
+use bevplace_edge::bev::{BevParams, BevProjector, Preset};
+use bevplace_edge::config::BevConfig;
 use bevplace_edge::scan::{fill_from_sensor, kitti_bin, pcd, PointCloud};
+use bevplace_edge::scan_path::resolve_bev;
 use bevplace_edge::sensor::{Capture, PayloadSource};
 
 use super::capture::CaptureArgs;
-
-/// Projection presets.
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Preset {
-    /// The published facts (open3d voxel downsample at 0.4 m).
-    Default,
-    /// The variant that reproduces the published KITTI images (docs/bev.md).
-    KittiPublished,
-}
 
 /// Arguments of `bev`.
 #[derive(Args)]
@@ -34,12 +27,13 @@ pub struct BevArgs {
     decode: CaptureArgs,
 }
 
-/// How point clouds become BEV images.
+/// How point clouds become BEV images (the config's `[bev]` section on the command line).
 #[derive(Args, Clone)]
 pub struct ProjectionArgs {
-    /// Projection preset.
-    #[arg(long, value_enum, default_value = "default")]
-    preset: Preset,
+    /// Projection preset: default or kitti-published (default: default). With --bev-dir it states
+    /// the projection the images were made with.
+    #[arg(long)]
+    preset: Option<Preset>,
     /// Projection parameters (TOML, the fields of BevParams); overrides --preset.
     #[arg(long)]
     params: Option<PathBuf>,
@@ -48,11 +42,16 @@ pub struct ProjectionArgs {
 impl ProjectionArgs {
     /// The parameters these options select.
     pub fn resolve(&self) -> anyhow::Result<BevParams> {
-        Ok(match (&self.params, self.preset) {
-            (Some(path), _) => read_params(path)?,
-            (None, Preset::Default) => BevParams::default(),
-            (None, Preset::KittiPublished) => BevParams::kitti_published_images(),
-        })
+        let params = self.params.as_deref().map(read_params).transpose()?;
+        Ok(resolve_bev(&BevConfig { preset: self.preset.unwrap_or_default(), params })?)
+    }
+
+    /// The parameters, when any option was given.
+    pub fn stated(&self) -> anyhow::Result<Option<BevParams>> {
+        if self.preset.is_none() && self.params.is_none() {
+            return Ok(None);
+        }
+        self.resolve().map(Some)
     }
 }
 
@@ -87,9 +86,7 @@ fn load_cloud(args: &BevArgs, cloud: &mut PointCloud) -> anyhow::Result<()> {
 /// Projection parameters from a TOML file.
 fn read_params(path: &Path) -> anyhow::Result<BevParams> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let params: BevParams = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
-    params.validate()?;
-    Ok(params)
+    toml::from_str(&text).with_context(|| format!("{}", path.display()))
 }
 
 /// Run `bev`.

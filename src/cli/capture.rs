@@ -1,38 +1,26 @@
-//! Options shared by the subcommands that decode captures: sensor model, calibration, decoder and
-//! assembler settings.
+//! Options shared by the subcommands that decode captures: a `[sensor]` section on the command line.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Args, ValueEnum};
+use clap::Args;
 
-use bevplace_edge::sensor::{
-    AssemblerConfig, AzimuthWindow, Calibration, Decoder, DecoderConfig, DualSelection, ScanAssembler, SensorModel,
-};
+use bevplace_edge::config::{ReturnMode, SensorConfig};
+use bevplace_edge::scan_path::assembler;
+use bevplace_edge::sensor::{ScanAssembler, SensorModel};
 
-/// Which echoes to keep.
-#[derive(Clone, Copy, ValueEnum)]
-pub enum ReturnChoice {
-    /// Strongest return.
-    Strongest,
-    /// Last return.
-    Last,
-    /// Both returns of dual-return packets.
-    Dual,
-}
-
-/// Decoding options.
+/// Decoding options (the fields of the config's `[sensor]` section).
 #[derive(Args, Clone)]
 pub struct CaptureArgs {
     /// Sensor model (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128).
-    #[arg(long, default_value = "VLP-16")]
-    pub sensor: String,
+    #[arg(long, default_value = "VLP-16", value_parser = parse_model)]
+    pub sensor: SensorModel,
     /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Echo selection.
-    #[arg(long = "return", value_enum, default_value = "strongest")]
-    pub return_choice: ReturnChoice,
+    /// Echo selection: strongest, last or dual.
+    #[arg(long = "return", default_value = "strongest")]
+    pub return_mode: ReturnMode,
     /// Azimuth (degrees) where revolutions are cut.
     #[arg(long, default_value_t = 0.0)]
     pub cut_deg: f32,
@@ -43,8 +31,8 @@ pub struct CaptureArgs {
     #[arg(long, default_value_t = 200.0)]
     pub max_range: f32,
     /// Keep only this azimuth sector, degrees A..B (wraps through 0 when A > B).
-    #[arg(long)]
-    pub azimuth_window: Option<String>,
+    #[arg(long, value_parser = parse_window)]
+    pub azimuth_window: Option<[f32; 2]>,
     /// Share of a turn a revolution must cover to be used (0..1).
     #[arg(long, default_value_t = 0.95)]
     pub min_coverage: f32,
@@ -53,47 +41,38 @@ pub struct CaptureArgs {
     pub port: u16,
 }
 
-fn parse_window(s: &str) -> anyhow::Result<AzimuthWindow> {
+fn parse_model(s: &str) -> Result<SensorModel, String> {
+    SensorModel::from_name(s).ok_or_else(|| format!("unknown sensor model '{s}'"))
+}
+
+fn parse_window(s: &str) -> anyhow::Result<[f32; 2]> {
     let (a, b) = s.split_once("..").context("azimuth window must be A..B in degrees")?;
-    let deg = |t: &str| -> anyhow::Result<u16> {
+    let deg = |t: &str| -> anyhow::Result<f32> {
         let v: f32 = t.trim().parse().with_context(|| format!("bad azimuth '{t}'"))?;
         anyhow::ensure!((0.0..=360.0).contains(&v), "azimuth {v} outside 0..360");
-        Ok(((v * 100.0).round() as u16) % 36_000)
+        Ok(v)
     };
-    Ok(AzimuthWindow { start_cdeg: deg(a)?, end_cdeg: deg(b)? })
+    Ok([deg(a)?, deg(b)?])
 }
 
 impl CaptureArgs {
-    /// The sensor model named by `--sensor`.
-    pub fn model(&self) -> anyhow::Result<SensorModel> {
-        SensorModel::from_name(&self.sensor).with_context(|| format!("unknown sensor model '{}'", self.sensor))
+    /// These options as a `[sensor]` section.
+    pub fn sensor_config(&self) -> anyhow::Result<SensorConfig> {
+        anyhow::ensure!((0.0..=1.0).contains(&self.min_coverage), "--min-coverage must be within 0..1");
+        Ok(SensorConfig {
+            calibration: self.calib.clone(),
+            return_mode: self.return_mode,
+            cut_deg: self.cut_deg,
+            min_range_m: self.min_range,
+            max_range_m: self.max_range,
+            min_coverage: self.min_coverage,
+            azimuth_window_deg: self.azimuth_window,
+            ..SensorConfig::for_model(self.sensor)
+        })
     }
 
     /// A scan assembler from these options.
     pub fn assembler(&self) -> anyhow::Result<ScanAssembler> {
-        let model = self.model()?;
-        let calibration = match &self.calib {
-            Some(path) => Calibration::from_file(path).with_context(|| format!("calibration {}", path.display()))?,
-            None => Calibration::builtin(model)?,
-        };
-        let config = DecoderConfig {
-            min_range_m: self.min_range,
-            max_range_m: self.max_range,
-            dual_selection: match self.return_choice {
-                ReturnChoice::Strongest => DualSelection::Strongest,
-                ReturnChoice::Last => DualSelection::Last,
-                ReturnChoice::Dual => DualSelection::Both,
-            },
-            azimuth_window: self.azimuth_window.as_deref().map(parse_window).transpose()?,
-            interpolate_azimuth: true,
-        };
-        anyhow::ensure!((0.0..=1.0).contains(&self.min_coverage), "--min-coverage must be within 0..1");
-        let decoder = Decoder::new(model, calibration, config)?;
-        let assembler = AssemblerConfig {
-            cut_azimuth_deg: self.cut_deg,
-            min_coverage: self.min_coverage,
-            ..AssemblerConfig::for_model(model)
-        };
-        Ok(ScanAssembler::new(decoder, assembler))
+        Ok(assembler(&self.sensor_config()?)?)
     }
 }

@@ -30,9 +30,10 @@ pub struct EvalArgs {
     /// Query frames, end-exclusive (default: all).
     #[arg(long)]
     frames: Option<FrameRange>,
-    /// Positive radius (m); default: the map's.
-    #[arg(long)]
-    positive_m: Option<f64>,
+    /// Evaluation radius (m): a query is answerable when a map entry lies within it, and its
+    /// top-1 is correct within it (the paper's protocol: 5 m).
+    #[arg(long, default_value_t = 5.0)]
+    positive_m: f64,
     /// Descriptor cache folder.
     #[arg(long, default_value = "target/descriptor-cache")]
     cache_dir: PathBuf,
@@ -71,11 +72,17 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let model_bytes =
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
     let map = Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?;
+    match (args.input.projection()?, &map.header().projection) {
+        (Some(query), Some(_)) => map.check_projection(&query, &args.map.display().to_string())?,
+        (None, _) | (_, None) => {
+            log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match")
+        }
+    }
     let truth = read_positions(&args.poses)?;
     let Frames { indices, described, .. } =
         args.input.describe(&args.model, &args.cache_dir, args.frames, 1, truth.len(), |_, _| {})?;
     let truth: Vec<[f64; 2]> = indices.iter().map(|&i| truth[i]).collect();
-    let positive_m = args.positive_m.unwrap_or(map.header().positive_m);
+    let positive_m = args.positive_m;
     let outcomes = evaluate_queries(&map, &described.descriptors, &truth, positive_m);
     let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();
     let share = |f: &dyn Fn(&&bevplace_edge::eval::QueryOutcome) -> bool| {

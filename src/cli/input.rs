@@ -6,11 +6,12 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::bev::{BevImage, BevParams, BevProjector};
+use bevplace_edge::bev::{BevImage, BevParams};
 use bevplace_edge::dataset::FrameRange;
 use bevplace_edge::eval::{describe_images, describe_paths, Described};
 use bevplace_edge::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
-use bevplace_edge::sensor::{AssemblerConfig, Capture};
+use bevplace_edge::scan_path::{max_points, BevStage};
+use bevplace_edge::sensor::Capture;
 
 use super::bev::{ProjectionArgs, MAX_POINTS};
 use super::capture::CaptureArgs;
@@ -42,8 +43,8 @@ pub struct Frames {
     pub indices: Vec<usize>,
     /// Their descriptors.
     pub described: Described,
-    /// The projection parameters as JSON.
-    pub bev: String,
+    /// The projection of the BEV images (`None`: images of unstated projection).
+    pub projection: Option<BevParams>,
     /// The input, as a command-line fragment.
     pub source: String,
 }
@@ -61,17 +62,27 @@ pub fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 
 fn project_all(source: &mut dyn ScanSource, params: &BevParams, max_points: usize) -> anyhow::Result<Vec<BevImage>> {
     let mut cloud = PointCloud::with_capacity(max_points);
-    let mut projector = BevProjector::new(params.clone(), max_points)?;
+    let mut bev = BevStage::new(params.clone(), max_points, 0)?;
     let mut images = Vec::new();
     while let Some(info) = source.next_scan(&mut cloud)? {
         anyhow::ensure!(info.dropped_points == 0, "scan {} has more than {max_points} points", info.index);
-        projector.project(cloud.points());
-        images.push(projector.image().clone());
+        let image = bev.project(cloud.points()).map_err(|e| anyhow::anyhow!("scan {}: {e:?}", info.index))?;
+        images.push(image.clone());
     }
     Ok(images)
 }
 
 impl InputArgs {
+    /// The projection of the input's BEV images: the one given (default: the default preset) for
+    /// point clouds; for `--bev-dir` the one stated with `--preset`/`--params`, else `None`.
+    pub fn projection(&self) -> anyhow::Result<Option<BevParams>> {
+        if self.bev_dir.is_some() {
+            self.projection.stated()
+        } else {
+            self.projection.resolve().map(Some)
+        }
+    }
+
     /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
     /// `poses` frames.
     pub fn describe(
@@ -97,21 +108,22 @@ impl InputArgs {
             let indices = select(images.len())?;
             let chosen: Vec<PathBuf> = indices.iter().map(|&i| images[i].clone()).collect();
             let described = describe_paths(&model.model, &spec, &chosen, &mut cache, false, progress)?;
-            let bev = r#"{"source":"bev images"}"#.to_string();
-            return Ok(Frames { indices, described, bev, source: format!("--bev-dir {}", dir.display()) });
+            let projection = self.projection()?;
+            return Ok(Frames { indices, described, projection, source: format!("--bev-dir {}", dir.display()) });
         }
         let params = self.projection.resolve()?;
         let (images, source) = if let Some(dir) = &self.bin_dir {
             (project_all(&mut KittiBinFolder::open(dir)?, &params, MAX_POINTS)?, format!("--bin-dir {}", dir.display()))
         } else {
             let path = self.pcap.as_ref().context("one of --bev-dir, --bin-dir, --pcap is required")?;
-            let max_points = AssemblerConfig::for_model(self.decode.model()?).max_points;
+            let sensor = self.decode.sensor_config()?;
+            let max_points = max_points(&sensor);
             let mut scans = PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?);
             (project_all(&mut scans, &params, max_points)?, format!("--pcap {}", path.display()))
         };
         let indices = select(images.len())?;
         let chosen: Vec<BevImage> = indices.iter().map(|&i| images[i].clone()).collect();
         let described = describe_images(&model.model, &spec, &chosen, &mut cache, progress)?;
-        Ok(Frames { indices, described, bev: serde_json::to_string(&params)?, source })
+        Ok(Frames { indices, described, projection: Some(params), source })
     }
 }

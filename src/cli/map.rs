@@ -7,6 +7,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use sha2::{Digest, Sha256};
 
+use bevplace_edge::bev::describe_projection;
 use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map};
 
@@ -44,9 +45,10 @@ pub struct BuildArgs {
     /// Descriptor encoding: f32, f16 or int8.
     #[arg(long, default_value = "int8", value_parser = parse_encoding)]
     encoding: Encoding,
-    /// Reference radius of the position estimator (m).
+    /// Reference radius of the position estimator (m): the entries within it of the top match are
+    /// its references. The map's one setting of it.
     #[arg(long, default_value_t = 5.0)]
-    positive_m: f64,
+    reference_radius_m: f64,
     /// Name of the map frame.
     #[arg(long, default_value = "map")]
     frame: String,
@@ -95,7 +97,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         bar.set_length(todo as u64);
         bar.set_position(done as u64);
     };
-    let Frames { indices, described, bev, source } =
+    let Frames { indices, described, projection, source } =
         args.input.describe(&args.model, &args.cache_dir, args.frames, args.step, poses.len(), progress)?;
     let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| poses[i].position).collect();
     let z_yaw: Vec<[f64; 2]> = indices.iter().map(|&i| [poses[i].z, poses[i].yaw]).collect();
@@ -106,10 +108,10 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         descriptors: &described.descriptors,
         encoding: args.encoding,
         model_sha256: Sha256::digest(&model_bytes).into(),
-        bev,
+        projection,
         frame: args.frame.clone(),
         origin: args.origin,
-        positive_m: args.positive_m,
+        reference_radius_m: args.reference_radius_m,
         built_by: format!(
             "bevplace-edge {} map build {source}, {} frames from {} to {} every {}",
             env!("CARGO_PKG_VERSION"),
@@ -151,11 +153,14 @@ fn info(path: &Path) -> anyhow::Result<()> {
     );
     println!("frame '{}', origin {:?}", h.frame, h.origin);
     println!(
-        "estimator: positive radius {} m, {} fallback mappings",
-        h.positive_m,
+        "estimator: reference radius {} m, {} fallback mappings",
+        h.reference_radius_m,
         map.entries().iter().filter(|e| e.fallback).count()
     );
-    println!("bev: {}", h.bev);
+    match &h.projection {
+        Some(p) => println!("bev: {}", describe_projection(p)),
+        None => println!("bev: images of unstated projection"),
+    }
     println!("built by: {}", h.built_by);
     Ok(())
 }

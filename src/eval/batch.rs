@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use super::cache::{content_key, CacheError, DescriptorCache};
 use crate::bev::{BevImage, ImageError};
-use crate::model::{Descriptor, DescriptorModel, ModelError, ModelSpec};
+use crate::model::{Descriptor, DescriptorModel, ModelError, ModelPlan, ModelSpec};
 
 /// Errors describing a batch of images.
 #[derive(Debug, thiserror::Error)]
@@ -93,16 +93,21 @@ fn describe_keyed(
 ) -> Result<Described, BatchError> {
     let todo: Vec<usize> = (0..keys.len()).filter(|&i| recompute || cache.get(&keys[i]).is_none()).collect();
     let workers = spec.threads.min(todo.len()).max(1);
-    let worker_spec = ModelSpec { threads: 1, ..spec.clone() };
+    let plan = if todo.is_empty() {
+        None
+    } else {
+        Some(ModelPlan::load(model_path, &ModelSpec { threads: 1, ..spec.clone() })?)
+    };
     let next = AtomicUsize::new(0);
     let (tx, rx) = mpsc::channel::<Result<(usize, Descriptor, f64), BatchError>>();
     let mut times_ms = Vec::with_capacity(todo.len());
     std::thread::scope(|scope| -> Result<(), BatchError> {
         for _ in 0..workers {
+            let Some(plan) = &plan else { break };
             let tx = tx.clone();
-            let (next, worker_spec, todo, load) = (&next, &worker_spec, &todo, &load);
+            let (next, todo, load) = (&next, &todo, &load);
             scope.spawn(move || {
-                let mut model = match DescriptorModel::load(model_path, worker_spec) {
+                let mut model = match plan.instance() {
                     Ok(m) => m,
                     Err(e) => return drop(tx.send(Err(e.into()))),
                 };

@@ -43,7 +43,7 @@ fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// Evaluate every query (descriptor, ground-truth position) against the map.
 pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], positive_m: f64) -> Vec<QueryOutcome> {
-    let params = EstimateParams { eps_m: positive_m, ..EstimateParams::for_map(map) };
+    let params = EstimateParams::for_map(map);
     let one_percent = ((map.entries().len() as f64 / 100.0).round() as usize).max(1);
     let mut scratch = Scratch::for_map(map);
     let mut order: Vec<(f32, usize)> = Vec::new();
@@ -72,7 +72,7 @@ pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], p
                 top1_error_m: planar(pos(top), t),
                 estimate_error_m: fix.as_ref().ok().map(|f| planar(f.position, t)),
                 trilaterated: fix.as_ref().is_ok_and(|f| f.quality == FixQuality::Estimated),
-                reference_distances: references(map, top, scratch.distances(), params.eps_m)
+                reference_distances: references(map, top, scratch.distances())
                     .iter()
                     .map(|r| (planar(r.position, t), r.distance_m))
                     .collect(),

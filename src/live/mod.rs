@@ -8,9 +8,9 @@ mod setup;
 mod sink;
 mod stage;
 
-pub use outputs::{configured_sinks, FixConverter};
+pub use outputs::{configured_sinks, dronecan_sink, FixConverter};
 pub use pipeline::{localizer_from, Localizer, RunError, RunReport};
 pub use queue::LatestQueue;
-pub use setup::{assembler, configured_map, payload_source, SetupError};
+pub use setup::{payload_source, SourceSetupError};
 pub use sink::{FixSink, JsonLines, LiveFix, NoFixReason};
 pub use stage::{current_stage, Stage};

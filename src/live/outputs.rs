@@ -6,9 +6,10 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use super::sink::{FixSink, LiveFix};
-use crate::config::{Config, MavlinkConfig as MavlinkSection, NmeaConfig as NmeaSection};
+use crate::config::{Config, MavlinkConfig as MavlinkSection, MavlinkMessage, NmeaConfig as NmeaSection};
 use crate::locate::FixQuality;
 use crate::map::GeodeticOrigin;
+use crate::output::dronecan::{CanTransport, DroneCanConfig, DroneCanEncoder, Health, Mode};
 use crate::output::geodetic::{LocalTangentPlane, MapAxes};
 use crate::output::mavlink::{MavlinkConfig, MavlinkEncoder};
 use crate::output::nmea::{NmeaConfig, NmeaEncoder};
@@ -97,7 +98,7 @@ struct MavlinkSink {
     port: Box<dyn Write + Send>,
     encoder: MavlinkEncoder,
     converter: FixConverter,
-    messages: Vec<String>,
+    messages: Vec<MavlinkMessage>,
     rate: RateLimiter,
     last_heartbeat: Option<Instant>,
 }
@@ -117,10 +118,10 @@ impl FixSink for MavlinkSink {
             return Ok(());
         }
         for message in &self.messages {
-            let frame = match message.as_str() {
-                "odometry" => self.encoder.odometry(&out),
-                "vision_position_estimate" => self.encoder.vision_position_estimate(&out),
-                _ => Some(self.encoder.gps_input(&out)),
+            let frame = match message {
+                MavlinkMessage::Odometry => self.encoder.odometry(&out),
+                MavlinkMessage::VisionPositionEstimate => self.encoder.vision_position_estimate(&out),
+                MavlinkMessage::GpsInput => Some(self.encoder.gps_input(&out)),
             };
             if let Some(bytes) = frame {
                 self.port.write_all(bytes)?;
@@ -188,13 +189,13 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
     let mut sinks: Vec<Box<dyn FixSink>> = Vec::new();
     let outputs = &config.outputs;
     if let Some(MavlinkSection { device, baud, system_id, component_id, messages, rate_hz }) = &outputs.mavlink {
-        if messages.iter().any(|m| m == "gps_input") {
+        if messages.contains(&MavlinkMessage::GpsInput) {
             needs_origin("outputs.mavlink gps_input")?;
         }
-        if messages.iter().any(|m| m == "odometry" || m == "vision_position_estimate") {
+        if messages.contains(&MavlinkMessage::VisionPositionEstimate) {
             log::warn!(
-                "outputs.mavlink: ODOMETRY and VISION_POSITION_ESTIMATE need a heading, which BEVPlace does not \
-                 estimate; they are sent only for fixes with a yaw (GPS_INPUT carries the position)"
+                "outputs.mavlink: VISION_POSITION_ESTIMATE needs a heading; it is sent only for fixes with a yaw \
+                 (ODOMETRY goes out for every fix, with a NaN quaternion when the heading is unknown)"
             );
         }
         let converter = converter()?;
@@ -226,7 +227,7 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
     }
     if let Some(can) = &outputs.can {
         needs_origin("outputs.can")?;
-        sinks.push(can_sink(can, converter()?)?);
+        sinks.push(can_sink(can, origin)?);
     }
     if let Some(udp) = &outputs.udp {
         let sender = UdpJsonSender::new(("0.0.0.0", 0), udp.address).map_err(|e| format!("outputs.udp: {e}"))?;
@@ -235,35 +236,42 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
     Ok(sinks)
 }
 
-#[cfg(feature = "socketcan")]
-fn can_sink(can: &crate::config::CanConfig, converter: FixConverter) -> Result<Box<dyn FixSink>, String> {
-    use crate::output::dronecan::{DroneCanConfig, DroneCanEncoder, SocketCanTransport};
-    struct CanSink {
-        transport: SocketCanTransport,
-        encoder: DroneCanEncoder,
-        converter: FixConverter,
-        rate: RateLimiter,
-        started: Instant,
-        last_status: Option<Instant>,
+/// DroneCAN Fix2 (and a 1 Hz NodeStatus) over any CAN transport.
+struct CanSink<T: CanTransport> {
+    transport: T,
+    encoder: DroneCanEncoder,
+    converter: FixConverter,
+    rate: RateLimiter,
+    started: Instant,
+    last_status: Option<Instant>,
+}
+
+impl<T: CanTransport + Send> FixSink for CanSink<T> {
+    fn name(&self) -> &str {
+        "dronecan"
     }
-    impl FixSink for CanSink {
-        fn name(&self) -> &str {
-            "dronecan"
+
+    fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
+        if self.last_status.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            let uptime = self.started.elapsed().as_secs() as u32;
+            self.encoder.send_node_status(uptime, Health::Ok, Mode::Operational, 0, &mut self.transport)?;
+            self.last_status = Some(Instant::now());
         }
-        fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
-            use crate::output::dronecan::{Health, Mode};
-            if self.last_status.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
-                let uptime = self.started.elapsed().as_secs() as u32;
-                self.encoder.send_node_status(uptime, Health::Ok, Mode::Operational, 0, &mut self.transport)?;
-                self.last_status = Some(Instant::now());
-            }
-            let out = self.converter.convert(fix);
-            if self.rate.allow(out.time_unix_us, out.valid) {
-                self.encoder.send_fix2(&out, &mut self.transport)?;
-            }
-            Ok(())
+        let out = self.converter.convert(fix);
+        if self.rate.allow(out.time_unix_us, out.valid) {
+            self.encoder.send_fix2(&out, &mut self.transport)?;
         }
+        Ok(())
     }
+}
+
+/// The `[outputs.can]` sink over `transport` (SocketCAN in `run`; any transport in tests).
+pub fn dronecan_sink<T: CanTransport + Send + 'static>(
+    can: &crate::config::CanConfig,
+    origin: Option<GeodeticOrigin>,
+    transport: T,
+) -> Result<Box<dyn FixSink>, String> {
+    let converter = FixConverter::new(origin)?;
     let encoder = DroneCanEncoder::new(DroneCanConfig {
         node_id: can.node_id,
         priority: can.priority,
@@ -271,8 +279,6 @@ fn can_sink(can: &crate::config::CanConfig, converter: FixConverter) -> Result<B
         ..Default::default()
     })
     .map_err(|e| format!("outputs.can: {e}"))?;
-    let transport =
-        SocketCanTransport::open(&can.interface).map_err(|e| format!("outputs.can: {}: {e}", can.interface))?;
     Ok(Box::new(CanSink {
         transport,
         encoder,
@@ -283,8 +289,16 @@ fn can_sink(can: &crate::config::CanConfig, converter: FixConverter) -> Result<B
     }))
 }
 
+#[cfg(feature = "socketcan")]
+fn can_sink(can: &crate::config::CanConfig, origin: Option<GeodeticOrigin>) -> Result<Box<dyn FixSink>, String> {
+    use crate::output::dronecan::SocketCanTransport;
+    let transport =
+        SocketCanTransport::open(&can.interface).map_err(|e| format!("outputs.can: {}: {e}", can.interface))?;
+    dronecan_sink(can, origin, transport)
+}
+
 #[cfg(not(feature = "socketcan"))]
-fn can_sink(can: &crate::config::CanConfig, _converter: FixConverter) -> Result<Box<dyn FixSink>, String> {
+fn can_sink(can: &crate::config::CanConfig, _origin: Option<GeodeticOrigin>) -> Result<Box<dyn FixSink>, String> {
     Err(format!(
         "outputs.can ({}): this build has no SocketCAN support; rebuild with --features socketcan",
         can.interface

@@ -4,39 +4,30 @@
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use super::queue::LatestQueue;
-use super::setup::{assembler, configured_map, payload_source, SetupError};
+use super::setup::payload_source;
 use super::sink::{FixSink, LiveFix, NoFixReason};
 use super::stage::{enter, Stage};
-use crate::bev::{BevImage, BevProjector};
+use crate::bev::BevImage;
 use crate::config::Config;
-use crate::locate::{estimate, EstimateParams, FixQuality, Scratch};
-use crate::map::{Map, MapError};
-use crate::model::{Descriptor, DescriptorModel, ModelError, ModelSpec};
+use crate::locate::FixQuality;
+use crate::map::Map;
+use crate::model::Descriptor;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
-use crate::sensor::{AssemblerConfig, SensorModel, SourceError};
+use crate::scan_path::{BevStage, DescribeStage, LocateStage, ScanPathSetup, StageTimes};
+use crate::sensor::SourceError;
 
 /// Errors that stop the localizer before it runs.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    /// A stage could not be built.
+    /// The scan path (model, map, projection, sensor) could not be built.
     #[error(transparent)]
-    Setup(#[from] SetupError),
-    /// The model could not be loaded.
+    Setup(#[from] crate::scan_path::SetupError),
+    /// The packet source could not be opened.
     #[error(transparent)]
-    Model(#[from] ModelError),
-    /// The map could not be loaded.
-    #[error(transparent)]
-    Map(#[from] MapError),
-    /// A configured file could not be read.
-    #[error("{0}")]
-    Io(String),
-    /// The configuration is inconsistent with the model or map.
-    #[error("{0}")]
-    Invalid(String),
+    Source(#[from] super::setup::SourceSetupError),
 }
 
 /// What a run did.
@@ -86,53 +77,31 @@ const POLL: Duration = Duration::from_millis(50);
 
 /// A configured localizer, ready to run.
 pub struct Localizer {
-    config: Config,
-    map: Arc<Map>,
-    model_spec: ModelSpec,
+    setup: ScanPathSetup,
 }
 
 impl Localizer {
     /// Load and check the model and map the configuration names.
     pub fn new(config: Config) -> Result<Self, RunError> {
-        let model_bytes = std::fs::read(&config.model.path)
-            .map_err(|e| RunError::Io(format!("{}: {e}", config.model.path.display())))?;
-        let map = configured_map(&config, &model_bytes)?;
-        let model_spec = ModelSpec {
-            input_height: config.model.input_height,
-            input_width: config.model.input_width,
-            descriptor_dim: config.model.descriptor_dim,
-            threads: config.model.threads,
-        };
-        let side = config.bev.resolve().map_err(|e| RunError::Invalid(e.to_string()))?.side();
-        if side != model_spec.input_height || side != model_spec.input_width {
-            return Err(RunError::Invalid(format!(
-                "the BEV image is {side}x{side}, the model takes {}x{}",
-                model_spec.input_height, model_spec.input_width
-            )));
-        }
-        DescriptorModel::load(&config.model.path, &model_spec)?;
-        Ok(Localizer { config, map: Arc::new(map), model_spec })
+        Ok(Localizer { setup: ScanPathSetup::load(&config)? })
     }
 
     /// The loaded map.
     pub fn map(&self) -> &Map {
-        &self.map
+        self.setup.map()
     }
 
     /// Run until the source ends or `stop` is set; every fix goes to every sink.
     pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &AtomicBool) -> Result<RunReport, RunError> {
         let started = Instant::now();
-        let cfg = &self.config;
-        let model =
-            SensorModel::from_name(&cfg.sensor.model).ok_or_else(|| RunError::Invalid("sensor.model".into()))?;
-        let max_points = AssemblerConfig::for_model(model).max_points;
-        let mut scans = PacketScans::new(payload_source(&cfg.source, model)?, assembler(&cfg.sensor)?);
-        let mut projector =
-            BevProjector::new(cfg.bev.resolve().map_err(|e| RunError::Invalid(e.to_string()))?, max_points)
-                .map_err(|e| RunError::Invalid(e.to_string()))?;
-        let mut describers = (0..cfg.model.workers)
-            .map(|_| DescriptorModel::load(&cfg.model.path, &self.model_spec))
-            .collect::<Result<Vec<_>, _>>()?;
+        let setup = &self.setup;
+        let cfg = setup.config();
+        let max_points = setup.max_points();
+        let mut scans = PacketScans::new(payload_source(&cfg.source, cfg.sensor.model)?, setup.assembler()?);
+        let mut bev = setup.bev_stage()?;
+        let mut describers = (0..cfg.model.workers).map(|_| setup.describe_stage()).collect::<Result<Vec<_>, _>>()?;
+        let mut locator = setup.locate_stage();
+        let descriptor_dim = setup.plan().spec().descriptor_dim;
         let depth = cfg.pipeline.queue_depth;
         let (q_bev, q_model, q_match) = (LatestQueue::new(depth), LatestQueue::new(depth), LatestQueue::new(depth));
         // One buffer per queue slot, per worker and one spare per stage.
@@ -141,26 +110,24 @@ impl Localizer {
         // queue drops it), so the scan path allocates nothing per scan.
         let (pool, images, descriptors) =
             (LatestQueue::new(buffers), LatestQueue::new(buffers), LatestQueue::new(buffers));
-        let side = projector.params().side();
+        let side = bev.params().side();
         for _ in 0..buffers {
             pool.push(PointCloud::with_capacity(max_points));
             images.push(BevImage::zeros(side, side));
-            descriptors.push(Descriptor::zeros(self.model_spec.descriptor_dim));
+            descriptors.push(Descriptor::zeros(descriptor_dim));
         }
-        let params = cfg.estimate_params(&self.map);
-        let min_points = cfg.sensor.min_points;
         let mut report = RunReport::default();
         let mut latencies = LatencyLog::with_capacity(LATENCY_WINDOW);
         let mut scan_count = 0;
         std::thread::scope(|scope| {
             scope.spawn(|| {
                 enter(Stage::Receive);
-                receive_stage(&mut scans, &pool, &q_bev, min_points, stop, &mut scan_count);
+                receive_stage(&mut scans, &pool, &q_bev, stop, &mut scan_count);
                 q_bev.close();
             });
             scope.spawn(|| {
                 enter(Stage::Bev);
-                bev_stage(&mut projector, &q_bev, &pool, &images, &q_model);
+                bev_stage(&mut bev, &q_bev, &pool, &images, &q_model);
                 q_model.close();
             });
             scope.spawn(|| {
@@ -178,16 +145,7 @@ impl Localizer {
             let previous = enter(Stage::Estimate);
             let interval = Duration::from_secs_f64(cfg.pipeline.report_interval_s);
             let mut progress = Progress::new(interval);
-            estimate_stage(
-                &self.map,
-                &params,
-                &q_match,
-                &descriptors,
-                sinks,
-                &mut report,
-                &mut latencies,
-                &mut progress,
-            );
+            estimate_stage(&mut locator, &q_match, &descriptors, sinks, &mut report, &mut latencies, &mut progress);
             enter(previous);
         });
         report.scans = scan_count;
@@ -248,7 +206,6 @@ fn receive_stage<S: ScanSource>(
     scans: &mut S,
     pool: &LatestQueue<PointCloud>,
     out: &LatestQueue<Item<PointCloud>>,
-    min_points: usize,
     stop: &AtomicBool,
     count: &mut u64,
 ) {
@@ -262,15 +219,6 @@ fn receive_stage<S: ScanSource>(
             Ok(Some(info)) => {
                 let (done_at, wall_us) = (Instant::now(), now_us());
                 *count += 1;
-                if cloud.len() < min_points {
-                    pool.push(cloud);
-                    out.push(Item::NoFix {
-                        scan: Some(info.index),
-                        reason: NoFixReason::TooFewPoints(info.index as usize),
-                        wall_us,
-                    });
-                    continue;
-                }
                 push_recycling(out, pool, Item::Work(Job { scan: info.index, payload: cloud, done_at, wall_us }));
             }
             Ok(None) => return,
@@ -306,7 +254,7 @@ fn push_recycling<T>(out: &LatestQueue<Item<T>>, pool: &LatestQueue<T>, item: It
 }
 
 fn bev_stage(
-    projector: &mut BevProjector,
+    bev: &mut BevStage,
     input: &LatestQueue<Item<PointCloud>>,
     clouds: &LatestQueue<PointCloud>,
     images: &LatestQueue<BevImage>,
@@ -316,11 +264,16 @@ fn bev_stage(
         let Some(item) = item else { continue };
         let next = match item {
             Item::Work(job) => {
-                projector.project(job.payload.points());
+                let projected = bev.project(job.payload.points()).is_ok();
+                let reason = (!projected).then(|| NoFixReason::TooFewPoints(job.payload.len()));
                 clouds.push(job.payload);
-                let Some(mut image) = take(images) else { return };
-                image.copy_from(projector.image());
-                Item::Work(Job { scan: job.scan, payload: image, done_at: job.done_at, wall_us: job.wall_us })
+                if let Some(reason) = reason {
+                    Item::NoFix { scan: Some(job.scan), reason, wall_us: job.wall_us }
+                } else {
+                    let Some(mut image) = take(images) else { return };
+                    image.copy_from(bev.image());
+                    Item::Work(Job { scan: job.scan, payload: image, done_at: job.done_at, wall_us: job.wall_us })
+                }
             }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
         };
@@ -329,7 +282,7 @@ fn bev_stage(
 }
 
 fn model_stage(
-    model: &mut DescriptorModel,
+    model: &mut DescribeStage,
     input: &LatestQueue<Item<BevImage>>,
     images: &LatestQueue<BevImage>,
     descriptors: &LatestQueue<Descriptor>,
@@ -341,7 +294,7 @@ fn model_stage(
             Item::Work(job) => {
                 let Some(mut descriptor) = take(descriptors) else { return };
                 enter(Stage::Inference);
-                let described = model.describe_into(&job.payload, &mut descriptor);
+                let described = model.describe(&job.payload, &mut descriptor);
                 enter(Stage::Model);
                 images.push(job.payload);
                 match described {
@@ -351,14 +304,10 @@ fn model_stage(
                         done_at: job.done_at,
                         wall_us: job.wall_us,
                     }),
-                    Err(e) => {
+                    Err(reason) => {
                         descriptors.push(descriptor);
-                        log::error!("scan {}: {e}", job.scan);
-                        Item::NoFix {
-                            scan: Some(job.scan),
-                            reason: NoFixReason::Model(e.to_string()),
-                            wall_us: job.wall_us,
-                        }
+                        log::error!("scan {}: {reason:?}", job.scan);
+                        Item::NoFix { scan: Some(job.scan), reason, wall_us: job.wall_us }
                     }
                 }
             }
@@ -419,8 +368,7 @@ impl Progress {
 
 #[allow(clippy::too_many_arguments)]
 fn estimate_stage(
-    map: &Map,
-    params: &EstimateParams,
+    locator: &mut LocateStage,
     input: &LatestQueue<Item<Descriptor>>,
     descriptors: &LatestQueue<Descriptor>,
     sinks: &mut [Box<dyn FixSink>],
@@ -428,7 +376,7 @@ fn estimate_stage(
     latencies: &mut LatencyLog,
     progress: &mut Progress,
 ) {
-    let mut scratch = Scratch::for_map(map);
+    let mut times = StageTimes::default();
     let mut newest = None;
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
@@ -442,7 +390,7 @@ fn estimate_stage(
             Item::Work(job) => {
                 newest = Some(job.scan);
                 done_at = Some(job.done_at);
-                let fix = estimate(map, job.payload.values(), params, &mut scratch).map_err(NoFixReason::from);
+                let fix = locator.locate(&job.payload, &mut times);
                 descriptors.push(job.payload);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
                 LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }

@@ -2,32 +2,8 @@
 
 use std::io::Write;
 
-use crate::locate::{Fix, FixQuality, NoFix};
-
-/// Why a scan gave no position.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub enum NoFixReason {
-    /// No data packet within the silence timeout.
-    SensorSilence,
-    /// The scan had too few points.
-    TooFewPoints(usize),
-    /// The top-1 match is too far in feature space.
-    NotRecognised(f64),
-    /// Trilateration failed.
-    Solver(crate::locate::SolveError),
-    /// The model failed on the scan.
-    Model(String),
-}
-
-impl From<NoFix> for NoFixReason {
-    fn from(e: NoFix) -> Self {
-        match e {
-            NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
-            NoFix::Solver(s) => NoFixReason::Solver(s),
-            NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
-        }
-    }
-}
+use crate::locate::{Fix, FixQuality};
+pub use crate::scan_path::NoFixReason;
 
 /// One output of the pipeline.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

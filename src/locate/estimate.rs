@@ -8,20 +8,15 @@ use crate::map::Map;
 pub struct EstimateParams {
     /// Largest accepted top-1 feature distance (the loop-closure acceptance threshold).
     pub accept_feature_distance: f64,
-    /// Reference radius around the top match (m); the map's positive radius by default.
-    pub eps_m: f64,
     /// Standard deviation reported for a match-only fix (m).
     pub match_only_sigma_m: f64,
 }
 
 impl EstimateParams {
-    /// Defaults for a map: accept every match, references within the map's positive radius.
+    /// Defaults for a map: accept every match; a match-only fix is as uncertain as the map's
+    /// reference radius.
     pub fn for_map(map: &Map) -> Self {
-        EstimateParams {
-            accept_feature_distance: f64::INFINITY,
-            eps_m: map.header().positive_m,
-            match_only_sigma_m: map.header().positive_m,
-        }
+        EstimateParams { accept_feature_distance: f64::INFINITY, match_only_sigma_m: map.reference_radius_m() }
     }
 }
 
@@ -109,17 +104,6 @@ impl Scratch {
     }
 }
 
-/// The entries within `eps_m` of entry `top`: the map's precomputed neighbourhood when its radius is
-/// `eps_m` (no allocation), else a k-d tree query.
-fn reference_entries(map: &Map, top: usize, eps_m: f64) -> std::borrow::Cow<'_, [u32]> {
-    if map.neighbour_radius() == eps_m {
-        std::borrow::Cow::Borrowed(map.neighbours(top))
-    } else {
-        let e = &map.entries()[top];
-        std::borrow::Cow::Owned(map.within([e.x, e.y], eps_m).into_iter().map(|i| i as u32).collect())
-    }
-}
-
 fn reference(map: &Map, k: usize, distances_squared: &[f32]) -> Reference {
     let e = &map.entries()[k];
     let r = e.mapping.geometric_distance((distances_squared[k] as f64).max(0.0).sqrt());
@@ -127,9 +111,9 @@ fn reference(map: &Map, k: usize, distances_squared: &[f32]) -> Reference {
 }
 
 /// The references of a query whose squared feature distances to every entry are `distances_squared`:
-/// the `top` entry and every entry within `eps_m` of it, with their recovered distances.
-pub fn references(map: &Map, top: usize, distances_squared: &[f32], eps_m: f64) -> Vec<Reference> {
-    reference_entries(map, top, eps_m).iter().map(|&k| reference(map, k as usize, distances_squared)).collect()
+/// the `top` entry and every entry within the map's reference radius of it, with their recovered distances.
+pub fn references(map: &Map, top: usize, distances_squared: &[f32]) -> Vec<Reference> {
+    map.neighbours(top).iter().map(|&k| reference(map, k as usize, distances_squared)).collect()
 }
 
 /// Estimate the position of a query descriptor; `scratch` is reused between calls.
@@ -165,7 +149,7 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
     let start = [entries[top].x, entries[top].y];
     let mut clamped = 0;
     scratch.observations.clear();
-    for &k in reference_entries(map, top, params.eps_m).iter() {
+    for &k in map.neighbours(top) {
         let r = reference(map, k as usize, &scratch.distances);
         clamped += usize::from(r.clamped);
         scratch.observations.push((r.position, r.distance_m));
@@ -186,7 +170,7 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
     }
     let solution = trilaterate(observations, start).map_err(NoFix::Solver)?;
     let moved = ((solution.position[0] - start[0]).powi(2) + (solution.position[1] - start[1]).powi(2)).sqrt();
-    if moved > params.eps_m {
+    if moved > map.reference_radius_m() {
         // The references all lie within eps of the top match, and so must the query if the match is
         // right: a solution further away says the recovered distances are not consistent.
         return Ok(match_only);

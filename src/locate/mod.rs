@@ -2,11 +2,9 @@
 //! trilateration. A fix always carries its quality.
 
 mod estimate;
-mod mapping;
 mod trilaterate;
 
 pub use estimate::{
     estimate, locate, references, retrieve, EstimateParams, Fix, FixQuality, NoFix, Reference, Scratch,
 };
-pub use mapping::{DistanceMapping, FitError, Recovered};
 pub use trilaterate::{trilaterate, Solution, SolveError};

@@ -2,7 +2,8 @@
 
 use super::encoding::{EncodedDescriptors, Encoding};
 use super::file::{GeodeticOrigin, MapBody, MapEntry, MapHeader};
-use crate::locate::DistanceMapping;
+use super::mapping::DistanceMapping;
+use crate::bev::BevParams;
 use crate::model::Descriptor;
 
 /// Neighbours (in space) of an entry whose distances feed its mapping fit.
@@ -22,14 +23,14 @@ pub struct BuildInput<'a> {
     pub encoding: Encoding,
     /// SHA-256 of the model file.
     pub model_sha256: [u8; 32],
-    /// BEV parameters as JSON.
-    pub bev: String,
+    /// The projection of the BEV images (`None`: images of unstated projection).
+    pub projection: Option<BevParams>,
     /// Map frame name.
     pub frame: String,
     /// Optional geodetic tie.
     pub origin: Option<GeodeticOrigin>,
     /// Estimator reference radius (m).
-    pub positive_m: f64,
+    pub reference_radius_m: f64,
     /// Free text recorded in the header.
     pub built_by: String,
 }
@@ -101,10 +102,10 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
         model_sha256: input.model_sha256,
         descriptor_dim: dim as u32,
         encoding: input.encoding,
-        bev: input.bev.clone(),
+        projection: input.projection.clone(),
         frame: input.frame.clone(),
         origin: input.origin,
-        positive_m: input.positive_m,
+        reference_radius_m: input.reference_radius_m,
         fallback_mapping: global,
         built_by: input.built_by.clone(),
     };

@@ -6,12 +6,14 @@ use std::path::Path;
 use sha2::{Digest, Sha256};
 
 use super::encoding::{EncodedDescriptors, Encoding};
-use crate::locate::DistanceMapping;
+use super::mapping::DistanceMapping;
+use crate::bev::{describe_projection, BevParams};
 
 /// First bytes of every map file.
 pub const MAGIC: [u8; 8] = *b"BEVPMAP\0";
-/// Version of the layout this build reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// Version of the layout this build reads and writes (2: the projection as typed parameters and
+/// one reference radius).
+pub const FORMAT_VERSION: u16 = 2;
 const PREFIX_LEN: usize = 8 + 2 + 2 + 8 + 32;
 
 /// A WGS84 point the map frame is tied to, and the map frame's heading there.
@@ -36,14 +38,16 @@ pub struct MapHeader {
     pub descriptor_dim: u32,
     /// Descriptor encoding.
     pub encoding: Encoding,
-    /// The BEV projection parameters, as JSON.
-    pub bev: String,
+    /// The projection the entries' BEV images were made with; `None` for BEV images whose
+    /// projection was not stated at build time.
+    pub projection: Option<BevParams>,
     /// Name of the map frame.
     pub frame: String,
     /// Optional tie of the map frame to WGS84.
     pub origin: Option<GeodeticOrigin>,
-    /// Positive (reference) radius used by the estimator (m).
-    pub positive_m: f64,
+    /// The estimator's reference radius (m): the entries within it of the top match are its
+    /// references (their neighbourhoods are computed once at load).
+    pub reference_radius_m: f64,
     /// Mapping used for entries whose own fit failed.
     pub fallback_mapping: DistanceMapping,
     /// Free text: the tool and inputs that built the map.
@@ -97,6 +101,16 @@ pub enum MapError {
         /// What is wrong.
         reason: String,
     },
+    /// The map was built with another projection than the configured one.
+    #[error("map {path} was built with BEV {map}, the configuration projects with {config}: use the map's projection or rebuild the map")]
+    ProjectionMismatch {
+        /// The file.
+        path: String,
+        /// The map's projection.
+        map: String,
+        /// The configured projection.
+        config: String,
+    },
     /// The map was built with another model.
     #[error("map {path} was built with model sha256 {map}, not with the configured model ({model})")]
     ModelMismatch {
@@ -139,7 +153,9 @@ impl MapBody {
         }
         let version = u16::from_le_bytes([bytes[8], bytes[9]]);
         if version != FORMAT_VERSION {
-            return Err(invalid(format!("format version {version}, this build reads version {FORMAT_VERSION}")));
+            return Err(invalid(format!(
+                "format version {version}, this build reads version {FORMAT_VERSION}: rebuild the map with `bevplace-edge map build` (docs/map.md)"
+            )));
         }
         if bytes[10..12] != [0, 0] {
             return Err(invalid("reserved header bytes are not zero".into()));
@@ -184,10 +200,13 @@ impl MapBody {
             return Err(format!("descriptor block does not hold {} finite {dim}-d descriptors", self.entries.len()));
         }
         if !self.header.fallback_mapping.is_valid()
-            || !self.header.positive_m.is_finite()
-            || self.header.positive_m <= 0.0
+            || !self.header.reference_radius_m.is_finite()
+            || self.header.reference_radius_m <= 0.0
         {
             return Err("invalid estimator parameters".into());
+        }
+        if let Some(p) = &self.header.projection {
+            p.validate().map_err(|e| format!("projection {}: {e}", describe_projection(p)))?;
         }
         for (i, e) in self.entries.iter().enumerate() {
             let finite = e.x.is_finite()

@@ -3,14 +3,18 @@
 mod build;
 mod encoding;
 mod file;
+mod mapping;
 
 pub use build::{build_map, BuildInput, BuildReport};
 pub use encoding::{EncodedDescriptors, Encoding};
 pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, FORMAT_VERSION, MAGIC};
+pub use mapping::{DistanceMapping, FitError, Recovered};
 
 use std::path::Path;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use crate::bev::{describe_projection, BevParams};
 
 /// A loaded, validated map with its spatial index.
 pub struct Map {
@@ -20,10 +24,9 @@ pub struct Map {
     neighbourhoods: Neighbourhoods,
 }
 
-/// For every entry, the entries within a fixed radius of it (itself included), computed once so that
-/// the estimator finds a match's references without allocating.
+/// For every entry, the entries within the map's reference radius of it (itself included), computed
+/// once so that the estimator finds a match's references without allocating.
 struct Neighbourhoods {
-    radius_m: f64,
     offsets: Vec<u32>,
     items: Vec<u32>,
 }
@@ -56,34 +59,39 @@ impl Map {
             path: name.to_string(),
             reason: format!("cannot index positions: {e}"),
         })?;
-        let mut map = Map {
-            body,
-            tree,
-            file_bytes,
-            neighbourhoods: Neighbourhoods { radius_m: 0.0, offsets: vec![0], items: Vec::new() },
-        };
-        map.set_neighbour_radius(map.body.header.positive_m);
+        let mut map =
+            Map { body, tree, file_bytes, neighbourhoods: Neighbourhoods { offsets: vec![0], items: Vec::new() } };
+        let radius_m = map.reference_radius_m();
+        let mut offsets = Vec::with_capacity(map.body.entries.len() + 1);
+        let mut items = Vec::new();
+        offsets.push(0);
+        for e in &map.body.entries {
+            items.extend(map.within([e.x, e.y], radius_m).into_iter().map(|i| i as u32));
+            offsets.push(items.len() as u32);
+        }
+        map.neighbourhoods = Neighbourhoods { offsets, items };
         Ok(map)
     }
 
-    /// Recompute the neighbourhoods [`Map::neighbours`] returns for another radius (m).
-    pub fn set_neighbour_radius(&mut self, radius_m: f64) {
-        let mut offsets = Vec::with_capacity(self.body.entries.len() + 1);
-        let mut items = Vec::new();
-        offsets.push(0);
-        for e in &self.body.entries {
-            items.extend(self.within([e.x, e.y], radius_m).into_iter().map(|i| i as u32));
-            offsets.push(items.len() as u32);
+    /// The estimator's reference radius (m), the one setting of it: chosen at `map build`.
+    pub fn reference_radius_m(&self) -> f64 {
+        self.body.header.reference_radius_m
+    }
+
+    /// Refuse a configured projection that differs from the one the map's images were made with
+    /// (a map of images of unstated projection is refused too: nothing can vouch for it).
+    pub fn check_projection(&self, configured: &BevParams, name: &str) -> Result<(), MapError> {
+        match &self.body.header.projection {
+            Some(p) if p == configured => Ok(()),
+            recorded => Err(MapError::ProjectionMismatch {
+                path: name.to_string(),
+                map: recorded.as_ref().map_or("images of unstated projection".into(), describe_projection),
+                config: describe_projection(configured),
+            }),
         }
-        self.neighbourhoods = Neighbourhoods { radius_m, offsets, items };
     }
 
-    /// The radius of [`Map::neighbours`] (m): the positive radius unless set otherwise.
-    pub fn neighbour_radius(&self) -> f64 {
-        self.neighbourhoods.radius_m
-    }
-
-    /// Entries within the neighbour radius of entry `i` (itself included).
+    /// Entries within the reference radius of entry `i` (itself included).
     pub fn neighbours(&self, i: usize) -> &[u32] {
         let n = &self.neighbourhoods;
         &n.items[n.offsets[i] as usize..n.offsets[i + 1] as usize]

@@ -6,4 +6,4 @@ mod onnx;
 
 pub use descriptor::Descriptor;
 #[cfg(feature = "onnx")]
-pub use onnx::{DescriptorModel, ModelError, ModelSpec};
+pub use onnx::{DescriptorModel, ModelError, ModelPlan, ModelSpec};

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use sha2::{Digest, Sha256};
 use tract_hir::infer::Factoid;
 use tract_onnx::prelude::*;
 
@@ -64,7 +65,18 @@ impl Default for ModelSpec {
     }
 }
 
-/// A loaded, checked and optimised descriptor model with its reusable run state.
+/// A loaded, checked and optimised descriptor graph: loaded once, shared by every worker, each of
+/// which runs it with its own [`DescriptorModel`] state.
+#[derive(Clone)]
+pub struct ModelPlan {
+    spec: ModelSpec,
+    plan: Arc<TypedSimplePlan>,
+    path: PathBuf,
+    sha256: [u8; 32],
+}
+
+/// A descriptor model ready to run: a shared [`ModelPlan`] with this worker's reusable run state
+/// and input buffer.
 pub struct DescriptorModel {
     spec: ModelSpec,
     state: TypedSimpleState,
@@ -76,10 +88,12 @@ fn load_error(path: &Path) -> impl Fn(TractError) -> ModelError + '_ {
     move |e| ModelError::Load { path: path.to_path_buf(), reason: format!("{e:#}") }
 }
 
-impl DescriptorModel {
-    /// Load `path`, check its input `[1, 1, H, W]` f32 and output `[1, D]` f32 against `spec`,
-    /// optimise it once and prepare a reusable state.
+impl ModelPlan {
+    /// Read `path`, check its input `[1, 1, H, W]` f32 and output `[1, D]` f32 against `spec` and
+    /// optimise it once for `spec.threads`.
     pub fn load(path: &Path, spec: &ModelSpec) -> Result<Self, ModelError> {
+        let sha256 = file_sha256(path)
+            .map_err(|e| ModelError::Load { path: path.to_path_buf(), reason: format!("cannot read: {e}") })?;
         let shape_error = |reason: String| ModelError::Shape { path: path.to_path_buf(), reason };
         if spec.threads == 0 {
             return Err(shape_error("threads must be at least 1".into()));
@@ -123,9 +137,38 @@ impl DescriptorModel {
             ..Default::default()
         };
         let plan = optimized.into_runnable_with_options(&options).map_err(load_error(path))?;
-        let state = TypedSimpleState::new(&plan).map_err(load_error(path))?;
+        Ok(ModelPlan { spec: spec.clone(), plan, path: path.to_path_buf(), sha256 })
+    }
+
+    /// A run state of its own on this plan (one per worker).
+    pub fn instance(&self) -> Result<DescriptorModel, ModelError> {
+        let path = &self.path;
+        let state = TypedSimpleState::new(&self.plan).map_err(load_error(path))?;
+        let want_in = [1, 1, self.spec.input_height, self.spec.input_width];
         let input = Arc::new(Tensor::zero::<f32>(&want_in).map_err(load_error(path))?);
-        Ok(DescriptorModel { spec: spec.clone(), state, input, path: path.to_path_buf() })
+        Ok(DescriptorModel { spec: self.spec.clone(), state, input, path: path.clone() })
+    }
+
+    /// What the model was checked against.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+
+    /// The ONNX file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// SHA-256 of the ONNX file's bytes (what a map records of its model).
+    pub fn sha256(&self) -> &[u8; 32] {
+        &self.sha256
+    }
+}
+
+impl DescriptorModel {
+    /// Load a plan for `path` (see [`ModelPlan::load`]) and make one run state on it.
+    pub fn load(path: &Path, spec: &ModelSpec) -> Result<Self, ModelError> {
+        ModelPlan::load(path, spec)?.instance()
     }
 
     /// What the model was checked against.
@@ -175,6 +218,13 @@ impl DescriptorModel {
         self.describe_into(image, &mut out)?;
         Ok(out)
     }
+}
+
+/// SHA-256 of a file, streamed.
+pub fn file_sha256(path: &Path) -> std::io::Result<[u8; 32]> {
+    let mut hasher = Sha256::new();
+    std::io::copy(&mut std::fs::File::open(path)?, &mut hasher)?;
+    Ok(hasher.finalize().into())
 }
 
 fn run_error(e: TractError) -> ModelError {

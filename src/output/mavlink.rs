@@ -93,7 +93,8 @@ impl MavlinkEncoder {
         self.frame(&data)
     }
 
-    /// ODOMETRY (331) in LOCAL_FRD (north-aligned via the map axes); None for no fix or unknown yaw.
+    /// ODOMETRY (331) in LOCAL_FRD (north-aligned via the map axes); None for no fix. Without a
+    /// heading the quaternion is NaN, which ArduPilot's EKF3 reads as "no yaw": position only.
     pub fn odometry(&mut self, fix: &OutputFix) -> Option<&[u8]> {
         let pose = LocalPose::of(fix, &self.config.axes)?;
         let data = ODOMETRY_DATA {
@@ -119,9 +120,11 @@ impl MavlinkEncoder {
         Some(self.frame(&data))
     }
 
-    /// VISION_POSITION_ESTIMATE (102) in NED; None for no fix or unknown yaw.
+    /// VISION_POSITION_ESTIMATE (102) in NED; None for no fix or unknown yaw (its yaw field has no
+    /// "unknown").
     pub fn vision_position_estimate(&mut self, fix: &OutputFix) -> Option<&[u8]> {
         let pose = LocalPose::of(fix, &self.config.axes)?;
+        let yaw_ned = pose.yaw_ned?;
         let data = VISION_POSITION_ESTIMATE_DATA {
             usec: fix.time_unix_us,
             x: pose.ned[0] as f32,
@@ -129,7 +132,7 @@ impl MavlinkEncoder {
             z: pose.ned[2] as f32,
             roll: 0.0,
             pitch: 0.0,
-            yaw: pose.yaw_ned as f32,
+            yaw: yaw_ned as f32,
             covariance: pose.covariance(),
             reset_counter: fix.reset_counter,
         };
@@ -211,7 +214,7 @@ pub fn quality_percent(fix: &OutputFix) -> i8 {
 /// A valid local pose in NED.
 struct LocalPose {
     ned: [f64; 3],
-    yaw_ned: f64,
+    yaw_ned: Option<f64>,
     cov_ne: [[f64; 2]; 2],
 }
 
@@ -220,17 +223,17 @@ impl LocalPose {
         if !fix.valid {
             return None;
         }
-        let yaw = fix.yaw_rad?;
         Some(LocalPose {
             ned: axes.map_to_ned(fix.local),
-            yaw_ned: axes.yaw_map_to_ned(yaw),
+            yaw_ned: fix.yaw_rad.map(|yaw| axes.yaw_map_to_ned(yaw)),
             cov_ne: axes.cov_map_to_ne(&fix.covariance_xy),
         })
     }
 
-    /// Yaw-only rotation body FRD -> local FRD, (w, x, y, z).
+    /// Yaw-only rotation body FRD -> local FRD, (w, x, y, z); NaN without a heading.
     fn quaternion(&self) -> [f32; 4] {
-        let (s, c) = (0.5 * self.yaw_ned).sin_cos();
+        let Some(yaw) = self.yaw_ned else { return [f32::NAN; 4] };
+        let (s, c) = (0.5 * yaw).sin_cos();
         [c as f32, 0.0, 0.0, s as f32]
     }
 

@@ -16,11 +16,8 @@ pub fn skip(test: &str, reason: &str) {
     let line = format!("SKIP {test}: {reason}");
     println!("{line}");
     if let Some(path) = std::env::var_os("BEVPLACE_SKIP_LOG") {
-        let written = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .and_then(|mut f| writeln!(f, "{line}"));
+        let written =
+            std::fs::OpenOptions::new().create(true).append(true).open(&path).and_then(|mut f| writeln!(f, "{line}"));
         if let Err(e) = written {
             panic!("cannot append to BEVPLACE_SKIP_LOG {}: {e}", PathBuf::from(path).display());
         }
@@ -57,7 +54,10 @@ pub fn python_has(test: &str, modules: &str) -> bool {
         Ok(out) if !out.status.success() => {
             let stderr = String::from_utf8_lossy(&out.stderr);
             let why = stderr.trim().lines().last().unwrap_or("");
-            skip(test, &format!("python3 lacks {modules} ({}); pip install -r tools/peers/requirements.txt", why.trim()));
+            skip(
+                test,
+                &format!("python3 lacks {modules} ({}); pip install -r tools/peers/requirements.txt", why.trim()),
+            );
             false
         }
         Ok(_) => true,

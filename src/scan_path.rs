@@ -1,0 +1,281 @@
+//! The scan path, composed once: sensor section -> assembler; points -> BEV image -> descriptor ->
+//! match -> position fix. [`ScanPathSetup::load`] is the one place that builds its parts from a
+//! configuration; [`ScanPath::step`] runs them in order on one thread (`bench --capture`), and `run`
+//! runs the same stage units on threads of their own (src/live/pipeline.rs).
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::bev::{BevImage, BevParams, BevProjector};
+use crate::config::{BevConfig, Config, SensorConfig};
+use crate::locate::{locate, retrieve, EstimateParams, Fix, NoFix, Scratch};
+use crate::map::{Map, MapError};
+use crate::model::{Descriptor, DescriptorModel, ModelError, ModelPlan, ModelSpec};
+use crate::scan::{Point, PointCloud};
+use crate::sensor::{AssemblerConfig, Calibration, Decoder, DecoderConfig, ScanAssembler};
+
+/// Why the scan path could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    /// The sensor section cannot be decoded with (calibration, decoder settings).
+    #[error("sensor: {0}")]
+    Sensor(String),
+    /// The projection is invalid or does not fit the model.
+    #[error("bev: {0}")]
+    Bev(String),
+    /// The model could not be loaded.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The map could not be loaded or does not fit the model or projection.
+    #[error(transparent)]
+    Map(#[from] MapError),
+}
+
+/// The scan assembler a sensor section describes (the one place it is built).
+pub fn assembler(sensor: &SensorConfig) -> Result<ScanAssembler, SetupError> {
+    let model = sensor.model;
+    let calibration = match &sensor.calibration {
+        Some(path) => {
+            Calibration::from_file(path).map_err(|e| SetupError::Sensor(format!("{}: {e}", path.display())))?
+        }
+        None => Calibration::builtin(model).map_err(|e| SetupError::Sensor(e.to_string()))?,
+    };
+    let config = DecoderConfig {
+        min_range_m: sensor.min_range_m,
+        max_range_m: sensor.max_range_m,
+        dual_selection: sensor.return_mode.selection(),
+        azimuth_window: sensor.azimuth_window(),
+        interpolate_azimuth: true,
+    };
+    let decoder = Decoder::new(model, calibration, config).map_err(|e| SetupError::Sensor(e.to_string()))?;
+    let assembly = AssemblerConfig {
+        cut_azimuth_deg: sensor.cut_deg,
+        min_coverage: sensor.min_coverage,
+        ..AssemblerConfig::for_model(model)
+    };
+    Ok(ScanAssembler::new(decoder, assembly))
+}
+
+/// Most points of one scan of the sensor a section names (the capacity of every cloud buffer).
+pub fn max_points(sensor: &SensorConfig) -> usize {
+    AssemblerConfig::for_model(sensor.model).max_points
+}
+
+/// Why a scan gave no position.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub enum NoFixReason {
+    /// No data packet within the silence timeout.
+    SensorSilence,
+    /// The scan had too few points (how many it had).
+    TooFewPoints(usize),
+    /// The top-1 match is too far in feature space.
+    NotRecognised(f64),
+    /// Trilateration failed.
+    Solver(crate::locate::SolveError),
+    /// The model failed on the scan.
+    Model(String),
+}
+
+impl From<NoFix> for NoFixReason {
+    fn from(e: NoFix) -> Self {
+        match e {
+            NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
+            NoFix::Solver(s) => NoFixReason::Solver(s),
+            NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
+        }
+    }
+}
+
+/// Stage 1: points -> BEV image.
+pub struct BevStage {
+    projector: BevProjector,
+    min_points: usize,
+}
+
+impl BevStage {
+    /// A projector for clouds of at most `max_points`; scans under `min_points` give no fix.
+    pub fn new(params: BevParams, max_points: usize, min_points: usize) -> Result<Self, SetupError> {
+        let projector = BevProjector::new(params, max_points).map_err(|e| SetupError::Bev(e.to_string()))?;
+        Ok(BevStage { projector, min_points })
+    }
+
+    /// The projection parameters.
+    pub fn params(&self) -> &BevParams {
+        self.projector.params()
+    }
+
+    /// Project `points`; the image stays in the stage ([`BevStage::image`]).
+    pub fn project(&mut self, points: &[Point]) -> Result<&BevImage, NoFixReason> {
+        if points.len() < self.min_points {
+            return Err(NoFixReason::TooFewPoints(points.len()));
+        }
+        self.projector.project(points);
+        Ok(self.projector.image())
+    }
+
+    /// The last projected image.
+    pub fn image(&self) -> &BevImage {
+        self.projector.image()
+    }
+}
+
+/// Stage 2: BEV image -> descriptor (one per inference worker, all on one plan).
+pub struct DescribeStage {
+    model: DescriptorModel,
+}
+
+impl DescribeStage {
+    /// The descriptor of `image` into `out`.
+    pub fn describe(&mut self, image: &BevImage, out: &mut Descriptor) -> Result<(), NoFixReason> {
+        self.model.describe_into(image, out).map_err(|e| NoFixReason::Model(e.to_string()))
+    }
+}
+
+/// Stage 3: descriptor -> fix, against the map.
+pub struct LocateStage {
+    map: Arc<Map>,
+    params: EstimateParams,
+    scratch: Scratch,
+}
+
+impl LocateStage {
+    /// The fix of a descriptor; the split into retrieval and estimation is timed into `times`.
+    pub fn locate(&mut self, descriptor: &Descriptor, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
+        let t = Instant::now();
+        let retrieved = retrieve(&self.map, descriptor.values(), &mut self.scratch);
+        times.retrieve = t.elapsed();
+        let t = Instant::now();
+        let fix = retrieved.and_then(|(top, d)| locate(&self.map, top, d, &self.params, &mut self.scratch));
+        times.estimate = t.elapsed();
+        fix.map_err(NoFixReason::from)
+    }
+}
+
+/// Time spent in each stage of one [`ScanPath::step`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Projection.
+    pub bev: Duration,
+    /// Inference.
+    pub inference: Duration,
+    /// Distances to every entry and the top-1.
+    pub retrieve: Duration,
+    /// References and trilateration.
+    pub estimate: Duration,
+}
+
+/// The loaded model and map a configuration names, checked against each other and the projection.
+pub struct ScanPathSetup {
+    config: Config,
+    bev: BevParams,
+    plan: ModelPlan,
+    map: Arc<Map>,
+}
+
+impl ScanPathSetup {
+    /// Load the model (once, optimised), then the map, refusing a map made with another model or
+    /// projection, or a projection whose image size the model does not take.
+    pub fn load(config: &Config) -> Result<Self, SetupError> {
+        let bev = resolve_bev(&config.bev)?;
+        let spec = ModelSpec {
+            input_height: config.model.input_height,
+            input_width: config.model.input_width,
+            descriptor_dim: config.model.descriptor_dim,
+            threads: config.model.threads,
+        };
+        let side = bev.side();
+        if side != spec.input_height || side != spec.input_width {
+            return Err(SetupError::Bev(format!(
+                "the BEV image is {side}x{side}, the model takes {}x{}",
+                spec.input_height, spec.input_width
+            )));
+        }
+        let plan = ModelPlan::load(&config.model.path, &spec)?;
+        let map = Map::load(&config.map.path, Some(plan.sha256()))?;
+        map.check_projection(&bev, &config.map.path.display().to_string())?;
+        Ok(ScanPathSetup { config: config.clone(), bev, plan, map: Arc::new(map) })
+    }
+
+    /// The configuration it was built from.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The loaded map.
+    pub fn map(&self) -> &Arc<Map> {
+        &self.map
+    }
+
+    /// The model's plan.
+    pub fn plan(&self) -> &ModelPlan {
+        &self.plan
+    }
+
+    /// The assembler of the configured sensor.
+    pub fn assembler(&self) -> Result<ScanAssembler, SetupError> {
+        assembler(&self.config.sensor)
+    }
+
+    /// Capacity of every point buffer.
+    pub fn max_points(&self) -> usize {
+        max_points(&self.config.sensor)
+    }
+
+    /// A projection stage.
+    pub fn bev_stage(&self) -> Result<BevStage, SetupError> {
+        BevStage::new(self.bev.clone(), self.max_points(), self.config.sensor.min_points)
+    }
+
+    /// An inference stage with its own run state on the shared plan.
+    pub fn describe_stage(&self) -> Result<DescribeStage, SetupError> {
+        Ok(DescribeStage { model: self.plan.instance()? })
+    }
+
+    /// A matching and estimation stage with its scratch sized for the map.
+    pub fn locate_stage(&self) -> LocateStage {
+        LocateStage {
+            map: self.map.clone(),
+            params: self.config.estimate_params(&self.map),
+            scratch: Scratch::for_map(&self.map),
+        }
+    }
+
+    /// The whole path on one thread.
+    pub fn scan_path(&self) -> Result<ScanPath, SetupError> {
+        Ok(ScanPath {
+            bev: self.bev_stage()?,
+            describe: self.describe_stage()?,
+            locate: self.locate_stage(),
+            descriptor: Descriptor::zeros(self.plan.spec().descriptor_dim),
+        })
+    }
+}
+
+/// A section's projection, checked.
+pub fn resolve_bev(bev: &BevConfig) -> Result<BevParams, SetupError> {
+    bev.resolve().map_err(|e| SetupError::Bev(e.to_string()))
+}
+
+/// The scan path's stages on one thread, with their buffers.
+pub struct ScanPath {
+    bev: BevStage,
+    describe: DescribeStage,
+    locate: LocateStage,
+    descriptor: Descriptor,
+}
+
+impl ScanPath {
+    /// One scan's points -> its fix (or why there is none), each stage timed into `times`.
+    pub fn step(&mut self, cloud: &PointCloud, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
+        *times = StageTimes::default();
+        let t = Instant::now();
+        let image = self.bev.project(cloud.points());
+        times.bev = t.elapsed();
+        let image = image?;
+        let t = Instant::now();
+        let described = self.describe.describe(image, &mut self.descriptor);
+        times.inference = t.elapsed();
+        described?;
+        self.locate.locate(&self.descriptor, times)
+    }
+}
