@@ -6,7 +6,8 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
 use bevplace_edge::locate::{estimate, EstimateParams, Scratch};
 use bevplace_edge::map::DistanceMapping;
-use bevplace_edge::map::{EncodedDescriptors, Encoding, Map, MapBody, MapEntry, MapHeader};
+use bevplace_edge::bev::BevImage;
+use bevplace_edge::map::{EncodedDescriptors, Encoding, EntryImages, Map, MapBody, MapEntry, MapHeader};
 use bevplace_edge::model::Descriptor;
 
 const DIM: usize = 8192;
@@ -49,7 +50,9 @@ fn synthetic_map(entries: usize, encoding: Encoding) -> Map {
         fallback_mapping: mapping,
         built_by: "benches/locate.rs".into(),
     };
-    let body = MapBody { header, entries, descriptors: EncodedDescriptors::encode(&descriptors, encoding) };
+    let blank = BevImage::zeros(151, 151);
+    let images = EntryImages::encode(std::iter::repeat_n(&blank, entries.len())).expect("one image size");
+    let body = MapBody { header, entries, descriptors: EncodedDescriptors::encode(&descriptors, encoding), images };
     Map::from_body(body, 0, "bench").unwrap()
 }
 

@@ -2,6 +2,7 @@
 
 use bevplace_edge::map::DistanceMapping;
 use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, MapBody, MapError};
+use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::Descriptor;
 
 fn small_map(encoding: Encoding) -> MapBody {
@@ -13,10 +14,19 @@ fn small_map(encoding: Encoding) -> MapBody {
             Descriptor::from_values(v.iter().map(|x| x / n).collect())
         })
         .collect();
+    let images: Vec<BevImage> = (0..24)
+        .map(|i| {
+            let mut image = BevImage::zeros(31, 31);
+            image.pixels_mut()[i * 37 % 961] = 26 + i as u8;
+            image.pixels_mut()[(i * 101 + 5) % 961] = 255;
+            image
+        })
+        .collect();
     let input = BuildInput {
         positions: &positions,
         z_yaw: None,
         descriptors: &descriptors,
+        images: &images,
         encoding,
         model_sha256: [7; 32],
         projection: Some(bevplace_edge::bev::BevParams::default()),

@@ -43,6 +43,8 @@ pub struct Frames {
     pub indices: Vec<usize>,
     /// Their descriptors.
     pub described: Described,
+    /// Their BEV images, in the same order.
+    pub images: Vec<BevImage>,
     /// The projection of the BEV images (`None`: images of unstated projection).
     pub projection: Option<BevParams>,
     /// The input, as a command-line fragment.
@@ -109,7 +111,9 @@ impl InputArgs {
             let chosen: Vec<PathBuf> = indices.iter().map(|&i| images[i].clone()).collect();
             let described = describe_paths(&model.model, &spec, &chosen, &mut cache, false, progress)?;
             let projection = self.projection()?;
-            return Ok(Frames { indices, described, projection, source: format!("--bev-dir {}", dir.display()) });
+            let images = chosen.iter().map(|p| BevImage::read_png(p)).collect::<Result<_, _>>()?;
+            let source = format!("--bev-dir {}", dir.display());
+            return Ok(Frames { indices, described, images, projection, source });
         }
         let params = self.projection.resolve()?;
         let (images, source) = if let Some(dir) = &self.bin_dir {
@@ -124,6 +128,6 @@ impl InputArgs {
         let indices = select(images.len())?;
         let chosen: Vec<BevImage> = indices.iter().map(|&i| images[i].clone()).collect();
         let described = describe_images(&model.model, &spec, &chosen, &mut cache, progress)?;
-        Ok(Frames { indices, described, projection: Some(params), source })
+        Ok(Frames { indices, described, images: chosen, projection: Some(params), source })
     }
 }

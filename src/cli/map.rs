@@ -97,7 +97,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         bar.set_length(todo as u64);
         bar.set_position(done as u64);
     };
-    let Frames { indices, described, projection, source } =
+    let Frames { indices, described, images, projection, source } =
         args.input.describe(&args.model, &args.cache_dir, args.frames, args.step, poses.len(), progress)?;
     let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| poses[i].position).collect();
     let z_yaw: Vec<[f64; 2]> = indices.iter().map(|&i| [poses[i].z, poses[i].yaw]).collect();
@@ -106,6 +106,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         positions: &chosen,
         z_yaw: Some(&z_yaw),
         descriptors: &described.descriptors,
+        images: &images,
         encoding: args.encoding,
         model_sha256: Sha256::digest(&model_bytes).into(),
         projection,
@@ -150,6 +151,14 @@ fn info(path: &Path) -> anyhow::Result<()> {
         h.encoding.name(),
         map.descriptors().bytes(),
         map.descriptors().bytes() as f64 / entries as f64
+    );
+    println!(
+        "registration images: {} x {}x{} cells, {} bytes ({:.0} bytes per entry)",
+        map.images().len(),
+        map.images().side(),
+        map.images().side(),
+        map.images().bytes(),
+        map.images().bytes() as f64 / entries as f64
     );
     println!("frame '{}', origin {:?}", h.frame, h.origin);
     println!(

@@ -3,7 +3,8 @@
 use super::encoding::{EncodedDescriptors, Encoding};
 use super::file::{GeodeticOrigin, MapBody, MapEntry, MapHeader};
 use super::mapping::DistanceMapping;
-use crate::bev::BevParams;
+use super::images::EntryImages;
+use crate::bev::{BevImage, BevParams};
 use crate::model::Descriptor;
 
 /// Neighbours (in space) of an entry whose distances feed its mapping fit.
@@ -19,6 +20,8 @@ pub struct BuildInput<'a> {
     pub z_yaw: Option<&'a [[f64; 2]]>,
     /// Descriptors.
     pub descriptors: &'a [Descriptor],
+    /// The BEV images the descriptors were computed from (square, one size).
+    pub images: &'a [BevImage],
     /// Storage encoding.
     pub encoding: Encoding,
     /// SHA-256 of the model file.
@@ -58,6 +61,10 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
     if n == 0 || input.descriptors.len() != n {
         return Err(format!("{n} positions for {} descriptors", input.descriptors.len()));
     }
+    if input.images.len() != n {
+        return Err(format!("{n} positions for {} BEV images", input.images.len()));
+    }
+    let images = EntryImages::encode(input.images).ok_or("the BEV images are not square images of one size")?;
     if input.z_yaw.is_some_and(|v| v.len() != n) {
         return Err(format!("{n} positions, but heights and yaws for a different count"));
     }
@@ -110,5 +117,5 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
         built_by: input.built_by.clone(),
     };
     let descriptors = EncodedDescriptors::encode(input.descriptors, input.encoding);
-    Ok((MapBody { header, entries, descriptors }, BuildReport { fallbacks, global }))
+    Ok((MapBody { header, entries, descriptors, images }, BuildReport { fallbacks, global }))
 }

@@ -6,14 +6,15 @@ use std::path::Path;
 use sha2::{Digest, Sha256};
 
 use super::encoding::{EncodedDescriptors, Encoding};
+use super::images::EntryImages;
 use super::mapping::DistanceMapping;
 use crate::bev::{describe_projection, BevParams};
 
 /// First bytes of every map file.
 pub const MAGIC: [u8; 8] = *b"BEVPMAP\0";
 /// Version of the layout this build reads and writes (2: the projection as typed parameters and
-/// one reference radius).
-pub const FORMAT_VERSION: u16 = 2;
+/// one reference radius; 3: each entry's BEV image, for registration).
+pub const FORMAT_VERSION: u16 = 3;
 const PREFIX_LEN: usize = 8 + 2 + 2 + 8 + 32;
 
 /// A WGS84 point the map frame is tied to, and the map frame's heading there.
@@ -80,6 +81,8 @@ pub struct MapBody {
     pub entries: Vec<MapEntry>,
     /// Their descriptors, in entry order.
     pub descriptors: EncodedDescriptors,
+    /// Their BEV images, in entry order (what registration aligns a scan with).
+    pub images: EntryImages,
 }
 
 /// Why a map file was refused.
@@ -205,6 +208,7 @@ impl MapBody {
         {
             return Err("invalid estimator parameters".into());
         }
+        self.images.validate(self.entries.len())?;
         if let Some(p) = &self.header.projection {
             p.validate().map_err(|e| format!("projection {}: {e}", describe_projection(p)))?;
         }

@@ -3,11 +3,13 @@
 mod build;
 mod encoding;
 mod file;
+mod images;
 mod mapping;
 
 pub use build::{build_map, BuildInput, BuildReport};
 pub use encoding::{EncodedDescriptors, Encoding};
 pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, FORMAT_VERSION, MAGIC};
+pub use images::{EntryImages, ImageStreamError};
 pub use mapping::{DistanceMapping, FitError, Recovered};
 
 use std::path::Path;
@@ -115,6 +117,11 @@ impl Map {
     /// Encoded descriptors.
     pub fn descriptors(&self) -> &EncodedDescriptors {
         &self.body.descriptors
+    }
+
+    /// The entries' BEV images (registration data).
+    pub fn images(&self) -> &EntryImages {
+        &self.body.images
     }
 
     /// Size of the file it was loaded from (0 when built in memory).
