@@ -1,5 +1,5 @@
 """The fast layout (graph_fast.py) against the plain export: same descriptors up to float rounding
-(onnxruntime), and the plain export unchanged byte for byte."""
+(onnxruntime), and both exports unchanged (structure, and byte for byte) from the committed models."""
 
 from pathlib import Path
 
@@ -11,6 +11,7 @@ import pytest
 import bevnet
 import export
 import graph
+import modelcmp
 import reference
 import seeded
 import synth
@@ -20,6 +21,7 @@ SHARED = ROOT.parent / "shared"
 CHECKPOINT = SHARED / "checkpoints" / "bevplace_paper_kitti.pth.tar"
 KITTI_IMGS = SHARED / "datasets" / "kitti_bev" / "KITTI" / "00" / "imgs"
 TOLERANCE = 1e-5
+COMMITTED = {"plain": "bevplace-ref.onnx", "fast": "bevplace-ref-fast.onnx"}
 
 
 def session(model):
@@ -79,18 +81,29 @@ def test_unknown_layout_is_refused():
         graph.build(graph.params_from_net(seeded.seeded_net(0)), layout="quick")
 
 
-def test_plain_export_is_byte_identical_to_committed_model(tmp_path):
-    """The plain exporter still writes models/bevplace-ref.onnx exactly (maps depend on its sha256)."""
-    net = seeded.seeded_net(0, 151)
-    out = export.export(net, tmp_path / "ref.onnx", 151, "seeded reference weights, seed 0")
-    assert out.read_bytes() == (ROOT / "models" / "bevplace-ref.onnx").read_bytes()
+def export_seeded(tmp_path, layout):
+    """The seeded reference weights exported as make_reference_model.py does: (written, committed) paths."""
+    name = COMMITTED[layout]
+    out = export.export(seeded.seeded_net(0, 151), tmp_path / name, 151, "seeded reference weights, seed 0", layout)
+    return out, ROOT / "models" / name
 
 
-def test_fast_export_is_byte_identical_to_committed_model(tmp_path):
-    """The fast exporter writes models/bevplace-ref-fast.onnx exactly (the demo map depends on its sha256)."""
-    net = seeded.seeded_net(0, 151)
-    out = export.export(net, tmp_path / "fast.onnx", 151, "seeded reference weights, seed 0", layout="fast")
-    assert out.read_bytes() == (ROOT / "models" / "bevplace-ref-fast.onnx").read_bytes()
+@pytest.mark.parametrize("layout", sorted(COMMITTED))
+def test_export_is_byte_identical_to_committed_model(tmp_path, layout):
+    """The exporter still writes the committed model exactly (maps record its sha256; the demo map the
+    fast one's); a mismatch names the first differing byte and the initializers that differ."""
+    out, committed = export_seeded(tmp_path, layout)
+    problem = modelcmp.mismatch(out.read_bytes(), committed.read_bytes())
+    assert problem is None, problem
+
+
+@pytest.mark.parametrize("layout", sorted(COMMITTED))
+def test_export_has_committed_structure(tmp_path, layout):
+    """Nodes, attributes, inputs, outputs and initializer names, shapes and dtypes as committed: tells
+    a change of the graph from a change of the weights."""
+    out, committed = export_seeded(tmp_path, layout)
+    problem = modelcmp.structure_difference(onnx.load(out), onnx.load(committed))
+    assert problem is None, problem
 
 
 def test_fast_export_flag(tmp_path):
