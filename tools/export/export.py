@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bevnet  # noqa: E402
 import graph  # noqa: E402
+import layouts  # noqa: E402
 import seeded  # noqa: E402
 
 
@@ -26,7 +27,7 @@ def export(net, out, size, source, layout="plain"):
     doc = f"BEVPlace descriptor; weights: {source}"
     if layout != "plain":
         doc += f"; {layout} layout"
-    model = graph.build(graph.params_from_net(net), size, size, doc=doc, layout=layout)
+    model = layouts.build(graph.params_from_net(net), size, size, doc=doc, layout=layout)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(model, out)

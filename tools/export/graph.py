@@ -10,6 +10,10 @@ keypoint sampling) becomes constant index and weight tensors, and two linear ste
   in-image weight (what the constant border of 127 leaves). Its weights are the authors' first-layer
   weights combined accordingly: the same maths, with float rounding the only difference;
 - each warp runs the CNN as its own batch-1 call, sharing the weights.
+
+The building blocks (GraphBuilder, blur_and_warp, features, sample_tables, netvlad_and_output,
+finish) serve the fast layout too (graph_fast.py, which imports this module); layouts.py picks a
+layout by name.
 """
 
 import hashlib
@@ -54,7 +58,8 @@ class GraphBuilder:
         return out
 
 
-def _conv(g, x, weight, bias=None, pad=0):
+def conv(g, x, weight, bias=None, pad=0):
+    """A square Conv node with constant float32 weight (and bias)."""
     inputs = [x, g.const(weight.astype(np.float32), "w")]
     if bias is not None:
         inputs.append(g.const(bias.astype(np.float32), "b"))
@@ -68,13 +73,14 @@ def _instance_norm(g, x, channels):
     return g.op("InstanceNormalization", [x, scale, bias], "inorm", epsilon=1e-5)
 
 
-def _l2_normalize(g, x, axis, eps):
+def l2_normalize(g, x, axis, eps):
+    """x / max(||x||, eps) along axis."""
     norm = g.op("ReduceL2", [x], "norm", axes=[axis], keepdims=1)
     norm = g.op("Max", [norm, g.const(np.array(eps, np.float32), "eps")])
     return g.op("Div", [x, norm], "l2n")
 
 
-def _size_groups(warps):
+def size_groups(warps):
     """Warps that share one CNN call: each warp alone (tract runs batch-1 convolutions over twice
     as fast per image as batched ones)."""
     return [[i] for i in range(len(warps))]
@@ -91,21 +97,21 @@ def _first_conv_weights(w0):
 
 def _extractor(g, x, p):
     """The light CNN on a batch of warped images [B, 2, h, w] -> L2-normalised features [B, 32, h/2, w/2]."""
-    x = g.op("Relu", [_instance_norm(g, _conv(g, x, p["w0"], pad=2), 16)])
-    x = g.op("Relu", [_instance_norm(g, _conv(g, x, p["w1"], pad=2), 32)])
+    x = g.op("Relu", [_instance_norm(g, conv(g, x, p["w0"], pad=2), 16)])
+    x = g.op("Relu", [_instance_norm(g, conv(g, x, p["w1"], pad=2), 32)])
     x = g.op("AveragePool", [x], "pool", kernel_shape=[2, 2], strides=[2, 2])
-    x = g.op("Relu", [_instance_norm(g, _conv(g, x, p["w2"], pad=2), 32)])
-    x = _instance_norm(g, _conv(g, x, p["w3"], pad=2), 32)
-    return _l2_normalize(g, x, axis=1, eps=1e-6)
+    x = g.op("Relu", [_instance_norm(g, conv(g, x, p["w2"], pad=2), 32)])
+    x = _instance_norm(g, conv(g, x, p["w3"], pad=2), 32)
+    return l2_normalize(g, x, axis=1, eps=1e-6)
 
 
 def _group_branch(g, x, p, net):
     def block(x, name):
-        y = _conv(g, x, p[f"{name}.0.weight"], p[f"{name}.0.bias"], pad=1)
-        return _conv(g, g.op("Relu", [y]), p[f"{name}.2.weight"], p[f"{name}.2.bias"], pad=1)
+        y = conv(g, x, p[f"{name}.0.weight"], p[f"{name}.0.bias"], pad=1)
+        return conv(g, g.op("Relu", [y]), p[f"{name}.2.weight"], p[f"{name}.2.bias"], pad=1)
 
     for stage in ("embed1", "embed2"):
-        short = _conv(g, x, p[f"{net}_{stage}_short.weight"], p[f"{net}_{stage}_short.bias"])
+        short = conv(g, x, p[f"{net}_{stage}_short.weight"], p[f"{net}_{stage}_short.bias"])
         x = g.op("Relu", [g.op("Add", [block(x, f"{net}_{stage}"), short])])
     return block(x, f"{net}_embed3")
 
@@ -126,7 +132,7 @@ def params_from_net(net):
     return p
 
 
-def _blur_and_warp(g, height, width, warps, groups):
+def blur_and_warp(g, height, width, warps, groups):
     """Cumulative blur and the 25 warps as one gather: ([2, all warped pixels], spans per group)."""
     # Cumulative blur of the gray image: blurred[s] is blurred s times.
     k = geometry.gaussian_kernel_1d()
@@ -156,13 +162,13 @@ def _blur_and_warp(g, height, width, warps, groups):
     return warped, spans
 
 
-def _features(g, warped, spans, params, warps, groups, extractor=None, channels_last=False):
+def features(g, warped, spans, params, warps, groups, extractor=None, channels_last=False):
     """The light CNN on every warp group: ([32, all feature pixels], {warp: (offset, fh, fw)});
     channels_last gives [all feature pixels, 32] instead."""
     extractor = extractor or _extractor
     w0 = _first_conv_weights(params["w0"])
     cnn = dict(params, w0=w0)
-    features, feat_offsets, offset = [], {}, 0
+    parts, feat_offsets, offset = [], {}, 0
     for members, (start, end) in zip(groups, spans):
         h, w = warps[members[0]].height, warps[members[0]].width
         part = g.op("Slice", [warped, g.ints([start]), g.ints([end]), g.ints([1])])
@@ -173,17 +179,17 @@ def _features(g, warped, spans, params, warps, groups, extractor=None, channels_
         feat = g.op("Reshape", [feat, g.ints([len(members), 32, fh * fw])])
         if channels_last:
             feat = g.op("Transpose", [feat], perm=[0, 2, 1])
-            features.append(g.op("Reshape", [feat, g.ints([len(members) * fh * fw, 32])]))
+            parts.append(g.op("Reshape", [feat, g.ints([len(members) * fh * fw, 32])]))
         else:
             feat = g.op("Transpose", [feat], perm=[1, 0, 2])
-            features.append(g.op("Reshape", [feat, g.ints([32, len(members) * fh * fw])]))
+            parts.append(g.op("Reshape", [feat, g.ints([32, len(members) * fh * fw])]))
         for b, wi in enumerate(members):
             feat_offsets[wi] = (offset + b * fh * fw, fh, fw)
         offset += len(members) * fh * fw
-    return g.op("Concat", features, "features", axis=0 if channels_last else 1), feat_offsets
+    return g.op("Concat", parts, "features", axis=0 if channels_last else 1), feat_offsets
 
 
-def _sample_tables(warps, feat_offsets, pts):
+def sample_tables(warps, feat_offsets, pts):
     """Keypoint sampling tables, warp-major: column = warp * n + keypoint (index int64, weight float64 [4, 25 n])."""
     s_index, s_weight = [], []
     for wi, warp in enumerate(warps):
@@ -195,7 +201,7 @@ def _sample_tables(warps, feat_offsets, pts):
     return np.concatenate(s_index, 1), np.concatenate(s_weight, 1)
 
 
-def _netvlad_and_output(g, local, params, softmax=None):
+def netvlad_and_output(g, local, params, softmax=None):
     """NetVLAD on local features [n, 128] and the final L2 norm into the `descriptor` output
     (softmax(g, logits) replaces the Softmax node when given)."""
     logits = g.op("MatMul", [local, g.const(params["vlad_w"].T.astype(np.float32), "vlad_w")])
@@ -203,14 +209,15 @@ def _netvlad_and_output(g, local, params, softmax=None):
     vlad = g.op("MatMul", [g.op("Transpose", [assign], perm=[1, 0]), local])
     mass = g.op("Transpose", [g.op("ReduceSum", [assign, g.ints([0])], keepdims=1)], perm=[1, 0])
     vlad = g.op("Sub", [vlad, g.op("Mul", [mass, g.const(params["centroids"].astype(np.float32), "centroids")])])
-    vlad = _l2_normalize(g, vlad, axis=1, eps=1e-12)
+    vlad = l2_normalize(g, vlad, axis=1, eps=1e-12)
     vlad = g.op("Reshape", [vlad, g.ints([1, 64 * 128])])
     norm = g.op("ReduceL2", [vlad], "norm", axes=[1], keepdims=1)
     norm = g.op("Max", [norm, g.const(np.array(1e-12, np.float32), "eps")])
     g.nodes.append(helper.make_node("Div", [vlad, norm], ["descriptor"], name="descriptor"))
 
 
-def _finish(g, height, width, doc):
+def finish(g, height, width, doc):
+    """The checked model of g's nodes: input `bev` [1, 1, height, width], output `descriptor`."""
     graph = helper.make_graph(
         g.nodes,
         "bevplace",
@@ -224,29 +231,19 @@ def _finish(g, height, width, doc):
     return model
 
 
-def build(params, height=151, width=151, doc="", layout="plain"):
-    """The ONNX model for images of height x width.
-
-    layout "plain" is the graph described above (the committed models use it); "fast" computes the
-    same maths with the group CNN in a layout tract runs faster (graph_fast.py).
-    """
-    if layout == "fast":
-        import graph_fast  # noqa: PLC0415 (imports this module)
-
-        return graph_fast.build(params, height, width, doc)
-    if layout != "plain":
-        raise ValueError(f"unknown layout {layout!r}")
+def build(params, height=151, width=151, doc=""):
+    """The ONNX model of the plain layout (the graph described above) for images of height x width."""
     g = GraphBuilder()
     warps = geometry.warps(height, width)
-    groups = _size_groups(warps)
+    groups = size_groups(warps)
     pts = geometry.keypoints(height, width)
     n = pts.shape[0]
 
-    warped, spans = _blur_and_warp(g, height, width, warps, groups)
-    all_feats, feat_offsets = _features(g, warped, spans, params, warps, groups)
+    warped, spans = blur_and_warp(g, height, width, warps, groups)
+    all_feats, feat_offsets = features(g, warped, spans, params, warps, groups)
 
     # Keypoint sampling of every warp's features, warp-major: column = warp * n + keypoint.
-    s_index, s_weight = _sample_tables(warps, feat_offsets, pts)
+    s_index, s_weight = sample_tables(warps, feat_offsets, pts)
     sampled = g.op("Gather", [all_feats, g.const(s_index.astype(np.int32), "sample_index")], axis=1)
     sampled = g.op("Mul", [sampled, g.const(s_weight.astype(np.float32), "sample_weight")])
     sampled = g.op("ReduceSum", [sampled, g.ints([1])], keepdims=0)  # [32, 25 n]
@@ -259,7 +256,7 @@ def build(params, height=151, width=151, doc="", layout="plain"):
     x2 = g.op("Reshape", [_group_branch(g, group, params, "network2"), g.ints([n, 16, 25])])
     x2 = g.op("Transpose", [x2], perm=[0, 2, 1])
     local = g.op("Reshape", [g.op("MatMul", [x1, x2]), g.ints([n, 128])])
-    local = _l2_normalize(g, local, axis=1, eps=1e-6)
+    local = l2_normalize(g, local, axis=1, eps=1e-6)
 
-    _netvlad_and_output(g, local, params)
-    return _finish(g, height, width, doc)
+    netvlad_and_output(g, local, params)
+    return finish(g, height, width, doc)

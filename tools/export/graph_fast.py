@@ -1,4 +1,4 @@
-"""Fast layout of the export graph: graph.py's maths, arranged for tract (`graph.build(..., layout="fast")`).
+"""Fast layout of the export graph: graph.py's maths, arranged for tract (`layouts.build(..., layout="fast")`).
 
 The blur, the 25 warps, the light CNN's convolutions and NetVLAD are graph.py's own nodes. What differs:
 
@@ -117,14 +117,14 @@ def _instance_norm_reduce(g, x):
 
 
 def _extractor_reduce_norm(g, x, p):
-    """graph._extractor with the instance norms as reductions."""
-    conv = graph._conv
+    """The light CNN (graph.py's extractor) with the instance norms as reductions."""
+    conv = graph.conv
     x = g.op("Relu", [_instance_norm_reduce(g, conv(g, x, p["w0"], pad=2))])
     x = g.op("Relu", [_instance_norm_reduce(g, conv(g, x, p["w1"], pad=2))])
     x = g.op("AveragePool", [x], "pool", kernel_shape=[2, 2], strides=[2, 2])
     x = g.op("Relu", [_instance_norm_reduce(g, conv(g, x, p["w2"], pad=2))])
     x = _instance_norm_reduce(g, conv(g, x, p["w3"], pad=2))
-    return graph._l2_normalize(g, x, axis=1, eps=1e-6)
+    return graph.l2_normalize(g, x, axis=1, eps=1e-6)
 
 
 def _softmax_rows(g, logits):
@@ -138,18 +138,18 @@ def build(params, height=151, width=151, doc="", columns="tiles3", norm="reduce"
     """The fast-layout ONNX model for images of height x width (same input and output as graph.build)."""
     g = graph.GraphBuilder()
     warps = geometry.warps(height, width)
-    groups = graph._size_groups(warps)
+    groups = graph.size_groups(warps)
     pts = geometry.keypoints(height, width)
     n = pts.shape[0]
 
-    warped, spans = graph._blur_and_warp(g, height, width, warps, groups)
+    warped, spans = graph.blur_and_warp(g, height, width, warps, groups)
     extractor = {"op": None, "reduce": _extractor_reduce_norm}[norm]
-    all_feats, feat_offsets = graph._features(g, warped, spans, params, warps, groups, extractor, channels_last=True)
+    all_feats, feat_offsets = graph.features(g, warped, spans, params, warps, groups, extractor, channels_last=True)
 
     # Keypoint sampling from the channels-last features [pixels, 32], keypoint-major: row = keypoint *
     # 25 + warp (warp = s * 5 + t, its map cell); per bilinear neighbour one row Gather and its
     # weight, summed by Adds (tract fuses them; a ReduceSum over the neighbour axis is slower).
-    s_index, s_weight = graph._sample_tables(warps, feat_offsets, pts)
+    s_index, s_weight = graph.sample_tables(warps, feat_offsets, pts)
     order = (np.arange(25)[None, :] * n + np.arange(n)[:, None]).reshape(-1)
     s_index, s_weight = s_index[:, order], s_weight[:, order]
     rows = None
@@ -164,7 +164,7 @@ def build(params, height=151, width=151, doc="", columns="tiles3", norm="reduce"
     x2 = g.op("Reshape", [cnn.branch(rows, "network2"), g.ints([n, 25, 16])])
     x1 = g.op("Transpose", [x1], perm=[0, 2, 1])
     local = g.op("Reshape", [g.op("MatMul", [x1, x2]), g.ints([n, 128])])
-    local = graph._l2_normalize(g, local, axis=1, eps=1e-6)
+    local = graph.l2_normalize(g, local, axis=1, eps=1e-6)
 
-    graph._netvlad_and_output(g, local, params, softmax=_softmax_rows)
-    return graph._finish(g, height, width, doc)
+    graph.netvlad_and_output(g, local, params, softmax=_softmax_rows)
+    return graph.finish(g, height, width, doc)

@@ -11,6 +11,7 @@ import pytest
 import bevnet
 import export
 import graph
+import layouts
 import modelcmp
 import reference
 import seeded
@@ -48,7 +49,7 @@ def images(size=151):
 
 def compare(params, imgs, size=151):
     plain = session(graph.build(params, size, size))
-    fast = session(graph.build(params, size, size, layout="fast"))
+    fast = session(layouts.build(params, size, size, layout="fast"))
     worst, worst_cos = 0.0, 1.0
     for name, img in imgs:
         a, b = run(plain, img).astype(np.float64), run(fast, img).astype(np.float64)
@@ -71,14 +72,14 @@ def test_fast_layout_other_image_size():
 
 
 def test_fast_layout_has_no_group_convolutions():
-    model = graph.build(graph.params_from_net(seeded.seeded_net(0)), layout="fast")
+    model = layouts.build(graph.params_from_net(seeded.seeded_net(0)), layout="fast")
     convs = [n for n in model.graph.node if n.op_type == "Conv"]
     assert len(convs) == 4 + 25 * 4  # the blur and the light CNN only
 
 
 def test_unknown_layout_is_refused():
     with pytest.raises(ValueError, match="layout"):
-        graph.build(graph.params_from_net(seeded.seeded_net(0)), layout="quick")
+        layouts.build(graph.params_from_net(seeded.seeded_net(0)), layout="quick")
 
 
 def export_seeded(tmp_path, layout):
@@ -123,7 +124,7 @@ def test_fast_layout_equals_plain_on_paper_checkpoint():
 
 def test_fast_layout_agrees_with_reference_path_on_seeded_weights():
     net = seeded.seeded_net(0)
-    sess = session(graph.build(graph.params_from_net(net), layout="fast"))
+    sess = session(layouts.build(graph.params_from_net(net), layout="fast"))
     worst = 0.0
     for _, img in images()[:4]:
         worst = max(worst, np.abs(run(sess, img) - reference.forward(net, img)["descriptor"]).max())
