@@ -1,5 +1,5 @@
 """The fast layout (graph_fast.py) against the plain export: same descriptors up to float rounding
-(onnxruntime), and the plain export unchanged byte for byte."""
+(onnxruntime), and both exports unchanged (structure, and byte for byte) from the committed models."""
 
 from pathlib import Path
 
@@ -11,6 +11,8 @@ import pytest
 import bevnet
 import export
 import graph
+import layouts
+import modelcmp
 import reference
 import seeded
 import synth
@@ -20,6 +22,7 @@ SHARED = ROOT.parent / "shared"
 CHECKPOINT = SHARED / "checkpoints" / "bevplace_paper_kitti.pth.tar"
 KITTI_IMGS = SHARED / "datasets" / "kitti_bev" / "KITTI" / "00" / "imgs"
 TOLERANCE = 1e-5
+COMMITTED = {"plain": "bevplace-ref.onnx", "fast": "bevplace-ref-fast.onnx"}
 
 
 def session(model):
@@ -46,7 +49,7 @@ def images(size=151):
 
 def compare(params, imgs, size=151):
     plain = session(graph.build(params, size, size))
-    fast = session(graph.build(params, size, size, layout="fast"))
+    fast = session(layouts.build(params, size, size, layout="fast"))
     worst, worst_cos = 0.0, 1.0
     for name, img in imgs:
         a, b = run(plain, img).astype(np.float64), run(fast, img).astype(np.float64)
@@ -69,28 +72,39 @@ def test_fast_layout_other_image_size():
 
 
 def test_fast_layout_has_no_group_convolutions():
-    model = graph.build(graph.params_from_net(seeded.seeded_net(0)), layout="fast")
+    model = layouts.build(graph.params_from_net(seeded.seeded_net(0)), layout="fast")
     convs = [n for n in model.graph.node if n.op_type == "Conv"]
     assert len(convs) == 4 + 25 * 4  # the blur and the light CNN only
 
 
 def test_unknown_layout_is_refused():
     with pytest.raises(ValueError, match="layout"):
-        graph.build(graph.params_from_net(seeded.seeded_net(0)), layout="quick")
+        layouts.build(graph.params_from_net(seeded.seeded_net(0)), layout="quick")
 
 
-def test_plain_export_is_byte_identical_to_committed_model(tmp_path):
-    """The plain exporter still writes models/bevplace-ref.onnx exactly (maps depend on its sha256)."""
-    net = seeded.seeded_net(0, 151)
-    out = export.export(net, tmp_path / "ref.onnx", 151, "seeded reference weights, seed 0")
-    assert out.read_bytes() == (ROOT / "models" / "bevplace-ref.onnx").read_bytes()
+def export_seeded(tmp_path, layout):
+    """The seeded reference weights exported as make_reference_model.py does: (written, committed) paths."""
+    name = COMMITTED[layout]
+    out = export.export(seeded.seeded_net(0, 151), tmp_path / name, 151, "seeded reference weights, seed 0", layout)
+    return out, ROOT / "models" / name
 
 
-def test_fast_export_is_byte_identical_to_committed_model(tmp_path):
-    """The fast exporter writes models/bevplace-ref-fast.onnx exactly (the demo map depends on its sha256)."""
-    net = seeded.seeded_net(0, 151)
-    out = export.export(net, tmp_path / "fast.onnx", 151, "seeded reference weights, seed 0", layout="fast")
-    assert out.read_bytes() == (ROOT / "models" / "bevplace-ref-fast.onnx").read_bytes()
+@pytest.mark.parametrize("layout", sorted(COMMITTED))
+def test_export_is_byte_identical_to_committed_model(tmp_path, layout):
+    """The exporter still writes the committed model exactly (maps record its sha256; the demo map the
+    fast one's); a mismatch names the first differing byte and the initializers that differ."""
+    out, committed = export_seeded(tmp_path, layout)
+    problem = modelcmp.mismatch(out.read_bytes(), committed.read_bytes())
+    assert problem is None, problem
+
+
+@pytest.mark.parametrize("layout", sorted(COMMITTED))
+def test_export_has_committed_structure(tmp_path, layout):
+    """Nodes, attributes, inputs, outputs and initializer names, shapes and dtypes as committed: tells
+    a change of the graph from a change of the weights."""
+    out, committed = export_seeded(tmp_path, layout)
+    problem = modelcmp.structure_difference(onnx.load(out), onnx.load(committed))
+    assert problem is None, problem
 
 
 def test_fast_export_flag(tmp_path):
@@ -110,7 +124,7 @@ def test_fast_layout_equals_plain_on_paper_checkpoint():
 
 def test_fast_layout_agrees_with_reference_path_on_seeded_weights():
     net = seeded.seeded_net(0)
-    sess = session(graph.build(graph.params_from_net(net), layout="fast"))
+    sess = session(layouts.build(graph.params_from_net(net), layout="fast"))
     worst = 0.0
     for _, img in images()[:4]:
         worst = max(worst, np.abs(run(sess, img) - reference.forward(net, img)["descriptor"]).max())
