@@ -10,9 +10,9 @@ use bevplace_edge::sensor::assemble::{AssemblerConfig, ScanAssembler};
 use bevplace_edge::sensor::calibration::Calibration;
 use bevplace_edge::sensor::decode::{AzimuthWindow, Decoder, DecoderConfig, DualSelection, PacketPoints, Point};
 use bevplace_edge::sensor::model::SensorModel;
+use bevplace_edge::sensor::nmea_rmc::NmeaError;
 use bevplace_edge::sensor::packet::{
-    DataPacket, NmeaError, PacketError, PositionPacket, PpsStatus, ProductId, ReturnMode, DATA_PACKET_LEN,
-    POSITION_PACKET_LEN,
+    DataPacket, PacketError, PositionPacket, PpsStatus, ProductId, ReturnMode, DATA_PACKET_LEN, POSITION_PACKET_LEN,
 };
 use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, DATA_PORT, POSITION_PORT};
 

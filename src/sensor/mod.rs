@@ -1,7 +1,7 @@
 //! The Velodyne data path: UDP payloads in, calibrated points and full revolutions out.
 //!
 //! Stages, one file each: [`pcap`] (replay of recordings) -> [`packet`] (typed, validated
-//! views of payloads) -> [`decode`] (points of one packet, with a [`calibration`] and a
+//! views of payloads; the GPS sentence of position packets in [`nmea_rmc`]) -> [`decode`] (points of one packet, with a [`calibration`] and a
 //! [`model`]) -> [`assemble`] (revolutions and fault statistics). Bad input is counted and
 //! dropped at every stage; nothing here panics on data.
 
@@ -9,6 +9,7 @@ pub mod assemble;
 pub mod calibration;
 pub mod decode;
 pub mod model;
+pub mod nmea_rmc;
 pub mod packet;
 pub mod pcap;
 pub mod source;
@@ -19,6 +20,7 @@ pub use decode::{
     AzimuthWindow, DecodeError, DecodeSummary, Decoder, DecoderConfig, DualSelection, PacketPoints, Point, ReturnKind,
 };
 pub use model::SensorModel;
+pub use nmea_rmc::{NmeaError, Rmc};
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
 pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats};
 pub use source::{Capture, Pace, PayloadSource, Received, SourceError, UdpConfig, UdpSource, DATA_PORT};
