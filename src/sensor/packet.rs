@@ -2,6 +2,7 @@
 //!
 //! [`DataPacket::new_checked`] validates a 1206-byte data payload once (length, bank ids,
 //! azimuth range); the accessors then read fields without copying and cannot fail.
+//! [`DataPacketMut`] is the emit side: setters that write the same fields at the same offsets.
 //! [`PositionPacket::new_checked`] does the same for the 512-byte position (GPS) payload, whose
 //! NMEA sentence [`super::nmea_rmc`] parses.
 //!
@@ -37,9 +38,25 @@ pub const AZIMUTH_UNITS: u16 = 36_000;
 /// Microseconds in one hour: the period of the packet timestamp.
 pub const MICROS_PER_HOUR: u32 = 3_600_000_000;
 
-const TIMESTAMP_OFFSET: usize = 1200;
-const RETURN_MODE_OFFSET: usize = 1204;
-const PRODUCT_ID_OFFSET: usize = 1205;
+/// Offset of the bank id (u16) within a block.
+pub const BANK_ID_OFFSET: usize = 0;
+/// Offset of the azimuth (u16) within a block.
+pub const AZIMUTH_OFFSET: usize = 2;
+/// Offset of the first return within a block.
+pub const RETURNS_OFFSET: usize = 4;
+/// Bytes of one return: distance (u16), then intensity (u8).
+pub const RETURN_LEN: usize = 3;
+/// Offset of the timestamp (u32) in a data payload.
+pub const TIMESTAMP_OFFSET: usize = 1200;
+/// Offset of the return mode byte in a data payload.
+pub const RETURN_MODE_OFFSET: usize = 1204;
+/// Offset of the product id byte in a data payload.
+pub const PRODUCT_ID_OFFSET: usize = 1205;
+
+/// Offset of return `channel` of block `block` in a data payload.
+pub const fn return_offset(block: usize, channel: usize) -> usize {
+    block * BLOCK_LEN + RETURNS_OFFSET + RETURN_LEN * channel
+}
 
 const POS_TIMESTAMP_OFFSET: usize = 198;
 const POS_PPS_OFFSET: usize = 202;
@@ -144,6 +161,16 @@ impl ReturnMode {
             other => ReturnMode::Unknown(other),
         }
     }
+
+    /// The factory byte (the inverse of [`ReturnMode::from_byte`]).
+    pub fn byte(self) -> u8 {
+        match self {
+            ReturnMode::Strongest => 0x37,
+            ReturnMode::Last => 0x38,
+            ReturnMode::Dual => 0x39,
+            ReturnMode::Unknown(b) => b,
+        }
+    }
 }
 
 /// The product id factory byte. Not unique: some VLP-16 firmware reports 0x21.
@@ -178,6 +205,19 @@ impl ProductId {
             other => ProductId::Unknown(other),
         }
     }
+
+    /// The factory byte (0xA1 for the VLS-128); [`ProductId::from_byte`] reads it back as `self`.
+    pub fn byte(self) -> u8 {
+        match self {
+            ProductId::Hdl32e => 0x21,
+            ProductId::Vlp16 => 0x22,
+            ProductId::PuckHiRes => 0x24,
+            ProductId::Vlp32c => 0x28,
+            ProductId::Velarray => 0x31,
+            ProductId::Vls128 => 0xA1,
+            ProductId::Unknown(b) => b,
+        }
+    }
 }
 
 /// One return of one laser channel, as sent.
@@ -199,12 +239,12 @@ impl<'a> Block<'a> {
     /// The bank this block belongs to.
     pub fn bank(&self) -> Bank {
         // Checked in `DataPacket::new_checked`.
-        Bank::from_id(read_u16(self.bytes, 0)).unwrap_or(Bank::Upper)
+        Bank::from_id(read_u16(self.bytes, BANK_ID_OFFSET)).unwrap_or(Bank::Upper)
     }
 
     /// Azimuth of the block's first firing, 0.01 degree, 0..36000.
     pub fn azimuth(&self) -> u16 {
-        read_u16(self.bytes, 2)
+        read_u16(self.bytes, AZIMUTH_OFFSET)
     }
 
     /// Return of channel `c` (0..32); `None` outside that range.
@@ -212,7 +252,7 @@ impl<'a> Block<'a> {
         if c >= RETURNS_PER_BLOCK {
             return None;
         }
-        let o = 4 + 3 * c;
+        let o = RETURNS_OFFSET + RETURN_LEN * c;
         Some(RawReturn { distance: read_u16(self.bytes, o), intensity: self.bytes[o + 2] })
     }
 
@@ -220,7 +260,7 @@ impl<'a> Block<'a> {
     pub fn returns(&self) -> impl Iterator<Item = RawReturn> + 'a {
         let bytes = self.bytes;
         (0..RETURNS_PER_BLOCK).map(move |c| {
-            let o = 4 + 3 * c;
+            let o = RETURNS_OFFSET + RETURN_LEN * c;
             RawReturn { distance: read_u16(bytes, o), intensity: bytes[o + 2] }
         })
     }
@@ -245,11 +285,11 @@ impl<'a> DataPacket<'a> {
             return Err(PacketError::WrongLength { got: bytes.len(), expected: DATA_PACKET_LEN });
         }
         for block in 0..BLOCKS_PER_PACKET {
-            let id = read_u16(bytes, block * BLOCK_LEN);
+            let id = read_u16(bytes, block * BLOCK_LEN + BANK_ID_OFFSET);
             if Bank::from_id(id).is_none() {
                 return Err(PacketError::BadBankId { block, id });
             }
-            let azimuth = read_u16(bytes, block * BLOCK_LEN + 2);
+            let azimuth = read_u16(bytes, block * BLOCK_LEN + AZIMUTH_OFFSET);
             if azimuth >= AZIMUTH_UNITS {
                 return Err(PacketError::BadAzimuth { block, azimuth });
             }
@@ -298,9 +338,70 @@ impl fmt::Debug for DataPacket<'_> {
             .field("timestamp_us", &self.timestamp_us())
             .field("return_mode", &self.return_mode())
             .field("product_id", &self.product_id())
-            .field("first_azimuth", &read_u16(self.bytes, 2))
+            .field("first_azimuth", &read_u16(self.bytes, AZIMUTH_OFFSET))
             .finish()
     }
+}
+
+/// The emit side of [`DataPacket`]: writes the fields of a 1206-byte data payload in place.
+///
+/// Setters write any value, valid or not (an azimuth of 36000 or more, an unknown bank id), so
+/// that [`DataPacket::new_checked`] is what decides. Block and channel indices out of range panic.
+pub struct DataPacketMut<'a> {
+    bytes: &'a mut [u8],
+}
+
+impl<'a> DataPacketMut<'a> {
+    /// A writer over a payload buffer; checks the length only.
+    pub fn new_checked(bytes: &'a mut [u8]) -> Result<DataPacketMut<'a>, PacketError> {
+        if bytes.len() != DATA_PACKET_LEN {
+            return Err(PacketError::WrongLength { got: bytes.len(), expected: DATA_PACKET_LEN });
+        }
+        Ok(DataPacketMut { bytes })
+    }
+
+    /// A writer over a payload array (always the right length).
+    pub fn from_array(bytes: &'a mut [u8; DATA_PACKET_LEN]) -> DataPacketMut<'a> {
+        DataPacketMut { bytes }
+    }
+
+    /// Sets the bank id of block `block` (0..12).
+    pub fn set_bank_id(&mut self, block: usize, id: u16) {
+        write_u16(self.bytes, block_offset(block) + BANK_ID_OFFSET, id);
+    }
+
+    /// Sets the azimuth of block `block` (0..12), 0.01 degree.
+    pub fn set_azimuth(&mut self, block: usize, azimuth: u16) {
+        write_u16(self.bytes, block_offset(block) + AZIMUTH_OFFSET, azimuth);
+    }
+
+    /// Sets return `channel` (0..32) of block `block` (0..12).
+    pub fn set_return(&mut self, block: usize, channel: usize, r: RawReturn) {
+        assert!(channel < RETURNS_PER_BLOCK, "channel {channel} out of range");
+        let o = block_offset(block) + RETURNS_OFFSET + RETURN_LEN * channel;
+        write_u16(self.bytes, o, r.distance);
+        self.bytes[o + 2] = r.intensity;
+    }
+
+    /// Sets the timestamp, microseconds past the hour.
+    pub fn set_timestamp_us(&mut self, us: u32) {
+        write_u32(self.bytes, TIMESTAMP_OFFSET, us);
+    }
+
+    /// Sets the return mode factory byte.
+    pub fn set_return_mode(&mut self, mode: ReturnMode) {
+        self.bytes[RETURN_MODE_OFFSET] = mode.byte();
+    }
+
+    /// Sets the product id factory byte.
+    pub fn set_product_id(&mut self, id: ProductId) {
+        self.bytes[PRODUCT_ID_OFFSET] = id.byte();
+    }
+}
+
+fn block_offset(block: usize) -> usize {
+    assert!(block < BLOCKS_PER_PACKET, "block {block} out of range");
+    block * BLOCK_LEN
 }
 
 /// State of the PPS input as reported in a position packet.
@@ -397,8 +498,16 @@ fn read_u16(b: &[u8], o: usize) -> u16 {
     u16::from_le_bytes([b[o], b[o + 1]])
 }
 
+fn write_u16(b: &mut [u8], o: usize, v: u16) {
+    b[o..o + 2].copy_from_slice(&v.to_le_bytes());
+}
+
 fn read_u32(b: &[u8], o: usize) -> u32 {
     u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+fn write_u32(b: &mut [u8], o: usize, v: u32) {
+    b[o..o + 4].copy_from_slice(&v.to_le_bytes());
 }
 
 #[cfg(test)]
@@ -459,6 +568,29 @@ mod tests {
     }
 
     #[test]
+    fn writer_lays_out_the_documented_offsets() {
+        let want = packet(35_990, 20);
+        let mut got = vec![0u8; DATA_PACKET_LEN];
+        let mut w = DataPacketMut::new_checked(&mut got).unwrap();
+        for b in 0..BLOCKS_PER_PACKET {
+            w.set_bank_id(b, Bank::Upper.id());
+            w.set_azimuth(b, (35_990 + 20 * b as u16) % AZIMUTH_UNITS);
+            for c in 0..RETURNS_PER_BLOCK {
+                w.set_return(b, c, RawReturn { distance: (1000 + c) as u16, intensity: c as u8 });
+            }
+        }
+        w.set_timestamp_us(123_456);
+        w.set_return_mode(ReturnMode::Dual);
+        w.set_product_id(ProductId::Vlp32c);
+        assert_eq!(got, want);
+        assert_eq!(return_offset(3, 5), 300 + 4 + 15);
+        assert_eq!(
+            DataPacketMut::new_checked(&mut [0u8; 1205]).err(),
+            Some(PacketError::WrongLength { got: 1205, expected: 1206 })
+        );
+    }
+
+    #[test]
     fn factory_bytes() {
         assert_eq!(ReturnMode::from_byte(0x37), ReturnMode::Strongest);
         assert_eq!(ReturnMode::from_byte(0x38), ReturnMode::Last);
@@ -471,6 +603,11 @@ mod tests {
         assert_eq!(ProductId::from_byte(0x99), ProductId::Unknown(0x99));
         for bank in [Bank::Upper, Bank::Lower, Bank::Third, Bank::Fourth] {
             assert_eq!(Bank::from_id(bank.id()), Some(bank));
+        }
+        for b in 0..=255u8 {
+            assert_eq!(ReturnMode::from_byte(b).byte(), b);
+            let product = ProductId::from_byte(b).byte();
+            assert_eq!(product, if b == 0x63 { 0xA1 } else { b });
         }
     }
 

@@ -2,16 +2,15 @@
 //!
 //! A [`PacketContent`] holds what a packet says (timestamp, block azimuths, raw returns in
 //! block and channel order); [`encode_packet`] lays it out as the 1206-byte payload the
-//! sensor sends (see [`crate::sensor::packet`] for the layout), with the bank ids of the
-//! model's block sequence, return mode 0x37 (strongest) and the model's product id.
+//! sensor sends, through the packet module's writer ([`DataPacketMut`], which owns the
+//! layout), with the bank ids of the model's block sequence, return mode strongest and the
+//! model's product id.
 
 use crate::sensor::model::SensorModel;
 use crate::sensor::packet::{
-    Bank, RawReturn, AZIMUTH_UNITS, BLOCKS_PER_PACKET, BLOCK_LEN, DATA_PACKET_LEN, RETURNS_PER_BLOCK,
+    Bank, DataPacketMut, ProductId, RawReturn, ReturnMode, AZIMUTH_UNITS, BLOCKS_PER_PACKET, DATA_PACKET_LEN,
+    RETURNS_PER_BLOCK,
 };
-
-/// Return mode byte written: strongest return.
-pub const RETURN_MODE_STRONGEST: u8 = 0x37;
 
 /// The fields of one data packet before layout.
 #[derive(Debug, Clone, PartialEq)]
@@ -51,14 +50,14 @@ pub fn block_bank(model: SensorModel, block: usize) -> Bank {
     }
 }
 
-/// The product id byte the model sends (`None` for the HDL-64E, whose last bytes are status bytes).
-pub fn product_byte(model: SensorModel) -> Option<u8> {
+/// The product id the model sends (`None` for the HDL-64E, whose last bytes are status bytes).
+pub fn product_id(model: SensorModel) -> Option<ProductId> {
     match model {
-        SensorModel::Vlp16 => Some(0x22),
-        SensorModel::Vlp16HiRes => Some(0x24),
-        SensorModel::Vlp32c => Some(0x28),
-        SensorModel::Hdl32e => Some(0x21),
-        SensorModel::Vls128 => Some(0xA1),
+        SensorModel::Vlp16 => Some(ProductId::Vlp16),
+        SensorModel::Vlp16HiRes => Some(ProductId::PuckHiRes),
+        SensorModel::Vlp32c => Some(ProductId::Vlp32c),
+        SensorModel::Hdl32e => Some(ProductId::Hdl32e),
+        SensorModel::Vls128 => Some(ProductId::Vls128),
         SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3 => None,
     }
 }
@@ -83,20 +82,18 @@ pub fn quantize_azimuth(azimuth_deg: f64) -> u16 {
 /// Lays out the payload of `content` for `model` (single return, strongest).
 pub fn encode_packet(model: SensorModel, content: &PacketContent) -> [u8; DATA_PACKET_LEN] {
     let mut p = [0u8; DATA_PACKET_LEN];
+    let mut w = DataPacketMut::from_array(&mut p);
     for b in 0..BLOCKS_PER_PACKET {
-        let o = b * BLOCK_LEN;
-        p[o..o + 2].copy_from_slice(&block_bank(model, b).id().to_le_bytes());
-        p[o + 2..o + 4].copy_from_slice(&(content.azimuth_cdeg[b] % AZIMUTH_UNITS).to_le_bytes());
+        w.set_bank_id(b, block_bank(model, b).id());
+        w.set_azimuth(b, content.azimuth_cdeg[b] % AZIMUTH_UNITS);
         for (c, r) in content.returns[b].iter().enumerate() {
-            let q = o + 4 + 3 * c;
-            p[q..q + 2].copy_from_slice(&r.distance.to_le_bytes());
-            p[q + 2] = r.intensity;
+            w.set_return(b, c, *r);
         }
     }
-    p[1200..1204].copy_from_slice(&content.timestamp_us.to_le_bytes());
-    if let Some(id) = product_byte(model) {
-        p[1204] = RETURN_MODE_STRONGEST;
-        p[1205] = id;
+    w.set_timestamp_us(content.timestamp_us);
+    if let Some(id) = product_id(model) {
+        w.set_return_mode(ReturnMode::Strongest);
+        w.set_product_id(id);
     }
     p
 }
@@ -104,7 +101,7 @@ pub fn encode_packet(model: SensorModel, content: &PacketContent) -> [u8; DATA_P
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sensor::packet::{DataPacket, ProductId, ReturnMode};
+    use crate::sensor::packet::{DataPacket, RETURN_MODE_OFFSET};
 
     #[test]
     fn layout_reads_back() {
@@ -127,6 +124,8 @@ mod tests {
             if model.has_factory_bytes() {
                 assert_eq!(p.return_mode(), ReturnMode::Strongest);
                 assert_eq!(SensorModel::from_product_id(p.product_id()), Some(model));
+            } else {
+                assert_eq!(bytes[RETURN_MODE_OFFSET..], [0, 0], "{}: status bytes left zero", model.name());
             }
         }
         let vlp16 = encode_packet(SensorModel::Vlp16, &c);
