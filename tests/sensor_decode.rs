@@ -1,8 +1,10 @@
 //! Decoder tests on the real Velodyne captures in `../shared/datasets/velodyne`.
 //!
 //! The captures are reference material that is not part of the repository: when the folder is
-//! absent each test says so and passes, so a fresh clone still builds and tests green.
-//! Run with `--nocapture` to see the per-capture figures.
+//! absent each test prints `SKIP <test>: <reason>` and passes, so a fresh clone still builds and
+//! tests green. Run with `--nocapture` to see the per-capture figures.
+
+mod common;
 
 use std::path::{Path, PathBuf};
 
@@ -16,14 +18,9 @@ use bevplace_edge::sensor::packet::{
 };
 use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, DATA_PORT, POSITION_PORT};
 
-fn data_dir() -> Option<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/velodyne");
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: {} not found (reference captures are not in the repository)", dir.display());
-        None
-    }
+/// `../shared/datasets/velodyne`, or `None` after a SKIP line for `test`.
+fn data_dir(test: &str) -> Option<PathBuf> {
+    common::shared_path(test, "datasets/velodyne")
 }
 
 /// Data and position payloads of a capture, with a replay that must not fail.
@@ -60,7 +57,7 @@ const CAPTURES: [(&str, SensorModel, usize, usize); 7] = [
 
 #[test]
 fn captures_decode_with_expected_packet_counts() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("captures_decode_with_expected_packet_counts") else { return };
     for (file, model, n_data, n_pos) in CAPTURES {
         let (data, position) = read_capture(&dir.join(file));
         assert_eq!((data.len(), position.len()), (n_data, n_pos), "{file}");
@@ -81,7 +78,7 @@ fn captures_decode_with_expected_packet_counts() {
 
 #[test]
 fn position_packets() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("position_packets") else { return };
     let (_, position) = read_capture(&dir.join("pcap/position.pcap"));
     let pos = PositionPacket::new_checked(&position[0]).unwrap();
     assert_eq!(pos.pps_status(), PpsStatus::Locked);
@@ -107,7 +104,7 @@ fn position_packets() {
 
 #[test]
 fn product_bytes_as_documented() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("product_bytes_as_documented") else { return };
     let first_product = |file: &str| {
         let (data, _) = read_capture(&dir.join(file));
         DataPacket::new_checked(&data[0]).unwrap().product_id()
@@ -154,7 +151,7 @@ fn assemble(
 
 #[test]
 fn revolutions_per_capture() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("revolutions_per_capture") else { return };
     for (file, model, _, _) in CAPTURES {
         let (data, _) = read_capture(&dir.join(file));
         if data.is_empty() {
@@ -235,7 +232,7 @@ fn nebula_points(dir: &Path, interpolate: bool, packets: &[Vec<u8>]) -> Vec<Poin
 
 #[test]
 fn nebula_vlp32c_matches_reference_cloud() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("nebula_vlp32c_matches_reference_cloud") else { return };
     let nebula = dir.join("nebula_vlp32");
     let bytes = std::fs::read(nebula.join("vlp32.payloads.bin")).unwrap();
     let all: Vec<Vec<u8>> = bytes.chunks_exact(DATA_PACKET_LEN).map(<[u8]>::to_vec).collect();
@@ -306,7 +303,7 @@ fn nebula_vlp32c_matches_reference_cloud() {
 
 #[test]
 fn calibration_files_load() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("calibration_files_load") else { return };
     let cases: [(&str, Option<usize>); 31] = [
         ("calib/nebula/HDL32.yaml", Some(32)),
         ("calib/nebula/HDL64e_utexas.yaml", Some(64)),
@@ -376,7 +373,7 @@ fn calibration_files_load() {
 
 #[test]
 fn truncated_and_garbage_payloads_are_errors() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = data_dir("truncated_and_garbage_payloads_are_errors") else { return };
     let (data, position) = read_capture(&dir.join("pcap/hdl32_example.pcap"));
     let model = SensorModel::Hdl32e;
     let dec = decoder(model, Calibration::builtin(model).unwrap(), DecoderConfig::default());

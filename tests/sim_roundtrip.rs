@@ -3,7 +3,9 @@
 //! with [`PcapReplay`] and assembles into one scan per frame; the same seed gives the same bytes;
 //! the drive revisits places. Run with `--nocapture` to see the figures.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::PathBuf;
 
 use bevplace_edge::sensor::assemble::{AssemblerConfig, ScanAssembler};
 use bevplace_edge::sensor::calibration::Calibration;
@@ -92,11 +94,8 @@ fn decoded_points_match_simulated_returns() {
 /// only counts and distances are compared for them.
 #[test]
 fn vls128_and_hdl64e_with_reference_calibrations() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/velodyne/calib/ros-velodyne");
-    if !dir.is_dir() {
-        eprintln!("skipping: {} not found (reference calibrations are not in the repository)", dir.display());
-        return;
-    }
+    let test = "vls128_and_hdl64e_with_reference_calibrations";
+    let Some(dir) = common::shared_path(test, "datasets/velodyne/calib/ros-velodyne") else { return };
     for (model, file) in [(SensorModel::Vls128, "VLS128.yaml"), (SensorModel::Hdl64eS3, "64e_s3-xiesc.yaml")] {
         let cal = Calibration::from_file(&dir.join(file)).unwrap();
         let res = cal.distance_resolution_m() as f64;
