@@ -1,22 +1,28 @@
-//! Decoder tests on the real Velodyne captures in `../shared/datasets/velodyne`.
+//! Decoder tests on the real Velodyne captures in `../shared/datasets/velodyne`, and on packets the
+//! simulator makes (corruptions and garbage; these need nothing outside the repository).
 //!
 //! The captures are reference material that is not part of the repository: when the folder is
-//! absent each test prints `SKIP <test>: <reason>` and passes, so a fresh clone still builds and
-//! tests green. Run with `--nocapture` to see the per-capture figures.
+//! absent each test that needs it prints `SKIP <test>: <reason>` and passes, so a fresh clone
+//! still builds and tests green. Run with `--nocapture` to see the per-capture figures.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 
-use bevplace_edge::sensor::assemble::{AssemblerConfig, ScanAssembler};
+use bevplace_edge::sensor::assemble::{AssemblerConfig, ScanAssembler, ScanStats};
 use bevplace_edge::sensor::calibration::Calibration;
-use bevplace_edge::sensor::decode::{AzimuthWindow, Decoder, DecoderConfig, DualSelection, PacketPoints, Point};
+use bevplace_edge::sensor::decode::{
+    AzimuthWindow, DecodeError, Decoder, DecoderConfig, DualSelection, PacketPoints, Point, ReturnKind,
+};
 use bevplace_edge::sensor::model::SensorModel;
 use bevplace_edge::sensor::nmea_rmc::NmeaError;
 use bevplace_edge::sensor::packet::{
-    DataPacket, PacketError, PositionPacket, PpsStatus, ProductId, ReturnMode, DATA_PACKET_LEN, POSITION_PACKET_LEN,
+    return_offset, Bank, DataPacket, PacketError, PositionPacket, PpsStatus, ProductId, ReturnMode, AZIMUTH_OFFSET,
+    AZIMUTH_UNITS, BANK_ID_OFFSET, BLOCKS_PER_PACKET, BLOCK_LEN, DATA_PACKET_LEN, POSITION_PACKET_LEN,
+    PRODUCT_ID_OFFSET, RETURNS_OFFSET, RETURNS_PER_PACKET, RETURN_LEN, RETURN_MODE_OFFSET, TIMESTAMP_OFFSET,
 };
-use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, DATA_PORT, POSITION_PORT};
+use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, ReplayError, DATA_PORT, POSITION_PORT};
+use bevplace_edge::sim::{SimConfig, SimPacket, Simulation};
 
 /// `../shared/datasets/velodyne`, or `None` after a SKIP line for `test`.
 fn data_dir(test: &str) -> Option<PathBuf> {
@@ -372,60 +378,346 @@ fn calibration_files_load() {
 }
 
 #[test]
-fn truncated_and_garbage_payloads_are_errors() {
-    let Some(dir) = data_dir("truncated_and_garbage_payloads_are_errors") else { return };
+fn truncated_real_payloads_and_a_cut_capture_are_errors() {
+    let Some(dir) = data_dir("truncated_real_payloads_and_a_cut_capture_are_errors") else { return };
     let (data, position) = read_capture(&dir.join("pcap/hdl32_example.pcap"));
     let model = SensorModel::Hdl32e;
     let dec = decoder(model, Calibration::builtin(model).unwrap(), DecoderConfig::default());
     let mut out = PacketPoints::new();
     let good = &data[0];
-    for len in [0, 1, 99, 100, 1000, 1205] {
-        assert!(matches!(DataPacket::new_checked(&good[..len]), Err(PacketError::WrongLength { .. })));
-        assert!(dec.decode_payload(&good[..len], &mut out).is_err());
-    }
     let mut longer = good.clone();
     longer.push(0);
-    assert!(dec.decode_payload(&longer, &mut out).is_err());
-    assert!(PositionPacket::new_checked(&position[0][..POSITION_PACKET_LEN - 1]).is_err());
-
-    // Every single-byte corruption of a real packet either decodes or is an error.
-    let mut corrupted = good.clone();
-    let mut errors = 0;
-    for i in 0..DATA_PACKET_LEN {
-        for v in [0x00, 0xFF, 0x5A] {
-            let keep = corrupted[i];
-            corrupted[i] = v;
-            if dec.decode_payload(&corrupted, &mut out).is_err() {
-                errors += 1;
-            }
-            corrupted[i] = keep;
-        }
+    for payload in [&good[..0], &good[..1], &good[..99], &good[..100], &good[..1000], &good[..1205], &longer[..]] {
+        let wrong = PacketError::WrongLength { got: payload.len(), expected: DATA_PACKET_LEN };
+        assert_eq!(DataPacket::new_checked(payload).unwrap_err(), wrong);
+        assert_eq!(dec.decode_payload(payload, &mut out), Err(DecodeError::Packet(wrong)));
     }
-    assert!(errors > 0);
-
-    // Pseudo-random garbage through the assembler: counted, never decoded.
-    let mut asm = ScanAssembler::new(dec, AssemblerConfig::for_model(model));
-    let mut seed = 0x9E37_79B9u32;
-    for n in 0..2000 {
-        let len = if n % 2 == 0 { DATA_PACKET_LEN } else { (seed % 2000) as usize };
-        let buf: Vec<u8> = (0..len)
-            .map(|_| {
-                seed ^= seed << 13;
-                seed ^= seed >> 17;
-                seed ^= seed << 5;
-                seed as u8
-            })
-            .collect();
-        assert!(asm.push(&buf).is_none());
-    }
-    let st = asm.stats();
-    assert_eq!(st.decoded, 0, "{st:?}");
-    assert_eq!(st.packets, 2000);
+    let short = &position[0][..POSITION_PACKET_LEN - 1];
+    assert_eq!(
+        PositionPacket::new_checked(short).unwrap_err(),
+        PacketError::WrongLength { got: POSITION_PACKET_LEN - 1, expected: POSITION_PACKET_LEN }
+    );
 
     // A capture cut mid-record: the records before, one error, then the end.
     let bytes = std::fs::read(dir.join("pcap/single.pcap")).unwrap();
     let cut = &bytes[..bytes.len() - 7];
     let mut replay = PcapReplay::new(std::io::Cursor::new(cut.to_vec())).unwrap();
-    assert!(matches!(replay.next_datagram(), Some(Err(_))));
+    let err = replay.next_datagram();
+    assert!(matches!(err, Some(Err(ReplayError::Pcap(_)))), "{err:?}");
     assert!(replay.next_datagram().is_none());
+}
+
+/// A simulated HDL-32E packet with returns in every block and empty slots, a decoder that keeps
+/// every return (no range limits that a 16-bit distance can reach) and the packet's points.
+fn simulated_packet() -> (Decoder, SimPacket, Vec<Point>) {
+    let model = SensorModel::Hdl32e;
+    let sim = Simulation::new(&SimConfig::new(model, 42, "unused")).unwrap();
+    let config = DecoderConfig { min_range_m: 0.0, max_range_m: 300.0, ..DecoderConfig::default() };
+    let dec = decoder(model, Calibration::builtin(model).unwrap(), config);
+    let packet = (300..400)
+        .map(|n| sim.packet(n))
+        .find(|p| {
+            p.returns.len() < RETURNS_PER_PACKET
+                && (0..BLOCKS_PER_PACKET).all(|b| p.returns.iter().any(|r| r.block as usize == b))
+        })
+        .expect("a packet with returns in every block and empty slots");
+    let mut out = PacketPoints::new();
+    dec.decode_payload(&packet.payload, &mut out).unwrap();
+    assert_eq!(out.len(), packet.returns.len());
+    (dec, packet, out.to_vec())
+}
+
+fn u16_at(bytes: &[u8], o: usize) -> u16 {
+    u16::from_le_bytes([bytes[o], bytes[o + 1]])
+}
+
+/// Every single-byte corruption of a simulated packet gives what the field it lands in means:
+/// a bank id that is no bank and an azimuth of 36000 or more are their errors, an azimuth that
+/// stays in range moves the block's points in azimuth only, a distance byte changes or adds that
+/// return's point only (a zeroed distance removes it), an intensity byte changes that point's
+/// intensity only, the timestamp changes no point, the product byte changes no point but what the
+/// assembler counts, and the return mode byte gives its mode or its error.
+#[test]
+fn corrupted_bytes_give_what_their_field_means() {
+    let (dec, packet, good) = simulated_packet();
+    let payload = packet.payload;
+    let res = dec.calibration().distance_resolution_m();
+    let mut out = PacketPoints::new();
+    for len in [0, 1, 99, 100, 1000, 1205, 1207] {
+        let mut bytes = payload.to_vec();
+        bytes.resize(len, 0);
+        let wrong = PacketError::WrongLength { got: len, expected: DATA_PACKET_LEN };
+        assert_eq!(dec.decode_payload(&bytes, &mut out), Err(DecodeError::Packet(wrong)));
+    }
+    // Index among the points of the return in (block, channel), or of where it would go.
+    let slot =
+        |b: usize, c: usize| packet.returns.iter().position(|r| (r.block as usize, r.channel as usize) == (b, c));
+    let rank =
+        |b: usize, c: usize| packet.returns.iter().filter(|r| (r.block as usize, r.channel as usize) < (b, c)).count();
+    let block_points = |b: usize| -> Vec<usize> {
+        packet.returns.iter().enumerate().filter(|(_, r)| r.block as usize == b).map(|(k, _)| k).collect()
+    };
+    let same_but_azimuth = |p: &Point, g: &Point| {
+        (p.laser, p.ring, p.distance, p.intensity, p.time_offset_us, p.return_kind)
+            == (g.laser, g.ring, g.distance, g.intensity, g.time_offset_us, g.return_kind)
+    };
+    let (mut bank_errors, mut azimuth_errors, mut moved, mut retimed_modes) = (0, 0, 0, 0);
+    let (mut distances, mut appeared, mut vanished, mut intensities, mut unchanged) = (0, 0, 0, 0, 0);
+
+    for i in 0..DATA_PACKET_LEN {
+        let values: Vec<u8> = if i >= RETURN_MODE_OFFSET { (0..=255).collect() } else { vec![0x00, 0xFF, 0x5A] };
+        for v in values {
+            let mut bytes = payload;
+            bytes[i] = v;
+            let result = dec.decode_payload(&bytes, &mut out).map(|_| out.to_vec());
+            if bytes == payload {
+                assert_eq!(result, Ok(good.clone()), "byte {i} unchanged");
+                unchanged += 1;
+                continue;
+            }
+            let what = format!("byte {i} = {v:#04x}");
+            if (TIMESTAMP_OFFSET..TIMESTAMP_OFFSET + 4).contains(&i) {
+                assert_eq!(result, Ok(good.clone()), "{what}: the timestamp moves no point");
+            } else if i == RETURN_MODE_OFFSET {
+                match ReturnMode::from_byte(v) {
+                    ReturnMode::Unknown(b) => assert_eq!(result, Err(DecodeError::UnknownReturnMode(b)), "{what}"),
+                    ReturnMode::Last => {
+                        let want: Vec<Point> =
+                            good.iter().map(|p| Point { return_kind: ReturnKind::Last, ..*p }).collect();
+                        assert_eq!(result, Ok(want), "{what}");
+                        retimed_modes += 1;
+                    }
+                    ReturnMode::Dual => {
+                        // Dual: even blocks are last returns (dropped by the default selection).
+                        let points = result.unwrap();
+                        let odd: Vec<usize> = (0..good.len()).filter(|&k| packet.returns[k].block % 2 == 1).collect();
+                        assert_eq!(points.len(), odd.len(), "{what}");
+                        for (p, &k) in points.iter().zip(&odd) {
+                            assert_eq!(
+                                (p.laser, p.distance, p.return_kind),
+                                (good[k].laser, good[k].distance, ReturnKind::Strongest)
+                            );
+                        }
+                        retimed_modes += 1;
+                    }
+                    ReturnMode::Strongest => unreachable!("0x37 is the byte already there"),
+                }
+            } else if i == PRODUCT_ID_OFFSET {
+                assert_eq!(result, Ok(good.clone()), "{what}: the decoder does not read the product byte");
+                let small =
+                    AssemblerConfig { max_points: RETURNS_PER_PACKET, ..AssemblerConfig::for_model(dec.model()) };
+                let mut asm = ScanAssembler::new(dec.clone(), small);
+                asm.push(&bytes);
+                let st = asm.stats();
+                let want = match ProductId::from_byte(v) {
+                    ProductId::Unknown(_) => (1, 0, 0),
+                    id if SensorModel::from_product_id(id) == Some(dec.model()) => (0, 1, 0),
+                    _ => (0, 1, 1),
+                };
+                assert_eq!((st.unknown_product, st.decoded, st.product_mismatch), want, "{what}");
+            } else {
+                let (b, o) = (i / BLOCK_LEN, i % BLOCK_LEN);
+                if (BANK_ID_OFFSET..BANK_ID_OFFSET + 2).contains(&o) {
+                    let id = u16_at(&bytes, b * BLOCK_LEN + BANK_ID_OFFSET);
+                    assert_eq!(Bank::from_id(id), None, "{what}: the values tried make no other bank");
+                    assert_eq!(result, Err(DecodeError::Packet(PacketError::BadBankId { block: b, id })), "{what}");
+                    bank_errors += 1;
+                } else if (AZIMUTH_OFFSET..AZIMUTH_OFFSET + 2).contains(&o) {
+                    let azimuth = u16_at(&bytes, b * BLOCK_LEN + AZIMUTH_OFFSET);
+                    if azimuth >= AZIMUTH_UNITS {
+                        let want = PacketError::BadAzimuth { block: b, azimuth };
+                        assert_eq!(result, Err(DecodeError::Packet(want)), "{what}");
+                        azimuth_errors += 1;
+                    } else {
+                        let points = result.unwrap();
+                        assert_eq!(points.len(), good.len(), "{what}");
+                        assert!(points.iter().zip(&good).all(|(p, g)| same_but_azimuth(p, g)), "{what}");
+                        let block = block_points(b);
+                        assert!(block.iter().any(|&k| points[k].azimuth_deg != good[k].azimuth_deg), "{what}");
+                        moved += 1;
+                    }
+                } else {
+                    let (c, part) = ((o - RETURNS_OFFSET) / RETURN_LEN, (o - RETURNS_OFFSET) % RETURN_LEN);
+                    let at = return_offset(b, c);
+                    let distance = u16_at(&bytes, at);
+                    let points = result.unwrap();
+                    match (part, slot(b, c)) {
+                        (2, None) => assert_eq!(points, good, "{what}: intensity of an empty slot"),
+                        (2, Some(k)) => {
+                            let mut want = good.clone();
+                            want[k].intensity = v;
+                            assert_eq!(points, want, "{what}");
+                            intensities += 1;
+                        }
+                        (_, Some(k)) if distance == 0 => {
+                            let mut want = good.clone();
+                            want.remove(k);
+                            assert_eq!(points, want, "{what}: the return is gone");
+                            vanished += 1;
+                        }
+                        (_, None) => {
+                            let k = rank(b, c);
+                            let mut rest = points.clone();
+                            let new = rest.remove(k);
+                            assert_eq!(rest, good, "{what}: only the new point is added");
+                            let correction = dec.calibration().laser(new.laser as usize).unwrap().dist_correction;
+                            assert_eq!(new.distance, distance as f32 * res + correction, "{what}");
+                            assert_eq!(new.intensity, bytes[at + 2], "{what}");
+                            appeared += 1;
+                        }
+                        (_, Some(k)) => {
+                            assert_eq!(points.len(), good.len(), "{what}");
+                            for (j, (p, g)) in points.iter().zip(&good).enumerate() {
+                                if j != k {
+                                    assert_eq!(p, g, "{what}: point {j}");
+                                }
+                            }
+                            let (p, g) = (&points[k], &good[k]);
+                            let correction = dec.calibration().laser(p.laser as usize).unwrap().dist_correction;
+                            assert_eq!(p.distance, distance as f32 * res + correction, "{what}");
+                            assert_eq!(
+                                (p.laser, p.ring, p.azimuth_deg, p.intensity, p.time_offset_us),
+                                (g.laser, g.ring, g.azimuth_deg, g.intensity, g.time_offset_us),
+                                "{what}"
+                            );
+                            assert_ne!((p.x, p.y, p.z), (g.x, g.y, g.z), "{what}");
+                            distances += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // A single byte rarely zeroes a distance: zero both bytes of each return.
+    for (k, r) in packet.returns.iter().enumerate() {
+        let mut bytes = payload;
+        let at = return_offset(r.block as usize, r.channel as usize);
+        bytes[at..at + 2].fill(0);
+        let mut want = good.clone();
+        want.remove(k);
+        assert_eq!(dec.decode_payload(&bytes, &mut out).map(|_| out.to_vec()), Ok(want), "return {k}: gone");
+        vanished += 1;
+    }
+    println!(
+        "single-byte corruptions of a simulated HDL-32E packet ({} points): bank errors {bank_errors}, \
+         azimuth errors {azimuth_errors}, moved in azimuth {moved}, other return modes {retimed_modes}, \
+         distances changed {distances}, points added {appeared}, removed {vanished}, intensities {intensities}, \
+         unchanged {unchanged}",
+        good.len()
+    );
+    for n in [bank_errors, azimuth_errors, moved, retimed_modes, distances, appeared, vanished, intensities] {
+        assert!(n > 0, "every kind of corruption happens");
+    }
+}
+
+/// Xorshift32: the pseudo-random bytes of the garbage tests.
+fn next(seed: &mut u32) -> u32 {
+    *seed ^= *seed << 13;
+    *seed ^= *seed >> 17;
+    *seed ^= *seed << 5;
+    *seed
+}
+
+/// Pseudo-random corruptions (1 to 8 bytes at random places) of simulated packets: the first
+/// block, in packet order, whose bank id is no bank or whose azimuth is 36000 or more gives that
+/// error; else an unknown return mode byte gives its error; else the packet decodes, with each of
+/// its 384 returns accounted for once.
+#[test]
+fn randomly_corrupted_simulated_packets_give_the_first_error_in_the_layout() {
+    let model = SensorModel::Hdl32e;
+    let sim = Simulation::new(&SimConfig::new(model, 5, "unused")).unwrap();
+    let dec = decoder(model, Calibration::builtin(model).unwrap(), DecoderConfig::default());
+    let mut out = PacketPoints::new();
+    let mut seed = 0x9E37_79B9u32;
+    let (mut banks, mut azimuths, mut modes, mut decoded) = (0, 0, 0, 0);
+    for n in 0..3000u64 {
+        let mut bytes = sim.packet(200 + n % 300).payload;
+        for _ in 0..1 + next(&mut seed) % 8 {
+            let at = next(&mut seed) as usize % DATA_PACKET_LEN;
+            bytes[at] = next(&mut seed) as u8;
+        }
+        let first_bad_block = (0..BLOCKS_PER_PACKET).find_map(|b| {
+            let id = u16_at(&bytes, b * BLOCK_LEN + BANK_ID_OFFSET);
+            let azimuth = u16_at(&bytes, b * BLOCK_LEN + AZIMUTH_OFFSET);
+            if Bank::from_id(id).is_none() {
+                Some(PacketError::BadBankId { block: b, id })
+            } else if azimuth >= AZIMUTH_UNITS {
+                Some(PacketError::BadAzimuth { block: b, azimuth })
+            } else {
+                None
+            }
+        });
+        let result = dec.decode_payload(&bytes, &mut out);
+        match (first_bad_block, ReturnMode::from_byte(bytes[RETURN_MODE_OFFSET])) {
+            (Some(e), _) => {
+                assert_eq!(result, Err(DecodeError::Packet(e)), "corruption {n}");
+                match e {
+                    PacketError::BadBankId { .. } => banks += 1,
+                    _ => azimuths += 1,
+                }
+            }
+            (None, ReturnMode::Unknown(b)) => {
+                assert_eq!(result, Err(DecodeError::UnknownReturnMode(b)), "corruption {n}");
+                modes += 1;
+            }
+            (None, _) => {
+                let s = result.unwrap_or_else(|e| panic!("corruption {n}: {e}"));
+                let accounted =
+                    s.points + s.zero_distance + s.out_of_range + s.outside_window + s.duplicate_echo + s.skipped;
+                assert_eq!((accounted, out.len()), (RETURNS_PER_PACKET, s.points), "corruption {n}");
+                decoded += 1;
+            }
+        }
+    }
+    println!(
+        "3000 random corruptions: bad bank {banks}, bad azimuth {azimuths}, bad return mode {modes}, decoded {decoded}"
+    );
+    assert!(banks > 0 && azimuths > 0 && modes > 0 && decoded > 0);
+}
+
+/// Pseudo-random garbage between the packets of a simulated drive: every piece is counted (wrong
+/// length, or a bad packet) and dropped, and the revolutions come out exactly as without it.
+#[test]
+fn garbage_between_simulated_packets_is_counted_and_dropped() {
+    let model = SensorModel::Hdl32e;
+    let sim = Simulation::new(&SimConfig::new(model, 9, "unused")).unwrap();
+    let count = (2.5 * sim.lidar().revolution_us() / sim.lidar().packet_period_us()) as u64;
+    let packets: Vec<SimPacket> = (0..count).map(|n| sim.packet(n)).collect();
+    let run = |garbage: bool| -> (Vec<Vec<Point>>, ScanStats, u64, u64) {
+        let dec = decoder(model, Calibration::builtin(model).unwrap(), DecoderConfig::default());
+        let mut asm = ScanAssembler::new(dec, AssemblerConfig::for_model(model));
+        let (mut scans, mut short, mut full) = (Vec::new(), 0, 0);
+        let mut seed = 0x2545_F491u32;
+        for p in &packets {
+            for g in 0..if garbage { 4 } else { 0 } {
+                let len = if g % 2 == 0 { DATA_PACKET_LEN } else { next(&mut seed) as usize % 2000 };
+                let buf: Vec<u8> = (0..len).map(|_| next(&mut seed) as u8).collect();
+                if len == DATA_PACKET_LEN {
+                    full += 1;
+                } else {
+                    short += 1;
+                }
+                assert!(asm.push(&buf).is_none());
+            }
+            if let Some(scan) = asm.push(&p.payload) {
+                scans.push(scan.points.to_vec());
+            }
+        }
+        if let Some(scan) = asm.flush() {
+            scans.push(scan.points.to_vec());
+        }
+        (scans, *asm.stats(), short, full)
+    };
+    let (clean, clean_stats, _, _) = run(false);
+    let (dirty, stats, short, full) = run(true);
+    println!("{count} simulated packets, {short} short and {full} full-length garbage payloads: {stats:?}");
+    assert_eq!(clean.len(), 2, "{clean_stats:?}");
+    assert_eq!(dirty, clean);
+    let want = ScanStats {
+        packets: clean_stats.packets + short + full,
+        wrong_length: clean_stats.wrong_length + short,
+        bad_packets: clean_stats.bad_packets + full,
+        ..clean_stats
+    };
+    assert_eq!(stats, want);
 }
