@@ -310,7 +310,7 @@ fn nebula_vlp32c_matches_reference_cloud() {
 #[test]
 fn calibration_files_load() {
     let Some(dir) = data_dir("calibration_files_load") else { return };
-    let cases: [(&str, Option<usize>); 31] = [
+    let cases: [(&str, Option<usize>); 36] = [
         ("calib/nebula/HDL32.yaml", Some(32)),
         ("calib/nebula/HDL64e_utexas.yaml", Some(64)),
         ("calib/nebula/VLP32.yaml", Some(32)),
@@ -343,6 +343,11 @@ fn calibration_files_load() {
         ("calib/veloview/VLP-16.xml", Some(16)),
         ("calib/veloview/HDL-32.xml", Some(32)),
         ("calib/veloview/HDL-64.xml", Some(64)),
+        ("calib/veloview/HDL-128.xml", Some(128)),
+        ("calib/veloview/Puck_Hi-Res.xml", Some(16)),
+        ("calib/veloview/Puck_LITE.xml", Some(16)),
+        ("calib/veloview/VLP-32a.xml", Some(32)),
+        ("calib/veloview/VLP-32b.xml", Some(32)),
     ];
     for (file, lasers) in cases {
         let result = Calibration::from_file(&dir.join(file));
