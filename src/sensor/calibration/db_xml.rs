@@ -1,31 +1,64 @@
-//! The Velodyne / VeloView `db.xml` calibration (a boost serialization archive).
+//! The Velodyne / VeloView `db.xml` calibration (a boost serialization archive), read with
+//! `roxmltree`.
+//!
+//! Why a crate rather than the substring search that was here before (measured on x86_64
+//! against it, with `saphyr` replacing the YAML parser at the same time; see [`super::yaml`]):
+//! - results: the same lasers and distance resolution, bit for bit, from all 14 loadable db.xml
+//!   files in `../shared/datasets/velodyne/calib/`, and the same two rejected (an empty file;
+//!   VeloView's VLS-128.xml, which lists laser id 68 twice);
+//! - `bevplace-edge` binary: about 80 kB of the +261,064 bytes (stripped) the two crates add;
+//! - 0.55 ms instead of 0.41 ms per file, once at start-up.
+//!
+//! In return: real XML (comments, CDATA, entities, attributes) and errors at their line. Of the
+//! candidates, `quick-xml` streams events; a read-only tree (`roxmltree`) fits a file read once.
 
-use super::{parse_f32, to_intensity, Calibration, CalibrationError, LaserCorrection};
+use roxmltree::{Document, Node, ParsingOptions};
+
+use super::{to_intensity, Calibration, CalibrationError, LaserCorrection};
 
 impl Calibration {
     /// Parses a Velodyne / VeloView `db.xml` (boost serialization archive).
     /// Only lasers marked enabled in `<enabled_>` are kept (all if the list is absent).
     pub fn from_db_xml(text: &str) -> Result<Calibration, CalibrationError> {
-        let xml_err = |m: &str| CalibrationError::Syntax { line: 0, message: m.to_string() };
-        let points = xml_section(text, "points_").ok_or_else(|| xml_err("no <points_>"))?;
-        let resolution = match xml_leaf(text, "distLSB_") {
-            Some(v) => parse_f32(v, 0)? / 100.0,
+        // The archives start with `<!DOCTYPE boost_serialization>`.
+        let options = ParsingOptions { allow_dtd: true, ..ParsingOptions::default() };
+        let doc = Document::parse_with_options(text, options)
+            .map_err(|e| CalibrationError::Syntax { line: e.pos().row as usize, message: e.to_string() })?;
+        let line = |n: Node| doc.text_pos_at(n.range().start).row as usize;
+        // The number in a leaf element; `None` for an element with children.
+        let number = |n: Node| -> Result<Option<f32>, CalibrationError> {
+            if n.children().any(|c| c.is_element()) {
+                return Ok(None);
+            }
+            let text = n.text().unwrap_or("").trim();
+            match text.parse::<f64>() {
+                Ok(v) => Ok(Some(v as f32)),
+                Err(_) => Err(CalibrationError::Syntax { line: line(n), message: format!("not a number: `{text}`") }),
+            }
+        };
+        let root = doc.root();
+        let points = first(root, "points_")
+            .ok_or_else(|| CalibrationError::Syntax { line: 0, message: "no <points_>".into() })?;
+        let resolution = match first(root, "distLSB_") {
+            Some(n) => number(n)?.map_or(0.002, |v| v / 100.0),
             None => 0.002,
         };
         let list = |tag: &str| -> Result<Option<Vec<f32>>, CalibrationError> {
-            match xml_section(text, tag) {
-                None => Ok(None),
-                Some(sec) => xml_items(sec).map(|v| parse_f32(v, 0)).collect::<Result<Vec<_>, _>>().map(Some),
+            let Some(section) = first(root, tag) else { return Ok(None) };
+            let mut values = Vec::new();
+            for item in section.children().filter(|c| c.has_tag_name("item")) {
+                values.extend(number(item)?);
             }
+            Ok(Some(values))
         };
         let enabled = list("enabled_")?;
         let min_int = list("minIntensity_")?;
         let max_int = list("maxIntensity_")?;
 
         let mut lasers = Vec::new();
-        for (index, px) in xml_sections(points, "px").enumerate() {
+        for (index, px) in points.descendants().filter(|n| n.has_tag_name("px")).enumerate() {
             let get = |tag: &'static str| -> Result<Option<f32>, CalibrationError> {
-                xml_leaf(px, tag).map(|v| parse_f32(v, 0)).transpose()
+                first(px, tag).map_or(Ok(None), number)
             };
             let need = |tag: &'static str| -> Result<f32, CalibrationError> {
                 get(tag)?.ok_or(CalibrationError::MissingKey { index, key: tag })
@@ -51,7 +84,7 @@ impl Calibration {
             };
             let intensity = |l: &Option<Vec<f32>>, default: f32| -> Result<u8, CalibrationError> {
                 let v = l.as_ref().and_then(|l| l.get(id).copied()).unwrap_or(default);
-                to_intensity(v, 0)
+                to_intensity(v).map_err(|message| CalibrationError::Syntax { line: line(px), message })
             };
             let mut laser = LaserCorrection {
                 laser_id: id,
@@ -77,44 +110,9 @@ impl Calibration {
     }
 }
 
-/// Finds `<tag ...>` and returns the text up to the matching `</tag>` (first occurrence).
-fn xml_section<'a>(text: &'a str, tag: &str) -> Option<&'a str> {
-    xml_sections(text, tag).next()
-}
-
-/// All non-overlapping `<tag ...>...</tag>` bodies in order (no same-tag nesting).
-fn xml_sections<'a>(text: &'a str, tag: &str) -> impl Iterator<Item = &'a str> + 'a {
-    let open = format!("<{tag}");
-    let close = format!("</{tag}>");
-    let mut rest = text;
-    std::iter::from_fn(move || loop {
-        let start = rest.find(open.as_str())?;
-        let tail = &rest[start + open.len()..];
-        let next = tail.chars().next();
-        if matches!(next, Some('>') | Some(' ') | Some('\t') | Some('\n') | Some('\r')) {
-            let open_end = tail.find('>')?;
-            let body_start = &tail[open_end + 1..];
-            let end = body_start.find(close.as_str())?;
-            rest = &body_start[end + close.len()..];
-            return Some(&body_start[..end]);
-        }
-        rest = tail;
-    })
-}
-
-/// Text of the first `<tag>text</tag>` whose text has no markup.
-fn xml_leaf<'a>(text: &'a str, tag: &str) -> Option<&'a str> {
-    let v = xml_section(text, tag)?;
-    if v.contains('<') {
-        None
-    } else {
-        Some(v.trim())
-    }
-}
-
-/// Texts of the leaf `<item>v</item>` entries of a list section.
-fn xml_items(section: &str) -> impl Iterator<Item = &str> {
-    xml_sections(section, "item").filter(|v| !v.contains('<')).map(str::trim)
+/// The first element named `tag` at or below `node`, in document order.
+fn first<'a, 'input>(node: Node<'a, 'input>, tag: &str) -> Option<Node<'a, 'input>> {
+    node.descendants().find(|n| n.has_tag_name(tag))
 }
 
 #[cfg(test)]
@@ -157,6 +155,17 @@ mod tests {
 
         assert!(Calibration::from_db_xml("").is_err());
         assert!(Calibration::from_db_xml("<points_><px><id_>0</id_></px></points_>").is_err());
-        assert!(Calibration::from_db_xml(&s.replace("<id_>3</id_>", "<id_>x</id_>")).is_err());
+        let line = s[..s.find("<id_>3</id_>").unwrap()].lines().count() + 1;
+        match Calibration::from_db_xml(&s.replace("<id_>3</id_>", "<id_>x</id_>")) {
+            Err(CalibrationError::Syntax { line: l, message }) => {
+                assert_eq!((l, message.as_str()), (line, "not a number: `x`"));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            Calibration::from_db_xml(&s.replace("</points_>", "")),
+            Err(CalibrationError::Syntax { line: 2.., .. })
+        ));
+        assert!(matches!(Calibration::from_db_xml("\u{0}<<>>garbage"), Err(CalibrationError::Syntax { .. })));
     }
 }

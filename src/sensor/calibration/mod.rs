@@ -1,5 +1,6 @@
-//! Per-laser calibration: ROS `velodyne_pointcloud` YAML ([`yaml`]), Velodyne/VeloView `db.xml`
-//! ([`db_xml`]), or the built-in angles of a [`SensorModel`].
+//! Per-laser calibration: ROS `velodyne_pointcloud` YAML ([`yaml`], read with `saphyr`),
+//! Velodyne/VeloView `db.xml` ([`db_xml`], read with `roxmltree`), or the built-in angles of a
+//! [`SensorModel`].
 //!
 //! A [`Calibration`] exists only once validated: a laser count of 16, 32, 64 or 128, laser ids
 //! `0..n` each exactly once, finite values, elevations within +-90 degrees, and
@@ -235,18 +236,12 @@ impl Calibration {
     }
 }
 
-fn to_intensity(v: f32, line: usize) -> Result<u8, CalibrationError> {
+/// `v` rounded to an intensity, or what is wrong with it.
+fn to_intensity(v: f32) -> Result<u8, String> {
     if !(0.0..=255.0).contains(&v) {
-        return Err(CalibrationError::Syntax { line, message: format!("intensity {v} outside 0..=255") });
+        return Err(format!("intensity {v} outside 0..=255"));
     }
     Ok(v.round() as u8)
-}
-
-fn parse_f32(v: &str, line: usize) -> Result<f32, CalibrationError> {
-    v.trim()
-        .parse::<f64>()
-        .map(|x| x as f32)
-        .map_err(|_| CalibrationError::Syntax { line, message: format!("not a number: `{}`", v.trim()) })
 }
 
 #[cfg(test)]

@@ -1,25 +1,63 @@
-//! The ROS `velodyne_pointcloud` calibration YAML.
+//! The ROS `velodyne_pointcloud` calibration YAML, read with `saphyr` (YAML 1.2): a mapping with
+//! `lasers` (a list of per-laser mappings), `num_lasers` and `distance_resolution`; other
+//! top-level keys are ignored. A key given twice keeps its last value (files in use do this).
 //!
-//! A small hand parser for the flat subset these files use: top-level `key: value` pairs and a
-//! `lasers:` list whose items are either flow mappings (`- {a: 1, b: 2}`, possibly spanning
-//! lines) or block mappings (`- a: 1` then indented `b: 2`). Comments start with `#`.
+//! Why a crate rather than the hand parser of the flat subset that was here before (measured on
+//! x86_64 against that parser, with `roxmltree` replacing the db.xml one at the same time):
+//! - results: the same lasers and distance resolution, bit for bit, from all 20 YAML files in
+//!   `../shared/datasets/velodyne/calib/` (and from the 14 loadable db.xml files);
+//! - `bevplace-edge` release binary: 45,758,832 -> 46,058,344 bytes (+299,512, +0.65 %); stripped
+//!   35,525,536 -> 35,786,600 (+261,064, +0.73 %), about 180 kB of it `saphyr`;
+//! - 0.86 ms instead of 0.36 ms per file, once at start-up.
+//!
+//! Under 1 % of the binary and half a millisecond once: no cost that keeping a subset parser of our
+//! own is worth. In return: all of YAML (quoting, anchors, block scalars, comments anywhere) and
+//! errors at their line.
+//! `saphyr` is safe Rust and maintained; `serde_yaml` is deprecated and its forks `serde_yaml_ng`
+//! and `serde_norway` wrap libyaml translated to unsafe Rust.
 
-use super::{parse_f32, to_intensity, Calibration, CalibrationError, LaserCorrection};
+use saphyr::{AnnotatedMapping, MarkedYaml, Scalar, ScanError, YamlData, YamlLoader};
+use saphyr_parser::Parser;
+
+use super::{to_intensity, Calibration, CalibrationError, LaserCorrection};
 
 impl Calibration {
     /// Parses a ROS `velodyne_pointcloud` calibration YAML.
     pub fn from_ros_yaml(text: &str) -> Result<Calibration, CalibrationError> {
-        let doc = parse_flat_yaml(text)?;
-        let mut lasers = Vec::with_capacity(doc.items.len());
-        for (index, item) in doc.items.iter().enumerate() {
-            lasers.push(laser_from_yaml(index, item)?);
+        let mut loader = YamlLoader::<MarkedYaml>::default();
+        // Files in use repeat keys (ros-drivers' angles-calibrated.yaml lists `vert_offset_correction`
+        // twice) and ROS reads them: allowed, the last value wins.
+        loader.allow_duplicate_keys(true);
+        let scan_error = |e: &ScanError| syntax(e.marker().line(), e.info());
+        Parser::new_from_str(text).load(&mut loader, true).map_err(|e| scan_error(&e))?;
+        if let Some(e) = loader.error() {
+            return Err(scan_error(e));
+        }
+        let docs = loader.into_documents();
+        let doc = match docs.as_slice() {
+            [doc] => doc,
+            [] => return Err(syntax(0, "no YAML document")),
+            [_, second, ..] => return Err(syntax(line(second), "more than one YAML document")),
+        };
+        let top = doc.data.as_mapping().ok_or_else(|| syntax(line(doc), "expected `key: value` pairs"))?;
+        let mut lasers = Vec::new();
+        if let Some(list) = entry(top, "lasers") {
+            let items = list.data.as_vec().ok_or_else(|| syntax(line(list), "`lasers:` must be followed by a list"))?;
+            for (index, item) in items.iter().enumerate() {
+                let map = item
+                    .data
+                    .as_mapping()
+                    .ok_or_else(|| syntax(line(item), "a laser entry must be `key: value` pairs"))?;
+                lasers.push(laser_from_yaml(index, map)?);
+            }
         }
         let mut resolution = 0.002;
-        for (key, value, line) in &doc.top {
-            match key.as_str() {
-                "distance_resolution" => resolution = parse_f32(value, *line)?,
-                "num_lasers" => {
-                    let n = parse_f32(value, *line)?;
+        for (key, value) in top {
+            match key.data.as_str() {
+                Some("lasers") => {}
+                Some("distance_resolution") => resolution = number(value)?,
+                Some("num_lasers") => {
+                    let n = number(value)?;
                     if n != lasers.len() as f32 {
                         return Err(CalibrationError::Invalid(format!(
                             "num_lasers is {n} but {} lasers are listed",
@@ -27,150 +65,63 @@ impl Calibration {
                         )));
                     }
                 }
-                _ => log::debug!("calibration: ignoring top-level key `{key}`"),
+                _ => log::debug!("calibration: ignoring the top-level key at line {}", line(key)),
             }
         }
         Calibration::new(lasers, resolution)
     }
 }
 
-fn parse_bool(v: &str, line: usize) -> Result<bool, CalibrationError> {
-    match v.trim() {
-        "true" | "True" | "TRUE" | "1" => Ok(true),
-        "false" | "False" | "FALSE" | "0" => Ok(false),
-        other => Err(CalibrationError::Syntax { line, message: format!("not a boolean: `{other}`") }),
+type Mapping<'a> = AnnotatedMapping<'a, MarkedYaml<'a>>;
+
+fn syntax(line: usize, message: impl Into<String>) -> CalibrationError {
+    CalibrationError::Syntax { line, message: message.into() }
+}
+
+/// 1-based line where `node` starts.
+fn line(node: &MarkedYaml) -> usize {
+    node.span.start.line()
+}
+
+/// The value of `key` in `map`.
+fn entry<'m, 'a>(map: &'m Mapping<'a>, key: &str) -> Option<&'m MarkedYaml<'a>> {
+    map.iter().find(|(k, _)| k.data.as_str() == Some(key)).map(|(_, v)| v)
+}
+
+/// A scalar as written, for messages.
+fn shown(node: &MarkedYaml) -> String {
+    match &node.data {
+        YamlData::Value(Scalar::String(s)) => s.to_string(),
+        YamlData::Value(Scalar::Boolean(b)) => b.to_string(),
+        YamlData::Value(Scalar::Integer(i)) => i.to_string(),
+        YamlData::Value(Scalar::FloatingPoint(f)) => f.to_string(),
+        YamlData::Value(Scalar::Null) => "null".into(),
+        YamlData::Sequence(_) => "a list".into(),
+        YamlData::Mapping(_) => "a mapping".into(),
+        _ => "?".into(),
     }
 }
 
-/// One `key: value` with its line number.
-type Entry = (String, String, usize);
-
-struct FlatYaml {
-    top: Vec<Entry>,
-    items: Vec<Vec<Entry>>,
+fn number(node: &MarkedYaml) -> Result<f32, CalibrationError> {
+    match &node.data {
+        YamlData::Value(Scalar::Integer(i)) => Ok(*i as f64 as f32),
+        YamlData::Value(Scalar::FloatingPoint(f)) => Ok(f.0 as f32),
+        _ => Err(syntax(line(node), format!("not a number: `{}`", shown(node)))),
+    }
 }
 
-fn split_kv(s: &str, line: usize) -> Result<(String, String), CalibrationError> {
-    let (k, v) = s.split_once(':').ok_or_else(|| CalibrationError::Syntax {
-        line,
-        message: format!("expected `key: value`, found `{}`", s.trim()),
-    })?;
-    let key = k.trim().trim_matches(|c| c == '"' || c == '\'');
-    if key.is_empty() {
-        return Err(CalibrationError::Syntax { line, message: "empty key".into() });
+/// `true`/`false` (any YAML 1.2 spelling), or 1/0 as some files write it.
+fn boolean(node: &MarkedYaml) -> Result<bool, CalibrationError> {
+    match &node.data {
+        YamlData::Value(Scalar::Boolean(b)) => Ok(*b),
+        YamlData::Value(Scalar::Integer(1)) => Ok(true),
+        YamlData::Value(Scalar::Integer(0)) => Ok(false),
+        _ => Err(syntax(line(node), format!("not a boolean: `{}`", shown(node)))),
     }
-    Ok((key.to_string(), v.trim().to_string()))
 }
 
-fn parse_flow(body: &str, line: usize, item: &mut Vec<Entry>) -> Result<(), CalibrationError> {
-    for part in body.split(',') {
-        if part.trim().is_empty() {
-            continue;
-        }
-        let (k, v) = split_kv(part, line)?;
-        item.push((k, v, line));
-    }
-    Ok(())
-}
-
-fn parse_flat_yaml(text: &str) -> Result<FlatYaml, CalibrationError> {
-    let mut doc = FlatYaml { top: Vec::new(), items: Vec::new() };
-    let mut in_lasers = false;
-    // Open flow mapping: text collected so far and the line it started on.
-    let mut flow: Option<(String, usize)> = None;
-    for (idx, raw) in text.lines().enumerate() {
-        let line_no = idx + 1;
-        let line = match raw.find('#') {
-            Some(p) => &raw[..p],
-            None => raw,
-        };
-        if line.trim().is_empty() {
-            continue;
-        }
-        if let Some((buf, start)) = flow.as_mut() {
-            buf.push_str(line);
-            buf.push(' ');
-            if let Some(end) = buf.find('}') {
-                if !buf[end + 1..].trim().is_empty() {
-                    return Err(CalibrationError::Syntax { line: line_no, message: "text after `}`".into() });
-                }
-                let body = buf[..end].to_string();
-                let start = *start;
-                let item = doc.items.last_mut().ok_or_else(|| CalibrationError::Syntax {
-                    line: start,
-                    message: "flow mapping outside a list item".into(),
-                })?;
-                parse_flow(&body, start, item)?;
-                flow = None;
-            }
-            continue;
-        }
-        let indent = line.len() - line.trim_start().len();
-        let t = line.trim();
-        if t == "-" || t.starts_with("- ") {
-            if !in_lasers {
-                return Err(CalibrationError::Syntax { line: line_no, message: "list item outside `lasers:`".into() });
-            }
-            doc.items.push(Vec::new());
-            let rest = t[1..].trim();
-            if let Some(body) = rest.strip_prefix('{') {
-                match body.find('}') {
-                    Some(end) => {
-                        if !body[end + 1..].trim().is_empty() {
-                            return Err(CalibrationError::Syntax { line: line_no, message: "text after `}`".into() });
-                        }
-                        if let Some(item) = doc.items.last_mut() {
-                            parse_flow(&body[..end], line_no, item)?;
-                        }
-                    }
-                    None => flow = Some((format!("{body} "), line_no)),
-                }
-            } else if !rest.is_empty() {
-                let (k, v) = split_kv(rest, line_no)?;
-                if let Some(item) = doc.items.last_mut() {
-                    item.push((k, v, line_no));
-                }
-            }
-            continue;
-        }
-        let (k, v) = split_kv(t, line_no)?;
-        if indent == 0 {
-            if k == "lasers" {
-                if !v.is_empty() {
-                    return Err(CalibrationError::Syntax {
-                        line: line_no,
-                        message: "`lasers:` must be followed by a list".into(),
-                    });
-                }
-                in_lasers = true;
-            } else {
-                in_lasers = false;
-                doc.top.push((k, v, line_no));
-            }
-        } else {
-            // Continuation of a block-style list item.
-            match doc.items.last_mut() {
-                Some(item) if in_lasers => item.push((k, v, line_no)),
-                _ => {
-                    return Err(CalibrationError::Syntax {
-                        line: line_no,
-                        message: "indented key outside a list item".into(),
-                    })
-                }
-            }
-        }
-    }
-    if let Some((_, start)) = flow {
-        return Err(CalibrationError::Syntax { line: start, message: "unterminated `{`".into() });
-    }
-    Ok(doc)
-}
-
-fn laser_from_yaml(index: usize, item: &[Entry]) -> Result<LaserCorrection, CalibrationError> {
-    let find = |key: &str| item.iter().find(|(k, _, _)| k == key);
-    let num = |key: &'static str| -> Result<Option<f32>, CalibrationError> {
-        find(key).map(|(_, v, l)| parse_f32(v, *l)).transpose()
-    };
+fn laser_from_yaml(index: usize, item: &Mapping) -> Result<LaserCorrection, CalibrationError> {
+    let num = |key: &'static str| -> Result<Option<f32>, CalibrationError> { entry(item, key).map(number).transpose() };
     let need = |key: &'static str| -> Result<f32, CalibrationError> {
         num(key)?.ok_or(CalibrationError::MissingKey { index, key })
     };
@@ -179,13 +130,13 @@ fn laser_from_yaml(index: usize, item: &[Entry]) -> Result<LaserCorrection, Cali
         return Err(CalibrationError::Invalid(format!("laser entry {index}: laser_id {id}")));
     }
     let intensity = |key: &'static str, default: u8| -> Result<u8, CalibrationError> {
-        match find(key) {
-            Some((_, v, l)) => to_intensity(parse_f32(v, *l)?, *l),
+        match entry(item, key) {
+            Some(v) => to_intensity(number(v)?).map_err(|m| syntax(line(v), m)),
             None => Ok(default),
         }
     };
-    let two_pt = match find("two_pt_correction_available") {
-        Some((_, v, l)) => parse_bool(v, *l)?,
+    let two_pt = match entry(item, "two_pt_correction_available") {
+        Some(v) => boolean(v)?,
         None => false,
     };
     Ok(LaserCorrection {
@@ -282,5 +233,34 @@ mod tests {
         assert!(Calibration::from_ros_yaml("- {laser_id: 0}").is_err());
         assert!(Calibration::from_ros_yaml("  indented: 1").is_err());
         assert!(Calibration::from_ros_yaml("\u{0}\u{1}garbage").is_err());
+    }
+
+    #[test]
+    fn yaml_errors_name_their_line() {
+        // Line 5: the first laser's `vert_correction`.
+        let s = yaml_for(16, false).replacen("vert_correction: -0.2 # note", "vert_correction: abc", 1);
+        match Calibration::from_ros_yaml(&s) {
+            Err(CalibrationError::Syntax { line: 5, message }) => assert_eq!(message, "not a number: `abc`"),
+            other => panic!("{other:?}"),
+        }
+        let s =
+            yaml_for(16, false).replacen("two_pt_correction_available: true", "two_pt_correction_available: yes", 1);
+        assert!(matches!(Calibration::from_ros_yaml(&s), Err(CalibrationError::Syntax { line: 6, .. })));
+        assert!(matches!(
+            Calibration::from_ros_yaml("num_lasers: 16\nlasers: [1, 2"),
+            Err(CalibrationError::Syntax { line: 2.., .. })
+        ));
+    }
+
+    #[test]
+    fn yaml_repeated_keys_keep_the_last_value() {
+        let s = yaml_for(16, false).replacen(
+            "  rot_correction: -0.01\n",
+            "  rot_correction: -0.01\n  rot_correction: 0.02\n",
+            1,
+        );
+        let c = Calibration::from_ros_yaml(&s).unwrap();
+        assert_eq!(c.laser(0).unwrap().rot_correction, 0.02);
+        assert_eq!(c.laser(1).unwrap().rot_correction, -0.01);
     }
 }
