@@ -14,6 +14,7 @@ pub mod map;
 pub mod model;
 pub mod npy;
 pub mod output;
+pub mod register;
 pub mod scan;
 pub mod sensor;
 pub mod sim;

@@ -1,0 +1,272 @@
+//! An image made ready for registration: a blurred full-resolution copy with its gradients (refinement), and
+//! three pooled, blurred, zero-padded coarse levels with their occupied cells as weighted points (search).
+
+use super::geometry::Geometry;
+use crate::bev::BevImage;
+
+/// Pooling factors of the coarse levels, finest first (0.8, 1.6 and 3.2 m cells at 0.4 m).
+pub(super) const FACTORS: [usize; 3] = [2, 4, 8];
+
+/// An occupied cell: sensor-frame position (m) and weight (intensity / 255).
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Point {
+    pub x: f32,
+    pub y: f32,
+    pub w: f32,
+}
+
+/// Extra grid values after the last padded row, so that a shift window can be read [`LANES`] wide.
+pub(super) const LANES: usize = 16;
+
+/// One coarse level: a blurred grid with `pad` zero cells on every side, and the level's occupied cells.
+#[derive(Debug, Clone)]
+pub(super) struct Level {
+    pub rows: usize,
+    pub cols: usize,
+    pub pad: usize,
+    /// Metres per cell.
+    pub cell: f64,
+    /// Sensor (row, column) in this level's unpadded pixel coordinates.
+    pub sensor: [f64; 2],
+    /// `(rows + 2 pad) x (cols + 2 pad)`, row-major, then [`LANES`] zeros.
+    pub grid: Vec<f32>,
+    pub points: Vec<Point>,
+}
+
+impl Level {
+    fn new(geometry: &Geometry, factor: usize, pad: usize) -> Self {
+        let rows = geometry.rows.div_ceil(factor);
+        let cols = geometry.cols.div_ceil(factor);
+        // Cell i pools fine cells factor*i .. factor*i + factor - 1, centred at fine coordinate factor*i + (factor-1)/2.
+        let off = (factor as f64 - 1.0) / 2.0;
+        Level {
+            rows,
+            cols,
+            pad,
+            cell: geometry.cell_size * factor as f64,
+            sensor: [(geometry.sensor[0] - off) / factor as f64, (geometry.sensor[1] - off) / factor as f64],
+            grid: vec![0.0; (rows + 2 * pad) * (cols + 2 * pad) + LANES],
+            points: Vec::with_capacity(rows * cols),
+        }
+    }
+
+    /// Row stride of the padded grid.
+    pub fn stride(&self) -> usize {
+        self.cols + 2 * self.pad
+    }
+}
+
+/// A BEV image prepared by [`super::Registrar::prepare`], usable as query or reference. Made by
+/// [`super::Registrar::prepared`]; preparing again reuses its buffers.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub(super) rows: usize,
+    pub(super) cols: usize,
+    /// Blurred image (intensity / 255), row-major.
+    pub(super) value: Vec<f32>,
+    /// Its derivatives along rows and columns, per cell.
+    pub(super) grad: Vec<[f32; 2]>,
+    pub(super) levels: [Level; 3],
+    /// Occupied cells of the full-resolution image.
+    pub(super) occupied: usize,
+    pub(super) ready: bool,
+}
+
+impl Prepared {
+    pub(super) fn new(geometry: &Geometry, pads: [usize; 3]) -> Self {
+        Prepared {
+            rows: geometry.rows,
+            cols: geometry.cols,
+            value: vec![0.0; geometry.rows * geometry.cols],
+            grad: vec![[0.0; 2]; geometry.rows * geometry.cols],
+            levels: [0, 1, 2].map(|i| Level::new(geometry, FACTORS[i], pads[i])),
+            occupied: 0,
+            ready: false,
+        }
+    }
+
+    /// Occupied (non-zero) cells of the image last prepared.
+    pub fn occupied(&self) -> usize {
+        self.occupied
+    }
+}
+
+/// Scratch for preparing: float copies of the image and its pooled levels, and the blur's intermediate.
+#[derive(Debug, Clone)]
+pub(super) struct PrepScratch {
+    raw: Vec<f32>,
+    occupancy: Vec<f32>,
+    pooled: [Vec<f32>; 3],
+    tmp: Vec<f32>,
+    fine_kernel: Vec<f32>,
+    coarse_kernel: Vec<f32>,
+}
+
+impl PrepScratch {
+    pub fn new(geometry: &Geometry, fine_sigma: f64, coarse_sigma: f64) -> Self {
+        let n = geometry.rows * geometry.cols;
+        let radius = gaussian_kernel(fine_sigma).len().max(gaussian_kernel(coarse_sigma).len()) / 2;
+        let pooled = FACTORS.map(|f| vec![0.0; geometry.rows.div_ceil(f) * geometry.cols.div_ceil(f)]);
+        PrepScratch {
+            raw: vec![0.0; n],
+            occupancy: vec![0.0; n],
+            pooled,
+            tmp: vec![0.0; (geometry.rows + 2 * radius) * geometry.cols],
+            fine_kernel: gaussian_kernel(fine_sigma),
+            coarse_kernel: gaussian_kernel(coarse_sigma),
+        }
+    }
+}
+
+/// Longest image row plus blur margins the scratch line holds.
+const MAX_LINE: usize = 4096 + 2 * 64;
+
+/// Normalised Gaussian taps, radius ceil(3 sigma) (sigma in cells; 0 gives the identity).
+pub(super) fn gaussian_kernel(sigma: f64) -> Vec<f32> {
+    if sigma <= 0.0 {
+        return vec![1.0];
+    }
+    let radius = (3.0 * sigma).ceil() as i64;
+    let taps: Vec<f64> = (-radius..=radius).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let sum: f64 = taps.iter().sum();
+    taps.iter().map(|t| (t / sum) as f32).collect()
+}
+
+/// Separable blur with zero borders of `src` (rows x cols) into `dst` at `(pad + r) * stride + pad + c`
+/// (stride `cols + 2 pad`). `tmp` holds `(rows + 2 radius) * cols` values.
+fn blur(src: &[f32], rows: usize, cols: usize, kernel: &[f32], tmp: &mut [f32], dst: &mut [f32], pad: usize) {
+    let radius = kernel.len() / 2;
+    // Horizontal pass into rows radius.. of tmp (zero rows above and below for the vertical pass).
+    let mut line = [0.0f32; MAX_LINE];
+    let width = cols + 2 * radius;
+    tmp[..radius * cols].fill(0.0);
+    tmp[(rows + radius) * cols..(rows + 2 * radius) * cols].fill(0.0);
+    for r in 0..rows {
+        line[radius..radius + cols].copy_from_slice(&src[r * cols..(r + 1) * cols]);
+        let out = &mut tmp[(r + radius) * cols..(r + radius + 1) * cols];
+        out.fill(0.0);
+        for (k, &w) in kernel.iter().enumerate() {
+            for (o, v) in out.iter_mut().zip(&line[k..width]) {
+                *o += w * v;
+            }
+        }
+    }
+    let stride = cols + 2 * pad;
+    for r in 0..rows {
+        let out = &mut dst[(pad + r) * stride + pad..(pad + r) * stride + pad + cols];
+        out.fill(0.0);
+        for (k, &w) in kernel.iter().enumerate() {
+            for (o, v) in out.iter_mut().zip(&tmp[(r + k) * cols..(r + k + 1) * cols]) {
+                *o += w * v;
+            }
+        }
+    }
+}
+
+/// Sum `factor x factor` blocks of `src` (rows x cols) into `dst` (ceil(rows / f) x ceil(cols / f)).
+fn pool(src: &[f32], rows: usize, cols: usize, factor: usize, dst: &mut [f32]) {
+    let dcols = cols.div_ceil(factor);
+    dst.fill(0.0);
+    for r in 0..rows {
+        let drow = &mut dst[(r / factor) * dcols..(r / factor + 1) * dcols];
+        for (c, v) in src[r * cols..(r + 1) * cols].iter().enumerate() {
+            drow[c / factor] += v;
+        }
+    }
+}
+
+/// Fill `out` from `image` (whose size `out` was made for).
+pub(super) fn prepare(image: &BevImage, scratch: &mut PrepScratch, out: &mut Prepared) {
+    let (rows, cols) = (out.rows, out.cols);
+    let mut occupied = 0;
+    for ((f, o), &p) in scratch.raw.iter_mut().zip(scratch.occupancy.iter_mut()).zip(image.pixels()) {
+        *f = p as f32 / 255.0;
+        *o = f32::from(u8::from(p > 0));
+        occupied += usize::from(p > 0);
+    }
+    out.occupied = occupied;
+
+    blur(&scratch.raw, rows, cols, &scratch.fine_kernel, &mut scratch.tmp, &mut out.value, 0);
+    let b = &out.value;
+    // Central differences inside, one-sided on the border.
+    for r in 0..rows {
+        let up = r.saturating_sub(1);
+        let down = (r + 1).min(rows - 1);
+        let scale = if down - up == 2 { 0.5 } else { 1.0 };
+        let row = &mut out.grad[r * cols..(r + 1) * cols];
+        for (c, o) in row.iter_mut().enumerate() {
+            o[0] = scale * (b[down * cols + c] - b[up * cols + c]);
+        }
+        let line = &b[r * cols..(r + 1) * cols];
+        for c in 1..cols - 1 {
+            row[c][1] = 0.5 * (line[c + 1] - line[c - 1]);
+        }
+        row[0][1] = line[1] - line[0];
+        row[cols - 1][1] = line[cols - 1] - line[cols - 2];
+    }
+
+    for (i, level) in out.levels.iter_mut().enumerate() {
+        let pooled = &mut scratch.pooled[i];
+        pool(&scratch.occupancy, rows, cols, FACTORS[i], pooled);
+        blur(pooled, level.rows, level.cols, &scratch.coarse_kernel, &mut scratch.tmp, &mut level.grid, level.pad);
+        level.points.clear();
+        for r in 0..level.rows {
+            for c in 0..level.cols {
+                let w = pooled[r * level.cols + c];
+                if w > 0.0 {
+                    let x = (level.sensor[0] - r as f64) * level.cell;
+                    let y = (level.sensor[1] - c as f64) * level.cell;
+                    level.points.push(Point { x: x as f32, y: y as f32, w });
+                }
+            }
+        }
+    }
+    out.ready = true;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kernel_is_normalised_and_symmetric() {
+        let k = gaussian_kernel(1.5);
+        assert_eq!(k.len(), 11);
+        assert!((k.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        assert!((k[0] - k[10]).abs() < 1e-9 && k[5] > k[4]);
+    }
+
+    #[test]
+    fn blur_keeps_mass_away_from_borders() {
+        let (rows, cols) = (20, 20);
+        let mut src = vec![0.0; rows * cols];
+        src[10 * cols + 10] = 1.0;
+        let k = gaussian_kernel(1.0);
+        let mut tmp = vec![0.0; (rows + 2 * k.len()) * cols];
+        let pad = 2;
+        let mut dst = vec![0.0; (rows + 2 * pad) * (cols + 2 * pad)];
+        blur(&src, rows, cols, &k, &mut tmp, &mut dst, pad);
+        assert!((dst.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+        let stride = cols + 2 * pad;
+        assert!(dst[(10 + pad) * stride + 10 + pad] > dst[(11 + pad) * stride + 10 + pad]);
+    }
+
+    #[test]
+    fn pooled_points_sit_at_their_block_centres() {
+        let g = Geometry::kitti_published();
+        let mut img = BevImage::zeros(151, 151);
+        // Fine cells (50, 60) and (51, 61) share the 2x2 block (25, 30) and the 4x4 block (12, 15).
+        img.pixels_mut()[50 * 151 + 60] = 255;
+        img.pixels_mut()[51 * 151 + 61] = 255;
+        let mut scratch = PrepScratch::new(&g, 1.0, 1.0);
+        let mut p = Prepared::new(&g, [3, 3, 4]);
+        prepare(&img, &mut scratch, &mut p);
+        assert_eq!(p.occupied(), 2);
+        let pt = p.levels[0].points[0];
+        assert_eq!(p.levels[0].points.len(), 1);
+        // Block centre: fine (50.5, 60.5) -> x = (75 - 50.5) 0.4, y = (75 - 60.5) 0.4.
+        assert!((pt.x - 9.8).abs() < 1e-5 && (pt.y - 5.8).abs() < 1e-5 && (pt.w - 2.0).abs() < 1e-6);
+        let pt = p.levels[1].points[0];
+        assert!((pt.x - (75.0 - 49.5) * 0.4).abs() < 1e-4 && (pt.y - (75.0 - 61.5) * 0.4).abs() < 1e-4);
+    }
+}
