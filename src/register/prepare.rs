@@ -4,7 +4,8 @@
 use super::geometry::Geometry;
 use crate::bev::BevImage;
 
-/// Pooling factors of the coarse levels, finest first (0.8, 1.6 and 3.2 m cells at 0.4 m).
+/// Pooling factors of the coarse levels, finest first (0.8, 1.6 and 3.2 m cells at 0.4 m); each doubles the
+/// one before.
 pub(super) const FACTORS: [usize; 3] = [2, 4, 8];
 
 /// An occupied cell: sensor-frame position (m) and weight (intensity / 255).
@@ -163,14 +164,15 @@ fn blur(src: &[f32], rows: usize, cols: usize, kernel: &[f32], tmp: &mut [f32], 
     }
 }
 
-/// Sum `factor x factor` blocks of `src` (rows x cols) into `dst` (ceil(rows / f) x ceil(cols / f)).
-fn pool(src: &[f32], rows: usize, cols: usize, factor: usize, dst: &mut [f32]) {
-    let dcols = cols.div_ceil(factor);
-    dst.fill(0.0);
-    for r in 0..rows {
-        let drow = &mut dst[(r / factor) * dcols..(r / factor + 1) * dcols];
-        for (c, v) in src[r * cols..(r + 1) * cols].iter().enumerate() {
-            drow[c / factor] += v;
+/// Sum 2 x 2 blocks of `src` (rows x cols) into `dst` (ceil(rows / 2) x ceil(cols / 2)).
+fn pool2(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    let dcols = cols.div_ceil(2);
+    for (r, drow) in dst.chunks_exact_mut(dcols).take(rows.div_ceil(2)).enumerate() {
+        drow.fill(0.0);
+        for line in src[2 * r * cols..((2 * r + 2).min(rows)) * cols].chunks_exact(cols) {
+            for (d, pair) in drow.iter_mut().zip(line.chunks(2)) {
+                *d += pair.iter().sum::<f32>();
+            }
         }
     }
 }
@@ -205,9 +207,14 @@ pub(super) fn prepare(image: &BevImage, scratch: &mut PrepScratch, out: &mut Pre
         row[cols - 1][1] = line[cols - 1] - line[cols - 2];
     }
 
+    // Each level pools the one below it (FACTORS double), starting from the occupancy.
+    let (mut src_rows, mut src_cols) = (rows, cols);
     for (i, level) in out.levels.iter_mut().enumerate() {
-        let pooled = &mut scratch.pooled[i];
-        pool(&scratch.occupancy, rows, cols, FACTORS[i], pooled);
+        let (done, rest) = scratch.pooled.split_at_mut(i);
+        let src = if i == 0 { &scratch.occupancy[..] } else { &done[i - 1][..] };
+        let pooled = &mut rest[0];
+        pool2(src, src_rows, src_cols, pooled);
+        (src_rows, src_cols) = (level.rows, level.cols);
         blur(pooled, level.rows, level.cols, &scratch.coarse_kernel, &mut scratch.tmp, &mut level.grid, level.pad);
         level.points.clear();
         for r in 0..level.rows {
