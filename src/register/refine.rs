@@ -165,18 +165,21 @@ fn accumulate<const STEP: usize>(
             let bottom = f[i + cols] + b * (f[i + cols + 1] - f[i + cols]);
             let rv = top + a * (bottom - top);
             let e = rv - q;
-            // Query gradient in (x, y) (rows grow with -x, columns with -y); d p / d yaw = (-y, x).
-            let (gx, gy) = (-qd[0] * inv, -qd[1] * inv);
-            let y = y0q - kf * cell as f32;
-            let j = [gx, gy, (gy * xq - gx * y) * arc];
-            h[0] += j[0] * j[0];
-            h[1] += j[0] * j[1];
-            h[2] += j[0] * j[2];
-            h[3] += j[1] * j[1];
-            h[4] += j[1] * j[2];
-            h[5] += j[2] * j[2];
-            for (o, jj) in gr.iter_mut().zip(j) {
-                *o += jj * e;
+            // Query gradient in (x, y) (rows grow with -x, columns with -y); d p / d yaw = (-y, x). Where the
+            // blurred query is flat (most empty cells) the Jacobian is zero.
+            if qd[0] != 0.0 || qd[1] != 0.0 {
+                let (gx, gy) = (-qd[0] * inv, -qd[1] * inv);
+                let y = y0q - kf * cell as f32;
+                let j = [gx, gy, (gy * xq - gx * y) * arc];
+                h[0] += j[0] * j[0];
+                h[1] += j[0] * j[1];
+                h[2] += j[0] * j[2];
+                h[3] += j[1] * j[1];
+                h[4] += j[1] * j[2];
+                h[5] += j[2] * j[2];
+                for (o, jj) in gr.iter_mut().zip(j) {
+                    *o += jj * e;
+                }
             }
             m[0] += e * e;
             m[1] += q;
