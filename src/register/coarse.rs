@@ -153,6 +153,10 @@ pub(super) fn yaw_peaks(scores: &[Candidate], circular: bool, peaks: &mut Vec<us
             peaks.push(i);
         }
     }
+    // A circle of equal scores (a rotationally symmetric scene) has no strict peak: take its first yaw.
+    if peaks.is_empty() && scores.first().is_some_and(|c| c.score > 0.0) && circular {
+        peaks.push(0);
+    }
 }
 
 #[cfg(test)]
@@ -179,5 +183,9 @@ mod tests {
         let mut peaks = Vec::new();
         yaw_peaks(&s, true, &mut peaks);
         assert_eq!(peaks, vec![1]);
+        yaw_peaks(&[2.0; 5].map(cand), true, &mut peaks);
+        assert_eq!(peaks, vec![0]);
+        yaw_peaks(&[0.0; 5].map(cand), true, &mut peaks);
+        assert!(peaks.is_empty());
     }
 }
