@@ -4,9 +4,9 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
+use bevplace_edge::bev::BevImage;
 use bevplace_edge::locate::{estimate, EstimateParams, Scratch};
 use bevplace_edge::map::DistanceMapping;
-use bevplace_edge::bev::BevImage;
 use bevplace_edge::map::{EncodedDescriptors, Encoding, EntryImages, Map, MapBody, MapEntry, MapHeader};
 use bevplace_edge::model::Descriptor;
 

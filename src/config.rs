@@ -285,6 +285,30 @@ pub struct MapConfig {
     /// (The estimator's reference radius is the map's own, chosen at `map build`.)
     #[serde(default = "default_accept")]
     pub accept_feature_distance: f64,
+    /// Entries (best by descriptor distance) registered against each scan for its pose; 0 turns
+    /// registration off (fixes then have no heading). The window searched around each is the map's
+    /// reference radius.
+    #[serde(default = "default_top_k")]
+    pub register_top_k: usize,
+    /// Lowest registration score (normalised cross-correlation, docs/map.md) accepted as a pose;
+    /// below it the fix is the estimator's, without heading.
+    #[serde(default = "default_accept_score")]
+    pub accept_registration_score: f64,
+}
+
+impl MapConfig {
+    /// Default of `register_top_k` (docs/register.md: 3 candidates cost about 5 ms a scan).
+    pub const DEFAULT_REGISTER_TOP_K: usize = 3;
+    /// Default of `accept_registration_score` (docs/register.md: every wrong registration measured
+    /// scored at most 0.57; 99% of true pairs score above 0.70).
+    pub const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
+}
+
+fn default_top_k() -> usize {
+    MapConfig::DEFAULT_REGISTER_TOP_K
+}
+fn default_accept_score() -> f64 {
+    MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE
 }
 
 fn default_accept() -> f64 {
@@ -493,6 +517,15 @@ impl Config {
             .or(map_origin)
     }
 
+    /// The registration settings of the `[map]` section for `map`.
+    pub fn pose_params(&self, map: &crate::map::Map) -> crate::locate::PoseParams {
+        crate::locate::PoseParams {
+            top_k: self.map.register_top_k,
+            accept_score: self.map.accept_registration_score,
+            window_m: map.reference_radius_m(),
+        }
+    }
+
     /// The estimator settings of the `[map]` section for `map`.
     pub fn estimate_params(&self, map: &crate::map::Map) -> crate::locate::EstimateParams {
         crate::locate::EstimateParams {
@@ -559,6 +592,9 @@ impl Config {
         }
         if !positive(self.map.accept_feature_distance) {
             return bad("map.accept_feature_distance must be positive".into());
+        }
+        if self.map.register_top_k > 64 || !(-1.0..=1.0).contains(&self.map.accept_registration_score) {
+            return bad("map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into());
         }
         if self.pipeline.queue_depth == 0 || !positive(self.pipeline.report_interval_s) {
             return bad("pipeline.queue_depth and pipeline.report_interval_s must be positive".into());

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use crate::bev::{BevImage, BevParams, BevProjector};
 use crate::config::{BevConfig, Config, SensorConfig};
-use crate::locate::{locate, retrieve, EstimateParams, Fix, NoFix, Scratch};
+use crate::locate::{Fix, LocateTimes, Locator, LocatorError, NoFix};
 use crate::map::{Map, MapError};
 use crate::model::{Descriptor, DescriptorModel, ModelError, ModelPlan, ModelSpec};
 use crate::scan::{Point, PointCloud};
@@ -29,6 +29,9 @@ pub enum SetupError {
     /// The map could not be loaded or does not fit the model or projection.
     #[error(transparent)]
     Map(#[from] MapError),
+    /// The registration settings cannot be used with the map.
+    #[error(transparent)]
+    Locator(#[from] LocatorError),
 }
 
 /// The scan assembler a sensor section describes (the one place it is built).
@@ -131,22 +134,22 @@ impl DescribeStage {
     }
 }
 
-/// Stage 3: descriptor -> fix, against the map.
+/// Stage 3: image and descriptor -> fix, against the map (retrieval, estimation, registration).
 pub struct LocateStage {
-    map: Arc<Map>,
-    params: EstimateParams,
-    scratch: Scratch,
+    locator: Locator,
 }
 
 impl LocateStage {
-    /// The fix of a descriptor; the split into retrieval and estimation is timed into `times`.
-    pub fn locate(&mut self, descriptor: &Descriptor, times: &mut StageTimes) -> Result<Fix, NoFixReason> {
-        let t = Instant::now();
-        let retrieved = retrieve(&self.map, descriptor.values(), &mut self.scratch);
-        times.retrieve = t.elapsed();
-        let t = Instant::now();
-        let fix = retrieved.and_then(|(top, d)| locate(&self.map, top, d, &self.params, &mut self.scratch));
-        times.estimate = t.elapsed();
+    /// The fix of a scan; its parts are timed into `times`.
+    pub fn locate(
+        &mut self,
+        image: &BevImage,
+        descriptor: &Descriptor,
+        times: &mut StageTimes,
+    ) -> Result<Fix, NoFixReason> {
+        let mut parts = LocateTimes::default();
+        let fix = self.locator.locate(image, descriptor.values(), &mut parts);
+        (times.retrieve, times.estimate, times.register) = (parts.retrieve, parts.estimate, parts.register);
         fix.map_err(NoFixReason::from)
     }
 }
@@ -162,6 +165,8 @@ pub struct StageTimes {
     pub retrieve: Duration,
     /// References and trilateration.
     pub estimate: Duration,
+    /// Registration of the top-k entries.
+    pub register: Duration,
 }
 
 /// The loaded model and map a configuration names, checked against each other and the projection.
@@ -231,13 +236,15 @@ impl ScanPathSetup {
         Ok(DescribeStage { model: self.plan.instance()? })
     }
 
-    /// A matching and estimation stage with its scratch sized for the map.
-    pub fn locate_stage(&self) -> LocateStage {
-        LocateStage {
-            map: self.map.clone(),
-            params: self.config.estimate_params(&self.map),
-            scratch: Scratch::for_map(&self.map),
-        }
+    /// A matching, estimation and registration stage with its scratch sized for the map.
+    pub fn locate_stage(&self) -> Result<LocateStage, SetupError> {
+        let locator = Locator::new(
+            self.map.clone(),
+            &self.bev,
+            self.config.estimate_params(&self.map),
+            self.config.pose_params(&self.map),
+        )?;
+        Ok(LocateStage { locator })
     }
 
     /// The whole path on one thread.
@@ -245,7 +252,7 @@ impl ScanPathSetup {
         Ok(ScanPath {
             bev: self.bev_stage()?,
             describe: self.describe_stage()?,
-            locate: self.locate_stage(),
+            locate: self.locate_stage()?,
             descriptor: Descriptor::zeros(self.plan.spec().descriptor_dim),
         })
     }
@@ -276,6 +283,6 @@ impl ScanPath {
         let described = self.describe.describe(image, &mut self.descriptor);
         times.inference = t.elapsed();
         described?;
-        self.locate.locate(&self.descriptor, times)
+        self.locate.locate(self.bev.image(), &self.descriptor, times)
     }
 }

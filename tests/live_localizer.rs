@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::dataset::read_positions;
+use bevplace_edge::dataset::{read_poses, read_positions};
 use bevplace_edge::live::{FixSink, LiveFix, Localizer, NoFixReason};
 
 fn root() -> PathBuf {
@@ -47,7 +47,27 @@ fn replay_demo_fixes_follow_the_ground_truth() {
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect { fixes: fixes.clone(), stop_after_silences: None })];
     let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
     let truth = read_positions(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
+    let poses = read_poses(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
     let fixes = fixes.lock().unwrap();
+    let mut yaw_errors: Vec<f64> = fixes
+        .iter()
+        .filter_map(|f| {
+            let yaw = f.fix.as_ref().ok()?.yaw_rad?;
+            let d = (yaw - poses[f.scan? as usize].yaw).rem_euclid(std::f64::consts::TAU);
+            Some(d.min(std::f64::consts::TAU - d).to_degrees())
+        })
+        .collect();
+    yaw_errors.sort_by(f64::total_cmp);
+    let yaw_quantile = |q: f64| yaw_errors[((yaw_errors.len() - 1) as f64 * q).round() as usize];
+    assert!(yaw_errors.len() * 2 >= truth.len(), "fewer than half the scans were registered: {report:?}");
+    println!(
+        "registered {} of {} scans: yaw error against the simulator's truth median {:.3} deg, p90 {:.3} deg",
+        yaw_errors.len(),
+        truth.len(),
+        yaw_quantile(0.5),
+        yaw_quantile(0.9)
+    );
+    assert!(yaw_quantile(0.5) < 1.0, "registered yaw error median {} deg", yaw_quantile(0.5));
     let mut errors: Vec<f64> = fixes
         .iter()
         .filter_map(|f| {

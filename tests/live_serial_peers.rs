@@ -1,7 +1,8 @@
 //! The live localizer's serial outputs as wired by `run`: the replay demo runs with MAVLink and NMEA
 //! sinks on pseudo-terminals (opened by tokio-serial like a real port), the bytes that came out are
 //! handed to pymavlink and pynmea2, and what they decode must be one message per fix with the values
-//! of the fixes the pipeline produced. A missing python3 or package prints SKIP (tools/peers).
+//! of the fixes the pipeline produced, the registered heading included (ODOMETRY, VISION_POSITION_ESTIMATE,
+//! GPS_INPUT yaw, NMEA HDT). A missing python3 or package prints SKIP (tools/peers).
 
 use std::io::Read;
 use std::path::PathBuf;
@@ -74,7 +75,10 @@ fn replay(mavlink: &Pty, nmea: &Pty) -> Vec<LiveFix> {
             "geodetic={{lat_deg={}, lon_deg={}, alt_m={}, heading_deg={}}}",
             ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, ORIGIN.heading_deg
         ),
-        format!("outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"gps_input\"], rate_hz=1e6}}", mavlink.path),
+        format!(
+            "outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"gps_input\", \"odometry\", \"vision_position_estimate\"], rate_hz=1e6}}",
+            mavlink.path
+        ),
         format!("outputs.nmea={{device=\"{}\", baud=115200, rate_hz=1e6}}", nmea.path),
     ]
     .to_vec();
@@ -94,6 +98,16 @@ fn int(v: &Value) -> i64 {
     v.as_i64().unwrap_or_else(|| panic!("not an integer: {v}"))
 }
 
+fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// The smallest difference of two angles (rad).
+fn angle_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
 #[test]
 fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
     if !python_has("live serial peers", "pymavlink.dialects.v20.common, pynmea2") {
@@ -111,6 +125,9 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
     let expected: Vec<_> = fixes.iter().map(|f| converter.convert(f)).collect();
     let valid = expected.iter().filter(|f| f.valid).count();
     assert!(valid * 2 >= expected.len(), "{valid} valid fixes of {}", expected.len());
+    let with_yaw: Vec<_> = expected.iter().filter(|f| f.valid && f.yaw_rad.is_some()).collect();
+    assert!(with_yaw.len() * 2 >= expected.len(), "{} registered fixes of {}", with_yaw.len(), expected.len());
+    let axes = converter.axes();
 
     let ids = mavlink_ids(&mav_bytes);
     let lines = run_serial_peer("mavlink_peer.py", &mav_bytes, ids.len());
@@ -130,13 +147,54 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
         }
     }
 
+    let odometry: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 331).collect();
+    let vision: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 102).collect();
+    assert_eq!(odometry.len(), valid, "one ODOMETRY per valid fix");
+    assert_eq!(vision.len(), with_yaw.len(), "one VISION_POSITION_ESTIMATE per fix with a heading");
+    let valid_fixes: Vec<_> = expected.iter().filter(|f| f.valid).collect();
+    let mut worst_yaw = 0f64;
+    for (m, want) in odometry.iter().zip(&valid_fixes) {
+        let q: Vec<f64> = m["q"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect();
+        match want.yaw_rad {
+            Some(yaw) => {
+                let got = 2.0 * q[3].atan2(q[0]);
+                let err = angle_diff(got, axes.yaw_map_to_ned(yaw));
+                assert!(err < 1e-5, "ODOMETRY yaw {got} vs the fix's {yaw} (map): {err} rad");
+                worst_yaw = worst_yaw.max(err);
+            }
+            None => assert!(q.iter().all(|v| v.is_nan()), "no heading: NaN quaternion, got {q:?}"),
+        }
+    }
+    for (m, want) in vision.iter().zip(&with_yaw) {
+        let err = angle_diff(num(&m["yaw"]), axes.yaw_map_to_ned(want.yaw_rad.unwrap()));
+        assert!(err < 1e-5, "VISION_POSITION_ESTIMATE yaw {m} vs {want:?}");
+        worst_yaw = worst_yaw.max(err);
+    }
+    for (m, want) in gps.iter().zip(&expected) {
+        if let Some(yaw) = want.yaw_rad.filter(|_| want.valid) {
+            let cdeg = int(&m["yaw"]) as f64;
+            let deg = axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
+            assert!(
+                angle_diff(cdeg / 100.0 * std::f64::consts::PI / 180.0, deg.to_radians())
+                    < 0.006f64.to_radians() + 1e-9
+            );
+        }
+    }
+
     let sentence_count = nmea_bytes.iter().filter(|&&b| b == b'\n').count();
     let lines = run_serial_peer("nmea_peer.py", &nmea_bytes, sentence_count);
     let (summary, sentences) = lines.split_last().unwrap();
     assert_eq!(summary["sentences"].as_u64(), Some(sentence_count as u64), "{summary}");
     let gga: Vec<&Value> = sentences.iter().filter(|s| s["type"] == "GGA").collect();
     assert_eq!(gga.len(), expected.len(), "one GGA per fix and no-fix");
-    assert_eq!(sentence_count, 3 * expected.len(), "GGA, RMC and GST per fix");
+    assert_eq!(sentence_count, 3 * expected.len() + with_yaw.len(), "GGA, RMC and GST per fix, HDT with a heading");
+    let hdt: Vec<&Value> = sentences.iter().filter(|s| s["type"] == "HDT").collect();
+    assert_eq!(hdt.len(), with_yaw.len());
+    for (s, want) in hdt.iter().zip(&with_yaw) {
+        let heading: f64 = s["heading"].as_str().map_or_else(|| num(&s["heading"]), |t| t.parse().unwrap());
+        let deg = axes.yaw_map_to_ned(want.yaw_rad.unwrap()).to_degrees().rem_euclid(360.0);
+        assert!(angle_diff(heading.to_radians(), deg.to_radians()) < 0.0051f64.to_radians(), "{s} vs {deg}");
+    }
     let tol = 1e-5 / 60.0 * 0.51;
     for (s, want) in gga.iter().zip(&expected) {
         match want.geodetic.filter(|_| want.valid) {
@@ -148,9 +206,14 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
         }
     }
     println!(
-        "{} fixes ({valid} valid): {} MAVLink frames ({} GPS_INPUT) and {sentence_count} NMEA sentences decoded by the peers",
+        "{} fixes ({valid} valid, {} with heading): {} MAVLink frames ({} GPS_INPUT, {} ODOMETRY, {} VISION_POSITION_ESTIMATE; \
+         largest yaw difference {worst_yaw:.2e} rad) and {sentence_count} NMEA sentences ({} HDT) decoded by the peers",
         expected.len(),
+        with_yaw.len(),
         ids.len(),
-        gps.len()
+        gps.len(),
+        odometry.len(),
+        vision.len(),
+        hdt.len()
     );
 }

@@ -1,8 +1,8 @@
 //! The map file rejects every corruption and every truncation with a clear error.
 
+use bevplace_edge::bev::BevImage;
 use bevplace_edge::map::DistanceMapping;
 use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, MapBody, MapError};
-use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::Descriptor;
 
 fn small_map(encoding: Encoding) -> MapBody {

@@ -30,6 +30,7 @@ fn fixes() -> Vec<OutputFix> {
         valid: true,
         local,
         yaw_rad: yaw,
+        yaw_std_rad: None,
         covariance_xy: cov,
         quality,
         geodetic: Some(ltp.to_geodetic(local)),

@@ -2,15 +2,22 @@
 
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
 use sha2::{Digest, Sha256};
 
-use bevplace_edge::dataset::{read_positions, FrameRange};
-use bevplace_edge::eval::{error_stats, evaluate_queries, precision_recall, write_plots};
+use bevplace_edge::bev::BevImage;
+use bevplace_edge::config::MapConfig;
+use bevplace_edge::dataset::{read_poses, FrameRange, Pose};
+use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall, write_plots};
+use bevplace_edge::locate::{EstimateParams, Locator, PoseParams};
 use bevplace_edge::map::Map;
+use bevplace_edge::register::{rotate_image, Geometry};
+use bevplace_edge::sim::rng::Rng;
 
+use super::eval_bev::open_cache;
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
 
@@ -37,6 +44,19 @@ pub struct EvalArgs {
     /// Descriptor cache folder.
     #[arg(long, default_value = "target/descriptor-cache")]
     cache_dir: PathBuf,
+    /// Largest accepted top-1 feature distance (default: accept every match).
+    #[arg(long)]
+    accept_feature_distance: Option<f64>,
+    /// Entries registered per query (0: no registration); default: the config's.
+    #[arg(long, default_value_t = MapConfig::DEFAULT_REGISTER_TOP_K)]
+    register_top_k: usize,
+    /// Lowest accepted registration score; default: the config's.
+    #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE)]
+    accept_registration_score: f64,
+    /// Rotate each query image about its sensor by a random angle from this seed (reported in
+    /// errors.csv), so that heading is checked on every heading.
+    #[arg(long)]
+    rotate_queries: Option<u64>,
     /// Write pr.csv, errors.csv, cdf.csv and the PNG plots (cdf, pr, distances) into this folder.
     #[arg(long)]
     plots: Option<PathBuf>,
@@ -59,6 +79,17 @@ struct Summary {
     estimate_error_median_m: f64,
     estimate_error_p90_m: f64,
     trilaterated: usize,
+    registered: usize,
+    pose_success_rate: f64,
+    pose_error_median_m: f64,
+    pose_error_p90_m: f64,
+    yaw_error_median_deg: f64,
+    yaw_error_p90_deg: f64,
+    register_ms_median: f64,
+    recall_at_1_reranked: f64,
+    without_positive: usize,
+    false_fix_rate: f64,
+    false_position_rate: f64,
     reference_distance_error_p10_m: f64,
     reference_distance_error_median_m: f64,
     reference_distance_error_p90_m: f64,
@@ -72,18 +103,52 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let model_bytes =
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
     let map = Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?;
-    match (args.input.projection()?, &map.header().projection) {
-        (Some(query), Some(_)) => map.check_projection(&query, &args.map.display().to_string())?,
-        (None, _) | (_, None) => {
-            log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match")
+    let queries_projection = args.input.projection()?;
+    let projection = match (&queries_projection, &map.header().projection) {
+        (Some(query), Some(_)) => {
+            map.check_projection(query, &args.map.display().to_string())?;
+            query.clone()
         }
+        (Some(p), None) | (None, Some(p)) => p.clone(),
+        (None, None) => anyhow::bail!(
+            "neither the map nor the queries state their projection (registration needs it): pass --preset or --params"
+        ),
+    };
+    if queries_projection.is_none() || map.header().projection.is_none() {
+        log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match");
     }
-    let truth = read_positions(&args.poses)?;
-    let Frames { indices, described, .. } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, 1, truth.len(), |_, _| {})?;
-    let truth: Vec<[f64; 2]> = indices.iter().map(|&i| truth[i]).collect();
+    let poses = read_poses(&args.poses)?;
+    let Frames { indices, mut described, mut images, .. } =
+        args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
+    let mut truth: Vec<Pose> = indices.iter().map(|&i| poses[i]).collect();
+    let mut rotations = vec![0.0; images.len()];
+    if let Some(seed) = args.rotate_queries {
+        let geometry = Geometry::from_bev_params(&projection);
+        let mut rng = Rng::new(seed);
+        let mut rotated = BevImage::zeros(geometry.rows, geometry.cols);
+        for ((image, pose), angle) in images.iter_mut().zip(&mut truth).zip(&mut rotations) {
+            *angle = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
+            rotate_image(image, &geometry, *angle, &mut rotated);
+            std::mem::swap(image, &mut rotated);
+            // The rotated image is what the sensor sees yawed by -angle.
+            pose.yaw -= *angle;
+        }
+        let mut cache = open_cache(&args.cache_dir, &args.model.model, args.model.spec().descriptor_dim)?;
+        described = describe_images(&args.model.model, &args.model.spec(), &images, &mut cache, |_, _| {})?;
+    }
     let positive_m = args.positive_m;
-    let outcomes = evaluate_queries(&map, &described.descriptors, &truth, positive_m);
+    let map = Arc::new(map);
+    let params = EstimateParams {
+        accept_feature_distance: args.accept_feature_distance.unwrap_or(f64::INFINITY),
+        ..EstimateParams::for_map(&map)
+    };
+    let pose = PoseParams {
+        top_k: args.register_top_k,
+        accept_score: args.accept_registration_score,
+        window_m: map.reference_radius_m(),
+    };
+    let mut locator = Locator::new(map.clone(), &projection, params, pose)?;
+    let outcomes = evaluate_queries(&mut locator, &images, &described.descriptors, &truth, positive_m);
     let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();
     let share = |f: &dyn Fn(&&bevplace_edge::eval::QueryOutcome) -> bool| {
         answerable.iter().filter(|o| f(o)).count() as f64 / answerable.len().max(1) as f64
@@ -93,6 +158,17 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let (t_mean, t_med, t_p90) = error_stats(&top1);
     let (e_mean, e_med, e_p90) = error_stats(&est);
     let (curve, max_f1) = precision_recall(&outcomes);
+    let poses_ok: Vec<(f64, f64)> = answerable.iter().filter_map(|o| o.pose_error).collect();
+    let pose_errors: Vec<f64> = poses_ok.iter().map(|p| p.0).collect();
+    let yaw_errors: Vec<f64> = poses_ok.iter().map(|p| p.1).collect();
+    let (_, pose_med, pose_p90) = error_stats(&pose_errors);
+    let (_, yaw_med, yaw_p90) = error_stats(&yaw_errors);
+    let mut register_ms: Vec<f64> = outcomes.iter().map(|o| o.register_time.as_secs_f64() * 1e3).collect();
+    let register_ms_median = super::median(&mut register_ms);
+    let without: Vec<_> = outcomes.iter().filter(|o| !o.has_positive).collect();
+    let rate = |f: &dyn Fn(&bevplace_edge::eval::QueryOutcome) -> bool| {
+        without.iter().filter(|o| f(o)).count() as f64 / without.len().max(1) as f64
+    };
     let mut recovery: Vec<f64> =
         answerable.iter().flat_map(|o| o.reference_distances.iter().map(|(t, r)| r - t)).collect();
     recovery.sort_by(f64::total_cmp);
@@ -111,6 +187,17 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         estimate_error_median_m: e_med,
         estimate_error_p90_m: e_p90,
         trilaterated: answerable.iter().filter(|o| o.trilaterated).count(),
+        registered: answerable.iter().filter(|o| o.registered).count(),
+        pose_success_rate: share(&|o| o.pose_error.is_some_and(|(t, y)| t < 2.0 && y < 5.0)),
+        pose_error_median_m: pose_med,
+        pose_error_p90_m: pose_p90,
+        yaw_error_median_deg: yaw_med,
+        yaw_error_p90_deg: yaw_p90,
+        register_ms_median,
+        recall_at_1_reranked: share(&|o| o.reranked_correct),
+        without_positive: without.len(),
+        false_fix_rate: rate(&|o| o.registered),
+        false_position_rate: rate(&|o| o.fixed),
         reference_distance_error_p10_m: quantile(0.1),
         reference_distance_error_median_m: quantile(0.5),
         reference_distance_error_p90_m: quantile(0.9),
@@ -128,22 +215,35 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         let mut errors = std::fs::File::create(dir.join("errors.csv"))?;
         writeln!(
             errors,
-            "query,top_feature_distance,top1_correct,has_positive,top1_error_m,estimate_error_m,trilaterated"
+            "query,rotation_deg,top_feature_distance,top1_correct,has_positive,top1_error_m,estimate_error_m,\
+             trilaterated,registration_score,registered,pose_error_m,yaw_error_deg,reranked_correct"
         )?;
+        let opt = |v: Option<f64>| v.map(|e| e.to_string()).unwrap_or_default();
         for (i, o) in outcomes.iter().enumerate() {
-            let est = o.estimate_error_m.map(|e| e.to_string()).unwrap_or_default();
             writeln!(
                 errors,
-                "{},{},{},{},{},{est},{}",
-                indices[i], o.top_feature_distance, o.top1_correct, o.has_positive, o.top1_error_m, o.trilaterated
+                "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                indices[i],
+                rotations[i].to_degrees(),
+                o.top_feature_distance,
+                o.top1_correct,
+                o.has_positive,
+                o.top1_error_m,
+                opt(o.estimate_error_m),
+                o.trilaterated,
+                opt(o.registration_score),
+                o.registered,
+                opt(o.pose_error.map(|p| p.0)),
+                opt(o.pose_error.map(|p| p.1)),
+                o.reranked_correct
             )?;
         }
         let mut cdf = std::fs::File::create(dir.join("cdf.csv"))?;
-        writeln!(cdf, "error_m,top1_share,estimate_share")?;
+        writeln!(cdf, "error_m,top1_share,estimate_share,registered_share")?;
         for step in 0..=100 {
             let x = step as f64 * 0.1;
             let frac = |v: &[f64]| v.iter().filter(|&&e| e <= x).count() as f64 / v.len().max(1) as f64;
-            writeln!(cdf, "{x:.1},{},{}", frac(&top1), frac(&est))?;
+            writeln!(cdf, "{x:.1},{},{},{}", frac(&top1), frac(&est), frac(&pose_errors))?;
         }
         match write_plots(dir, &outcomes, &curve) {
             Ok(files) => {
@@ -164,6 +264,15 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         println!(
             "estimated position error: mean {e_mean:.2} m, median {e_med:.2} m, p90 {e_p90:.2} m ({} trilaterated)",
             summary.trilaterated
+        );
+        println!(
+            "registered pose: {} of {} answerable, success (< 2 m, < 5 deg) {:.4}, error median {pose_med:.3} m / \
+             p90 {pose_p90:.3} m, yaw median {yaw_med:.3} deg / p90 {yaw_p90:.3} deg, registration {register_ms_median:.2} ms a query",
+            summary.registered, summary.answerable, summary.pose_success_rate
+        );
+        println!(
+            "recall@1 after re-ranking {:.4}; of {} queries without a positive, {:.4} registered, {:.4} given any fix",
+            summary.recall_at_1_reranked, summary.without_positive, summary.false_fix_rate, summary.false_position_rate
         );
         println!(
             "recovered minus true reference distance: p10 {:.2} m, median {:.2} m, p90 {:.2} m",

@@ -49,9 +49,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} scans in {:.1} s: {} estimated fixes, {} match-only, {} no-fix; dropped {:?}; latency median {:.1} ms, p99 {:.1} ms",
+            "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix; dropped {:?}; latency median {:.1} ms, p99 {:.1} ms",
             report.scans,
             report.duration_s,
+            report.fixes_registered,
             report.fixes_estimated,
             report.fixes_match_only,
             report.no_fixes,

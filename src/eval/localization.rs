@@ -1,8 +1,12 @@
 //! Localisation quality over a query set against a map: recall, precision-recall over the acceptance
-//! threshold, and position errors of the top-1 match and of the estimator.
+//! threshold, and position errors of the top-1 match, of the estimator and of the registered pose,
+//! through the same [`Locator`] the live path runs.
 
-use crate::locate::{estimate, references, EstimateParams, FixQuality, Scratch};
-use crate::map::Map;
+use std::time::Duration;
+
+use crate::bev::BevImage;
+use crate::dataset::Pose;
+use crate::locate::{references, FixQuality, LocateTimes, Locator};
 use crate::model::Descriptor;
 
 /// Outcome of one query.
@@ -24,6 +28,80 @@ pub struct QueryOutcome {
     pub trilaterated: bool,
     /// Per reference of the top match: (true distance to the query, recovered distance), metres.
     pub reference_distances: Vec<(f64, f64)>,
+    /// True when the localizer's fix is a registered pose.
+    pub registered: bool,
+    /// True when the localizer gives any fix (registered or estimated).
+    pub fixed: bool,
+    /// Position and yaw errors of the registered pose (m, degrees).
+    pub pose_error: Option<(f64, f64)>,
+    /// Best registration score of the top-k entries.
+    pub registration_score: Option<f64>,
+    /// True when the top entry after re-ranking (the registered entry when accepted, else the top-1)
+    /// lies within the positive radius.
+    pub reranked_correct: bool,
+    /// Time the registration of the top-k entries took.
+    #[serde(skip)]
+    pub register_time: Duration,
+}
+
+fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// The smallest difference of two angles, degrees.
+fn yaw_error_deg(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d).to_degrees()
+}
+
+/// Evaluate every query (image, descriptor, ground-truth pose in the map frame) with `locator`.
+pub fn evaluate_queries(
+    locator: &mut Locator,
+    images: &[BevImage],
+    queries: &[Descriptor],
+    truth: &[Pose],
+    positive_m: f64,
+) -> Vec<QueryOutcome> {
+    let entries = locator.map().entries().len();
+    let one_percent = ((entries as f64 / 100.0).round() as usize).max(1);
+    let mut order: Vec<(f32, usize)> = Vec::new();
+    let mut times = LocateTimes::default();
+    let mut outcomes = Vec::with_capacity(queries.len());
+    for ((image, q), pose) in images.iter().zip(queries).zip(truth) {
+        let t = pose.position;
+        let located = locator.locate_all(image, q.values(), &mut times);
+        let map = locator.map();
+        let pos = |i: usize| [map.entries()[i].x, map.entries()[i].y];
+        let distances = locator.distances();
+        let (top, top_d2) =
+            distances.iter().copied().enumerate().min_by(|a, b| a.1.total_cmp(&b.1)).expect("non-empty map");
+        order.clear();
+        order.extend(distances.iter().copied().zip(0..));
+        let k = one_percent.min(order.len());
+        order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+        let registered = located.fix.as_ref().ok().filter(|f| f.quality == FixQuality::Registered);
+        let reranked = registered.map_or(top, |f| f.top_entry);
+        outcomes.push(QueryOutcome {
+            top_feature_distance: (top_d2 as f64).max(0.0).sqrt(),
+            top1_correct: planar(pos(top), t) < positive_m,
+            has_positive: map.within(t, positive_m).iter().any(|&i| planar(pos(i), t) < positive_m),
+            in_top_1pct: order[..k].iter().any(|&(_, i)| planar(pos(i), t) < positive_m),
+            top1_error_m: planar(pos(top), t),
+            estimate_error_m: located.estimated.as_ref().ok().map(|f| planar(f.position, t)),
+            trilaterated: located.estimated.as_ref().is_ok_and(|f| f.quality == FixQuality::Estimated),
+            reference_distances: references(map, top, distances)
+                .iter()
+                .map(|r| (planar(r.position, t), r.distance_m))
+                .collect(),
+            registered: registered.is_some(),
+            fixed: located.fix.is_ok(),
+            pose_error: registered.and_then(|f| Some((planar(f.position, t), yaw_error_deg(f.yaw_rad?, pose.yaw)))),
+            registration_score: located.registration.map(|(_, r)| r.score),
+            reranked_correct: planar(pos(reranked), t) < positive_m,
+            register_time: times.register,
+        });
+    }
+    outcomes
 }
 
 /// A point of the precision-recall curve.
@@ -35,50 +113,6 @@ pub struct PrPoint {
     pub precision: f64,
     /// Correct accepted / answerable queries.
     pub recall: f64,
-}
-
-fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
-}
-
-/// Evaluate every query (descriptor, ground-truth position) against the map.
-pub fn evaluate_queries(map: &Map, queries: &[Descriptor], truth: &[[f64; 2]], positive_m: f64) -> Vec<QueryOutcome> {
-    let params = EstimateParams::for_map(map);
-    let one_percent = ((map.entries().len() as f64 / 100.0).round() as usize).max(1);
-    let mut scratch = Scratch::for_map(map);
-    let mut order: Vec<(f32, usize)> = Vec::new();
-    queries
-        .iter()
-        .zip(truth)
-        .map(|(q, &t)| {
-            let fix = estimate(map, q.values(), &params, &mut scratch);
-            let pos = |i: usize| [map.entries()[i].x, map.entries()[i].y];
-            let (top, top_d2) = scratch
-                .distances()
-                .iter()
-                .copied()
-                .enumerate()
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .expect("non-empty map");
-            order.clear();
-            order.extend(scratch.distances().iter().copied().zip(0..));
-            let k = one_percent.min(order.len());
-            order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
-            QueryOutcome {
-                top_feature_distance: (top_d2 as f64).max(0.0).sqrt(),
-                top1_correct: planar(pos(top), t) < positive_m,
-                has_positive: map.within(t, positive_m).iter().any(|&i| planar(pos(i), t) < positive_m),
-                in_top_1pct: order[..k].iter().any(|&(_, i)| planar(pos(i), t) < positive_m),
-                top1_error_m: planar(pos(top), t),
-                estimate_error_m: fix.as_ref().ok().map(|f| planar(f.position, t)),
-                trilaterated: fix.as_ref().is_ok_and(|f| f.quality == FixQuality::Estimated),
-                reference_distances: references(map, top, scratch.distances())
-                    .iter()
-                    .map(|r| (planar(r.position, t), r.distance_m))
-                    .collect(),
-            }
-        })
-        .collect()
 }
 
 /// Precision-recall over every distinct acceptance threshold, and the best F1 on it.

@@ -74,9 +74,11 @@ impl FixConverter {
             time_unix_us: fix.time_unix_us,
             valid: true,
             local,
-            yaw_rad: None,
+            yaw_rad: f.yaw_rad,
+            yaw_std_rad: f.yaw_variance.map(|v| v.max(0.0).sqrt()),
             covariance_xy: f.covariance,
             quality: match f.quality {
+                FixQuality::Registered => OutputQuality::Registered,
                 FixQuality::Estimated => OutputQuality::Estimated,
                 FixQuality::MatchOnly => OutputQuality::MatchOnly,
             },
@@ -150,6 +152,9 @@ impl FixSink for NmeaSink {
         }
         for sentence in [self.encoder.gga(&out), self.encoder.rmc(&out), self.encoder.gst(&out)] {
             self.port.write_all(sentence.as_bytes())?;
+        }
+        if let Some(hdt) = self.encoder.hdt(&out) {
+            self.port.write_all(hdt.as_bytes())?;
         }
         self.port.flush()
     }

@@ -35,6 +35,8 @@ pub enum RunError {
 pub struct RunReport {
     /// Scans assembled.
     pub scans: u64,
+    /// Fixes registered against a map entry (position and heading).
+    pub fixes_registered: u64,
     /// Fixes trilaterated.
     pub fixes_estimated: u64,
     /// Match-only fixes.
@@ -100,21 +102,19 @@ impl Localizer {
         let mut scans = PacketScans::new(payload_source(&cfg.source, cfg.sensor.model)?, setup.assembler()?);
         let mut bev = setup.bev_stage()?;
         let mut describers = (0..cfg.model.workers).map(|_| setup.describe_stage()).collect::<Result<Vec<_>, _>>()?;
-        let mut locator = setup.locate_stage();
+        let mut locator = setup.locate_stage()?;
         let descriptor_dim = setup.plan().spec().descriptor_dim;
+        let side = bev.params().side();
         let depth = cfg.pipeline.queue_depth;
         let (q_bev, q_model, q_match) = (LatestQueue::new(depth), LatestQueue::new(depth), LatestQueue::new(depth));
         // One buffer per queue slot, per worker and one spare per stage.
         let buffers = depth + cfg.model.workers + 3;
         // Buffer pools, filled once: a stage takes a buffer, the next gives it back (also when a
         // queue drops it), so the scan path allocates nothing per scan.
-        let (pool, images, descriptors) =
-            (LatestQueue::new(buffers), LatestQueue::new(buffers), LatestQueue::new(buffers));
-        let side = bev.params().side();
+        let (pool, frames) = (LatestQueue::new(buffers), LatestQueue::new(buffers));
         for _ in 0..buffers {
             pool.push(PointCloud::with_capacity(max_points));
-            images.push(BevImage::zeros(side, side));
-            descriptors.push(Descriptor::zeros(descriptor_dim));
+            frames.push(Frame { image: BevImage::zeros(side, side), descriptor: Descriptor::zeros(descriptor_dim) });
         }
         let mut report = RunReport::default();
         let mut latencies = LatencyLog::with_capacity(LATENCY_WINDOW);
@@ -127,16 +127,16 @@ impl Localizer {
             });
             scope.spawn(|| {
                 enter(Stage::Bev);
-                bev_stage(&mut bev, &q_bev, &pool, &images, &q_model);
+                bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model);
                 q_model.close();
             });
             scope.spawn(|| {
                 std::thread::scope(|workers| {
                     for describer in describers.iter_mut() {
-                        let (q_model, images, descriptors, q_match) = (&q_model, &images, &descriptors, &q_match);
+                        let (q_model, frames, q_match) = (&q_model, &frames, &q_match);
                         workers.spawn(move || {
                             enter(Stage::Model);
-                            model_stage(describer, q_model, images, descriptors, q_match);
+                            model_stage(describer, q_model, frames, q_match);
                         });
                     }
                 });
@@ -145,7 +145,7 @@ impl Localizer {
             let previous = enter(Stage::Estimate);
             let interval = Duration::from_secs_f64(cfg.pipeline.report_interval_s);
             let mut progress = Progress::new(interval);
-            estimate_stage(&mut locator, &q_match, &descriptors, sinks, &mut report, &mut latencies, &mut progress);
+            estimate_stage(&mut locator, &q_match, &frames, sinks, &mut report, &mut latencies, &mut progress);
             enter(previous);
         });
         report.scans = scan_count;
@@ -253,12 +253,19 @@ fn push_recycling<T>(out: &LatestQueue<Item<T>>, pool: &LatestQueue<T>, item: It
     }
 }
 
+/// A scan's BEV image and, once described, its descriptor: one buffer from the BEV stage to the
+/// estimate stage.
+struct Frame {
+    image: BevImage,
+    descriptor: Descriptor,
+}
+
 fn bev_stage(
     bev: &mut BevStage,
     input: &LatestQueue<Item<PointCloud>>,
     clouds: &LatestQueue<PointCloud>,
-    images: &LatestQueue<BevImage>,
-    out: &LatestQueue<Item<BevImage>>,
+    frames: &LatestQueue<Frame>,
+    out: &LatestQueue<Item<Frame>>,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
@@ -270,42 +277,35 @@ fn bev_stage(
                 if let Some(reason) = reason {
                     Item::NoFix { scan: Some(job.scan), reason, wall_us: job.wall_us }
                 } else {
-                    let Some(mut image) = take(images) else { return };
-                    image.copy_from(bev.image());
-                    Item::Work(Job { scan: job.scan, payload: image, done_at: job.done_at, wall_us: job.wall_us })
+                    let Some(mut frame) = take(frames) else { return };
+                    frame.image.copy_from(bev.image());
+                    Item::Work(Job { scan: job.scan, payload: frame, done_at: job.done_at, wall_us: job.wall_us })
                 }
             }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
         };
-        push_recycling(out, images, next);
+        push_recycling(out, frames, next);
     }
 }
 
 fn model_stage(
     model: &mut DescribeStage,
-    input: &LatestQueue<Item<BevImage>>,
-    images: &LatestQueue<BevImage>,
-    descriptors: &LatestQueue<Descriptor>,
-    out: &LatestQueue<Item<Descriptor>>,
+    input: &LatestQueue<Item<Frame>>,
+    frames: &LatestQueue<Frame>,
+    out: &LatestQueue<Item<Frame>>,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
         let next = match item {
-            Item::Work(job) => {
-                let Some(mut descriptor) = take(descriptors) else { return };
+            Item::Work(mut job) => {
                 enter(Stage::Inference);
-                let described = model.describe(&job.payload, &mut descriptor);
+                let Frame { image, descriptor } = &mut job.payload;
+                let described = model.describe(image, descriptor);
                 enter(Stage::Model);
-                images.push(job.payload);
                 match described {
-                    Ok(()) => Item::Work(Job {
-                        scan: job.scan,
-                        payload: descriptor,
-                        done_at: job.done_at,
-                        wall_us: job.wall_us,
-                    }),
+                    Ok(()) => Item::Work(job),
                     Err(reason) => {
-                        descriptors.push(descriptor);
+                        frames.push(job.payload);
                         log::error!("scan {}: {reason:?}", job.scan);
                         Item::NoFix { scan: Some(job.scan), reason, wall_us: job.wall_us }
                     }
@@ -313,7 +313,7 @@ fn model_stage(
             }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
         };
-        push_recycling(out, descriptors, next);
+        push_recycling(out, frames, next);
     }
 }
 
@@ -369,8 +369,8 @@ impl Progress {
 #[allow(clippy::too_many_arguments)]
 fn estimate_stage(
     locator: &mut LocateStage,
-    input: &LatestQueue<Item<Descriptor>>,
-    descriptors: &LatestQueue<Descriptor>,
+    input: &LatestQueue<Item<Frame>>,
+    frames: &LatestQueue<Frame>,
     sinks: &mut [Box<dyn FixSink>],
     report: &mut RunReport,
     latencies: &mut LatencyLog,
@@ -384,14 +384,14 @@ fn estimate_stage(
         let out = match item {
             Item::Work(job) if newest.is_some_and(|n| job.scan < n) => {
                 report.out_of_order += 1;
-                descriptors.push(job.payload);
+                frames.push(job.payload);
                 continue;
             }
             Item::Work(job) => {
                 newest = Some(job.scan);
                 done_at = Some(job.done_at);
-                let fix = locator.locate(&job.payload, &mut times);
-                descriptors.push(job.payload);
+                let fix = locator.locate(&job.payload.image, &job.payload.descriptor, &mut times);
+                frames.push(job.payload);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
                 LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
             }
@@ -401,6 +401,7 @@ fn estimate_stage(
             }
         };
         match out.quality() {
+            Some(FixQuality::Registered) => report.fixes_registered += 1,
             Some(FixQuality::Estimated) => report.fixes_estimated += 1,
             Some(FixQuality::MatchOnly) => report.fixes_match_only += 1,
             None => report.no_fixes += 1,

@@ -23,6 +23,9 @@ impl EstimateParams {
 /// How a fix was obtained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum FixQuality {
+    /// Registered against a map entry's BEV image: position and heading from the entry's pose
+    /// composed with the scan-to-entry transform.
+    Registered,
     /// Trilaterated from at least three references.
     Estimated,
     /// Fewer than three references, or a trilateration that left the references' radius: the top
@@ -37,9 +40,17 @@ pub struct Fix {
     pub position: [f64; 2],
     /// Position covariance (m^2).
     pub covariance: [[f64; 2]; 2],
+    /// Heading in the map frame (rad, counter-clockwise from map +x), when registered.
+    pub yaw_rad: Option<f64>,
+    /// Its variance (rad^2).
+    pub yaw_variance: Option<f64>,
     /// How it was obtained.
     pub quality: FixQuality,
-    /// Index of the top-1 map entry.
+    /// Best registration score of the candidates (normalised cross-correlation, see
+    /// [`crate::register`]), when registration ran: below the acceptance score the fix is the
+    /// estimator's, without heading.
+    pub registration_score: Option<f64>,
+    /// Index of the top-1 map entry (after re-ranking by registration, the registered one).
     pub top_entry: usize,
     /// Its feature distance.
     pub top_feature_distance: f64,
@@ -159,7 +170,10 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
     let match_only = Fix {
         position: start,
         covariance: [[v, 0.0], [0.0, v]],
+        yaw_rad: None,
+        yaw_variance: None,
         quality: FixQuality::MatchOnly,
+        registration_score: None,
         top_entry: top,
         top_feature_distance: top_d,
         references: observations.len(),
@@ -178,7 +192,10 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
     Ok(Fix {
         position: solution.position,
         covariance: solution.covariance,
+        yaw_rad: None,
+        yaw_variance: None,
         quality: FixQuality::Estimated,
+        registration_score: None,
         top_entry: top,
         top_feature_distance: top_d,
         references: observations.len(),

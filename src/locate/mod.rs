@@ -2,9 +2,11 @@
 //! trilateration. A fix always carries its quality.
 
 mod estimate;
+mod locator;
 mod trilaterate;
 
 pub use estimate::{
     estimate, locate, references, retrieve, EstimateParams, Fix, FixQuality, NoFix, Reference, Scratch,
 };
+pub use locator::{LocateTimes, Located, Locator, LocatorError, PoseParams};
 pub use trilaterate::{trilaterate, Solution, SolveError};

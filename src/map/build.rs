@@ -2,8 +2,8 @@
 
 use super::encoding::{EncodedDescriptors, Encoding};
 use super::file::{GeodeticOrigin, MapBody, MapEntry, MapHeader};
-use super::mapping::DistanceMapping;
 use super::images::EntryImages;
+use super::mapping::DistanceMapping;
 use crate::bev::{BevImage, BevParams};
 use crate::model::Descriptor;
 

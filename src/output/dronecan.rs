@@ -355,6 +355,7 @@ mod tests {
             valid: true,
             local: [0.0; 3],
             yaw_rad: None,
+            yaw_std_rad: None,
             covariance_xy: [[0.25, 0.0], [0.0, 1.0]],
             quality: OutputQuality::Estimated,
             geodetic: Some(Geodetic { lat_deg: 1.0, lon_deg: 2.0, alt_m: 3.0, geoid_separation_m: 0.0 }),

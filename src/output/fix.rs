@@ -11,6 +11,8 @@ use serde::Serialize;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OutputQuality {
+    /// A pose registered against the map: position and heading from one scan.
+    Registered,
     /// A filtered estimate (tracking, consistent over time).
     Estimated,
     /// A single place-recognition match, not confirmed by tracking.
@@ -50,6 +52,8 @@ pub struct OutputFix {
     pub local: [f64; 3],
     /// Yaw of the body x axis in the map frame, radians, counter-clockwise from map +x; None if unknown.
     pub yaw_rad: Option<f64>,
+    /// Standard deviation of that yaw (rad), when known.
+    pub yaw_std_rad: Option<f64>,
     /// Covariance of (x, y) in the map frame, m².
     pub covariance_xy: [[f64; 2]; 2],
     /// How the fix was produced.
@@ -68,6 +72,7 @@ impl OutputFix {
             valid: false,
             local: [0.0; 3],
             yaw_rad: None,
+            yaw_std_rad: None,
             covariance_xy: [[0.0; 2]; 2],
             quality: OutputQuality::MatchOnly,
             geodetic: None,

@@ -205,7 +205,7 @@ impl MavlinkEncoder {
 pub fn quality_percent(fix: &OutputFix) -> i8 {
     let from_sigma = (100.0 - 10.0 * drms_m(&fix.covariance_xy)).clamp(1.0, 100.0);
     let cap = match fix.quality {
-        OutputQuality::Estimated => 100.0,
+        OutputQuality::Registered | OutputQuality::Estimated => 100.0,
         OutputQuality::MatchOnly => 50.0,
     };
     from_sigma.min(cap).round() as i8
@@ -259,6 +259,7 @@ mod tests {
             valid: true,
             local: [10.0, 20.0, 1.5],
             yaw_rad: Some(0.3),
+            yaw_std_rad: None,
             covariance_xy: [[0.04, 0.01], [0.01, 0.09]],
             quality: OutputQuality::Estimated,
             geodetic: Some(Geodetic { lat_deg: 47.1, lon_deg: 8.2, alt_m: 500.0, geoid_separation_m: 48.0 }),

@@ -1,7 +1,8 @@
-//! NMEA 0183 GGA, RMC and GST sentences, for autopilots and tools that take a serial GPS.
+//! NMEA 0183 GGA, RMC, GST and HDT sentences, for autopilots and tools that take a serial GPS.
 //!
 //! Fix quality tells the truth: GGA quality 0 / RMC status V / mode N for no fix (or no geodetic position);
-//! GGA quality 1 (autonomous fix) with RMC mode A for an [`OutputQuality::Estimated`] fix, and GGA quality 6
+//! GGA quality 1 (autonomous fix) with RMC mode A for an [`OutputQuality::Registered`] or
+//! [`OutputQuality::Estimated`] fix, and GGA quality 6
 //! (estimated) with RMC mode E for an [`OutputQuality::MatchOnly`] fix. RTK or DGPS is never claimed. HDOP is
 //! a pseudo-DOP, the DRMS horizontal sigma in metres over a 1 m range error. Speed and course are unknown and
 //! left empty. GST carries the 1-sigma error ellipse and the latitude and longitude sigmas from the
@@ -52,7 +53,7 @@ impl NmeaEncoder {
             Some(g) => {
                 push_lat_lon(&mut body, g.lat_deg, g.lon_deg);
                 let quality = match fix.quality {
-                    OutputQuality::Estimated => 1,
+                    OutputQuality::Registered | OutputQuality::Estimated => 1,
                     OutputQuality::MatchOnly => 6,
                 };
                 push(
@@ -84,7 +85,7 @@ impl NmeaEncoder {
                 push(&mut body, format_args!(",A"));
                 push_lat_lon(&mut body, g.lat_deg, g.lon_deg);
                 let mode = match fix.quality {
-                    OutputQuality::Estimated => 'A',
+                    OutputQuality::Registered | OutputQuality::Estimated => 'A',
                     OutputQuality::MatchOnly => 'E',
                 };
                 push(&mut body, format_args!(",,,{date},,,{mode}"));
@@ -121,6 +122,16 @@ impl NmeaEncoder {
             push(&mut body, format_args!(",,,,,,,"));
         }
         finish(&body)
+    }
+
+    /// HDT: true heading in degrees, only for a valid fix with a heading (None otherwise: HDT has no
+    /// "unknown" form).
+    pub fn hdt(&self, fix: &OutputFix) -> Option<Sentence> {
+        let yaw = fix.yaw_rad.filter(|_| fix.valid_geodetic().is_some())?;
+        let heading = self.config.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
+        let mut body = Sentence::new();
+        push(&mut body, format_args!("{}HDT,{heading:.2},T", self.talker()));
+        Some(finish(&body))
     }
 
     fn talker(&self) -> &str {
@@ -175,6 +186,7 @@ mod tests {
             valid: true,
             local: [0.0; 3],
             yaw_rad: None,
+            yaw_std_rad: None,
             covariance_xy: [[0.04, 0.0], [0.0, 0.09]],
             quality: OutputQuality::Estimated,
             geodetic: Some(Geodetic { lat_deg: -33.5, lon_deg: -70.25, alt_m: 600.0, geoid_separation_m: 30.0 }),

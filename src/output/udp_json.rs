@@ -1,7 +1,8 @@
 //! One JSON object per fix, one line per datagram, sent over UDP.
 //!
 //! Fields: `time_unix_us`, `valid`, `reset_counter`, and for a valid fix `quality` ("estimated" or
-//! "match_only"), `local` ([x, y, z] m, map frame), `covariance_xy` (m²), `yaw_rad` (when known) and
+//! "match_only", "registered"), `local` ([x, y, z] m, map frame), `covariance_xy` (m²), `yaw_rad` and
+//! `yaw_std_rad` (when known) and
 //! `lat_deg`, `lon_deg`, `alt_m` (ellipsoidal), `alt_msl_m` (when geodetic). A no-fix line carries no
 //! position at all.
 
@@ -31,6 +32,9 @@ pub struct JsonFix {
     /// Map frame yaw, rad.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub yaw_rad: Option<f64>,
+    /// Standard deviation of the yaw, rad.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub yaw_std_rad: Option<f64>,
     /// WGS84 latitude, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lat_deg: Option<f64>,
@@ -57,6 +61,7 @@ impl From<&OutputFix> for JsonFix {
             local: valid.then_some(fix.local),
             covariance_xy: valid.then_some(fix.covariance_xy),
             yaw_rad: if valid { fix.yaw_rad } else { None },
+            yaw_std_rad: if valid { fix.yaw_std_rad } else { None },
             lat_deg: g.map(|g| g.lat_deg),
             lon_deg: g.map(|g| g.lon_deg),
             alt_m: g.map(|g| g.alt_m),
@@ -109,6 +114,7 @@ mod tests {
             valid: true,
             local: [1.0, 2.0, 3.0],
             yaw_rad: Some(0.5),
+            yaw_std_rad: None,
             covariance_xy: [[1.0, 0.0], [0.0, 2.0]],
             quality: OutputQuality::MatchOnly,
             geodetic: Some(Geodetic { lat_deg: 1.5, lon_deg: 2.5, alt_m: 10.0, geoid_separation_m: 4.0 }),

@@ -1,0 +1,238 @@
+//! The locate stage in full: retrieval, the paper's estimator, and verification by registration of
+//! the top-k entries' BEV images with the scan's (re-ranking by registration score). A registration
+//! at or above the acceptance score gives a pose (position and heading); otherwise the estimator's
+//! position is the fix, without heading, with the best score recorded in it.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use super::estimate::{locate, retrieve, EstimateParams, Fix, FixQuality, NoFix, Scratch};
+use crate::bev::{BevImage, BevParams};
+use crate::map::Map;
+use crate::register::{Geometry, Pose2, Prepared, RegisterConfig, Registrar, Registration, SearchWindow};
+
+/// Registration settings of the locate stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseParams {
+    /// Entries (best by descriptor distance) registered per scan; 0 turns registration off.
+    pub top_k: usize,
+    /// Lowest registration score accepted as a pose.
+    pub accept_score: f64,
+    /// Half side of the translation window searched around each entry (m).
+    pub window_m: f64,
+}
+
+/// Time spent per part of one [`Locator::locate`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LocateTimes {
+    /// Distances to every entry and the top-1.
+    pub retrieve: Duration,
+    /// References and trilateration.
+    pub estimate: Duration,
+    /// Registration of the top-k entries.
+    pub register: Duration,
+}
+
+/// What [`Locator::locate_all`] found.
+#[derive(Debug, Clone)]
+pub struct Located {
+    /// The fix: registered when the best registration is accepted, else the estimator's.
+    pub fix: Result<Fix, NoFix>,
+    /// The paper estimator's fix.
+    pub estimated: Result<Fix, NoFix>,
+    /// The best registration of the top-k entries and its entry, accepted or not.
+    pub registration: Option<(usize, Registration)>,
+}
+
+/// Retrieval, estimation and registration against one map, with every buffer made at start.
+pub struct Locator {
+    map: Arc<Map>,
+    params: EstimateParams,
+    pose: PoseParams,
+    scratch: Scratch,
+    registrar: Option<Registrar>,
+    query: Option<Prepared>,
+    reference: Option<Prepared>,
+    entry_image: BevImage,
+    candidates: Vec<(f32, usize)>,
+}
+
+/// Why the locator cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("registration: {0}")]
+pub struct LocatorError(String);
+
+impl Locator {
+    /// A locator for `map` whose images were made with `projection`.
+    pub fn new(
+        map: Arc<Map>,
+        projection: &BevParams,
+        params: EstimateParams,
+        pose: PoseParams,
+    ) -> Result<Self, LocatorError> {
+        if !(pose.accept_score.is_finite() && pose.window_m.is_finite() && pose.window_m > 0.0) {
+            return Err(LocatorError(format!("unusable settings {pose:?}")));
+        }
+        let side = map.images().side();
+        let geometry = Geometry::from_bev_params(projection);
+        if geometry.rows != side || geometry.cols != side {
+            return Err(LocatorError(format!(
+                "the map's images are {side}x{side}, the projection's {}x{}",
+                geometry.rows, geometry.cols
+            )));
+        }
+        let registrar = if pose.top_k > 0 {
+            let config = RegisterConfig { max_translation_m: pose.window_m, ..RegisterConfig::default() };
+            Some(Registrar::new(geometry, config).map_err(|e| LocatorError(e.to_string()))?)
+        } else {
+            None
+        };
+        let query = registrar.as_ref().map(Registrar::prepared);
+        let reference = registrar.as_ref().map(Registrar::prepared);
+        Ok(Locator {
+            scratch: Scratch::for_map(&map),
+            map,
+            params,
+            pose,
+            registrar,
+            query,
+            reference,
+            entry_image: BevImage::zeros(side, side),
+            candidates: Vec::with_capacity(pose.top_k),
+        })
+    }
+
+    /// The map.
+    pub fn map(&self) -> &Map {
+        &self.map
+    }
+
+    /// The fix of a scan from its BEV image and descriptor; the parts are timed into `times`.
+    pub fn locate(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Result<Fix, NoFix> {
+        self.locate_all(image, descriptor, times).fix
+    }
+
+    /// Squared feature distances of the last query to every entry.
+    pub fn distances(&self) -> &[f32] {
+        self.scratch.distances()
+    }
+
+    /// As [`Locator::locate`], with the estimator's fix and the best registration beside the fix
+    /// (for evaluation).
+    pub fn locate_all(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Located {
+        *times = LocateTimes::default();
+        let t = Instant::now();
+        let retrieved = retrieve(&self.map, descriptor, &mut self.scratch);
+        times.retrieve = t.elapsed();
+        let (top, top_d) = match retrieved {
+            Ok(t) => t,
+            Err(e) => return Located { fix: Err(e.clone()), estimated: Err(e), registration: None },
+        };
+        let t = Instant::now();
+        let estimated = locate(&self.map, top, top_d, &self.params, &mut self.scratch);
+        times.estimate = t.elapsed();
+        if estimated.as_ref().is_err_and(|e| matches!(e, NoFix::NotRecognised(_))) {
+            return Located { fix: estimated.clone(), estimated, registration: None };
+        }
+        let t = Instant::now();
+        let registration = self.register_top_k(image);
+        times.register = t.elapsed();
+        let fix = match registration {
+            Some((entry, reg)) if reg.score >= self.pose.accept_score => Ok(self.registered_fix(entry, &reg)),
+            Some((_, reg)) => estimated.clone().map(|fix| Fix { registration_score: Some(reg.score), ..fix }),
+            None => estimated.clone(),
+        };
+        Located { fix, estimated, registration }
+    }
+
+    /// The `top_k` entries nearest in descriptor distance, registered against `image`: the best
+    /// registration and its entry (None when registration is off or nothing registered).
+    fn register_top_k(&mut self, image: &BevImage) -> Option<(usize, Registration)> {
+        let (registrar, query, reference) = (self.registrar.as_mut()?, self.query.as_mut()?, self.reference.as_mut()?);
+        smallest(self.scratch.distances(), self.pose.top_k, &mut self.candidates);
+        registrar.prepare(image, query).ok()?;
+        let window = SearchWindow::wide(self.pose.window_m);
+        let mut best: Option<(usize, Registration)> = None;
+        for &(_, entry) in &self.candidates {
+            if self.map.entries()[entry].yaw.is_none() {
+                continue;
+            }
+            if self.map.images().decode_into(entry, &mut self.entry_image).is_err() {
+                continue;
+            }
+            if registrar.prepare(&self.entry_image, reference).is_err() {
+                continue;
+            }
+            let Ok(reg) = registrar.register(query, reference, &window) else { continue };
+            if best.as_ref().is_none_or(|(_, b)| reg.score > b.score) {
+                best = Some((entry, reg));
+            }
+        }
+        best
+    }
+
+    /// The map pose of a scan registered to `entry`: the entry's pose composed with the transform,
+    /// the covariance rotated into the map frame.
+    fn registered_fix(&self, entry: usize, reg: &Registration) -> Fix {
+        let e = &self.map.entries()[entry];
+        let entry_pose = Pose2::new(e.x, e.y, e.yaw.unwrap_or(0.0));
+        let pose = entry_pose.compose(&reg.pose);
+        let (s, c) = entry_pose.yaw.sin_cos();
+        let r = [[c, -s], [s, c]];
+        let cv = reg.covariance;
+        let mut covariance = [[0.0; 2]; 2];
+        for (a, row) in covariance.iter_mut().enumerate() {
+            for (b, value) in row.iter_mut().enumerate() {
+                *value = (0..2).map(|k| (0..2).map(|l| r[a][k] * cv[k][l] * r[b][l]).sum::<f64>()).sum();
+            }
+        }
+        Fix {
+            position: [pose.x, pose.y],
+            covariance,
+            yaw_rad: Some(pose.yaw),
+            yaw_variance: Some(cv[2][2]),
+            quality: FixQuality::Registered,
+            registration_score: Some(reg.score),
+            top_entry: entry,
+            top_feature_distance: f64::from(self.scratch.distances()[entry]).max(0.0).sqrt(),
+            references: 0,
+            clamped: 0,
+        }
+    }
+}
+
+/// The `k` smallest values of `distances` with their indices, ascending, into `out` (no
+/// allocation when `out` has room for `k`).
+fn smallest(distances: &[f32], k: usize, out: &mut Vec<(f32, usize)>) {
+    out.clear();
+    if k == 0 {
+        return;
+    }
+    for (i, &d) in distances.iter().enumerate() {
+        if out.len() == k && out.last().is_some_and(|&(worst, _)| d.total_cmp(&worst).is_ge()) {
+            continue;
+        }
+        let at = out.partition_point(|&(v, _)| v.total_cmp(&d).is_le());
+        if out.len() == k {
+            out.pop();
+        }
+        out.insert(at, (d, i));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::smallest;
+
+    #[test]
+    fn smallest_keeps_the_k_best_in_order() {
+        let d = [5.0, 1.0, 4.0, 1.0, 0.5, 9.0, 2.0];
+        let mut out = Vec::with_capacity(3);
+        smallest(&d, 3, &mut out);
+        assert_eq!(out, vec![(0.5, 4), (1.0, 1), (1.0, 3)]);
+        smallest(&d, 0, &mut out);
+        assert!(out.is_empty());
+        smallest(&d[..2], 5, &mut out);
+        assert_eq!(out, vec![(1.0, 1), (5.0, 0)]);
+    }
+}
