@@ -90,6 +90,7 @@ struct Summary {
     without_positive: usize,
     false_fix_rate: f64,
     false_position_rate: f64,
+    wrong_pose_rate: f64,
     reference_distance_error_p10_m: f64,
     reference_distance_error_median_m: f64,
     reference_distance_error_p90_m: f64,
@@ -198,6 +199,9 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         without_positive: without.len(),
         false_fix_rate: rate(&|o| o.registered),
         false_position_rate: rate(&|o| o.fixed),
+        wrong_pose_rate: outcomes.iter().filter(|o| o.pose_error.is_some_and(|(t, y)| t >= 2.0 || y >= 5.0)).count()
+            as f64
+            / outcomes.len().max(1) as f64,
         reference_distance_error_p10_m: quantile(0.1),
         reference_distance_error_median_m: quantile(0.5),
         reference_distance_error_p90_m: quantile(0.9),
@@ -271,8 +275,13 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             summary.registered, summary.answerable, summary.pose_success_rate
         );
         println!(
-            "recall@1 after re-ranking {:.4}; of {} queries without a positive, {:.4} registered, {:.4} given any fix",
-            summary.recall_at_1_reranked, summary.without_positive, summary.false_fix_rate, summary.false_position_rate
+            "recall@1 after re-ranking {:.4}; of {} queries without a positive, {:.4} registered, {:.4} given any fix; \
+             registered poses off by 2 m or 5 degrees or more: {:.4} of all queries",
+            summary.recall_at_1_reranked,
+            summary.without_positive,
+            summary.false_fix_rate,
+            summary.false_position_rate,
+            summary.wrong_pose_rate
         );
         println!(
             "recovered minus true reference distance: p10 {:.2} m, median {:.2} m, p90 {:.2} m",

@@ -100,7 +100,9 @@ pub fn write_plots(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) -> 
     ensure_font()?;
     let answerable: Vec<&QueryOutcome> = outcomes.iter().filter(|o| o.has_positive).collect();
     let top1: Vec<f64> = answerable.iter().map(|o| o.top1_error_m).collect();
-    let estimate: Vec<f64> = answerable.iter().filter_map(|o| o.estimate_error_m).collect();
+    // A query without a fix counts as an infinite error: every curve is a share of all answerable queries.
+    let estimate: Vec<f64> = answerable.iter().map(|o| o.estimate_error_m.unwrap_or(f64::INFINITY)).collect();
+    let registered: Vec<f64> = answerable.iter().map(|o| o.pose_error.map_or(f64::INFINITY, |p| p.0)).collect();
     let xs: Vec<f64> = (0..=200).map(|i| i as f64 * 0.05).collect();
     let cdf_path = dir.join("cdf.png");
     line_chart(
@@ -110,7 +112,8 @@ pub fn write_plots(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) -> 
         (0.0, 10.0, 0.0, 1.0),
         &[
             Series { name: "top-1 map entry", points: cdf(&top1, &xs), color: BLUE },
-            Series { name: "estimated (trilaterated)", points: cdf(&estimate, &xs), color: RED },
+            Series { name: "paper estimator", points: cdf(&estimate, &xs), color: RED },
+            Series { name: "registered pose", points: cdf(&registered, &xs), color: GREEN },
         ],
     )?;
     let pr_path = dir.join("pr.png");
