@@ -54,8 +54,16 @@ fn prepare_and_register_do_not_allocate() {
     rotate_image(&reference, &geometry, 0.7, &mut query);
     let (mut q, mut r) = (engine.prepared(), engine.prepared());
     let empty = BevImage::zeros(151, 151);
+    let mut full = BevImage::zeros(151, 151);
+    full.pixels_mut().fill(200);
     let wide = SearchWindow::wide(6.0);
     let narrow = SearchWindow::around(Pose2::new(0.0, 0.0, -0.7), 1.0, 0.1);
+    // Buffers from `prepared()` have their full size from the start: preparing the densest image
+    // possible into them allocates nothing, with no warm-up.
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    engine.prepare(&full, &mut q).unwrap();
+    engine.prepare(&full, &mut r).unwrap();
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0, "preparing into fresh buffers allocated");
     // Warm-up: every path once.
     engine.prepare(&query, &mut q).unwrap();
     engine.prepare(&reference, &mut r).unwrap();

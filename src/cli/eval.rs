@@ -86,6 +86,7 @@ struct Summary {
     yaw_error_median_deg: f64,
     yaw_error_p90_deg: f64,
     register_ms_median: f64,
+    locate_ms_median: f64,
     recall_at_1_reranked: f64,
     without_positive: usize,
     false_fix_rate: f64,
@@ -166,6 +167,8 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let (_, yaw_med, yaw_p90) = error_stats(&yaw_errors);
     let mut register_ms: Vec<f64> = outcomes.iter().map(|o| o.register_time.as_secs_f64() * 1e3).collect();
     let register_ms_median = super::median(&mut register_ms);
+    let mut locate_ms: Vec<f64> = outcomes.iter().map(|o| o.locate_time.as_secs_f64() * 1e3).collect();
+    let locate_ms_median = super::median(&mut locate_ms);
     let without: Vec<_> = outcomes.iter().filter(|o| !o.has_positive).collect();
     let rate = |f: &dyn Fn(&bevplace_edge::eval::QueryOutcome) -> bool| {
         without.iter().filter(|o| f(o)).count() as f64 / without.len().max(1) as f64
@@ -195,6 +198,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         yaw_error_median_deg: yaw_med,
         yaw_error_p90_deg: yaw_p90,
         register_ms_median,
+        locate_ms_median,
         recall_at_1_reranked: share(&|o| o.reranked_correct),
         without_positive: without.len(),
         false_fix_rate: rate(&|o| o.registered),

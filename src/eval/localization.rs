@@ -42,6 +42,9 @@ pub struct QueryOutcome {
     /// Time the registration of the top-k entries took.
     #[serde(skip)]
     pub register_time: Duration,
+    /// Time of the whole locate stage: retrieval, estimation and registration.
+    #[serde(skip)]
+    pub locate_time: Duration,
 }
 
 fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -99,6 +102,7 @@ pub fn evaluate_queries(
             registration_score: located.registration.map(|(_, r)| r.score),
             reranked_correct: planar(pos(reranked), t) < positive_m,
             register_time: times.register,
+            locate_time: times.retrieve + times.estimate + times.register,
         });
     }
     outcomes

@@ -78,7 +78,11 @@ pub fn write_line(fix: &OutputFix, out: &mut Vec<u8>) -> io::Result<()> {
     Ok(())
 }
 
-/// Sends fixes as JSON lines to one UDP address; reuses one line buffer.
+/// Room for the longest line: 17 numbers of at most 24 characters each (`-2.2250738585072014e-308`),
+/// the keys and the punctuation come to about 780 bytes (`longest_line_fits` checks it).
+pub const MAX_LINE: usize = 1024;
+
+/// Sends fixes as JSON lines to one UDP address; reuses one line buffer (never grown).
 pub struct UdpJsonSender {
     socket: UdpSocket,
     target: SocketAddr,
@@ -88,7 +92,7 @@ pub struct UdpJsonSender {
 impl UdpJsonSender {
     /// Binds `bind` (e.g. "0.0.0.0:0") and sends to `target`.
     pub fn new(bind: impl ToSocketAddrs, target: SocketAddr) -> io::Result<Self> {
-        Ok(UdpJsonSender { socket: UdpSocket::bind(bind)?, target, line: Vec::with_capacity(512) })
+        Ok(UdpJsonSender { socket: UdpSocket::bind(bind)?, target, line: Vec::with_capacity(MAX_LINE) })
     }
 
     /// Sends one datagram holding one line.
@@ -103,6 +107,25 @@ impl UdpJsonSender {
 mod tests {
     use super::*;
     use crate::output::fix::Geodetic;
+
+    #[test]
+    fn longest_line_fits() {
+        let x = -2.225_073_858_507_201_4e-308;
+        let fix = OutputFix {
+            time_unix_us: u64::MAX,
+            valid: true,
+            local: [x; 3],
+            yaw_rad: Some(x),
+            yaw_std_rad: Some(x),
+            covariance_xy: [[x; 2]; 2],
+            quality: OutputQuality::MatchOnly,
+            geodetic: Some(Geodetic { lat_deg: x, lon_deg: x, alt_m: x, geoid_separation_m: 1e300 }),
+            reset_counter: u8::MAX,
+        };
+        let mut line = Vec::new();
+        write_line(&fix, &mut line).unwrap();
+        assert!(line.len() <= MAX_LINE, "{} bytes", line.len());
+    }
 
     #[test]
     fn loopback_lines() {

@@ -20,7 +20,7 @@ pub(super) struct Point {
 pub(super) const LANES: usize = 16;
 
 /// One coarse level: a blurred grid with `pad` zero cells on every side, and the level's occupied cells.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub(super) struct Level {
     pub rows: usize,
     pub cols: usize,
@@ -32,6 +32,16 @@ pub(super) struct Level {
     /// `(rows + 2 pad) x (cols + 2 pad)`, row-major, then [`LANES`] zeros.
     pub grid: Vec<f32>,
     pub points: Vec<Point>,
+}
+
+impl Clone for Level {
+    /// A copy whose point buffer has room for every cell, as [`Level::new`] makes it (a derived clone
+    /// would keep only the length, and preparing a clone would then allocate).
+    fn clone(&self) -> Self {
+        let mut points = Vec::with_capacity(self.rows * self.cols);
+        points.extend_from_slice(&self.points);
+        Level { grid: self.grid.clone(), points, ..*self }
+    }
 }
 
 impl Level {
