@@ -18,7 +18,8 @@ pub struct PoseParams {
     pub top_k: usize,
     /// Lowest registration score accepted as a pose.
     pub accept_score: f64,
-    /// Half side of the translation window searched around each entry (m).
+    /// Half side of the translation window searched around each entry, and the radius around an
+    /// entry within which a registration is taken (m): the map's reference radius.
     pub window_m: f64,
 }
 
@@ -164,6 +165,11 @@ impl Locator {
                 continue;
             }
             let Ok(reg) = registrar.register(query, reference, &window) else { continue };
+            // The map covers the reference radius around each entry: a scan registered further out
+            // is at a place the map does not hold.
+            if reg.pose.x.hypot(reg.pose.y) > self.pose.window_m {
+                continue;
+            }
             if best.as_ref().is_none_or(|(_, b)| reg.score > b.score) {
                 best = Some((entry, reg));
             }

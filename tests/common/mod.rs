@@ -16,8 +16,11 @@ pub fn skip(test: &str, reason: &str) {
     let line = format!("SKIP {test}: {reason}");
     println!("{line}");
     if let Some(path) = std::env::var_os("BEVPLACE_SKIP_LOG") {
-        let written =
-            std::fs::OpenOptions::new().create(true).append(true).open(&path).and_then(|mut f| writeln!(f, "{line}"));
+        let written = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .and_then(|mut f| f.write_all(format!("{line}\n").as_bytes()));
         if let Err(e) = written {
             panic!("cannot append to BEVPLACE_SKIP_LOG {}: {e}", PathBuf::from(path).display());
         }
