@@ -172,11 +172,14 @@ fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
         steady.len()
     );
     assert_eq!(pipeline, 0, "allocations outside inference after warm-up: {per_scan:?}");
-    // The count per call varies with the image by a few dozen; growth would show as calls above the
-    // band (max - min) the earlier calls spanned.
-    let split = inference.len() * 2 / 3;
-    let (early, late) = inference.split_at(split);
-    let (early_min, early_max) = (*early.iter().min().unwrap(), *early.iter().max().unwrap());
-    let late_max = *late.iter().max().unwrap();
-    assert!(late_max <= early_max + (early_max - early_min), "inference allocations grow: {inference:?}");
+    // The count per call varies with the image by a few dozen, and a snapshot taken while the next
+    // scan is inside inference moves some of its allocations to the scan before (the stages run on
+    // their own threads): pairs like 13572 + 13684 around 13628. Means over windows of 4 scans are
+    // free of that jitter; growth would show as a window above the first by more than 0.5%.
+    let windows: Vec<f64> = inference.chunks_exact(4).map(|w| w.iter().sum::<u64>() as f64 / 4.0).collect();
+    let first = windows[0];
+    assert!(
+        windows.iter().all(|&w| w <= first * 1.005),
+        "inference allocations grow: window means {windows:?} (per scan {inference:?})"
+    );
 }
