@@ -147,10 +147,7 @@ impl LocateStage {
         descriptor: &Descriptor,
         times: &mut StageTimes,
     ) -> Result<Fix, NoFixReason> {
-        let mut parts = LocateTimes::default();
-        let fix = self.locator.locate(image, descriptor.values(), &mut parts);
-        (times.retrieve, times.estimate, times.register) = (parts.retrieve, parts.estimate, parts.register);
-        fix.map_err(NoFixReason::from)
+        self.locator.locate(image, descriptor.values(), &mut times.locate).map_err(NoFixReason::from)
     }
 }
 
@@ -161,12 +158,8 @@ pub struct StageTimes {
     pub bev: Duration,
     /// Inference.
     pub inference: Duration,
-    /// Distances to every entry and the top-1.
-    pub retrieve: Duration,
-    /// References and trilateration.
-    pub estimate: Duration,
-    /// Registration of the top-k entries.
-    pub register: Duration,
+    /// Retrieval, estimation and registration.
+    pub locate: LocateTimes,
 }
 
 /// The loaded model and map a configuration names, checked against each other and the projection.

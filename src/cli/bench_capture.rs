@@ -4,7 +4,7 @@
 //! Stages per scan: decode (the scan's packets decoded by a standalone decoder), assemble (the
 //! assembler's push of those packets minus that decode time: order checks, cut, point copy), BEV
 //! (point cloud fill and projection), inference, match (distances to every map entry, top-1),
-//! estimate (references, trilateration) and encode (MAVLink GPS_INPUT + ODOMETRY + VISION_POSITION_ESTIMATE,
+//! estimate (references, trilateration), register (the top-k entries) and encode (MAVLink GPS_INPUT + ODOMETRY + VISION_POSITION_ESTIMATE,
 //! NMEA GGA + RMC + GST, DroneCAN Fix2). The capture is read into memory first.
 
 use std::path::Path;
@@ -24,12 +24,12 @@ use bevplace_edge::sensor::{Capture, PacketPoints, PayloadSource};
 use super::ModelArgs;
 
 /// Stage names, in pipeline order.
-pub const STAGES: [&str; 7] = ["decode", "assemble", "bev", "inference", "match", "estimate", "encode"];
+pub const STAGES: [&str; 8] = ["decode", "assemble", "bev", "inference", "match", "estimate", "register", "encode"];
 
 /// Per-scan stage times (ms), one row per scan.
 pub struct StageTimes {
     /// Rows of `STAGES.len()` values.
-    pub rows: Vec<[f64; 7]>,
+    pub rows: Vec<[f64; 8]>,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -106,8 +106,9 @@ pub fn measure(
                 assemble_ms,
                 fill_ms + ms(times.bev),
                 ms(times.inference),
-                ms(times.retrieve),
-                ms(times.estimate),
+                ms(times.locate.retrieve),
+                ms(times.locate.estimate),
+                ms(times.locate.register),
                 encode_ms,
             ]);
             (decode_ms, push_ms) = (0.0, 0.0);

@@ -51,11 +51,17 @@ pub struct Locator {
     params: EstimateParams,
     pose: PoseParams,
     scratch: Scratch,
-    registrar: Option<Registrar>,
-    query: Option<Prepared>,
-    reference: Option<Prepared>,
+    /// None when registration is off.
+    registering: Option<Registering>,
     entry_image: BevImage,
     candidates: Vec<(f32, usize)>,
+}
+
+/// The engine and its two prepared-image buffers.
+struct Registering {
+    registrar: Registrar,
+    query: Prepared,
+    reference: Prepared,
 }
 
 /// Why the locator cannot be built.
@@ -82,22 +88,20 @@ impl Locator {
                 geometry.rows, geometry.cols
             )));
         }
-        let registrar = if pose.top_k > 0 {
+        let registering = if pose.top_k > 0 {
             let config = RegisterConfig { max_translation_m: pose.window_m, ..RegisterConfig::default() };
-            Some(Registrar::new(geometry, config).map_err(|e| LocatorError(e.to_string()))?)
+            let registrar = Registrar::new(geometry, config).map_err(|e| LocatorError(e.to_string()))?;
+            let (query, reference) = (registrar.prepared(), registrar.prepared());
+            Some(Registering { registrar, query, reference })
         } else {
             None
         };
-        let query = registrar.as_ref().map(Registrar::prepared);
-        let reference = registrar.as_ref().map(Registrar::prepared);
         Ok(Locator {
             scratch: Scratch::for_map(&map),
             map,
             params,
             pose,
-            registrar,
-            query,
-            reference,
+            registering,
             entry_image: BevImage::zeros(side, side),
             candidates: Vec::with_capacity(pose.top_k),
         })
@@ -149,7 +153,7 @@ impl Locator {
     /// The `top_k` entries nearest in descriptor distance, registered against `image`: the best
     /// registration and its entry (None when registration is off or nothing registered).
     fn register_top_k(&mut self, image: &BevImage) -> Option<(usize, Registration)> {
-        let (registrar, query, reference) = (self.registrar.as_mut()?, self.query.as_mut()?, self.reference.as_mut()?);
+        let Registering { registrar, query, reference } = self.registering.as_mut()?;
         smallest(self.scratch.distances(), self.pose.top_k, &mut self.candidates);
         registrar.prepare(image, query).ok()?;
         let window = SearchWindow::wide(self.pose.window_m);
