@@ -1,7 +1,7 @@
 //! The paper's position estimator over a loaded map.
 
 use super::trilaterate::{trilaterate, SolveError};
-use crate::map::Map;
+use crate::map::{Map, QuantisedQuery};
 
 /// Estimator settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,6 +97,7 @@ pub struct Reference {
 #[derive(Debug, Default)]
 pub struct Scratch {
     distances: Vec<f32>,
+    query: QuantisedQuery,
     observations: Vec<([f64; 2], f64)>,
 }
 
@@ -105,6 +106,7 @@ impl Scratch {
     pub fn for_map(map: &Map) -> Self {
         Scratch {
             distances: Vec::with_capacity(map.entries().len()),
+            query: QuantisedQuery::with_dim(map.header().descriptor_dim as usize),
             observations: Vec::with_capacity(map.max_neighbours()),
         }
     }
@@ -140,7 +142,7 @@ pub fn retrieve(map: &Map, query: &[f32], scratch: &mut Scratch) -> Result<(usiz
     if query.len() != want {
         return Err(NoFix::WrongDescriptor { got: query.len(), want });
     }
-    map.distances_squared(query, &mut scratch.distances);
+    map.distances_squared(query, &mut scratch.query, &mut scratch.distances);
     let (top, top_d2) = scratch
         .distances
         .iter()

@@ -2,6 +2,7 @@
 
 use half::f16;
 
+use super::int8_distance::{self, QuantisedQuery};
 use crate::model::Descriptor;
 
 /// How the map stores its descriptors.
@@ -112,24 +113,27 @@ impl EncodedDescriptors {
         }
     }
 
-    /// Squared Euclidean distance from `query` to every entry, written into `out` (resized once).
-    pub fn distances_squared(&self, query: &[f32], out: &mut Vec<f32>) {
+    /// Squared Euclidean distance from `query` to every entry, written into `out` (resized once);
+    /// `quantised` is the int8 kernel's reusable copy of the query.
+    pub fn distances_squared(&self, query: &[f32], quantised: &mut QuantisedQuery, out: &mut Vec<f32>) {
         let dim = query.len();
         let entries = self.values().checked_div(dim).unwrap_or(0);
         out.resize(entries, 0.0);
-        for (i, slot) in out.iter_mut().enumerate() {
-            *slot = match self {
-                EncodedDescriptors::F32(v) => squared(query, &v[i * dim..(i + 1) * dim], |x| x),
-                EncodedDescriptors::F16(v) => {
-                    squared(query, v[i * dim * 2..(i + 1) * dim * 2].as_chunks::<2>().0, |b| {
-                        f16::from_le_bytes(b).to_f32()
-                    })
+        match self {
+            EncodedDescriptors::F32(v) => {
+                for (slot, row) in out.iter_mut().zip(v.chunks_exact(dim)) {
+                    *slot = squared(query, row, |x| x);
                 }
-                EncodedDescriptors::Int8 { codes, scales } => {
-                    let s = scales[i];
-                    squared(query, &codes[i * dim..(i + 1) * dim], |c| c as f32 * s)
+            }
+            EncodedDescriptors::F16(v) => {
+                for (slot, row) in out.iter_mut().zip(v.chunks_exact(dim * 2)) {
+                    *slot = squared(query, row.as_chunks::<2>().0, |b| f16::from_le_bytes(b).to_f32());
                 }
-            };
+            }
+            EncodedDescriptors::Int8 { codes, scales } => {
+                quantised.set(query);
+                int8_distance::distances_squared(quantised, codes, scales, out);
+            }
         }
     }
 
@@ -175,7 +179,7 @@ mod tests {
             let set = EncodedDescriptors::encode(&[a.clone(), b.clone()], enc);
             assert!(set.is_consistent(2, 64));
             let mut out = Vec::new();
-            set.distances_squared(a.values(), &mut out);
+            set.distances_squared(a.values(), &mut QuantisedQuery::default(), &mut out);
             assert!(out[0] < 1e-3, "{enc:?} self distance {}", out[0]);
             assert!((out[1] - exact).abs() < 0.02 * exact, "{enc:?}: {} vs {exact}", out[1]);
         }

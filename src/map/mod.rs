@@ -4,12 +4,14 @@ mod build;
 mod encoding;
 mod file;
 mod images;
+mod int8_distance;
 mod mapping;
 
 pub use build::{build_map, BuildInput, BuildReport};
 pub use encoding::{EncodedDescriptors, Encoding};
 pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, FORMAT_VERSION, MAGIC};
 pub use images::{EntryImages, ImageStreamError};
+pub use int8_distance::QuantisedQuery;
 pub use mapping::{DistanceMapping, FitError, Recovered};
 
 use std::path::Path;
@@ -140,8 +142,9 @@ impl Map {
             .collect()
     }
 
-    /// Squared descriptor distances from `query` to every entry, into `out`.
-    pub fn distances_squared(&self, query: &[f32], out: &mut Vec<f32>) {
-        self.body.descriptors.distances_squared(query, out);
+    /// Squared descriptor distances from `query` to every entry, into `out` (`quantised`: the
+    /// kernel's reusable copy of the query).
+    pub fn distances_squared(&self, query: &[f32], quantised: &mut QuantisedQuery, out: &mut Vec<f32>) {
+        self.body.descriptors.distances_squared(query, quantised, out);
     }
 }
