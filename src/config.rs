@@ -55,6 +55,9 @@ pub struct Config {
     /// Stage queues.
     #[serde(default)]
     pub pipeline: PipelineConfig,
+    /// Tracking between global fixes.
+    #[serde(default)]
+    pub track: TrackConfig,
     /// Tie of the map frame to WGS84 (overrides the map's own origin).
     pub geodetic: Option<GeodeticConfig>,
     /// Outputs; each is enabled by its presence.
@@ -340,6 +343,135 @@ impl Default for PipelineConfig {
     }
 }
 
+/// Tracking between global fixes (src/track/, docs/track.md): scan-to-keyframe odometry on every
+/// scan, corrected by the registered global fixes.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackConfig {
+    /// Track every scan; false: fixes only from the global path, at its rate.
+    pub enabled: bool,
+    /// Half side of the translation window searched around the constant-velocity prediction (m).
+    pub window_m: f64,
+    /// Half width of the yaw window around the prediction (degrees).
+    pub window_yaw_deg: f64,
+    /// Lowest scan-to-keyframe registration score that continues the track.
+    pub accept_score: f64,
+    /// A scan this far from its keyframe (m) becomes the next keyframe...
+    pub keyframe_distance_m: f64,
+    /// ... or this far in heading (degrees).
+    pub keyframe_yaw_deg: f64,
+    /// Scans further apart than this (s) break the track (the prediction is void).
+    pub max_gap_s: f64,
+    /// A global fix off the tracked pose by more than its uncertainty plus this (m) waits for
+    /// confirmation.
+    pub gate_m: f64,
+    /// The same in heading (degrees).
+    pub gate_yaw_deg: f64,
+    /// Two held fixes agreeing within this (m) re-localise...
+    pub confirm_m: f64,
+    /// ... and this (degrees) ...
+    pub confirm_yaw_deg: f64,
+    /// ... when their scans are at most this far apart in time (s).
+    pub confirm_within_s: f64,
+    /// Position standard deviation the tracked pose gains per metre travelled since a correction.
+    pub drift_fraction: f64,
+    /// Heading standard deviation gained per metre travelled (degrees/m).
+    pub yaw_drift_deg_per_m: f64,
+    /// Beyond this distance since the last correction (m), no fix is given out.
+    pub max_uncorrected_m: f64,
+    /// Scans of odometry kept to meet late global fixes (covers the global path's latency).
+    pub history: usize,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        TrackConfig {
+            enabled: true,
+            window_m: 1.5,
+            window_yaw_deg: 10.0,
+            accept_score: 0.6,
+            keyframe_distance_m: 2.0,
+            keyframe_yaw_deg: 10.0,
+            max_gap_s: 0.5,
+            gate_m: 1.0,
+            gate_yaw_deg: 3.0,
+            confirm_m: 1.0,
+            confirm_yaw_deg: 3.0,
+            confirm_within_s: 10.0,
+            drift_fraction: 0.02,
+            yaw_drift_deg_per_m: 0.01,
+            max_uncorrected_m: 1000.0,
+            history: 100,
+        }
+    }
+}
+
+impl TrackConfig {
+    /// The odometry settings.
+    pub fn odometry(&self) -> crate::track::OdometryParams {
+        crate::track::OdometryParams {
+            window_m: self.window_m,
+            window_yaw_rad: self.window_yaw_deg.to_radians(),
+            accept_score: self.accept_score,
+            keyframe_distance_m: self.keyframe_distance_m,
+            keyframe_yaw_rad: self.keyframe_yaw_deg.to_radians(),
+            max_gap_s: self.max_gap_s,
+        }
+    }
+
+    /// The correction settings.
+    pub fn fuse(&self) -> crate::track::FuseParams {
+        crate::track::FuseParams {
+            gate_m: self.gate_m,
+            gate_yaw_rad: self.gate_yaw_deg.to_radians(),
+            confirm_m: self.confirm_m,
+            confirm_yaw_rad: self.confirm_yaw_deg.to_radians(),
+            confirm_within_s: self.confirm_within_s,
+            drift_fraction: self.drift_fraction,
+            yaw_drift_rad_per_m: self.yaw_drift_deg_per_m.to_radians(),
+            max_uncorrected_m: self.max_uncorrected_m,
+            history: self.history,
+        }
+    }
+
+    /// Range checks.
+    fn validate(&self) -> Result<(), ConfigError> {
+        let t = self;
+        let positive_all = [
+            t.window_m,
+            t.window_yaw_deg,
+            t.keyframe_distance_m,
+            t.keyframe_yaw_deg,
+            t.max_gap_s,
+            t.confirm_m,
+            t.confirm_yaw_deg,
+            t.confirm_within_s,
+            t.max_uncorrected_m,
+        ]
+        .iter()
+        .all(|v| positive(*v));
+        let non_negative = [t.gate_m, t.gate_yaw_deg, t.drift_fraction, t.yaw_drift_deg_per_m]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0);
+        if !(positive_all && non_negative) {
+            return Err(ConfigError::Invalid("track: every setting must be finite, windows and times positive".into()));
+        }
+        if t.window_m > 5.0 || t.window_yaw_deg > 45.0 {
+            return Err(ConfigError::Invalid(
+                "track.window_m at most 5 and track.window_yaw_deg at most 45 (a wider search is the global path's)"
+                    .into(),
+            ));
+        }
+        if !(-1.0..=1.0).contains(&t.accept_score) {
+            return Err(ConfigError::Invalid("track.accept_score within [-1, 1]".into()));
+        }
+        if !(1..=10_000).contains(&t.history) {
+            return Err(ConfigError::Invalid("track.history must be 1 to 10000 scans".into()));
+        }
+        Ok(())
+    }
+}
+
 /// WGS84 tie of the map frame.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -599,6 +731,7 @@ impl Config {
         if self.pipeline.queue_depth == 0 || !positive(self.pipeline.report_interval_s) {
             return bad("pipeline.queue_depth and pipeline.report_interval_s must be positive".into());
         }
+        self.track.validate()?;
         if let Some(g) = self.geodetic {
             if g.lat_deg.abs() > 90.0 || g.lon_deg.abs() > 180.0 || !g.alt_m.is_finite() || !g.heading_deg.is_finite() {
                 return bad("geodetic origin out of range".into());

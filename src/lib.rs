@@ -20,3 +20,4 @@ pub mod scan;
 pub mod scan_path;
 pub mod sensor;
 pub mod sim;
+pub mod track;

@@ -489,4 +489,6 @@ fn same_basin(a: &Pose2, b: &Pose2, metres: f64, radians: f64) -> bool {
 }
 
 #[cfg(test)]
+pub(crate) mod scene;
+#[cfg(test)]
 mod tests;

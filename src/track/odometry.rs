@@ -1,0 +1,193 @@
+//! Scan-to-keyframe odometry: every scan's BEV image registered against the last keyframe with the
+//! registration engine's narrow window around a constant-velocity prediction. Poses are in the `odom`
+//! frame of a *segment*: the first scan of a segment is its origin; a scan that cannot be registered
+//! (too little structure, a low score, a gap in time) ends the segment and starts the next one, whose
+//! poses have no known relation to the previous segment's.
+//!
+//! Drift accrues only when the keyframe moves (a new keyframe when the scan is far enough from the old
+//! one in distance or heading), so a robot standing still does not drift.
+
+use std::f64::consts::PI;
+
+use crate::bev::BevImage;
+use crate::register::{wrap_angle, Geometry, NoRegistration, Pose2, Prepared, RegisterConfig, Registrar, SearchWindow};
+
+/// Tracker settings (owned by `config::TrackConfig`, which validates them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryParams {
+    /// Half side of the translation window around the prediction (m).
+    pub window_m: f64,
+    /// Half width of the yaw window around the prediction (rad).
+    pub window_yaw_rad: f64,
+    /// Lowest registration score accepted as a tracked step.
+    pub accept_score: f64,
+    /// A scan this far (m) from its keyframe becomes the next keyframe.
+    pub keyframe_distance_m: f64,
+    /// Or this far in heading (rad).
+    pub keyframe_yaw_rad: f64,
+    /// Scans further apart in time than this (s) do not continue a segment (the prediction is void).
+    pub max_gap_s: f64,
+}
+
+/// The odometry of one scan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Odom {
+    /// Segment the pose belongs to (poses of different segments are unrelated).
+    pub segment: u32,
+    /// Pose of the scan's sensor frame in the segment's odom frame.
+    pub pose: Pose2,
+    /// Velocity in the sensor frame (forward, left; m/s) and yaw rate (rad/s), from the last step.
+    pub velocity: [f64; 3],
+    /// Path length of the segment up to this scan (m).
+    pub distance_m: f64,
+    /// Registration score of the step (None for the first scan of a segment).
+    pub score: Option<f64>,
+    /// For the first scan of a segment after another one: why the previous segment ended.
+    pub lost: Option<TrackLost>,
+}
+
+/// Why a scan did not continue the segment (it starts the next one instead).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum TrackLost {
+    /// The scan could not be registered to the keyframe.
+    #[error("registration failed: {0}")]
+    Registration(NoRegistration),
+    /// It registered below the acceptance score.
+    #[error("registration score {0:.3} below the acceptance score")]
+    LowScore(f64),
+    /// Too long since the previous scan (s).
+    #[error("{0:.2} s since the previous scan")]
+    Gap(f64),
+    /// The image is not one the tracker can use (size).
+    #[error("image unusable: {0}")]
+    Image(NoRegistration),
+}
+
+/// Fewer occupied cells than this: too little structure to track (the engine's own floor is lower).
+const MIN_OCCUPIED: usize = 50;
+
+/// Why the tracker cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("tracker: {0}")]
+pub struct OdometryError(String);
+
+/// The tracker's state and scratch (all made at construction).
+pub struct Odometry {
+    params: OdometryParams,
+    registrar: Registrar,
+    keyframe: Prepared,
+    query: Prepared,
+    /// Odom pose of the keyframe.
+    keyframe_pose: Pose2,
+    last: Option<Last>,
+    segment: u32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Last {
+    time_s: f64,
+    odom: Odom,
+}
+
+impl Odometry {
+    /// A tracker for images of `geometry`.
+    pub fn new(geometry: Geometry, params: OdometryParams) -> Result<Self, OdometryError> {
+        let p = &params;
+        let usable =
+            [p.window_m, p.window_yaw_rad, p.accept_score, p.keyframe_distance_m, p.keyframe_yaw_rad, p.max_gap_s]
+                .iter()
+                .all(|v| v.is_finite());
+        if !usable || p.window_m <= 0.0 || p.window_yaw_rad <= 0.0 || p.window_yaw_rad > PI || p.max_gap_s <= 0.0 {
+            return Err(OdometryError(format!("unusable settings {params:?}")));
+        }
+        let config = RegisterConfig { max_translation_m: p.window_m, ..RegisterConfig::default() };
+        let registrar = Registrar::new(geometry, config).map_err(|e| OdometryError(e.to_string()))?;
+        let (keyframe, query) = (registrar.prepared(), registrar.prepared());
+        // The first segment is numbered 0.
+        Ok(Odometry {
+            params,
+            registrar,
+            keyframe,
+            query,
+            keyframe_pose: Pose2::default(),
+            last: None,
+            segment: u32::MAX,
+        })
+    }
+
+    /// The settings.
+    pub fn params(&self) -> &OdometryParams {
+        &self.params
+    }
+
+    /// Track the scan `image` taken at `time_s` (s, any epoch, increasing): its odometry, continuing
+    /// the current segment or, when it cannot ([`Odom::lost`] says why), as the origin of the next.
+    /// `Err`: the image itself is unusable (too little structure); the next scan starts a new segment.
+    pub fn track(&mut self, image: &BevImage, time_s: f64) -> Result<Odom, TrackLost> {
+        if let Err(e) = self.registrar.prepare(image, &mut self.query) {
+            self.last = None;
+            return Err(TrackLost::Image(e));
+        }
+        if self.query.occupied() < MIN_OCCUPIED {
+            self.last = None;
+            return Err(TrackLost::Image(NoRegistration::EmptyQuery));
+        }
+        let Some(last) = self.last else {
+            return Ok(self.start_segment(time_s, None));
+        };
+        let dt = time_s - last.time_s;
+        if !(dt > 0.0 && dt <= self.params.max_gap_s) {
+            return Ok(self.start_segment(time_s, Some(TrackLost::Gap(dt))));
+        }
+        // Constant velocity: the motion of the last step repeated over dt, relative to the keyframe.
+        let v = last.odom.velocity;
+        let predicted = last.odom.pose.compose(&Pose2::new(v[0] * dt, v[1] * dt, v[2] * dt));
+        let prior = self.keyframe_pose.inverse().compose(&predicted);
+        let window = SearchWindow::around(prior, self.params.window_m, self.params.window_yaw_rad);
+        let registration = match self.registrar.register(&self.query, &self.keyframe, &window) {
+            Ok(r) if r.score >= self.params.accept_score => r,
+            Ok(r) => return Ok(self.start_segment(time_s, Some(TrackLost::LowScore(r.score)))),
+            Err(e) => return Ok(self.start_segment(time_s, Some(TrackLost::Registration(e)))),
+        };
+        let pose = self.keyframe_pose.compose(&registration.pose);
+        let step = last.odom.pose.inverse().compose(&pose);
+        let odom = Odom {
+            segment: self.segment,
+            pose,
+            velocity: [step.x / dt, step.y / dt, step.yaw / dt],
+            distance_m: last.odom.distance_m + step.x.hypot(step.y),
+            score: Some(registration.score),
+            lost: None,
+        };
+        let from_keyframe = registration.pose;
+        if from_keyframe.x.hypot(from_keyframe.y) >= self.params.keyframe_distance_m
+            || wrap_angle(from_keyframe.yaw).abs() >= self.params.keyframe_yaw_rad
+        {
+            std::mem::swap(&mut self.keyframe, &mut self.query);
+            self.keyframe_pose = pose;
+        }
+        self.last = Some(Last { time_s, odom });
+        Ok(odom)
+    }
+
+    /// Forget the segment: the next scan starts a new one (a sensor gap the caller knows of).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+
+    fn start_segment(&mut self, time_s: f64, lost: Option<TrackLost>) -> Odom {
+        self.segment = self.segment.wrapping_add(1);
+        std::mem::swap(&mut self.keyframe, &mut self.query);
+        self.keyframe_pose = Pose2::default();
+        let odom = Odom {
+            segment: self.segment,
+            pose: Pose2::default(),
+            velocity: [0.0; 3],
+            distance_m: 0.0,
+            score: None,
+            lost,
+        };
+        self.last = Some(Last { time_s, odom });
+        odom
+    }
+}

@@ -1,0 +1,142 @@
+//! Tracking on synthetic scenes, and corrections on synthetic odometry.
+
+use super::*;
+use crate::config::TrackConfig;
+use crate::register::scene::{render, town};
+use crate::register::{wrap_angle, Pose2};
+
+fn geometry() -> Geometry {
+    Geometry::kitti_published()
+}
+
+/// A drive through the synthetic town at 10 Hz: 6 m/s along a gentle curve.
+fn drive(scans: usize) -> Vec<Pose2> {
+    (0..scans)
+        .map(|k| {
+            let t = k as f64 * 0.1;
+            let yaw = 0.3 * (0.4 * t).sin();
+            Pose2::new(-20.0 + 6.0 * t, 4.0 * (0.3 * t).sin(), yaw)
+        })
+        .collect()
+}
+
+fn odom(segment: u32, pose: Pose2, distance_m: f64) -> Odom {
+    Odom { segment, pose, velocity: [0.0; 3], distance_m, score: Some(0.9), lost: None }
+}
+
+fn fuser() -> Fuser {
+    Fuser::new(TrackConfig::default().fuse())
+}
+
+fn global(scan: u64, pose: Pose2) -> GlobalFix {
+    GlobalFix { scan, pose, covariance: [[0.01, 0.0], [0.0, 0.01]], yaw_variance: 1e-4 }
+}
+
+#[test]
+fn odometry_follows_a_drive() {
+    let g = geometry();
+    let world = town(7);
+    let truth = drive(60);
+    let mut odometry = Odometry::new(g, TrackConfig::default().odometry()).unwrap();
+    let mut last = None;
+    for (k, pose) in truth.iter().enumerate() {
+        let o = odometry.track(&render(&world, *pose, &g), k as f64 * 0.1).unwrap();
+        assert_eq!(o.segment, 0, "scan {k} broke the track: {:?}", o.lost);
+        last = Some(o);
+    }
+    let o = last.unwrap();
+    let want = truth[0].inverse().compose(&truth[59]);
+    let err = (o.pose.x - want.x).hypot(o.pose.y - want.y);
+    assert!(err < 0.3, "odometry {:?} vs {want:?}: {err:.3} m", o.pose);
+    assert!(wrap_angle(o.pose.yaw - want.yaw).abs() < 1f64.to_radians());
+    assert!((o.distance_m - 35.4).abs() < 1.0, "path length {}", o.distance_m);
+    assert!((o.velocity[0] - 6.0).abs() < 1.0, "forward speed {:?}", o.velocity);
+}
+
+#[test]
+fn empty_scans_and_gaps_break_the_track() {
+    let g = geometry();
+    let world = town(7);
+    let truth = drive(6);
+    let mut odometry = Odometry::new(g, TrackConfig::default().odometry()).unwrap();
+    assert_eq!(odometry.track(&render(&world, truth[0], &g), 0.0).unwrap().segment, 0);
+    assert_eq!(odometry.track(&render(&world, truth[1], &g), 0.1).unwrap().segment, 0);
+    let empty = BevImage::zeros(g.rows, g.cols);
+    assert!(matches!(odometry.track(&empty, 0.2), Err(TrackLost::Image(_))));
+    let o = odometry.track(&render(&world, truth[3], &g), 0.3).unwrap();
+    assert_eq!((o.segment, o.pose, o.score), (1, Pose2::default(), None));
+    let o = odometry.track(&render(&world, truth[4], &g), 2.0).unwrap();
+    assert_eq!(o.segment, 2);
+    assert!(matches!(o.lost, Some(TrackLost::Gap(_))));
+    let o = odometry.track(&render(&world, truth[5], &g), 2.1).unwrap();
+    assert_eq!((o.segment, o.lost), (2, None));
+}
+
+#[test]
+fn a_late_fix_corrects_the_current_scan_without_lag_error() {
+    // Odometry is the truth seen from an odom frame offset from the map by `offset`.
+    let offset = Pose2::new(100.0, -50.0, 0.7);
+    let truth: Vec<Pose2> = (0..20).map(|k| Pose2::new(k as f64, 0.1 * k as f64, 0.02 * k as f64)).collect();
+    let mut f = fuser();
+    for (k, t) in truth.iter().enumerate().take(12) {
+        f.record(k as u64, k as f64 * 0.1, odom(0, offset.inverse().compose(t), k as f64));
+    }
+    // The fix of scan 3 arrives while scan 11 is the newest.
+    assert_eq!(f.global(&global(3, truth[3])), GlobalOutcome::Initialised);
+    let newest = odom(0, offset.inverse().compose(&truth[11]), 11.0);
+    let p = f.map_pose(&newest).unwrap();
+    assert!((p.pose.x - truth[11].x).abs() < 1e-9 && (p.pose.y - truth[11].y).abs() < 1e-9);
+    assert!((p.pose.yaw - truth[11].yaw).abs() < 1e-9);
+    assert_eq!((p.correction_scan, p.resets), (3, 0));
+    // Covariance grows with the distance since the correction.
+    let later = f.map_pose(&odom(0, newest.pose, 111.0)).unwrap();
+    assert!(later.covariance[0][0] > p.covariance[0][0] + 1.0, "{later:?}");
+    assert!(p.since_correction_m > 7.9 && later.yaw_variance > p.yaw_variance);
+    assert_eq!(f.global(&global(99, truth[3])), GlobalOutcome::Stale);
+}
+
+#[test]
+fn consistent_fixes_are_blended_and_far_ones_need_confirmation() {
+    let mut f = fuser();
+    for k in 0..40u64 {
+        f.record(k, k as f64 * 0.1, odom(0, Pose2::new(k as f64, 0.0, 0.0), k as f64));
+    }
+    assert_eq!(f.global(&global(0, Pose2::new(0.0, 0.0, 0.0))), GlobalOutcome::Initialised);
+    // 20 m further on the tracker has drifted 0.3 m to the side: the fix pulls it most of the way.
+    assert_eq!(f.global(&global(20, Pose2::new(20.0, 0.3, 0.0))), GlobalOutcome::Applied);
+    let y = f.map_pose(&odom(0, Pose2::new(20.0, 0.0, 0.0), 20.0)).unwrap().pose.y;
+    assert!(y > 0.1 && y < 0.3, "blended lateral position {y}");
+    // A fix 30 m off is held, the pose unchanged; a second agreeing one re-localises.
+    assert_eq!(f.global(&global(25, Pose2::new(25.0, 30.0, 0.0))), GlobalOutcome::Held);
+    let held = f.map_pose(&odom(0, Pose2::new(25.0, 0.0, 0.0), 25.0)).unwrap();
+    assert!(held.pose.y < 1.0 && held.resets == 0);
+    assert_eq!(f.global(&global(30, Pose2::new(30.0, 30.2, 0.0))), GlobalOutcome::Relocalised);
+    let moved = f.map_pose(&odom(0, Pose2::new(30.0, 0.0, 0.0), 30.0)).unwrap();
+    assert!((moved.pose.y - 30.2).abs() < 1e-9 && moved.resets == 1, "{moved:?}");
+    // Two far fixes that disagree with each other do not.
+    assert_eq!(f.global(&global(33, Pose2::new(33.0, -40.0, 0.0))), GlobalOutcome::Held);
+    assert_eq!(f.global(&global(36, Pose2::new(36.0, 60.0, 0.0))), GlobalOutcome::Held);
+    assert_eq!(f.resets(), 1);
+}
+
+#[test]
+fn a_new_segment_has_no_pose_until_its_own_fix() {
+    let mut f = fuser();
+    f.record(0, 0.0, odom(0, Pose2::default(), 0.0));
+    assert_eq!(f.global(&global(0, Pose2::new(5.0, 5.0, 0.0))), GlobalOutcome::Initialised);
+    f.record(1, 0.1, odom(1, Pose2::default(), 0.0));
+    assert!(f.map_pose(&odom(1, Pose2::default(), 0.0)).is_none());
+    assert_eq!(f.global(&global(1, Pose2::new(6.0, 5.0, 0.1))), GlobalOutcome::Initialised);
+    let p = f.map_pose(&odom(1, Pose2::default(), 0.0)).unwrap();
+    assert_eq!(p.resets, 1);
+    assert!((p.pose.x - 6.0).abs() < 1e-12);
+}
+
+#[test]
+fn no_map_pose_beyond_the_uncorrected_distance() {
+    let mut f = fuser();
+    f.record(0, 0.0, odom(0, Pose2::default(), 0.0));
+    f.global(&global(0, Pose2::default()));
+    let far = TrackConfig::default().max_uncorrected_m + 1.0;
+    assert!(f.map_pose(&odom(0, Pose2::new(far, 0.0, 0.0), far)).is_none());
+}
