@@ -300,6 +300,8 @@ pub struct MapConfig {
 }
 
 impl MapConfig {
+    /// Default of `accept_feature_distance`.
+    pub const DEFAULT_ACCEPT_FEATURE_DISTANCE: f64 = 1.0;
     /// Default of `register_top_k` (docs/register.md: 3 candidates cost about 5 ms a scan).
     pub const DEFAULT_REGISTER_TOP_K: usize = 3;
     /// Default of `accept_registration_score` (docs/register.md: every wrong registration measured
@@ -315,7 +317,7 @@ fn default_accept_score() -> f64 {
 }
 
 fn default_accept() -> f64 {
-    1.0
+    MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE
 }
 
 /// Stage queues.
@@ -435,7 +437,7 @@ impl TrackConfig {
     }
 
     /// Range checks.
-    fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let t = self;
         let positive_all = [
             t.window_m,

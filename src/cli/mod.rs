@@ -12,6 +12,7 @@ mod map;
 mod points;
 mod run;
 mod simulate;
+mod track_eval;
 
 use std::path::PathBuf;
 
@@ -47,6 +48,8 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Localisation quality of a map on a query set.
     Eval(eval::EvalArgs),
+    /// A recorded drive replayed at 10 Hz through the tracker with late global fixes.
+    TrackEval(track_eval::TrackEvalArgs),
     /// Build or inspect map files.
     #[command(subcommand)]
     Map(map::MapCommand),
@@ -96,6 +99,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Bench(args) => bench::run(&args),
         Command::Map(command) => map::run(&command),
         Command::Eval(args) => eval::run(&args),
+        Command::TrackEval(args) => track_eval::run(&args),
         Command::Bev(args) => bev::run(&args),
         Command::Points(args) => points::run(&args),
         Command::Simulate(args) => simulate::run(&args),

@@ -4,6 +4,7 @@
 #[cfg(feature = "onnx")]
 mod batch;
 mod cache;
+mod drive;
 mod localization;
 mod plots;
 mod retrieval;
@@ -11,6 +12,7 @@ mod retrieval;
 #[cfg(feature = "onnx")]
 pub use batch::{describe_images, describe_paths, BatchError, Described};
 pub use cache::{content_key, CacheError, DescriptorCache};
+pub use drive::{quantile, relative_drift, DRIFT_LENGTHS_M};
 pub use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
-pub use plots::{write_plots, PlotError};
+pub use plots::{write_plots, write_trajectory, PlotError};
 pub use retrieval::{recall, RecallReport};

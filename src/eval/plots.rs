@@ -1,5 +1,5 @@
 //! PNG plots of an evaluation (plotters): the position-error CDF the paper plots, the
-//! precision-recall curve, and recovered against true reference distances.
+//! precision-recall curve, recovered against true reference distances, and a tracked trajectory.
 //!
 //! Text needs a TrueType font; plotters' ab_glyph backend has none built in, so one is read from
 //! `$BEVPLACE_FONT` or the usual Debian paths (package fonts-dejavu-core).
@@ -147,5 +147,55 @@ fn distance_scatter(path: &Path, answerable: &[&QueryOutcome]) -> Result<(), Plo
         .draw_series(pairs.iter().map(|&(x, y)| Circle::new((x, y.min(top)), 2, BLUE.mix(0.3).filled())))
         .map_err(|e| fail(&e))?;
     chart.draw_series(LineSeries::new([(0.0, 0.0), (top, top)], BLACK.stroke_width(1))).map_err(|e| fail(&e))?;
+    root.present().map_err(|e| fail(&e))
+}
+
+/// A drive seen from above: the true trajectory in grey, ours as dots coloured by position error
+/// (green 0 m, through yellow, to red at `red_at_m` and beyond). `ours`: (x, y, error m).
+pub fn write_trajectory(
+    path: &Path,
+    truth: &[(f64, f64)],
+    ours: &[(f64, f64, f64)],
+    red_at_m: f64,
+) -> Result<(), PlotError> {
+    ensure_font()?;
+    let fail = |e: &dyn std::fmt::Display| PlotError::Draw { path: path.to_path_buf(), reason: e.to_string() };
+    let all = truth.iter().copied().chain(ours.iter().map(|p| (p.0, p.1)));
+    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+    for (x, y) in all {
+        lo = (lo.0.min(x), lo.1.min(y));
+        hi = (hi.0.max(x), hi.1.max(y));
+    }
+    if !(lo.0.is_finite() && hi.0.is_finite()) {
+        lo = (0.0, 0.0);
+        hi = (1.0, 1.0);
+    }
+    // Equal scales on both axes, with a margin.
+    let side = (hi.0 - lo.0).max(hi.1 - lo.1).max(1.0) * 1.05;
+    let centre = ((lo.0 + hi.0) / 2.0, (lo.1 + hi.1) / 2.0);
+    let root = BitMapBackend::new(path, (800, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| fail(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("Trajectory: truth (grey), ours by error (green 0 m .. red {red_at_m} m)"), ("sans-serif", 20))
+        .margin(16)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(centre.0 - side / 2.0..centre.0 + side / 2.0, centre.1 - side / 2.0..centre.1 + side / 2.0)
+        .map_err(|e| fail(&e))?;
+    chart.configure_mesh().x_desc("x (m)").y_desc("y (m)").draw().map_err(|e| fail(&e))?;
+    chart
+        .draw_series(LineSeries::new(truth.iter().copied(), RGBColor(150, 150, 150).stroke_width(3)))
+        .map_err(|e| fail(&e))?;
+    let colour = |e: f64| {
+        let t = (e / red_at_m).clamp(0.0, 1.0);
+        if t < 0.5 {
+            RGBColor((510.0 * t) as u8, 180, 0)
+        } else {
+            RGBColor(255, (180.0 * (2.0 - 2.0 * t)) as u8, 0)
+        }
+    };
+    chart
+        .draw_series(ours.iter().map(|&(x, y, e)| Circle::new((x, y), 2, colour(e).filled())))
+        .map_err(|e| fail(&e))?;
     root.present().map_err(|e| fail(&e))
 }

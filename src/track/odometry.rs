@@ -5,7 +5,9 @@
 //! poses have no known relation to the previous segment's.
 //!
 //! Drift accrues only when the keyframe moves (a new keyframe when the scan is far enough from the old
-//! one in distance or heading), so a robot standing still does not drift.
+//! one in distance or heading), so a robot standing still does not drift. When the keyframe does not
+//! register (the scene changed: traffic, sparse structure), the previous scan is tried before the
+//! segment ends, and the scan becomes the keyframe.
 
 use std::f64::consts::PI;
 
@@ -75,8 +77,12 @@ pub struct OdometryError(String);
 pub struct Odometry {
     params: OdometryParams,
     registrar: Registrar,
-    keyframe: Prepared,
-    query: Prepared,
+    /// Prepared images: the keyframe, the previous scan and the query are three of them by index
+    /// (the keyframe and the previous scan may be one), so nothing is copied.
+    images: [Prepared; 3],
+    keyframe: usize,
+    previous: usize,
+    query: usize,
     /// Odom pose of the keyframe.
     keyframe_pose: Pose2,
     last: Option<Last>,
@@ -102,15 +108,17 @@ impl Odometry {
         }
         let config = RegisterConfig { max_translation_m: p.window_m, ..RegisterConfig::default() };
         let registrar = Registrar::new(geometry, config).map_err(|e| OdometryError(e.to_string()))?;
-        let (keyframe, query) = (registrar.prepared(), registrar.prepared());
-        // The first segment is numbered 0.
+        let images = [registrar.prepared(), registrar.prepared(), registrar.prepared()];
         Ok(Odometry {
             params,
             registrar,
-            keyframe,
-            query,
+            images,
+            keyframe: 0,
+            previous: 0,
+            query: 1,
             keyframe_pose: Pose2::default(),
             last: None,
+            // The first segment is numbered 0.
             segment: u32::MAX,
         })
     }
@@ -124,11 +132,11 @@ impl Odometry {
     /// the current segment or, when it cannot ([`Odom::lost`] says why), as the origin of the next.
     /// `Err`: the image itself is unusable (too little structure); the next scan starts a new segment.
     pub fn track(&mut self, image: &BevImage, time_s: f64) -> Result<Odom, TrackLost> {
-        if let Err(e) = self.registrar.prepare(image, &mut self.query) {
+        if let Err(e) = self.registrar.prepare(image, &mut self.images[self.query]) {
             self.last = None;
             return Err(TrackLost::Image(e));
         }
-        if self.query.occupied() < MIN_OCCUPIED {
+        if self.images[self.query].occupied() < MIN_OCCUPIED {
             self.last = None;
             return Err(TrackLost::Image(NoRegistration::EmptyQuery));
         }
@@ -139,17 +147,27 @@ impl Odometry {
         if !(dt > 0.0 && dt <= self.params.max_gap_s) {
             return Ok(self.start_segment(time_s, Some(TrackLost::Gap(dt))));
         }
-        // Constant velocity: the motion of the last step repeated over dt, relative to the keyframe.
+        // Constant velocity: the motion of the last step repeated over dt.
         let v = last.odom.velocity;
         let predicted = last.odom.pose.compose(&Pose2::new(v[0] * dt, v[1] * dt, v[2] * dt));
-        let prior = self.keyframe_pose.inverse().compose(&predicted);
-        let window = SearchWindow::around(prior, self.params.window_m, self.params.window_yaw_rad);
-        let registration = match self.registrar.register(&self.query, &self.keyframe, &window) {
-            Ok(r) if r.score >= self.params.accept_score => r,
-            Ok(r) => return Ok(self.start_segment(time_s, Some(TrackLost::LowScore(r.score)))),
-            Err(e) => return Ok(self.start_segment(time_s, Some(TrackLost::Registration(e)))),
+        let from_keyframe = self.register(self.keyframe, self.keyframe_pose.inverse().compose(&predicted));
+        let (registration, fell_back) = match from_keyframe {
+            Ok(r) if r.score >= self.params.accept_score => (r, false),
+            first => match (self.previous != self.keyframe)
+                .then(|| self.register(self.previous, last.odom.pose.inverse().compose(&predicted)))
+            {
+                Some(Ok(r)) if r.score >= self.params.accept_score => (r, true),
+                _ => {
+                    let lost = match first {
+                        Ok(r) => TrackLost::LowScore(r.score),
+                        Err(e) => TrackLost::Registration(e),
+                    };
+                    return Ok(self.start_segment(time_s, Some(lost)));
+                }
+            },
         };
-        let pose = self.keyframe_pose.compose(&registration.pose);
+        let base = if fell_back { last.odom.pose } else { self.keyframe_pose };
+        let pose = base.compose(&registration.pose);
         let step = last.odom.pose.inverse().compose(&pose);
         let odom = Odom {
             segment: self.segment,
@@ -159,15 +177,29 @@ impl Odometry {
             score: Some(registration.score),
             lost: None,
         };
-        let from_keyframe = registration.pose;
-        if from_keyframe.x.hypot(from_keyframe.y) >= self.params.keyframe_distance_m
+        let from_keyframe = self.keyframe_pose.inverse().compose(&pose);
+        if fell_back
+            || from_keyframe.x.hypot(from_keyframe.y) >= self.params.keyframe_distance_m
             || wrap_angle(from_keyframe.yaw).abs() >= self.params.keyframe_yaw_rad
         {
-            std::mem::swap(&mut self.keyframe, &mut self.query);
+            self.keyframe = self.query;
             self.keyframe_pose = pose;
         }
+        self.previous = self.query;
+        self.query = self.free();
         self.last = Some(Last { time_s, odom });
         Ok(odom)
+    }
+
+    /// Register the query against image `reference` around `prior` (the query in its frame).
+    fn register(&mut self, reference: usize, prior: Pose2) -> Result<crate::register::Registration, NoRegistration> {
+        let window = SearchWindow::around(prior, self.params.window_m, self.params.window_yaw_rad);
+        self.registrar.register(&self.images[self.query], &self.images[reference], &window)
+    }
+
+    /// An image buffer that is neither the keyframe nor the previous scan.
+    fn free(&self) -> usize {
+        (0..3).find(|&i| i != self.keyframe && i != self.previous).expect("three buffers, two in use")
     }
 
     /// Forget the segment: the next scan starts a new one (a sensor gap the caller knows of).
@@ -177,7 +209,9 @@ impl Odometry {
 
     fn start_segment(&mut self, time_s: f64, lost: Option<TrackLost>) -> Odom {
         self.segment = self.segment.wrapping_add(1);
-        std::mem::swap(&mut self.keyframe, &mut self.query);
+        self.keyframe = self.query;
+        self.previous = self.query;
+        self.query = self.free();
         self.keyframe_pose = Pose2::default();
         let odom = Odom {
             segment: self.segment,

@@ -1,0 +1,364 @@
+//! `track-eval`: a recorded drive replayed frame by frame at 10 Hz on a simulated clock through the
+//! tracker, with the global path's fixes arriving as late as they would on the robot.
+//!
+//! Clock: frame k of the drive is at k x 100 ms. The global path takes one frame at a time: started at
+//! frame k (when it is free, and with `--global-every N` at least N frames after the previous start),
+//! its fix becomes available at frame k + ceil(L / 100 ms), L the inference time (measured on this
+//! machine, median) plus the measured retrieval and registration of that query, or `--global-latency-ms`.
+//! At each frame the fixes that became available are offered to the tracker first, then the frame is
+//! tracked and its fix scored.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use sha2::{Digest, Sha256};
+
+use bevplace_edge::config::{apply_override, MapConfig, TrackConfig};
+use bevplace_edge::dataset::{read_poses, FrameRange};
+use bevplace_edge::eval::{quantile, relative_drift, write_trajectory};
+use bevplace_edge::locate::{EstimateParams, FixQuality, LocateTimes, Locator, PoseParams};
+use bevplace_edge::map::Map;
+use bevplace_edge::register::{wrap_angle, Geometry, Pose2};
+use bevplace_edge::track::{GlobalFix, GlobalOutcome, Tracker};
+
+use super::input::{Frames, InputArgs};
+use super::ModelArgs;
+
+/// Frame period of the replay (KITTI records at 10 Hz).
+const FRAME_S: f64 = 0.1;
+
+/// Arguments of `track-eval`.
+#[derive(Args)]
+pub struct TrackEvalArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    /// Map file (the database part of the sequence).
+    #[arg(long)]
+    map: PathBuf,
+    #[command(flatten)]
+    input: InputArgs,
+    /// Poses of the frames, KITTI layout.
+    #[arg(long)]
+    poses: PathBuf,
+    /// Frames of the drive, end-exclusive (default: all).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Start a global fix at most every N frames (default: whenever the global path is free).
+    #[arg(long)]
+    global_every: Option<usize>,
+    /// Latency of every global fix (ms) instead of the measured one.
+    #[arg(long)]
+    global_latency_ms: Option<f64>,
+    /// A `[track]` setting, `track.key=value` (repeatable); the rest are the defaults of `run`.
+    #[arg(long = "set")]
+    set: Vec<String>,
+    /// Descriptor cache folder.
+    #[arg(long, default_value = "target/descriptor-cache")]
+    cache_dir: PathBuf,
+    /// Write track.csv and trajectory.png into this folder.
+    #[arg(long)]
+    plots: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(serde::Serialize, Default)]
+struct Outcomes {
+    initialised: usize,
+    applied: usize,
+    held: usize,
+    relocalised: usize,
+    stale: usize,
+    /// Global queries that gave no registered pose (not recognised, or position only).
+    no_pose: usize,
+}
+
+#[derive(serde::Serialize)]
+struct Summary {
+    frames: usize,
+    first_fix_frame: Option<usize>,
+    fixed_fraction: f64,
+    covered_frames: usize,
+    error_median_m: f64,
+    error_p90_m: f64,
+    error_p99_m: f64,
+    error_max_m: f64,
+    yaw_error_median_deg: f64,
+    yaw_error_p99_deg: f64,
+    drift_translation_pct: f64,
+    drift_yaw_deg_per_100m: f64,
+    drift_pairs: usize,
+    track_ms_median: f64,
+    track_ms_p99: f64,
+    track_breaks: usize,
+    relocalisations: u8,
+    uncovered_frames: usize,
+    uncovered_fixed: usize,
+    uncovered_error_median_m: f64,
+    uncovered_error_p90_m: f64,
+    global_started: usize,
+    global_latency_ms_median: f64,
+    inference_ms_median: f64,
+    global: Outcomes,
+}
+
+/// One frame of the replay.
+struct Row {
+    frame: usize,
+    truth: Pose2,
+    covered: bool,
+    fix: Option<(Pose2, f64)>,
+    odom: Option<(u32, Pose2)>,
+    lost: Option<String>,
+    global: Option<GlobalOutcome>,
+}
+
+/// The `[track]` settings with `--set` overrides applied.
+fn track_config(set: &[String]) -> anyhow::Result<TrackConfig> {
+    let mut tree = toml::Table::new();
+    for spec in set {
+        anyhow::ensure!(spec.starts_with("track."), "--set {spec}: only track.* settings apply to track-eval");
+        apply_override(&mut tree, spec)?;
+    }
+    let config: TrackConfig = match tree.remove("track") {
+        Some(t) => t.try_into().context("the [track] settings")?,
+        None => TrackConfig::default(),
+    };
+    config.validate()?;
+    Ok(config)
+}
+
+/// Run `track-eval`.
+pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
+    let track = track_config(&args.set)?;
+    let model_bytes =
+        std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
+    let map = Arc::new(Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?);
+    let projection = match (args.input.projection()?, &map.header().projection) {
+        (Some(query), Some(_)) => {
+            map.check_projection(&query, &args.map.display().to_string())?;
+            query
+        }
+        (Some(p), None) => p,
+        (None, Some(p)) => p.clone(),
+        (None, None) => anyhow::bail!("neither the map nor the frames state their projection: pass --preset"),
+    };
+    let poses = read_poses(&args.poses)?;
+    let Frames { indices, described, images, .. } =
+        args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
+    let inference_ms = inference_ms(&args.model, &described.times_ms, &images)?;
+    let params = EstimateParams {
+        accept_feature_distance: MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE,
+        ..EstimateParams::for_map(&map)
+    };
+    let pose = PoseParams {
+        top_k: MapConfig::DEFAULT_REGISTER_TOP_K,
+        accept_score: MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE,
+        window_m: map.reference_radius_m(),
+    };
+    let mut locator = Locator::new(map.clone(), &projection, params, pose)?;
+    let geometry = Geometry::from_bev_params(&projection);
+    let mut tracker = Tracker::new(geometry, track.odometry(), track.fuse())?;
+
+    let radius = map.reference_radius_m();
+    let mut rows = Vec::with_capacity(images.len());
+    let mut odometry = Vec::with_capacity(images.len());
+    let mut track_ms = Vec::with_capacity(images.len());
+    let mut latencies = Vec::new();
+    let mut pending: Vec<(usize, Option<GlobalFix>)> = Vec::new();
+    let mut free_at = 0usize;
+    let mut last_start: Option<usize> = None;
+    let mut outcomes = Outcomes::default();
+    let mut breaks = 0;
+    for (k, (&frame, image)) in indices.iter().zip(&images).enumerate() {
+        let p = poses[frame];
+        let truth = Pose2::new(p.position[0], p.position[1], p.yaw);
+        let mut global = None;
+        pending.sort_by_key(|g| g.0);
+        while pending.first().is_some_and(|g| g.0 <= k) {
+            let (_, fix) = pending.remove(0);
+            let outcome = match fix {
+                Some(fix) => tracker.global(&fix),
+                None => {
+                    outcomes.no_pose += 1;
+                    continue;
+                }
+            };
+            match outcome {
+                GlobalOutcome::Initialised => outcomes.initialised += 1,
+                GlobalOutcome::Applied => outcomes.applied += 1,
+                GlobalOutcome::Held => outcomes.held += 1,
+                GlobalOutcome::Relocalised => outcomes.relocalised += 1,
+                GlobalOutcome::Stale => outcomes.stale += 1,
+            }
+            global = Some(outcome);
+        }
+        let t = Instant::now();
+        let tracked = tracker.scan(k as u64, k as f64 * FRAME_S, image);
+        track_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        breaks += usize::from(tracked.lost.is_some());
+        let odom = tracked.odom.map(|o| (o.segment, o.pose));
+        odometry.push(odom);
+        let fix = tracked.map.map(|m| {
+            let error = (m.pose.x - truth.x).hypot(m.pose.y - truth.y);
+            (m.pose, error)
+        });
+        let covered = !map.within(p.position, radius).is_empty();
+        rows.push(Row { frame, truth, covered, fix, odom, lost: tracked.lost.map(|l| l.to_string()), global });
+
+        let due = last_start.is_none_or(|s| k >= s + args.global_every.unwrap_or(1));
+        if k >= free_at && due {
+            let mut times = LocateTimes::default();
+            let t = Instant::now();
+            let located = locator.locate(image, described.descriptors[k].values(), &mut times);
+            let latency_ms = args.global_latency_ms.unwrap_or(inference_ms + t.elapsed().as_secs_f64() * 1e3);
+            let ready = k + (latency_ms / (FRAME_S * 1e3)).ceil().max(1.0) as usize;
+            let fix = located.ok().and_then(|f| match (f.quality, f.yaw_rad, f.yaw_variance) {
+                (FixQuality::Registered, Some(yaw), Some(yaw_variance)) => Some(GlobalFix {
+                    scan: k as u64,
+                    pose: Pose2::new(f.position[0], f.position[1], yaw),
+                    covariance: f.covariance,
+                    yaw_variance,
+                }),
+                _ => None,
+            });
+            pending.push((ready, fix));
+            latencies.push(latency_ms);
+            free_at = ready;
+            last_start = Some(k);
+        }
+    }
+
+    let truth: Vec<Pose2> = rows.iter().map(|r| r.truth).collect();
+    let (drift_t, drift_r, drift_pairs) = relative_drift(&truth, &odometry);
+    let first_fix = rows.iter().position(|r| r.fix.is_some());
+    let after: &[Row] = first_fix.map_or(&[], |i| &rows[i..]);
+    let fixed_after = after.iter().filter(|r| r.fix.is_some()).count();
+    let covered_errors: Vec<f64> = rows.iter().filter(|r| r.covered).filter_map(|r| r.fix.map(|f| f.1)).collect();
+    let yaw_errors: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.covered)
+        .filter_map(|r| r.fix.map(|f| wrap_angle(f.0.yaw - r.truth.yaw).abs().to_degrees()))
+        .collect();
+    let uncovered: Vec<&Row> = rows.iter().filter(|r| !r.covered).collect();
+    let uncovered_errors: Vec<f64> = uncovered.iter().filter_map(|r| r.fix.map(|f| f.1)).collect();
+    let summary = Summary {
+        frames: rows.len(),
+        first_fix_frame: first_fix.map(|i| rows[i].frame),
+        fixed_fraction: fixed_after as f64 / after.len().max(1) as f64,
+        covered_frames: rows.len() - uncovered.len(),
+        error_median_m: quantile(&covered_errors, 0.5),
+        error_p90_m: quantile(&covered_errors, 0.9),
+        error_p99_m: quantile(&covered_errors, 0.99),
+        error_max_m: quantile(&covered_errors, 1.0),
+        yaw_error_median_deg: quantile(&yaw_errors, 0.5),
+        yaw_error_p99_deg: quantile(&yaw_errors, 0.99),
+        drift_translation_pct: drift_t,
+        drift_yaw_deg_per_100m: drift_r,
+        drift_pairs,
+        track_ms_median: quantile(&track_ms, 0.5),
+        track_ms_p99: quantile(&track_ms, 0.99),
+        track_breaks: breaks,
+        relocalisations: tracker.resets(),
+        uncovered_frames: uncovered.len(),
+        uncovered_fixed: uncovered_errors.len(),
+        uncovered_error_median_m: quantile(&uncovered_errors, 0.5),
+        uncovered_error_p90_m: quantile(&uncovered_errors, 0.9),
+        global_started: latencies.len(),
+        global_latency_ms_median: quantile(&latencies, 0.5),
+        inference_ms_median: inference_ms,
+        global: outcomes,
+    };
+    if let Some(dir) = &args.plots {
+        write_outputs(dir, &rows)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        let s = &summary;
+        println!(
+            "{} frames, first fix at frame {:?}, fixed after it {:.4}; {} within the map's reference radius",
+            s.frames, s.first_fix_frame, s.fixed_fraction, s.covered_frames
+        );
+        println!(
+            "covered: error median {:.3} m, p90 {:.3} m, p99 {:.3} m, max {:.3} m; yaw median {:.3} deg",
+            s.error_median_m, s.error_p90_m, s.error_p99_m, s.error_max_m, s.yaw_error_median_deg
+        );
+        println!(
+            "uncovered: {} frames, {} fixed, error median {:.3} m, p90 {:.3} m",
+            s.uncovered_frames, s.uncovered_fixed, s.uncovered_error_median_m, s.uncovered_error_p90_m
+        );
+        println!(
+            "odometry alone: drift {:.3} % and {:.3} deg/100 m over {} KITTI segments; tracking {:.2} ms median, {} breaks",
+            s.drift_translation_pct, s.drift_yaw_deg_per_100m, s.drift_pairs, s.track_ms_median, s.track_breaks
+        );
+        println!(
+            "global: {} started, latency median {:.0} ms (inference {:.0} ms); {} relocalisations; outcomes {}",
+            s.global_started,
+            s.global_latency_ms_median,
+            s.inference_ms_median,
+            s.relocalisations,
+            serde_json::to_string(&s.global)?
+        );
+    }
+    Ok(())
+}
+
+/// Median inference time (ms): of the descriptors computed in this run, or measured on a few frames.
+fn inference_ms(
+    model: &ModelArgs,
+    computed_ms: &[f64],
+    images: &[bevplace_edge::bev::BevImage],
+) -> anyhow::Result<f64> {
+    let mut times = computed_ms.to_vec();
+    if times.len() < 5 {
+        let mut m = model.load()?;
+        for image in images.iter().take(5) {
+            let t = Instant::now();
+            m.describe(image)?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    anyhow::ensure!(!times.is_empty(), "no frames to time the model on");
+    Ok(super::median(&mut times))
+}
+
+fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let mut csv = std::fs::File::create(dir.join("track.csv"))?;
+    writeln!(
+        csv,
+        "frame,true_x,true_y,true_yaw_deg,covered,x,y,yaw_deg,error_m,global,segment,odom_x,odom_y,odom_yaw_deg,lost"
+    )?;
+    for r in rows {
+        let (x, y, yaw, e) = match r.fix {
+            Some((p, e)) => (p.x.to_string(), p.y.to_string(), p.yaw.to_degrees().to_string(), e.to_string()),
+            None => Default::default(),
+        };
+        let g = r.global.map(|g| format!("{g:?}")).unwrap_or_default();
+        let o =
+            r.odom.map(|(s, p)| format!("{s},{},{},{}", p.x, p.y, p.yaw.to_degrees())).unwrap_or_else(|| ",,,".into());
+        writeln!(
+            csv,
+            "{},{},{},{},{},{x},{y},{yaw},{e},{g},{o},{}",
+            r.frame,
+            r.truth.x,
+            r.truth.y,
+            r.truth.yaw.to_degrees(),
+            r.covered,
+            r.lost.as_deref().unwrap_or("")
+        )?;
+    }
+    let truth: Vec<(f64, f64)> = rows.iter().map(|r| (r.truth.x, r.truth.y)).collect();
+    let ours: Vec<(f64, f64, f64)> = rows.iter().filter_map(|r| r.fix.map(|(p, e)| (p.x, p.y, e))).collect();
+    match write_trajectory(&dir.join("trajectory.png"), &truth, &ours, 1.5) {
+        Ok(()) => log::info!("plot: {}", dir.join("trajectory.png").display()),
+        Err(e) => log::warn!("track.csv written, trajectory.png not: {e}"),
+    }
+    Ok(())
+}
