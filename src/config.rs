@@ -375,9 +375,11 @@ pub struct TrackConfig {
     pub confirm_yaw_deg: f64,
     /// ... when their scans are at most this far apart in time (s).
     pub confirm_within_s: f64,
-    /// Position standard deviation the tracked pose gains per metre travelled since a correction.
+    /// Position standard deviation the tracked pose gains per metre travelled since a correction
+    /// (docs/track.md: measured odometry drift on KITTI).
     pub drift_fraction: f64,
-    /// Heading standard deviation gained per metre travelled (degrees/m).
+    /// Heading standard deviation gained per metre travelled (degrees/m); its integral adds to the
+    /// position's.
     pub yaw_drift_deg_per_m: f64,
     /// Beyond this distance since the last correction (m), no fix is given out.
     pub max_uncorrected_m: f64,
@@ -392,7 +394,7 @@ impl Default for TrackConfig {
             window_m: 1.5,
             window_yaw_deg: 10.0,
             accept_score: 0.6,
-            keyframe_distance_m: 2.0,
+            keyframe_distance_m: 6.0,
             keyframe_yaw_deg: 10.0,
             max_gap_s: 0.5,
             gate_m: 1.0,
@@ -400,9 +402,9 @@ impl Default for TrackConfig {
             confirm_m: 1.0,
             confirm_yaw_deg: 3.0,
             confirm_within_s: 10.0,
-            drift_fraction: 0.02,
-            yaw_drift_deg_per_m: 0.01,
-            max_uncorrected_m: 1000.0,
+            drift_fraction: 0.03,
+            yaw_drift_deg_per_m: 0.05,
+            max_uncorrected_m: 500.0,
             history: 100,
         }
     }

@@ -90,6 +90,7 @@ struct Summary {
     error_max_m: f64,
     yaw_error_median_deg: f64,
     yaw_error_p99_deg: f64,
+    within_3_sigma: f64,
     drift_translation_pct: f64,
     drift_yaw_deg_per_100m: f64,
     drift_pairs: usize,
@@ -113,6 +114,8 @@ struct Row {
     truth: Pose2,
     covered: bool,
     fix: Option<(Pose2, f64)>,
+    /// Largest position standard deviation the fix stated (m).
+    sigma_m: Option<f64>,
     odom: Option<(u32, Pose2)>,
     lost: Option<String>,
     global: Option<GlobalOutcome>,
@@ -208,8 +211,13 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
             let error = (m.pose.x - truth.x).hypot(m.pose.y - truth.y);
             (m.pose, error)
         });
+        let sigma_m = tracked.map.map(|m| {
+            let c = m.covariance;
+            let (mean, det) = ((c[0][0] + c[1][1]) / 2.0, c[0][0] * c[1][1] - c[0][1] * c[1][0]);
+            (mean + (mean * mean - det).max(0.0).sqrt()).max(0.0).sqrt()
+        });
         let covered = !map.within(p.position, radius).is_empty();
-        rows.push(Row { frame, truth, covered, fix, odom, lost: tracked.lost.map(|l| l.to_string()), global });
+        rows.push(Row { frame, truth, covered, fix, sigma_m, odom, lost: tracked.lost.map(|l| l.to_string()), global });
 
         let due = last_start.is_none_or(|s| k >= s + args.global_every.unwrap_or(1));
         if k >= free_at && due {
@@ -258,6 +266,11 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
         error_max_m: quantile(&covered_errors, 1.0),
         yaw_error_median_deg: quantile(&yaw_errors, 0.5),
         yaw_error_p99_deg: quantile(&yaw_errors, 0.99),
+        within_3_sigma: {
+            let fixed: Vec<&Row> = rows.iter().filter(|r| r.fix.is_some()).collect();
+            let inside = fixed.iter().filter(|r| r.fix.zip(r.sigma_m).is_some_and(|(f, s)| f.1 <= 3.0 * s)).count();
+            inside as f64 / fixed.len().max(1) as f64
+        },
         drift_translation_pct: drift_t,
         drift_yaw_deg_per_100m: drift_r,
         drift_pairs,
@@ -286,8 +299,9 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
             s.frames, s.first_fix_frame, s.fixed_fraction, s.covered_frames
         );
         println!(
-            "covered: error median {:.3} m, p90 {:.3} m, p99 {:.3} m, max {:.3} m; yaw median {:.3} deg",
-            s.error_median_m, s.error_p90_m, s.error_p99_m, s.error_max_m, s.yaw_error_median_deg
+            "covered: error median {:.3} m, p90 {:.3} m, p99 {:.3} m, max {:.3} m; yaw median {:.3} deg; \
+             {:.4} of all fixes within 3 stated sigma",
+            s.error_median_m, s.error_p90_m, s.error_p99_m, s.error_max_m, s.yaw_error_median_deg, s.within_3_sigma
         );
         println!(
             "uncovered: {} frames, {} fixed, error median {:.3} m, p90 {:.3} m",
@@ -345,13 +359,14 @@ fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> anyhow::Result<()> {
             r.odom.map(|(s, p)| format!("{s},{},{},{}", p.x, p.y, p.yaw.to_degrees())).unwrap_or_else(|| ",,,".into());
         writeln!(
             csv,
-            "{},{},{},{},{},{x},{y},{yaw},{e},{g},{o},{}",
+            "{},{},{},{},{},{x},{y},{yaw},{e},{g},{o},{},{}",
             r.frame,
             r.truth.x,
             r.truth.y,
             r.truth.yaw.to_degrees(),
             r.covered,
-            r.lost.as_deref().unwrap_or("")
+            r.lost.as_deref().unwrap_or(""),
+            r.sigma_m.map(|v| v.to_string()).unwrap_or_default()
         )?;
     }
     let truth: Vec<(f64, f64)> = rows.iter().map(|r| (r.truth.x, r.truth.y)).collect();

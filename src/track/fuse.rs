@@ -11,8 +11,11 @@
 //! - A fix outside the gate is held; when a second one within `confirm_within_s` agrees with it (within
 //!   `confirm_m`, `confirm_yaw_rad`), the correction jumps to it: a re-localisation, counted in
 //!   [`Fuser::resets`].
-//! - The tracked pose's covariance is the correction's plus `(drift_fraction * d)^2` per axis (and
-//!   `(yaw_drift_rad_per_m * d)^2` in yaw), d the distance travelled since the last correction.
+//! - The tracked pose's covariance is the correction's plus, per axis, the square of
+//!   `drift_fraction * d + yaw_drift_rad_per_m * d^2 / 2` (a heading error growing linearly with d
+//!   displaces the position by its integral), and `(yaw_drift_rad_per_m * d)^2` in yaw, d the distance
+//!   travelled since the last correction. Applied corrections that move the pose by more than `gate_m`
+//!   count as resets too (the consumer sees a jump).
 //!
 //! Only fixes with heading (registered) correct: a position-only fix cannot tie the odom frame's
 //! orientation to the map.
@@ -185,6 +188,9 @@ impl Fuser {
             let step = gain * e;
             let corrected = Pose2::new(predicted.x + step.x, predicted.y + step.y, predicted.yaw + k_yaw * e_yaw);
             let covariance = (Matrix2::identity() - gain) * p;
+            if step.norm() > self.params.gate_m {
+                self.resets = self.resets.wrapping_add(1);
+            }
             self.correction = Some(Correction {
                 map_from_odom: corrected.compose(&rec.odom.pose.inverse()),
                 covariance: (covariance + covariance.transpose()) * 0.5,
@@ -233,7 +239,7 @@ impl Fuser {
     /// Covariance of the tracked pose at odometry path length `distance_m` under correction `c`.
     fn tracked_covariance(&self, c: &Correction, distance_m: f64) -> (Matrix2<f64>, f64) {
         let d = (distance_m - c.at_distance_m).abs();
-        let grow = (self.params.drift_fraction * d).powi(2);
+        let grow = (self.params.drift_fraction * d + self.params.yaw_drift_rad_per_m * d * d / 2.0).powi(2);
         let grow_yaw = (self.params.yaw_drift_rad_per_m * d).powi(2);
         (c.covariance + Matrix2::identity() * grow, c.yaw_variance + grow_yaw)
     }
