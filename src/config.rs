@@ -66,9 +66,14 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SensorConfig {
-    /// Model name (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128).
-    #[serde(deserialize_with = "sensor_model")]
-    pub model: SensorModel,
+    /// Model name (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128);
+    /// absent or "auto": taken from the stream (product byte, bank layout, packet spacing).
+    #[serde(default, deserialize_with = "sensor_model")]
+    pub model: Option<SensorModel>,
+    /// Refuse a stream whose product byte or firing layout contradicts `model` (else decode it
+    /// anyway; either way it is reported).
+    #[serde(default = "default_true")]
+    pub refuse_model_mismatch: bool,
     /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
     pub calibration: Option<PathBuf>,
     /// Echo selection.
@@ -96,8 +101,14 @@ pub struct SensorConfig {
 impl SensorConfig {
     /// Defaults for `model` (what a config naming only the model gets).
     pub fn for_model(model: SensorModel) -> Self {
+        SensorConfig::new(Some(model))
+    }
+
+    /// Defaults for `model`, or for a model taken from the stream (`None`).
+    pub fn new(model: Option<SensorModel>) -> Self {
         SensorConfig {
             model,
+            refuse_model_mismatch: true,
             calibration: None,
             return_mode: ReturnMode::default(),
             cut_deg: 0.0,
@@ -109,6 +120,12 @@ impl SensorConfig {
         }
     }
 
+    /// The configured model, or the VLP-16 when the stream names it: for what must be known
+    /// before the first packet (the pace of a raw payload file).
+    pub fn nominal_model(&self) -> SensorModel {
+        self.model.unwrap_or(SensorModel::Vlp16)
+    }
+
     /// The azimuth window in the decoder's units.
     pub fn azimuth_window(&self) -> Option<AzimuthWindow> {
         let cdeg = |d: f32| ((d * 100.0).round() as u16) % 36_000;
@@ -116,10 +133,18 @@ impl SensorConfig {
     }
 }
 
-fn sensor_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SensorModel, D::Error> {
+fn sensor_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<SensorModel>, D::Error> {
     let name = String::deserialize(d)?;
+    if name.eq_ignore_ascii_case("auto") {
+        return Ok(None);
+    }
     SensorModel::from_name(&name)
-        .ok_or_else(|| serde::de::Error::custom(format!("'{name}' is not a supported Velodyne model")))
+        .map(Some)
+        .ok_or_else(|| serde::de::Error::custom(format!("'{name}' is not a supported Velodyne model (or \"auto\")")))
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// Which echoes of a dual-return sensor are kept.

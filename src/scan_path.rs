@@ -34,14 +34,14 @@ pub enum SetupError {
     Locator(#[from] LocatorError),
 }
 
-/// The scan assembler a sensor section describes (the one place it is built).
+/// The scan assembler a sensor section describes (the one place it is built): for the named
+/// model, or taking the model from the stream when none is named.
 pub fn assembler(sensor: &SensorConfig) -> Result<ScanAssembler, SetupError> {
-    let model = sensor.model;
     let calibration = match &sensor.calibration {
         Some(path) => {
-            Calibration::from_file(path).map_err(|e| SetupError::Sensor(format!("{}: {e}", path.display())))?
+            Some(Calibration::from_file(path).map_err(|e| SetupError::Sensor(format!("{}: {e}", path.display())))?)
         }
-        None => Calibration::builtin(model).map_err(|e| SetupError::Sensor(e.to_string()))?,
+        None => None,
     };
     let config = DecoderConfig {
         min_range_m: sensor.min_range_m,
@@ -50,18 +50,34 @@ pub fn assembler(sensor: &SensorConfig) -> Result<ScanAssembler, SetupError> {
         azimuth_window: sensor.azimuth_window(),
         interpolate_azimuth: true,
     };
-    let decoder = Decoder::new(model, calibration, config).map_err(|e| SetupError::Sensor(e.to_string()))?;
+    let base = match sensor.model {
+        Some(model) => AssemblerConfig::for_model(model),
+        None => AssemblerConfig::for_any_model(),
+    };
     let assembly = AssemblerConfig {
         cut_azimuth_deg: sensor.cut_deg,
         min_coverage: sensor.min_coverage,
-        ..AssemblerConfig::for_model(model)
+        refuse_model_mismatch: sensor.refuse_model_mismatch,
+        ..base
     };
+    let Some(model) = sensor.model else {
+        return Ok(ScanAssembler::from_stream(calibration, config, assembly));
+    };
+    let calibration = match calibration {
+        Some(c) => c,
+        None => Calibration::builtin(model).map_err(|e| SetupError::Sensor(e.to_string()))?,
+    };
+    let decoder = Decoder::new(model, calibration, config).map_err(|e| SetupError::Sensor(e.to_string()))?;
     Ok(ScanAssembler::new(decoder, assembly))
 }
 
-/// Most points of one scan of the sensor a section names (the capacity of every cloud buffer).
+/// Most points of one scan of the sensor a section names, or of any sensor when it names none
+/// (the capacity of every cloud buffer).
 pub fn max_points(sensor: &SensorConfig) -> usize {
-    AssemblerConfig::for_model(sensor.model).max_points
+    match sensor.model {
+        Some(model) => AssemblerConfig::for_model(model).max_points,
+        None => AssemblerConfig::for_any_model().max_points,
+    }
 }
 
 /// Why a scan gave no position.

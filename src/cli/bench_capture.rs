@@ -72,16 +72,22 @@ pub fn measure(
     };
     let payloads = read_payloads(capture, port)?;
     let mut asm = setup.assembler()?;
-    let decoder = asm.decoder().clone();
+    // Known once the stream names its model, where the configuration does not.
+    let mut decoder = asm.decoder().cloned();
     let mut packet_points = PacketPoints::new();
     let mut rows = Vec::new();
     let mut times = PathTimes::default();
     let (mut decode_ms, mut push_ms) = (0.0, 0.0);
     for _ in 0..passes {
         for payload in &payloads {
-            let t = Instant::now();
-            let _ = decoder.decode_payload(payload, &mut packet_points);
-            decode_ms += ms(t.elapsed());
+            if decoder.is_none() {
+                decoder = asm.decoder().cloned();
+            }
+            if let Some(decoder) = &decoder {
+                let t = Instant::now();
+                let _ = decoder.decode_payload(payload, &mut packet_points);
+                decode_ms += ms(t.elapsed());
+            }
             let t = Instant::now();
             let scan = asm.push(payload);
             push_ms += ms(t.elapsed());

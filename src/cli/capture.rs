@@ -12,9 +12,13 @@ use bevplace_edge::sensor::{ScanAssembler, SensorModel};
 /// Decoding options (the fields of the config's `[sensor]` section).
 #[derive(Args, Clone)]
 pub struct CaptureArgs {
-    /// Sensor model (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128).
-    #[arg(long, default_value = "VLP-16", value_parser = parse_model)]
-    pub sensor: SensorModel,
+    /// Sensor model (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128);
+    /// default: taken from the stream (product byte, bank layout, packet spacing).
+    #[arg(long, value_parser = parse_model)]
+    pub sensor: Option<SensorModel>,
+    /// Decode a stream that contradicts --sensor anyway (it is still reported).
+    #[arg(long)]
+    pub accept_model_mismatch: bool,
     /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
     #[arg(long)]
     pub calib: Option<PathBuf>,
@@ -60,6 +64,7 @@ impl CaptureArgs {
     pub fn sensor_config(&self) -> anyhow::Result<SensorConfig> {
         anyhow::ensure!((0.0..=1.0).contains(&self.min_coverage), "--min-coverage must be within 0..1");
         Ok(SensorConfig {
+            refuse_model_mismatch: !self.accept_model_mismatch,
             calibration: self.calib.clone(),
             return_mode: self.return_mode,
             cut_deg: self.cut_deg,
@@ -67,7 +72,7 @@ impl CaptureArgs {
             max_range_m: self.max_range,
             min_coverage: self.min_coverage,
             azimuth_window_deg: self.azimuth_window,
-            ..SensorConfig::for_model(self.sensor)
+            ..SensorConfig::new(self.sensor)
         })
     }
 

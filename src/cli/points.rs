@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use clap::Args;
 
 use bevplace_edge::scan::{fill_from_sensor, pcd, PointCloud};
-use bevplace_edge::sensor::{Capture, PayloadSource};
+use bevplace_edge::scan_path::max_points;
+use bevplace_edge::sensor::{Capture, PayloadSource, ScanAssembler};
 
 use super::capture::CaptureArgs;
 
@@ -26,9 +27,10 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
     let mut assembler = args.decode.assembler()?;
     let mut capture = Capture::open(&args.capture, args.decode.port)?;
     std::fs::create_dir_all(&args.output)?;
-    let mut cloud = PointCloud::with_capacity(assembler.decoder().model().lasers() * 4_000);
+    let mut cloud = PointCloud::with_capacity(max_points(&args.decode.sensor_config()?));
     let mut written = 0usize;
     let mut spread = Spread::default();
+    let mut announced = false;
     let mut write = |points: &[bevplace_edge::sensor::Point], n: usize| -> anyhow::Result<()> {
         points.iter().for_each(|p| spread.add(p));
         let dropped = fill_from_sensor(points, &mut cloud);
@@ -38,13 +40,17 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
         Ok(())
     };
     while let Some(received) = capture.next_payload()? {
-        if let Some(scan) = assembler.push(received.payload) {
-            write(scan.points, written)?;
+        let scan = assembler.push(received.payload).map(|s| s.points.to_vec());
+        announce(&assembler, &mut announced)?;
+        if let Some(points) = scan {
+            write(&points, written)?;
             written += 1;
         }
     }
-    if let Some(scan) = assembler.flush() {
-        write(scan.points, written)?;
+    let scan = assembler.flush().map(|s| s.points.to_vec());
+    announce(&assembler, &mut announced)?;
+    if let Some(points) = scan {
+        write(&points, written)?;
         written += 1;
     }
     if written > 0 {
@@ -55,9 +61,28 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
     }
     let s = assembler.stats();
     println!(
-        "{written} revolutions from {} packets ({} points); dropped: {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered; {} gaps; {} incomplete revolutions",
-        s.packets, s.points, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
+        "{written} revolutions from {} packets ({} points); dropped: {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered, {} before or for the sensor model; {} product mismatch; {} gaps; {} incomplete revolutions",
+        s.packets, s.points, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.model_dropped, s.product_mismatch, s.gaps, s.incomplete_scans
     );
+    Ok(())
+}
+
+/// Once the model is settled: says which it is when taken from the stream, reports a mismatch
+/// decoded anyway, and fails on a refused stream.
+fn announce(assembler: &ScanAssembler, announced: &mut bool) -> anyhow::Result<()> {
+    if let Some(refusal) = assembler.refusal() {
+        anyhow::bail!("refusing the capture: {refusal}");
+    }
+    if *announced || !assembler.model_settled() {
+        return Ok(());
+    }
+    *announced = true;
+    if let (true, Some(model)) = (assembler.model_from_stream(), assembler.model()) {
+        println!("sensor model from the stream: {} ({})", model.name(), assembler.evidence().describe());
+    }
+    if let Some(m) = assembler.mismatch() {
+        println!("warning: {m}; decoding anyway (--accept-model-mismatch)");
+    }
     Ok(())
 }
 

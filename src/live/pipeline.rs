@@ -99,7 +99,7 @@ impl Localizer {
         let setup = &self.setup;
         let cfg = setup.config();
         let max_points = setup.max_points();
-        let mut scans = PacketScans::new(payload_source(&cfg.source, cfg.sensor.model)?, setup.assembler()?);
+        let mut scans = PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model())?, setup.assembler()?);
         let mut bev = setup.bev_stage()?;
         let mut describers = (0..cfg.model.workers).map(|_| setup.describe_stage()).collect::<Result<Vec<_>, _>>()?;
         let mut locator = setup.locate_stage()?;

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use super::{fill_from_sensor, kitti_bin, PointCloud, ScanError};
-use crate::sensor::{PayloadSource, ScanAssembler, SourceError};
+use crate::sensor::{PayloadSource, ScanAssembler, SourceError, StreamRefusal};
 
 /// What a source says about the scan it delivered.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +27,9 @@ pub enum ScanSourceError {
     /// A scan file failed to load.
     #[error(transparent)]
     File(#[from] ScanError),
+    /// The stream's sensor model contradicts the configuration, or cannot be told.
+    #[error("sensor: {0}")]
+    Refused(#[from] StreamRefusal),
 }
 
 /// A source of scans.
@@ -66,10 +69,17 @@ impl<S: PayloadSource> ScanSource for PacketScans<S> {
             return Ok(None);
         }
         loop {
+            if let Some(refusal) = self.assembler.refusal() {
+                self.finished = true;
+                return Err(refusal.clone().into());
+            }
             let Some(received) = self.source.next_payload()? else {
                 self.finished = true;
-                let Some(scan) = self.assembler.flush() else { return Ok(None) };
-                let dropped_points = fill_from_sensor(scan.points, cloud);
+                let flushed = self.assembler.flush().map(|scan| fill_from_sensor(scan.points, cloud));
+                if let Some(refusal) = self.assembler.refusal() {
+                    return Err(refusal.clone().into());
+                }
+                let Some(dropped_points) = flushed else { return Ok(None) };
                 self.index += 1;
                 return Ok(Some(ScanInfo { index: self.index - 1, timestamp: Duration::ZERO, dropped_points }));
             };

@@ -6,14 +6,29 @@
 //! gaps (the sweep they skip does not count towards coverage). A scan is delivered only
 //! when its packets cover at least `min_coverage` of a turn; others (including the partial
 //! first and last scans of a capture) are counted as incomplete and discarded.
-//! Buffers are allocated once, in [`ScanAssembler::new`].
+//!
+//! A revolution closes where the azimuth crosses the cut: going past it, or jumping across it
+//! (a sensor sending only part of a turn, cut inside the part it does not send).
+//!
+//! The sensor model is checked against the stream ([`super::identify`]) once its first
+//! [`super::identify::IDENTIFY_PACKETS`] packets are in: a stream that contradicts the configured model is
+//! reported, and refused unless [`AssemblerConfig::refuse_model_mismatch`] is off. An assembler
+//! made with [`ScanAssembler::from_stream`] takes the model from the stream instead (from the
+//! first packet, confirmed or corrected by the packet spacing).
+//! Buffers are allocated once: in [`ScanAssembler::new`], or when the stream names the model.
 
-use super::decode::{DecodeError, Decoder, PacketPoints, Point};
+use super::calibration::Calibration;
+use super::decode::{DecodeError, Decoder, DecoderConfig, PacketPoints, Point};
+use super::identify::{ModelMismatch, StreamEvidence};
 use super::model::SensorModel;
-use super::packet::{DataPacket, PacketError, ProductId, ReturnMode, MICROS_PER_HOUR};
+use super::packet::{DataPacket, PacketError, ProductId, ReturnMode, AZIMUTH_UNITS, MICROS_PER_HOUR};
 
 /// Consecutive backwards timestamps after which the sensor clock is taken to have been reset.
 const RESYNC_AFTER: u32 = 8;
+
+/// A drop of the azimuth (measured from the cut) larger than this is a crossing of the cut;
+/// smaller ones are jitter of the interpolated firing azimuths (degrees).
+const CUT_CROSSING_DEG: f32 = 10.0;
 
 /// Scan assembly settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,19 +39,80 @@ pub struct AssemblerConfig {
     pub min_coverage: f32,
     /// Capacity of each scan buffer in points; points beyond it are counted and dropped.
     pub max_points: usize,
+    /// Drop every packet of a stream that contradicts the configured model (else decode it anyway).
+    pub refuse_model_mismatch: bool,
 }
 
 impl AssemblerConfig {
     /// Defaults for `model`: cut at 0 degrees (behind: 180 is forward-facing data), 95 %
-    /// coverage, room for one dual-return turn at 300 rpm.
+    /// coverage, room for one dual-return turn at 300 rpm, mismatched streams refused.
     pub fn for_model(model: SensorModel) -> AssemblerConfig {
-        let packets = (200_000.0 / model.packet_period_us(true)).ceil() as usize;
         AssemblerConfig {
             cut_azimuth_deg: 0.0,
             min_coverage: 0.95,
-            max_points: packets * super::packet::RETURNS_PER_PACKET,
+            max_points: turn_points(model),
+            refuse_model_mismatch: true,
         }
     }
+
+    /// Defaults for a stream whose model is not known yet: room for any model's turn.
+    pub fn for_any_model() -> AssemblerConfig {
+        let max_points = SensorModel::ALL.into_iter().map(turn_points).max().unwrap_or(0);
+        AssemblerConfig { max_points, ..AssemblerConfig::for_model(SensorModel::Vlp16) }
+    }
+}
+
+/// Points of one dual-return turn of `model` at 300 rpm.
+fn turn_points(model: SensorModel) -> usize {
+    let packets = (200_000.0 / model.packet_period_us(true)).ceil() as usize;
+    packets * model.blocks_in_use(true) * super::packet::RETURNS_PER_BLOCK
+}
+
+/// Why an assembler decodes nothing: the stream's model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StreamRefusal {
+    /// The stream contradicts the configured model.
+    #[error(
+        "{0}; name the right model, leave it out to take it from the stream, or decode it anyway \
+         (sensor.refuse_model_mismatch = false, --accept-model-mismatch)"
+    )]
+    Mismatch(ModelMismatch),
+    /// No model configured, and the stream names none.
+    #[error("cannot tell the sensor model from the stream ({0}); name it in the configuration")]
+    Unidentified(String),
+    /// The model the stream names cannot be decoded with the configured calibration.
+    #[error("the stream is from a {model}, which the configured calibration does not fit: {reason}")]
+    Calibration {
+        /// The model the stream names.
+        model: &'static str,
+        /// What does not fit.
+        reason: String,
+    },
+}
+
+/// How the stream's model was settled.
+#[derive(Debug, Clone, PartialEq)]
+enum Verdict {
+    /// Still gathering evidence.
+    Pending,
+    /// Decoding (a mismatch may have been reported, not refused).
+    Accepted,
+    /// Nothing is decoded.
+    Refused(StreamRefusal),
+}
+
+/// Where the decoder comes from.
+#[derive(Debug, Clone)]
+enum ModelSource {
+    /// Given at construction.
+    Configured,
+    /// Built for the model the stream names.
+    FromStream {
+        /// A calibration file, or `None` for the model's built-in angles.
+        calibration: Option<Calibration>,
+        /// Decoder settings.
+        config: DecoderConfig,
+    },
 }
 
 /// Counters over the life of an assembler.
@@ -54,8 +130,11 @@ pub struct ScanStats {
     pub bad_packets: u64,
     /// Payloads with an unrecognised product byte (dropped).
     pub unknown_product: u64,
-    /// Payloads whose product byte names another model (decoded anyway: ids are not unique).
+    /// Payloads whose product byte names another model than the one decoded (ids are not unique:
+    /// the packet spacing decides, see [`super::identify`]).
     pub product_mismatch: u64,
+    /// Payloads not decoded because the stream's model is not known yet or was refused.
+    pub model_dropped: u64,
     /// Payloads repeating the previous timestamp (dropped).
     pub duplicates: u64,
     /// Payloads older than the previous one (dropped).
@@ -96,7 +175,12 @@ struct ScanMeta {
 /// Turns a stream of data payloads into revolutions.
 #[derive(Debug)]
 pub struct ScanAssembler {
-    decoder: Decoder,
+    decoder: Option<Decoder>,
+    source: ModelSource,
+    evidence: StreamEvidence,
+    verdict: Verdict,
+    mismatch: Option<ModelMismatch>,
+    capacity: usize,
     config: AssemblerConfig,
     packet_points: PacketPoints,
     current: Vec<Point>,
@@ -111,15 +195,38 @@ pub struct ScanAssembler {
 }
 
 impl ScanAssembler {
-    /// Allocates both scan buffers (`config.max_points` each).
+    /// An assembler for the decoder's model; allocates both scan buffers (`config.max_points` each).
     pub fn new(decoder: Decoder, config: AssemblerConfig) -> ScanAssembler {
+        let mut asm = ScanAssembler::empty(Some(decoder), ModelSource::Configured, config);
+        asm.current.reserve_exact(config.max_points);
+        asm.finished.reserve_exact(config.max_points);
+        asm
+    }
+
+    /// An assembler that takes the model from the stream and decodes it with `calibration` (or
+    /// the model's built-in angles) and `decoder_config`. The buffers are allocated when the
+    /// model is known, for that model's turn (at most `config.max_points`).
+    pub fn from_stream(
+        calibration: Option<Calibration>,
+        decoder_config: DecoderConfig,
+        config: AssemblerConfig,
+    ) -> ScanAssembler {
+        ScanAssembler::empty(None, ModelSource::FromStream { calibration, config: decoder_config }, config)
+    }
+
+    fn empty(decoder: Option<Decoder>, source: ModelSource, config: AssemblerConfig) -> ScanAssembler {
         ScanAssembler {
             decoder,
+            source,
+            evidence: StreamEvidence::default(),
+            verdict: Verdict::Pending,
+            mismatch: None,
+            capacity: config.max_points,
             config,
             packet_points: PacketPoints::new(),
-            current: Vec::with_capacity(config.max_points),
+            current: Vec::new(),
             current_meta: ScanMeta::default(),
-            finished: Vec::with_capacity(config.max_points),
+            finished: Vec::new(),
             finished_meta: ScanMeta::default(),
             stats: ScanStats::default(),
             last_timestamp: None,
@@ -134,9 +241,105 @@ impl ScanAssembler {
         &self.stats
     }
 
-    /// The decoder in use.
-    pub fn decoder(&self) -> &Decoder {
-        &self.decoder
+    /// The decoder in use (`None` until a stream names its model).
+    pub fn decoder(&self) -> Option<&Decoder> {
+        self.decoder.as_ref()
+    }
+
+    /// The model decoded (`None` until a stream names its model).
+    pub fn model(&self) -> Option<SensorModel> {
+        self.decoder.as_ref().map(|d| d.model())
+    }
+
+    /// Whether the model is taken from the stream.
+    pub fn model_from_stream(&self) -> bool {
+        matches!(self.source, ModelSource::FromStream { .. })
+    }
+
+    /// What the stream's first packets say about its sensor.
+    pub fn evidence(&self) -> &StreamEvidence {
+        &self.evidence
+    }
+
+    /// Why nothing is decoded, once the stream was refused.
+    pub fn refusal(&self) -> Option<&StreamRefusal> {
+        match &self.verdict {
+            Verdict::Refused(r) => Some(r),
+            _ => None,
+        }
+    }
+
+    /// A mismatch reported but not refused (`refuse_model_mismatch` off).
+    pub fn mismatch(&self) -> Option<&ModelMismatch> {
+        self.mismatch.as_ref()
+    }
+
+    /// Whether the model is settled (checked against, or taken from, the stream).
+    pub fn model_settled(&self) -> bool {
+        self.verdict != Verdict::Pending
+    }
+
+    /// Settles the model on the evidence so far: checks the configured one, or takes the one
+    /// the stream names.
+    fn settle(&mut self) {
+        let verdict = match &self.source {
+            ModelSource::Configured => {
+                let model = self.decoder.as_ref().map(|d| d.model());
+                match model.map(|m| self.evidence.check(m)) {
+                    // Reported by whoever reads the stream (see `refusal`).
+                    Some(Err(m)) if self.config.refuse_model_mismatch => Verdict::Refused(StreamRefusal::Mismatch(m)),
+                    Some(Err(m)) => {
+                        log::warn!("{m}; decoding anyway (refuse_model_mismatch is off)");
+                        self.mismatch = Some(m);
+                        Verdict::Accepted
+                    }
+                    _ => Verdict::Accepted,
+                }
+            }
+            ModelSource::FromStream { .. } => match self.evidence.identify() {
+                None => Verdict::Refused(StreamRefusal::Unidentified(self.evidence.describe())),
+                Some(m) => match self.use_model(m) {
+                    Ok(()) => {
+                        log::info!("sensor model from the stream: {} ({})", m.name(), self.evidence.describe());
+                        Verdict::Accepted
+                    }
+                    Err(r) => Verdict::Refused(r),
+                },
+            },
+        };
+        if matches!(verdict, Verdict::Refused(_)) {
+            self.decoder_reset();
+        }
+        self.verdict = verdict;
+    }
+
+    /// Decodes as `model` from now on (a stream's model); drops the scan begun with another one.
+    fn use_model(&mut self, model: SensorModel) -> Result<(), StreamRefusal> {
+        if self.model() == Some(model) {
+            return Ok(());
+        }
+        let ModelSource::FromStream { calibration, config } = &self.source else { return Ok(()) };
+        let calibration = match calibration {
+            Some(c) => Ok(c.clone()),
+            None => Calibration::builtin(model).map_err(|e| e.to_string()),
+        };
+        let decoder = calibration.and_then(|c| Decoder::new(model, c, *config).map_err(|e| e.to_string()));
+        let decoder = decoder.map_err(|reason| StreamRefusal::Calibration { model: model.name(), reason })?;
+        self.decoder_reset();
+        self.decoder = Some(decoder);
+        self.capacity = self.config.max_points.min(turn_points(model));
+        self.current.reserve_exact(self.capacity);
+        self.finished.reserve_exact(self.capacity);
+        Ok(())
+    }
+
+    /// Drops the decoder's scan in progress and its azimuth history.
+    fn decoder_reset(&mut self) {
+        if !self.current.is_empty() {
+            self.discard_current();
+        }
+        self.last_phase = None;
+        self.last_first_azimuth = None;
     }
 
     /// Offers one UDP payload; returns a revolution when this packet completed one.
@@ -153,7 +356,25 @@ impl ScanAssembler {
                 return None;
             }
         };
-        let model = self.decoder.model();
+        if self.verdict == Verdict::Pending {
+            self.evidence.observe(&packet);
+            if self.decoder.is_none() && self.evidence.packets() == 1 {
+                // A provisional model from the first packet; the spacing confirms it later.
+                if let Some(m) = self.evidence.identify() {
+                    if let Err(r) = self.use_model(m) {
+                        self.verdict = Verdict::Refused(r);
+                    }
+                }
+            }
+            if self.evidence.ready() {
+                self.settle();
+            }
+        }
+        if self.refusal().is_some() || self.decoder.is_none() {
+            self.stats.model_dropped += 1;
+            return None;
+        }
+        let Some(model) = self.model() else { return None };
         if model.has_factory_bytes() {
             match packet.product_id() {
                 ProductId::Unknown(_) => {
@@ -194,7 +415,22 @@ impl ScanAssembler {
         }
         self.backwards_run = 0;
 
-        match self.decoder.decode(&packet, &mut self.packet_points) {
+        // Rotation rate since the previous packet, for packets that hold a single firing time.
+        let prior_rate = match (self.last_timestamp, self.last_first_azimuth) {
+            (Some(prev_ts), Some(prev_az)) if !gap => {
+                let dt = (ts as u64 + MICROS_PER_HOUR as u64 - prev_ts as u64) % MICROS_PER_HOUR as u64;
+                let first = packet.block(0).map_or(0, |b| b.azimuth()) as u32;
+                let d_az = (first + AZIMUTH_UNITS as u32 - prev_az as u32) % AZIMUTH_UNITS as u32;
+                if dt > 0 {
+                    d_az as f32 / dt as f32
+                } else {
+                    0.0
+                }
+            }
+            _ => 0.0,
+        };
+        let Some(decoder) = self.decoder.as_ref() else { return None };
+        match decoder.decode_at_rate(&packet, &mut self.packet_points, prior_rate) {
             Ok(_) => {}
             Err(DecodeError::UnknownReturnMode(_)) | Err(DecodeError::Packet(_)) => {
                 self.stats.bad_packets += 1;
@@ -234,7 +470,7 @@ impl ScanAssembler {
         for i in 0..self.packet_points.len() {
             let p = self.packet_points[i];
             let phase = (p.azimuth_deg - cut).rem_euclid(360.0);
-            let wrapped = self.last_phase.is_some_and(|last| phase + 180.0 < last);
+            let wrapped = self.last_phase.is_some_and(|last| phase + CUT_CROSSING_DEG < last);
             if wrapped && !self.current.is_empty() && !completed {
                 completed = self.close_scan();
             } else if wrapped && !self.current.is_empty() {
@@ -242,7 +478,7 @@ impl ScanAssembler {
                 self.discard_current();
             }
             self.last_phase = Some(phase);
-            if self.current.len() < self.config.max_points {
+            if self.current.len() < self.capacity {
                 self.current.push(p);
                 self.stats.points += 1;
             } else {
@@ -261,9 +497,13 @@ impl ScanAssembler {
         }
     }
 
-    /// Ends the stream: delivers the scan in progress if it is complete enough.
+    /// Ends the stream: settles the model if fewer than [`super::identify::IDENTIFY_PACKETS`] packets came, then
+    /// delivers the scan in progress if it is complete enough.
     pub fn flush(&mut self) -> Option<Scan<'_>> {
-        if self.current.is_empty() {
+        if self.verdict == Verdict::Pending && self.evidence.packets() > 0 {
+            self.settle();
+        }
+        if self.current.is_empty() || self.refusal().is_some() {
             return None;
         }
         self.last_phase = None;

@@ -3,7 +3,8 @@
 //! Frame: the ROS `velodyne_pointcloud` convention, x forward (azimuth 0), y left, z up,
 //! metres. Velodyne azimuths grow clockwise seen from above, so azimuth 90 degrees is -y.
 //!
-//! Per return: distance = raw * resolution + `dist_correction` (zero raw distance: no return,
+//! Per return: distance = raw * the model's distance unit ([`SensorModel::distance_resolution_m`];
+//! a calibration file's `distance_resolution` is checked against it, not used) + `dist_correction` (zero raw distance: no return,
 //! dropped); kept when `min_range < distance < max_range`; the firing azimuth is the block
 //! azimuth advanced by the measured rotation rate times the laser's firing delay (see
 //! [`SensorModel::firing`]); the laser's azimuth is that minus `rot_correction`; then the
@@ -187,6 +188,13 @@ impl Decoder {
                 return Err(DecodeError::Config("azimuth window beyond 35999"));
             }
         }
+        let (unit, file_unit) = (model.distance_resolution_m(), calibration.distance_resolution_m());
+        if (unit - file_unit).abs() > 1e-6 {
+            log::warn!(
+                "calibration says distance_resolution {file_unit} m; {} sends {unit} m units: using {unit} m",
+                model.name()
+            );
+        }
         Ok(Decoder { model, calibration, config })
     }
 
@@ -214,6 +222,18 @@ impl Decoder {
 
     /// Decodes `packet` into `out` (cleared first). Never allocates.
     pub fn decode(&self, packet: &DataPacket<'_>, out: &mut PacketPoints) -> Result<DecodeSummary, DecodeError> {
+        self.decode_at_rate(packet, out, 0.0)
+    }
+
+    /// [`Decoder::decode`], with `prior_rate` (0.01 degree per microsecond, measured across packets)
+    /// for the firings whose rotation rate the packet itself cannot give (a VLS-128 dual-return
+    /// packet holds one firing sequence).
+    pub fn decode_at_rate(
+        &self,
+        packet: &DataPacket<'_>,
+        out: &mut PacketPoints,
+        prior_rate: f32,
+    ) -> Result<DecodeSummary, DecodeError> {
         out.clear();
         let mode = if self.model.has_factory_bytes() {
             match packet.return_mode() {
@@ -224,25 +244,28 @@ impl Decoder {
             ReturnMode::Strongest
         };
         let dual = mode == ReturnMode::Dual;
+        let in_use = packet.blocks_in_use().min(self.model.blocks_in_use(dual));
 
         let mut azimuth = [0u16; BLOCKS_PER_PACKET];
         let mut base = [0usize; BLOCKS_PER_PACKET];
         let mut start_us = [0f32; BLOCKS_PER_PACKET];
-        for (i, block) in packet.blocks().enumerate() {
+        for (i, block) in packet.blocks().enumerate().take(in_use) {
             azimuth[i] = block.azimuth();
             base[i] = block.bank().laser_base();
             start_us[i] = self.model.firing(i, base[i], 0, dual).map_or(0.0, |f| f.sequence_start_us);
         }
         let rate = if self.config.interpolate_azimuth && self.model.has_firing_timing() {
-            rotation_rates(&azimuth, &start_us)
+            let prior = if (0.0..=MAX_RATE_CDEG_PER_US).contains(&prior_rate) { prior_rate } else { 0.0 };
+            rotation_rates(&azimuth[..in_use], &start_us[..in_use], prior)
         } else {
             [0.0; BLOCKS_PER_PACKET]
         };
 
         let cal = &self.calibration;
-        let res = cal.distance_resolution_m();
-        let mut summary = DecodeSummary::default();
-        for (i, block) in packet.blocks().enumerate() {
+        let res = self.model.distance_resolution_m();
+        let mut summary =
+            DecodeSummary { skipped: RETURNS_PER_BLOCK * (BLOCKS_PER_PACKET - in_use), ..Default::default() };
+        for (i, block) in packet.blocks().enumerate().take(in_use) {
             let kind = match mode {
                 ReturnMode::Last => ReturnKind::Last,
                 ReturnMode::Dual if i % 2 == 0 => ReturnKind::Last,
@@ -353,12 +376,14 @@ impl Decoder {
     }
 }
 
-/// Rotation rate (0.01 degree per microsecond) for each block, from the azimuth change to the
-/// next later firing in the packet; the last firings reuse the previous rate.
-fn rotation_rates(azimuth: &[u16; BLOCKS_PER_PACKET], start_us: &[f32; BLOCKS_PER_PACKET]) -> [f32; BLOCKS_PER_PACKET] {
+/// Rotation rate (0.01 degree per microsecond) for each block in use, from the azimuth change to
+/// the next later firing in the packet; the last firings reuse the previous rate, and a packet
+/// with a single firing time takes `prior`.
+fn rotation_rates(azimuth: &[u16], start_us: &[f32], prior: f32) -> [f32; BLOCKS_PER_PACKET] {
     let mut rate = [f32::NAN; BLOCKS_PER_PACKET];
-    for i in 0..BLOCKS_PER_PACKET {
-        let next = (i + 1..BLOCKS_PER_PACKET).find(|&j| start_us[j] > start_us[i] + 1e-3);
+    let n = azimuth.len().min(start_us.len()).min(BLOCKS_PER_PACKET);
+    for i in 0..n {
+        let next = (i + 1..n).find(|&j| start_us[j] > start_us[i] + 1e-3);
         if let Some(j) = next {
             let diff = (azimuth[j] as u32 + AZIMUTH_UNITS as u32 - azimuth[i] as u32) % AZIMUTH_UNITS as u32;
             let r = diff as f32 / (start_us[j] - start_us[i]);
@@ -368,7 +393,7 @@ fn rotation_rates(azimuth: &[u16; BLOCKS_PER_PACKET], start_us: &[f32; BLOCKS_PE
         }
     }
     // Fill gaps (last firings, implausible jumps) with the nearest earlier rate, else 0.
-    let mut last = rate.iter().copied().find(|r| !r.is_nan()).unwrap_or(0.0);
+    let mut last = rate.iter().copied().find(|r| !r.is_nan()).unwrap_or(prior);
     for r in rate.iter_mut() {
         if r.is_nan() {
             *r = last;

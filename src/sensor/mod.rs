@@ -2,24 +2,27 @@
 //!
 //! Stages, one file each: [`pcap`] (replay of recordings) -> [`packet`] (typed, validated
 //! views of payloads; the GPS sentence of position packets in [`nmea_rmc`]) -> [`decode`] (points of one packet, with a [`calibration`] and a
-//! [`model`]) -> [`assemble`] (revolutions and fault statistics). Bad input is counted and
+//! [`model`]) -> [`assemble`] (revolutions and fault statistics; the stream's model checked or
+//! taken from it by [`identify`]). Bad input is counted and
 //! dropped at every stage; nothing here panics on data.
 
 pub mod assemble;
 pub mod calibration;
 pub mod decode;
+pub mod identify;
 pub mod model;
 pub mod nmea_rmc;
 pub mod packet;
 pub mod pcap;
 pub mod source;
 
-pub use assemble::{AssemblerConfig, Scan, ScanAssembler, ScanStats};
+pub use assemble::{AssemblerConfig, Scan, ScanAssembler, ScanStats, StreamRefusal};
 pub use calibration::{Calibration, CalibrationError, LaserCorrection};
 pub use decode::{
     AzimuthWindow, DecodeError, DecodeSummary, Decoder, DecoderConfig, DualSelection, PacketPoints, Point, ReturnKind,
 };
-pub use model::SensorModel;
+pub use identify::{ModelMismatch, StreamEvidence};
+pub use model::{BankLayout, SensorModel};
 pub use nmea_rmc::{NmeaError, Rmc};
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
 pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats};

@@ -11,8 +11,14 @@
 //! - HDL-32E: 32 lasers fire one after another every 1.152 us; a sequence (one block) takes
 //!   46.08 us (12 blocks: 552.96 us, the packet spacing seen in captures);
 //! - VLS-128: groups of 8 lasers every 2.665 us with two maintenance slots; a sequence (four
-//!   blocks, banks 0xEEFF..0xBBFF) takes 53.3 us; group = laser / 8 + laser / 64; the timestamp
-//!   marks the fourth firing group, so point time = timestamp + offset - 8.7 us;
+//!   blocks, banks 0xEEFF..0xBBFF, one azimuth) takes 53.3 us; group = laser / 8 + laser / 64;
+//!   the timestamp marks the fourth firing group, so point time = timestamp + offset - 8.7 us;
+//!   distances are in 4 mm units whatever a calibration file says (the ROS and nebula
+//!   `VLS128.yaml` say 0.007, which both peer decoders ignore); single return: three sequences
+//!   per packet; dual return: one sequence in blocks 0..8 (pairs of blocks per bank, as on the
+//!   other models), blocks 8..12 padding. Checked against ros-drivers/velodyne
+//!   `velodyne_pointcloud/src/lib/rawdata.cc` (`unpack_vls128`) and tier4/nebula
+//!   `nebula_decoders/src/nebula_decoders_velodyne/decoders/vls128_decoder.cpp`;
 //! - HDL-64E S2/S3: upper and lower blocks alternate; no per-laser timing is modelled (the
 //!   manuals give none in a usable form), so points take their block's azimuth and time 0.
 //!
@@ -66,6 +72,28 @@ pub const HDL32E_VERTICAL_DEG: [f32; 32] = [
     -30.67, -9.33, -29.33, -8.0, -28.0, -6.67, -26.67, -5.33, -25.33, -4.0, -24.0, -2.67, -22.67, -1.33, -21.33, 0.0,
     -20.0, 1.33, -18.67, 2.67, -17.33, 4.0, -16.0, 5.33, -14.67, 6.67, -13.33, 8.0, -12.0, 9.33, -10.67, 10.67,
 ];
+
+/// Which bank ids a model's packets carry, block by block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum BankLayout {
+    /// Every block 0xEEFF (16- and 32-laser models).
+    Upper,
+    /// 0xEEFF and 0xDDFF alternating (HDL-64E).
+    UpperLower,
+    /// 0xEEFF, 0xDDFF, 0xCCFF, 0xBBFF in turn (VLS-128).
+    FourBanks,
+}
+
+impl BankLayout {
+    /// Name for messages.
+    pub fn describe(self) -> &'static str {
+        match self {
+            BankLayout::Upper => "upper bank only (16/32 lasers)",
+            BankLayout::UpperLower => "upper/lower banks (64 lasers)",
+            BankLayout::FourBanks => "four banks (128 lasers)",
+        }
+    }
+}
 
 /// Where one return of a packet sits in the sensor's firing schedule.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -131,6 +159,24 @@ impl SensorModel {
         }
     }
 
+    /// The bank ids its packets carry.
+    pub fn bank_layout(self) -> BankLayout {
+        match self {
+            SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3 => BankLayout::UpperLower,
+            SensorModel::Vls128 => BankLayout::FourBanks,
+            _ => BankLayout::Upper,
+        }
+    }
+
+    /// Blocks of a packet that carry returns (a VLS-128 dual-return packet pads the last four).
+    pub fn blocks_in_use(self, dual: bool) -> usize {
+        if self == SensorModel::Vls128 && dual {
+            8
+        } else {
+            BLOCKS_PER_PACKET
+        }
+    }
+
     /// Whether bytes 1204..1206 are the return mode and product id (not on the HDL-64E).
     pub fn has_factory_bytes(self) -> bool {
         !matches!(self, SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3)
@@ -184,7 +230,9 @@ impl SensorModel {
             SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3 => 288.0,
             SensorModel::Vls128 => 3.0 * 53.3,
         };
-        if dual {
+        if dual && self == SensorModel::Vls128 {
+            53.3
+        } else if dual {
             single / 2.0
         } else {
             single
@@ -196,7 +244,7 @@ impl SensorModel {
     /// Returns `None` for a channel that carries no laser in this model (e.g. a lower-bank
     /// block on a 32-laser sensor).
     pub fn firing(self, block: usize, bank_base: usize, channel: usize, dual: bool) -> Option<Firing> {
-        if block >= BLOCKS_PER_PACKET || channel >= RETURNS_PER_BLOCK {
+        if block >= self.blocks_in_use(dual) || channel >= RETURNS_PER_BLOCK {
             return None;
         }
         // Index of the firing (block position) once dual-return pairs are merged.

@@ -279,12 +279,14 @@ pub struct DataPacket<'a> {
 }
 
 impl<'a> DataPacket<'a> {
-    /// Checks the length, every bank id and every azimuth; the view is then infallible.
+    /// Checks the length, and the bank id and azimuth of every block in use (all 12, but the
+    /// first 8 of a VLS-128 dual-return packet, whose last four are padding); the view is then
+    /// infallible.
     pub fn new_checked(bytes: &'a [u8]) -> Result<DataPacket<'a>, PacketError> {
         if bytes.len() != DATA_PACKET_LEN {
             return Err(PacketError::WrongLength { got: bytes.len(), expected: DATA_PACKET_LEN });
         }
-        for block in 0..BLOCKS_PER_PACKET {
+        for block in 0..blocks_in_use(bytes) {
             let id = read_u16(bytes, block * BLOCK_LEN + BANK_ID_OFFSET);
             if Bank::from_id(id).is_none() {
                 return Err(PacketError::BadBankId { block, id });
@@ -295,6 +297,11 @@ impl<'a> DataPacket<'a> {
             }
         }
         Ok(DataPacket { bytes })
+    }
+
+    /// Blocks that carry returns: 8 in a VLS-128 dual-return packet (the rest is padding), else 12.
+    pub fn blocks_in_use(&self) -> usize {
+        blocks_in_use(self.bytes)
     }
 
     /// Block `i` (0..12); `None` outside that range.
@@ -491,6 +498,16 @@ impl fmt::Debug for PositionPacket<'_> {
             .field("pps_status", &self.pps_status())
             .field("nmea", &self.nmea().ok())
             .finish()
+    }
+}
+
+/// Blocks in use of a full-length data payload, by its factory bytes.
+fn blocks_in_use(bytes: &[u8]) -> usize {
+    let vls128 = ProductId::from_byte(bytes[PRODUCT_ID_OFFSET]) == ProductId::Vls128;
+    if vls128 && ReturnMode::from_byte(bytes[RETURN_MODE_OFFSET]) == ReturnMode::Dual {
+        8
+    } else {
+        BLOCKS_PER_PACKET
     }
 }
 

@@ -196,7 +196,8 @@ impl Lidar {
         {
             return Err(LidarError::Config("dropout in 0..=1, noise and minimum range >= 0"));
         }
-        let resolution_m = calibration.distance_resolution_m() as f64;
+        // The model fixes the unit; a calibration file may say otherwise (VLS128.yaml: 0.007).
+        let resolution_m = model.distance_resolution_m() as f64;
         let max_range = config.max_range_m.unwrap_or(max_range_m(model)).min(resolution_m * u16::MAX as f64 * 0.999);
         if max_range.is_nan() || max_range <= config.min_range_m {
             return Err(LidarError::Config("maximum range must exceed the minimum range"));
