@@ -32,7 +32,7 @@ fn decoded_points_match_simulated_returns() {
     for model in [SensorModel::Vlp16, SensorModel::Vlp16HiRes, SensorModel::Vlp32c, SensorModel::Hdl32e] {
         let sim = Simulation::new(&SimConfig::new(model, 42, "unused")).unwrap();
         let cal = Calibration::builtin(model).unwrap();
-        let res = cal.distance_resolution_m() as f64;
+        let res = model.distance_resolution_m() as f64;
         let config = DecoderConfig { min_range_m: 0.1, max_range_m: 300.0, ..DecoderConfig::default() };
         let decoder = Decoder::new(model, cal.clone(), config).unwrap();
         let mut out = PacketPoints::new();
@@ -98,7 +98,7 @@ fn vls128_and_hdl64e_with_reference_calibrations() {
     let Some(dir) = common::shared_path(test, "datasets/velodyne/calib/ros-velodyne") else { return };
     for (model, file) in [(SensorModel::Vls128, "VLS128.yaml"), (SensorModel::Hdl64eS3, "64e_s3-xiesc.yaml")] {
         let cal = Calibration::from_file(&dir.join(file)).unwrap();
-        let res = cal.distance_resolution_m() as f64;
+        let res = model.distance_resolution_m() as f64;
         let mut config = SimConfig::new(model, 42, "unused");
         config.calibration = Some(cal.clone());
         let sim = Simulation::new(&config).unwrap();

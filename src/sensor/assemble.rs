@@ -374,7 +374,7 @@ impl ScanAssembler {
             self.stats.model_dropped += 1;
             return None;
         }
-        let Some(model) = self.model() else { return None };
+        let model = self.model()?;
         if model.has_factory_bytes() {
             match packet.product_id() {
                 ProductId::Unknown(_) => {
@@ -429,7 +429,7 @@ impl ScanAssembler {
             }
             _ => 0.0,
         };
-        let Some(decoder) = self.decoder.as_ref() else { return None };
+        let decoder = self.decoder.as_ref()?;
         match decoder.decode_at_rate(&packet, &mut self.packet_points, prior_rate) {
             Ok(_) => {}
             Err(DecodeError::UnknownReturnMode(_)) | Err(DecodeError::Packet(_)) => {
