@@ -79,6 +79,35 @@ pub enum NoFixReason {
     Model(String),
 }
 
+/// No-fix outputs counted by reason (the run summary's breakdown of its no-fixes).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct NoFixCounts {
+    /// [`NoFixReason::SensorSilence`].
+    pub sensor_silence: u64,
+    /// [`NoFixReason::TooFewPoints`].
+    pub too_few_points: u64,
+    /// [`NoFixReason::NotRecognised`].
+    pub not_recognised: u64,
+    /// [`NoFixReason::Solver`].
+    pub solver: u64,
+    /// [`NoFixReason::Model`]: inference failed or gave no valid descriptor.
+    pub model_error: u64,
+}
+
+impl NoFixCounts {
+    /// Count one no-fix.
+    pub fn record(&mut self, reason: &NoFixReason) {
+        let count = match reason {
+            NoFixReason::SensorSilence => &mut self.sensor_silence,
+            NoFixReason::TooFewPoints(_) => &mut self.too_few_points,
+            NoFixReason::NotRecognised(_) => &mut self.not_recognised,
+            NoFixReason::Solver(_) => &mut self.solver,
+            NoFixReason::Model(_) => &mut self.model_error,
+        };
+        *count += 1;
+    }
+}
+
 impl From<NoFix> for NoFixReason {
     fn from(e: NoFix) -> Self {
         match e {
@@ -128,7 +157,8 @@ pub struct DescribeStage {
 }
 
 impl DescribeStage {
-    /// The descriptor of `image` into `out`.
+    /// The descriptor of `image` into `out`; a failed inference or an output that is not a finite
+    /// unit-norm descriptor is [`NoFixReason::Model`].
     pub fn describe(&mut self, image: &BevImage, out: &mut Descriptor) -> Result<(), NoFixReason> {
         self.model.describe_into(image, out).map_err(|e| NoFixReason::Model(e.to_string()))
     }

@@ -6,14 +6,20 @@ use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, M
 use bevplace_edge::model::Descriptor;
 
 fn small_map(encoding: Encoding) -> MapBody {
+    build_small(encoding, |_| {}).unwrap()
+}
+
+/// A small map of 24 entries, its descriptors changed by `tamper` before building.
+fn build_small(encoding: Encoding, tamper: impl FnOnce(&mut Vec<Descriptor>)) -> Result<MapBody, String> {
     let positions: Vec<[f64; 2]> = (0..24).map(|i| [i as f64 * 1.5, (i as f64 * 0.3).sin() * 4.0]).collect();
-    let descriptors: Vec<Descriptor> = (0..24)
+    let mut descriptors: Vec<Descriptor> = (0..24)
         .map(|i| {
             let v: Vec<f32> = (0..16).map(|k| ((i as f32 * 0.2 + k as f32) * 0.7).sin()).collect();
             let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
             Descriptor::from_values(v.iter().map(|x| x / n).collect())
         })
         .collect();
+    tamper(&mut descriptors);
     let images: Vec<BevImage> = (0..24)
         .map(|i| {
             let mut image = BevImage::zeros(31, 31);
@@ -35,7 +41,7 @@ fn small_map(encoding: Encoding) -> MapBody {
         reference_radius_m: 5.0,
         built_by: "tests/map_file.rs".into(),
     };
-    build_map(&input).unwrap().0
+    build_map(&input).map(|(body, _)| body)
 }
 
 #[test]
@@ -44,6 +50,22 @@ fn round_trip_every_encoding() {
         let body = small_map(enc);
         let bytes = body.to_bytes().unwrap();
         assert_eq!(MapBody::from_bytes(&bytes, "mem").unwrap(), body);
+    }
+}
+
+/// A NaN, all-zero or unnormalised descriptor is not built into a map (as a descriptor cache filled
+/// by an older build could hold).
+#[test]
+fn descriptors_that_are_not_finite_unit_vectors_are_refused() {
+    let cases: [(&str, fn(&mut Vec<Descriptor>)); 3] = [
+        ("NaN", |d| d[3].values_mut()[5] = f32::NAN),
+        ("zeros", |d| d[7] = Descriptor::zeros(16)),
+        ("unnormalised", |d| d[0].values_mut().iter_mut().for_each(|v| *v *= 2.0)),
+    ];
+    for (name, tamper) in cases {
+        let err = build_small(Encoding::F32, tamper).err().unwrap_or_else(|| panic!("{name}: map built"));
+        println!("{name}: {err}");
+        assert!(err.contains("not a valid descriptor"), "{name}: {err}");
     }
 }
 

@@ -48,17 +48,21 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
+        let latency = if report.latency_ms_median.is_finite() {
+            format!("latency median {:.1} ms, p99 {:.1} ms", report.latency_ms_median, report.latency_ms_p99)
+        } else {
+            "latency: no fixes".to_string()
+        };
         println!(
-            "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix; dropped {:?}; latency median {:.1} ms, p99 {:.1} ms",
+            "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix ({} model errors); dropped {:?}; {latency}",
             report.scans,
             report.duration_s,
             report.fixes_registered,
             report.fixes_estimated,
             report.fixes_match_only,
             report.no_fixes,
+            report.no_fix_reasons.model_error,
             report.dropped,
-            report.latency_ms_median,
-            report.latency_ms_p99
         );
     }
     Ok(())

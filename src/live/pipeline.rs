@@ -16,7 +16,7 @@ use crate::locate::FixQuality;
 use crate::map::Map;
 use crate::model::Descriptor;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
-use crate::scan_path::{BevStage, DescribeStage, LocateStage, ScanPathSetup, StageTimes};
+use crate::scan_path::{BevStage, DescribeStage, LocateStage, NoFixCounts, ScanPathSetup, StageTimes};
 use crate::sensor::SourceError;
 
 /// Errors that stop the localizer before it runs.
@@ -43,6 +43,8 @@ pub struct RunReport {
     pub fixes_match_only: u64,
     /// No-fix outputs.
     pub no_fixes: u64,
+    /// The no-fix outputs by reason.
+    pub no_fix_reasons: NoFixCounts,
     /// Scans dropped in front of the BEV, inference and estimate stages.
     pub dropped: [u64; 3],
     /// Median latency from a scan's last packet to its fix written by the last output (ms).
@@ -405,6 +407,9 @@ fn estimate_stage(
             Some(FixQuality::Estimated) => report.fixes_estimated += 1,
             Some(FixQuality::MatchOnly) => report.fixes_match_only += 1,
             None => report.no_fixes += 1,
+        }
+        if let Err(reason) = &out.fix {
+            report.no_fix_reasons.record(reason);
         }
         for sink in sinks.iter_mut() {
             if let Err(e) = sink.send(&out) {

@@ -55,7 +55,8 @@ fn planar(a: &[f64; 2], b: &[f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
-/// Build the map body; errors when inputs disagree in length or no global fit is possible.
+/// Build the map body; errors when inputs disagree in length, a descriptor is not finite and of
+/// unit norm, or no global fit is possible.
 pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
     let n = input.positions.len();
     if n == 0 || input.descriptors.len() != n {
@@ -71,6 +72,11 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
     let dim = input.descriptors[0].values().len();
     if input.descriptors.iter().any(|d| d.values().len() != dim) {
         return Err("descriptors differ in length".into());
+    }
+    // The model checks what it computes; this also covers descriptors read back from a cache.
+    for (i, d) in input.descriptors.iter().enumerate() {
+        d.check_unit()
+            .map_err(|fault| format!("descriptor {i} is not a valid descriptor ({fault}): no map written"))?;
     }
     let step = ((n * n) / GLOBAL_PAIRS).max(1);
     let pooled: Vec<(f64, f64)> = (0..n * n)

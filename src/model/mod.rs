@@ -4,6 +4,6 @@ mod descriptor;
 #[cfg(feature = "onnx")]
 mod onnx;
 
-pub use descriptor::Descriptor;
+pub use descriptor::{Descriptor, DescriptorFault, NORM_TOLERANCE};
 #[cfg(feature = "onnx")]
 pub use onnx::{DescriptorModel, ModelError, ModelPlan, ModelSpec};

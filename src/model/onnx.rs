@@ -7,7 +7,7 @@ use sha2::{Digest, Sha256};
 use tract_hir::infer::Factoid;
 use tract_onnx::prelude::*;
 
-use super::Descriptor;
+use super::{Descriptor, DescriptorFault};
 use crate::bev::BevImage;
 
 /// Errors of the descriptor model.
@@ -44,6 +44,14 @@ pub enum ModelError {
     /// Inference failed.
     #[error("inference failed: {0}")]
     Run(String),
+    /// The model ran, but its output is not a finite unit-norm descriptor.
+    #[error("model {path} gave no valid descriptor: {fault}")]
+    Descriptor {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with the output.
+        fault: DescriptorFault,
+    },
 }
 
 /// What the configuration expects of a model.
@@ -186,7 +194,8 @@ impl DescriptorModel {
         Descriptor::zeros(self.spec.descriptor_dim)
     }
 
-    /// Compute the descriptor of `image` into `out`, reusing the input tensor and run state.
+    /// Compute the descriptor of `image` into `out`, reusing the input tensor and run state; an
+    /// output that is not a finite unit-norm descriptor ([`Descriptor::check_unit`]) is an error.
     pub fn describe_into(&mut self, image: &BevImage, out: &mut Descriptor) -> Result<(), ModelError> {
         let (h, w) = (self.spec.input_height, self.spec.input_width);
         if image.height() != h || image.width() != w {
@@ -209,7 +218,7 @@ impl DescriptorModel {
         let plain = outputs[0].try_as_plain_ram().map_err(run_error)?;
         let values = plain.as_slice::<f32>().map_err(run_error)?;
         out.values_mut().copy_from_slice(values);
-        Ok(())
+        out.check_unit().map_err(|fault| ModelError::Descriptor { path: self.path.clone(), fault })
     }
 
     /// Compute the descriptor of `image`.
