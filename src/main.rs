@@ -4,6 +4,12 @@ mod cli;
 
 fn main() -> std::process::ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    // A write past the file-size limit (ulimit -f) then fails with an error the command reports and
+    // cleans up after, instead of the signal killing the process.
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGXFSZ, flag) {
+        log::warn!("cannot handle SIGXFSZ: {e}");
+    }
     match cli::run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

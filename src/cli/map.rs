@@ -9,7 +9,7 @@ use sha2::{Digest, Sha256};
 
 use bevplace_edge::bev::describe_projection;
 use bevplace_edge::dataset::{read_poses, FrameRange};
-use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map};
+use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -88,6 +88,8 @@ pub fn run(command: &MapCommand) -> anyhow::Result<()> {
 }
 
 fn build(args: &BuildArgs) -> anyhow::Result<()> {
+    // Before any descriptor is computed: an output that cannot be written fails now.
+    let output = PendingMap::create(&args.output)?;
     let poses = read_poses(&args.poses)?;
     let model_bytes =
         std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
@@ -123,7 +125,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         ),
     };
     let (body, report) = build_map(&input).map_err(anyhow::Error::msg)?;
-    body.write(&args.output)?;
+    output.commit(&body)?;
     println!(
         "wrote {}: {} entries, {} encoding, {} fallback mappings (global alpha {:.3} beta {:.3} gamma {:.3})",
         args.output.display(),

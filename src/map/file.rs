@@ -1,7 +1,9 @@
 //! The map file: `BEVPMAP\0`, format version (u16), reserved (u16, zero), body length (u64),
 //! SHA-256 of the body, then the postcard-encoded body. Every field is checked on load.
 
-use std::path::Path;
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
 
@@ -183,11 +185,9 @@ impl MapBody {
         MapBody::from_bytes(&bytes, &name)
     }
 
-    /// Write the map file.
+    /// Write the map file, replacing `path` only once the whole file is on disk ([`PendingMap`]).
     pub fn write(&self, path: &Path) -> Result<(), MapError> {
-        let name = path.display().to_string();
-        let bytes = self.to_bytes().map_err(|e| MapError::Invalid { path: name.clone(), reason: e.to_string() })?;
-        std::fs::write(path, bytes).map_err(|source| MapError::Io { path: name, source })
+        PendingMap::create(path)?.commit(self)
     }
 
     /// Check the content is self-consistent (sizes, finite values, valid mappings).
@@ -229,5 +229,56 @@ impl MapBody {
             }
         }
         Ok(())
+    }
+}
+
+/// A map file being written: a temporary file beside `path`, renamed over it only once complete
+/// and synced, so a write cut short leaves any previous map whole. Dropped without
+/// [`PendingMap::commit`], it removes the temporary file.
+pub struct PendingMap {
+    path: PathBuf,
+    temp: PathBuf,
+    file: File,
+    committed: bool,
+}
+
+impl PendingMap {
+    /// Create the temporary file: fails at once when `path` cannot be written (no such folder, no
+    /// permission, a folder of that name), before any work is done for it.
+    pub fn create(path: &Path) -> Result<Self, MapError> {
+        let io = |source| MapError::Io { path: path.display().to_string(), source };
+        if path.is_dir() {
+            return Err(io(std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a folder")));
+        }
+        let name = path.file_name().ok_or_else(|| io(std::io::ErrorKind::InvalidInput.into()))?;
+        let mut temp_name = std::ffi::OsString::from(".");
+        temp_name.push(name);
+        temp_name.push(format!(".{}.tmp", std::process::id()));
+        let temp = path.with_file_name(temp_name);
+        let file = File::options().write(true).create(true).truncate(true).open(&temp).map_err(io)?;
+        Ok(PendingMap { path: path.to_path_buf(), temp, file, committed: false })
+    }
+
+    /// Write `body`, sync it and rename it over the target.
+    pub fn commit(mut self, body: &MapBody) -> Result<(), MapError> {
+        let name = self.path.display().to_string();
+        let bytes = body.to_bytes().map_err(|e| MapError::Invalid { path: name.clone(), reason: e.to_string() })?;
+        let io = |source| MapError::Io { path: name.clone(), source };
+        self.file.write_all(&bytes).and_then(|()| self.file.sync_all()).map_err(io)?;
+        std::fs::rename(&self.temp, &self.path).map_err(io)?;
+        self.committed = true;
+        // The rename is durable once the folder is synced (best effort: not every system allows it).
+        if let Some(dir) = self.path.parent().map(|d| if d.as_os_str().is_empty() { Path::new(".") } else { d }) {
+            let _ = File::open(dir).and_then(|d| d.sync_all());
+        }
+        Ok(())
+    }
+}
+
+impl Drop for PendingMap {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_file(&self.temp);
+        }
     }
 }

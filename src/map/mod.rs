@@ -8,7 +8,7 @@ mod mapping;
 
 pub use build::{build_map, BuildInput, BuildReport};
 pub use encoding::{EncodedDescriptors, Encoding};
-pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, FORMAT_VERSION, MAGIC};
+pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, PendingMap, FORMAT_VERSION, MAGIC};
 pub use images::{EntryImages, ImageStreamError};
 pub use mapping::{DistanceMapping, FitError, Recovered};
 
