@@ -159,5 +159,14 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
             other => panic!("scan {:?}: {other:?}", fix.scan),
         }
     }
+    let sets: Vec<String> = overrides.iter().flat_map(|o| ["--set".to_string(), o.clone()]).collect();
+    let args: Vec<&str> =
+        ["run", "--config", "config/replay-demo.toml"].into_iter().chain(sets.iter().map(|s| s.as_str())).collect();
+    let out = bevplace(&args, &[]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{}", stdout.trim());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("0 match-only, 40 no-fix (40 model errors)"), "{stdout}");
+    assert!(stdout.contains("latency: no fixes") && !stdout.contains("NaN"), "{stdout}");
     std::fs::remove_dir_all(dir).unwrap();
 }

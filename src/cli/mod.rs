@@ -103,6 +103,20 @@ pub fn run() -> anyhow::Result<()> {
     }
 }
 
+/// An error and its causes on one line, each once: many errors' messages already include their
+/// source's, so a cause whose text the line holds is not appended again.
+pub fn error_line(error: &anyhow::Error) -> String {
+    let mut line = error.to_string();
+    for cause in error.chain().skip(1) {
+        let text = cause.to_string();
+        if !line.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
 /// Median of a list of values (0 for an empty list).
 pub fn median(values: &mut [f64]) -> f64 {
     if values.is_empty() {
@@ -114,5 +128,29 @@ pub fn median(values: &mut [f64]) -> f64 {
         values[mid]
     } else {
         (values[mid - 1] + values[mid]) / 2.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_line;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("map out.map: {source}")]
+    struct Includes {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn each_cause_is_printed_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory");
+        let error = anyhow::Error::new(Includes { source: io() }).context("writing the map");
+        assert_eq!(
+            format!("{error:#}"),
+            "writing the map: map out.map: No such file or directory: No such file or directory"
+        );
+        assert_eq!(error_line(&error), "writing the map: map out.map: No such file or directory");
+        let plain = anyhow::Error::new(io()).context("reading poses.txt");
+        assert_eq!(error_line(&plain), "reading poses.txt: No such file or directory");
     }
 }

@@ -61,15 +61,22 @@ pub enum SimError {
         /// Why.
         source: std::io::Error,
     },
-    /// Writing the pcap failed.
-    #[error("cannot write pcap: {0}")]
-    Pcap(#[from] pcap_file::PcapError),
-    /// Writing the poses failed.
-    #[error("cannot write poses: {0}")]
-    Io(#[from] std::io::Error),
+    /// Writing an output file failed.
+    #[error("cannot write {}: {error}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why (pcap_file's I/O errors unwrapped: it labels them "Error reading bytes").
+        error: std::io::Error,
+    },
     /// A setting is out of range.
     #[error("invalid simulation setting: {0}")]
     Config(&'static str),
+}
+
+/// The error of a failed write to `path`.
+fn write(path: &Path) -> impl Fn(std::io::Error) -> SimError + '_ {
+    move |error| SimError::Write { path: path.into(), error }
 }
 
 /// Everything a simulation depends on.
@@ -274,27 +281,30 @@ impl Simulation {
     /// Writes all packets to `pcap` and the frame poses (KITTI form) to `poses`.
     pub fn write(&self, pcap: &Path, poses: &Path) -> Result<SimSummary, SimError> {
         let create = |path: &Path| File::create(path).map_err(|source| SimError::Create { path: path.into(), source });
-        let mut out = PcapOut::new(BufWriter::new(create(pcap)?))?;
+        let pcap_write = |e: pcap_file::PcapError| match e {
+            pcap_file::PcapError::IoError(error) => write(pcap)(error),
+            other => write(pcap)(std::io::Error::other(other.to_string())),
+        };
+        let mut out = PcapOut::new(BufWriter::new(create(pcap)?)).map_err(pcap_write)?;
         let mut points = 0u64;
         let packets = self.packet_count();
         let first = self.first_packet();
         for n in first..first + packets {
             let p = self.packet(n);
             points += p.returns.len() as u64;
-            out.write_datagram(p.capture_time, &p.payload)?;
+            out.write_datagram(p.capture_time, &p.payload).map_err(pcap_write)?;
         }
-        out.finish()?;
+        out.finish().map_err(pcap_write)?;
         let mut w = BufWriter::new(create(poses)?);
         let frame0 = self.route.pose_at(0.5 / self.lidar.config().rotation_hz);
-        Route::write_kitti(&self.frame_poses(), &frame0, &mut w)?;
-        w.flush()?;
+        Route::write_kitti(&self.frame_poses(), &frame0, &mut w).and_then(|()| w.flush()).map_err(write(poses))?;
         Ok(SimSummary {
             pcap_path: pcap.to_path_buf(),
             poses_path: poses.to_path_buf(),
             frames: self.frames,
             packets,
             points,
-            pcap_bytes: std::fs::metadata(pcap)?.len(),
+            pcap_bytes: std::fs::metadata(pcap).map_err(write(pcap))?.len(),
         })
     }
 }
