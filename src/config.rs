@@ -86,7 +86,7 @@ pub struct SensorConfig {
     /// Share of a turn a revolution must cover (0..1).
     #[serde(default = "default_coverage")]
     pub min_coverage: f32,
-    /// Fewest points a scan must have to be localised.
+    /// Fewest points a scan must have to be localised (1 to the most one scan of the model holds).
     #[serde(default = "default_min_points")]
     pub min_points: usize,
     /// Keep only this azimuth sector, degrees `[from, to]` (wraps through 0 when from > to).
@@ -181,10 +181,10 @@ pub enum SourceConfig {
         bind: SocketAddr,
         /// Accept packets only from this address.
         sensor_ip: Option<IpAddr>,
-        /// Socket receive buffer (bytes).
+        /// Socket receive buffer (bytes, within [`SourceConfig::RECEIVE_BUFFER`]).
         #[serde(default = "default_rcvbuf")]
         receive_buffer: usize,
-        /// Silence after which no-fix is reported (ms).
+        /// Silence after which no-fix is reported (ms, within [`SourceConfig::SILENCE_TIMEOUT_MS`]).
         #[serde(default = "default_silence")]
         silence_timeout_ms: u64,
     },
@@ -202,6 +202,15 @@ pub enum SourceConfig {
         #[serde(default = "default_port")]
         port: u16,
     },
+}
+
+impl SourceConfig {
+    /// Accepted `silence_timeout_ms`: from 10 ms (a healthy sensor's packets are at most about
+    /// 1.3 ms apart; 0 would report every wait as silence and flood the outputs with no-fix) to
+    /// 60 s (longer, an autopilot would go on trusting a position long after the sensor is gone).
+    pub const SILENCE_TIMEOUT_MS: std::ops::RangeInclusive<u64> = 10..=60_000;
+    /// Accepted `receive_buffer` (bytes): 64 KiB (about 50 packets) to 1 GiB.
+    pub const RECEIVE_BUFFER: std::ops::RangeInclusive<usize> = 64 << 10..=1 << 30;
 }
 
 fn default_rcvbuf() -> usize {
@@ -259,6 +268,16 @@ pub struct ModelConfig {
     /// (throughput; the latency of one scan stays that of one call).
     #[serde(default = "default_workers")]
     pub workers: usize,
+}
+
+impl ModelConfig {
+    /// Most `threads` of one inference call (far above any edge computer's cores; each is a thread
+    /// the executor starts).
+    pub const MAX_THREADS: usize = 256;
+    /// Most rows or columns of the model's input.
+    pub const MAX_INPUT_SIDE: usize = 4096;
+    /// Longest `descriptor_dim` (BEVPlace's is 8192; each pipeline slot holds one).
+    pub const MAX_DESCRIPTOR_DIM: usize = 1 << 20;
 }
 
 fn default_workers() -> usize {
@@ -319,12 +338,22 @@ fn default_accept() -> f64 {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PipelineConfig {
-    /// Scans waiting between two stages at most; under overload the oldest is dropped.
+    /// Scans waiting between two stages at most (1 to [`PipelineConfig::MAX_QUEUE_DEPTH`]); under
+    /// overload the oldest is dropped.
     #[serde(default = "default_depth")]
     pub queue_depth: usize,
     /// Seconds between health/latency log lines.
     #[serde(default = "default_report")]
     pub report_interval_s: f64,
+}
+
+impl PipelineConfig {
+    /// Deepest `queue_depth`. Every slot is a scan buffer reserved at start (depth + workers + 3
+    /// of them, about 2.8 MB each for a VLP-16 and 23 MB for a VLS-128, dual return), and a scan
+    /// that waited behind 64 others is over 6 s old at 10 Hz, of no use to an autopilot.
+    pub const MAX_QUEUE_DEPTH: usize = 64;
+    /// Accepted `report_interval_s`: 0.1 s to a day.
+    pub const REPORT_INTERVAL_S: std::ops::RangeInclusive<f64> = 0.1..=86_400.0;
 }
 
 fn default_depth() -> usize {
@@ -454,7 +483,7 @@ fn default_priority() -> u8 {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UdpOutputConfig {
-    /// Destination.
+    /// Destination (port 0 is refused).
     pub address: SocketAddr,
     /// Most fixes per second.
     #[serde(default = "default_rate")]
@@ -568,9 +597,16 @@ impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
         let s = &self.sensor;
-        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m;
+        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m && s.max_range_m <= 1000.0;
         if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
-            return bad("sensor: need 0 <= min_range_m < max_range_m and 0 <= min_coverage <= 1".into());
+            return bad("sensor: need 0 <= min_range_m < max_range_m <= 1000 and 0 <= min_coverage <= 1".into());
+        }
+        let most_points = crate::sensor::AssemblerConfig::for_model(s.model).max_points;
+        if !(1..=most_points).contains(&s.min_points) {
+            return bad(format!(
+                "sensor.min_points must be 1 to {most_points} (the most points one {} scan holds)",
+                s.model.name()
+            ));
         }
         if !(0.0..360.0).contains(&s.cut_deg) {
             return bad("sensor.cut_deg must be within [0, 360)".into());
@@ -578,26 +614,67 @@ impl Config {
         if s.azimuth_window_deg.is_some_and(|w| w.iter().any(|d| !(0.0..=360.0).contains(d))) {
             return bad("sensor.azimuth_window_deg: both ends within [0, 360]".into());
         }
-        if let SourceConfig::Pcap { speed, .. } = self.source {
-            if !positive(speed) {
-                return bad("source.speed must be positive".into());
+        match self.source {
+            SourceConfig::Pcap { speed, port, .. } => {
+                if !positive(speed) {
+                    return bad("source.speed must be positive".into());
+                }
+                if port == 0 {
+                    return bad("source.port must be a UDP port, 1 to 65535".into());
+                }
+            }
+            SourceConfig::Udp { receive_buffer, silence_timeout_ms, .. } => {
+                let (silence, buffer) = (SourceConfig::SILENCE_TIMEOUT_MS, SourceConfig::RECEIVE_BUFFER);
+                if !silence.contains(&silence_timeout_ms) {
+                    return bad(format!(
+                        "source.silence_timeout_ms is {silence_timeout_ms}, must be {} to {} ms",
+                        silence.start(),
+                        silence.end()
+                    ));
+                }
+                if !buffer.contains(&receive_buffer) {
+                    return bad(format!(
+                        "source.receive_buffer is {receive_buffer}, must be {} to {} bytes",
+                        buffer.start(),
+                        buffer.end()
+                    ));
+                }
             }
         }
         self.bev.resolve()?;
-        if self.model.threads == 0 || self.model.descriptor_dim == 0 {
-            return bad("model.threads and model.descriptor_dim must be positive".into());
+        let m = &self.model;
+        let sides = 1..=ModelConfig::MAX_INPUT_SIDE;
+        if !(1..=ModelConfig::MAX_THREADS).contains(&m.threads)
+            || !(1..=ModelConfig::MAX_DESCRIPTOR_DIM).contains(&m.descriptor_dim)
+            || !sides.contains(&m.input_height)
+            || !sides.contains(&m.input_width)
+        {
+            return bad(format!(
+                "model: threads must be 1 to {}, descriptor_dim 1 to {}, input_height and input_width 1 to {}",
+                ModelConfig::MAX_THREADS,
+                ModelConfig::MAX_DESCRIPTOR_DIM,
+                ModelConfig::MAX_INPUT_SIDE
+            ));
         }
         if !(1..=16).contains(&self.model.workers) {
             return bad("model.workers must be 1 to 16".into());
         }
-        if !positive(self.map.accept_feature_distance) {
-            return bad("map.accept_feature_distance must be positive".into());
+        if !positive(self.map.accept_feature_distance) || self.map.accept_feature_distance > 2.0 {
+            return bad("map.accept_feature_distance must be in (0, 2]: unit descriptors are at most 2 apart".into());
         }
         if self.map.register_top_k > 64 || !(-1.0..=1.0).contains(&self.map.accept_registration_score) {
             return bad("map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into());
         }
-        if self.pipeline.queue_depth == 0 || !positive(self.pipeline.report_interval_s) {
-            return bad("pipeline.queue_depth and pipeline.report_interval_s must be positive".into());
+        let p = &self.pipeline;
+        if !(1..=PipelineConfig::MAX_QUEUE_DEPTH).contains(&p.queue_depth) {
+            return bad(format!(
+                "pipeline.queue_depth is {}, must be 1 to {} (each slot is a scan buffer reserved at start)",
+                p.queue_depth,
+                PipelineConfig::MAX_QUEUE_DEPTH
+            ));
+        }
+        if !PipelineConfig::REPORT_INTERVAL_S.contains(&p.report_interval_s) {
+            return bad("pipeline.report_interval_s must be 0.1 to 86400".into());
         }
         if let Some(g) = self.geodetic {
             if g.lat_deg.abs() > 90.0 || g.lon_deg.abs() > 180.0 || !g.alt_m.is_finite() || !g.heading_deg.is_finite() {
@@ -620,10 +697,18 @@ impl Config {
             if m.baud == 0 {
                 return bad("outputs.mavlink.baud must be positive".into());
             }
+            if m.system_id == 0 || m.component_id == 0 {
+                return bad("outputs.mavlink: system_id and component_id 1 to 255 (0 addresses every system)".into());
+            }
         }
         if let Some(n) = &self.outputs.nmea {
             if n.baud == 0 {
                 return bad("outputs.nmea.baud must be positive".into());
+            }
+        }
+        if let Some(u) = &self.outputs.udp {
+            if u.address.port() == 0 {
+                return bad(format!("outputs.udp.address {}: port 0 is not a destination", u.address));
             }
         }
         if let Some(c) = &self.outputs.can {
@@ -706,5 +791,46 @@ path = "m.map"
             &["outputs.can.interface=can0".into(), "outputs.can.node_id=200".into()]
         )
         .is_err());
+    }
+
+    /// Zero, absurd and unbounded sizes, rates and timeouts are refused with the key and its range.
+    #[test]
+    fn limits_are_checked() {
+        let udp = |extra: &str| format!("source={{kind=\"udp\", bind=\"0.0.0.0:2368\"{extra}}}");
+        let refused: Vec<(String, &str)> = vec![
+            ("pipeline.queue_depth=1000000".into(), "pipeline.queue_depth is 1000000, must be 1 to 64"),
+            ("pipeline.queue_depth=65".into(), "pipeline.queue_depth"),
+            ("pipeline.report_interval_s=0.0".into(), "pipeline.report_interval_s"),
+            (udp(", silence_timeout_ms=0"), "source.silence_timeout_ms is 0, must be 10 to 60000 ms"),
+            (udp(", silence_timeout_ms=100000000"), "source.silence_timeout_ms"),
+            (udp(", receive_buffer=0"), "source.receive_buffer is 0"),
+            ("source.port=0".into(), "source.port"),
+            ("outputs.udp.address=127.0.0.1:0".into(), "port 0 is not a destination"),
+            ("model.threads=0".into(), "model: threads must be 1 to 256"),
+            ("model.threads=1000000".into(), "model: threads"),
+            ("model.descriptor_dim=0".into(), "descriptor_dim"),
+            ("model.input_height=0".into(), "input_height"),
+            ("sensor.min_points=0".into(), "sensor.min_points must be 1 to"),
+            ("sensor.min_points=100000000".into(), "sensor.min_points"),
+            ("sensor.max_range_m=1e30".into(), "max_range_m"),
+            ("map.accept_feature_distance=3.0".into(), "map.accept_feature_distance must be in (0, 2]"),
+        ];
+        for (set, says) in refused {
+            let err = Config::from_str_with(MINIMAL, "t", std::slice::from_ref(&set)).err();
+            let err = err.unwrap_or_else(|| panic!("{set} accepted")).to_string();
+            assert!(err.contains(says), "{set}: {err}");
+        }
+        let mavlink = |ids: &str| format!("outputs.mavlink={{device=\"/dev/null\", baud=57600{ids}}}");
+        assert!(Config::from_str_with(MINIMAL, "t", &[mavlink(", system_id=0")]).is_err());
+        assert!(Config::from_str_with(MINIMAL, "t", &[mavlink(", component_id=0")]).is_err());
+        let accepted = [
+            "pipeline.queue_depth=64".to_string(),
+            udp(", silence_timeout_ms=10"),
+            mavlink(""),
+            "sensor.min_points=1".into(),
+        ];
+        for set in accepted {
+            Config::from_str_with(MINIMAL, "t", std::slice::from_ref(&set)).unwrap_or_else(|e| panic!("{set}: {e}"));
+        }
     }
 }

@@ -90,8 +90,11 @@ pub struct UdpJsonSender {
 }
 
 impl UdpJsonSender {
-    /// Binds `bind` (e.g. "0.0.0.0:0") and sends to `target`.
+    /// Binds `bind` (e.g. "0.0.0.0:0") and sends to `target` (port 0 is refused: nothing listens there).
     pub fn new(bind: impl ToSocketAddrs, target: SocketAddr) -> io::Result<Self> {
+        if target.port() == 0 {
+            return Err(io::Error::new(io::ErrorKind::InvalidInput, format!("{target}: port 0 is not a destination")));
+        }
         Ok(UdpJsonSender { socket: UdpSocket::bind(bind)?, target, line: Vec::with_capacity(MAX_LINE) })
     }
 
@@ -125,6 +128,12 @@ mod tests {
         let mut line = Vec::new();
         write_line(&fix, &mut line).unwrap();
         assert!(line.len() <= MAX_LINE, "{} bytes", line.len());
+    }
+
+    #[test]
+    fn port_zero_is_not_a_destination() {
+        let err = UdpJsonSender::new("127.0.0.1:0", "127.0.0.1:0".parse().unwrap()).err().expect("port 0 accepted");
+        assert_eq!(err.kind(), io::ErrorKind::InvalidInput);
     }
 
     #[test]
