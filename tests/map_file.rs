@@ -57,7 +57,8 @@ fn round_trip_every_encoding() {
 /// by an older build could hold).
 #[test]
 fn descriptors_that_are_not_finite_unit_vectors_are_refused() {
-    let cases: [(&str, fn(&mut Vec<Descriptor>)); 3] = [
+    type Tamper = fn(&mut Vec<Descriptor>);
+    let cases: [(&str, Tamper); 3] = [
         ("NaN", |d| d[3].values_mut()[5] = f32::NAN),
         ("zeros", |d| d[7] = Descriptor::zeros(16)),
         ("unnormalised", |d| d[0].values_mut().iter_mut().for_each(|v| *v *= 2.0)),
