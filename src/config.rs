@@ -129,6 +129,15 @@ impl SensorConfig {
         self.model.unwrap_or(SensorModel::Vlp16)
     }
 
+    /// Most points of one scan of the named sensor (of any sensor when the model comes from the
+    /// stream): the capacity of every cloud buffer.
+    pub fn max_points(&self) -> usize {
+        match self.model {
+            Some(model) => crate::sensor::AssemblerConfig::for_model(model).max_points,
+            None => crate::sensor::AssemblerConfig::for_any_model().max_points,
+        }
+    }
+
     /// The azimuth window in the decoder's units.
     pub fn azimuth_window(&self) -> Option<AzimuthWindow> {
         let cdeg = |d: f32| ((d * 100.0).round() as u16) % 36_000;
@@ -762,12 +771,10 @@ impl Config {
         if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
             return bad("sensor: need 0 <= min_range_m < max_range_m <= 1000 and 0 <= min_coverage <= 1".into());
         }
-        let most_points = crate::sensor::AssemblerConfig::for_model(s.model).max_points;
+        let most_points = s.max_points();
         if !(1..=most_points).contains(&s.min_points) {
-            return bad(format!(
-                "sensor.min_points must be 1 to {most_points} (the most points one {} scan holds)",
-                s.model.name()
-            ));
+            let model = s.model.map_or("sensor's", |m| m.name());
+            return bad(format!("sensor.min_points must be 1 to {most_points} (the most points one {model} scan holds)"));
         }
         if !(0.0..360.0).contains(&s.cut_deg) {
             return bad("sensor.cut_deg must be within [0, 360)".into());

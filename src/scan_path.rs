@@ -74,10 +74,7 @@ pub fn assembler(sensor: &SensorConfig) -> Result<ScanAssembler, SetupError> {
 /// Most points of one scan of the sensor a section names, or of any sensor when it names none
 /// (the capacity of every cloud buffer).
 pub fn max_points(sensor: &SensorConfig) -> usize {
-    match sensor.model {
-        Some(model) => AssemblerConfig::for_model(model).max_points,
-        None => AssemblerConfig::for_any_model().max_points,
-    }
+    sensor.max_points()
 }
 
 /// Why a scan gave no position.
