@@ -350,9 +350,16 @@ pub struct MapConfig {
     /// below it the fix is the estimator's, without heading.
     #[serde(default = "default_accept_score")]
     pub accept_registration_score: f64,
+    /// With registration on: a scan that does not register gets the estimator's position (no
+    /// heading) only when its top-1 feature distance is at most this; above it, no fix.
+    #[serde(default = "default_accept_unregistered")]
+    pub accept_unregistered_feature_distance: f64,
 }
 
 impl MapConfig {
+    /// Default of `accept_unregistered_feature_distance` (docs/map.md: on KITTI 00 the estimator's
+    /// fallback gave 19% of the queries without a map entry within 5 m a position at 1.0).
+    pub const DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE: f64 = 0.8;
     /// Default of `accept_feature_distance`.
     pub const DEFAULT_ACCEPT_FEATURE_DISTANCE: f64 = 1.0;
     /// Default of `register_top_k` (docs/register.md: 3 candidates cost about 5 ms a scan).
@@ -362,6 +369,9 @@ impl MapConfig {
     pub const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
 }
 
+fn default_accept_unregistered() -> f64 {
+    MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE
+}
 fn default_top_k() -> usize {
     MapConfig::DEFAULT_REGISTER_TOP_K
 }
@@ -721,6 +731,7 @@ impl Config {
         crate::locate::PoseParams {
             top_k: self.map.register_top_k,
             accept_score: self.map.accept_registration_score,
+            unregistered_feature_distance: self.map.accept_unregistered_feature_distance,
             window_m: map.reference_radius_m(),
         }
     }
@@ -774,7 +785,9 @@ impl Config {
         let most_points = s.max_points();
         if !(1..=most_points).contains(&s.min_points) {
             let model = s.model.map_or("sensor's", |m| m.name());
-            return bad(format!("sensor.min_points must be 1 to {most_points} (the most points one {model} scan holds)"));
+            return bad(format!(
+                "sensor.min_points must be 1 to {most_points} (the most points one {model} scan holds)"
+            ));
         }
         if !(0.0..360.0).contains(&s.cut_deg) {
             return bad("sensor.cut_deg must be within [0, 360)".into());

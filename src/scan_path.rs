@@ -86,6 +86,8 @@ pub enum NoFixReason {
     TooFewPoints(usize),
     /// The top-1 match is too far in feature space.
     NotRecognised(f64),
+    /// Registration failed and the match is too far in feature space for a position without it.
+    Unregistered(f64),
     /// Trilateration failed.
     Solver(crate::locate::SolveError),
     /// The model failed on the scan.
@@ -101,6 +103,8 @@ pub struct NoFixCounts {
     pub too_few_points: u64,
     /// [`NoFixReason::NotRecognised`].
     pub not_recognised: u64,
+    /// [`NoFixReason::Unregistered`].
+    pub unregistered: u64,
     /// [`NoFixReason::Solver`].
     pub solver: u64,
     /// [`NoFixReason::Model`]: inference failed or gave no valid descriptor.
@@ -114,6 +118,7 @@ impl NoFixCounts {
             NoFixReason::SensorSilence => &mut self.sensor_silence,
             NoFixReason::TooFewPoints(_) => &mut self.too_few_points,
             NoFixReason::NotRecognised(_) => &mut self.not_recognised,
+            NoFixReason::Unregistered(_) => &mut self.unregistered,
             NoFixReason::Solver(_) => &mut self.solver,
             NoFixReason::Model(_) => &mut self.model_error,
         };
@@ -125,6 +130,7 @@ impl From<NoFix> for NoFixReason {
     fn from(e: NoFix) -> Self {
         match e {
             NoFix::NotRecognised(d) => NoFixReason::NotRecognised(d),
+            NoFix::Unregistered(d) => NoFixReason::Unregistered(d),
             NoFix::Solver(s) => NoFixReason::Solver(s),
             NoFix::WrongDescriptor { .. } => NoFixReason::Model(e.to_string()),
         }

@@ -44,12 +44,16 @@ pub struct EvalArgs {
     /// Descriptor cache folder.
     #[arg(long, default_value = "target/descriptor-cache")]
     cache_dir: PathBuf,
-    /// Largest accepted top-1 feature distance (default: accept every match).
-    #[arg(long)]
-    accept_feature_distance: Option<f64>,
+    /// Largest accepted top-1 feature distance (default: the config's, `map.accept_feature_distance`;
+    /// `inf`: accept every match).
+    #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE)]
+    accept_feature_distance: f64,
     /// Entries registered per query (0: no registration); default: the config's.
     #[arg(long, default_value_t = MapConfig::DEFAULT_REGISTER_TOP_K)]
     register_top_k: usize,
+    /// Largest top-1 feature distance for a position without registration; default: the config's.
+    #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE)]
+    accept_unregistered_feature_distance: f64,
     /// Lowest accepted registration score; default: the config's.
     #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE)]
     accept_registration_score: f64,
@@ -88,6 +92,7 @@ struct Summary {
     register_ms_median: f64,
     locate_ms_median: f64,
     recall_at_1_reranked: f64,
+    recall_at_1_accepted: f64,
     without_positive: usize,
     false_fix_rate: f64,
     false_position_rate: f64,
@@ -140,13 +145,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     }
     let positive_m = args.positive_m;
     let map = Arc::new(map);
-    let params = EstimateParams {
-        accept_feature_distance: args.accept_feature_distance.unwrap_or(f64::INFINITY),
-        ..EstimateParams::for_map(&map)
-    };
+    let params =
+        EstimateParams { accept_feature_distance: args.accept_feature_distance, ..EstimateParams::for_map(&map) };
     let pose = PoseParams {
         top_k: args.register_top_k,
         accept_score: args.accept_registration_score,
+        unregistered_feature_distance: args.accept_unregistered_feature_distance,
         window_m: map.reference_radius_m(),
     };
     let mut locator = Locator::new(map.clone(), &projection, params, pose)?;
@@ -200,6 +204,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         register_ms_median,
         locate_ms_median,
         recall_at_1_reranked: share(&|o| o.reranked_correct),
+        recall_at_1_accepted: share(&|o| o.fix_error_m.is_some_and(|e| e < positive_m)),
         without_positive: without.len(),
         false_fix_rate: rate(&|o| o.registered),
         false_position_rate: rate(&|o| o.fixed),
@@ -279,9 +284,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             summary.registered, summary.answerable, summary.pose_success_rate
         );
         println!(
-            "recall@1 after re-ranking {:.4}; of {} queries without a positive, {:.4} registered, {:.4} given any fix; \
+            "recall@1 after re-ranking {:.4}, of fixes given at the thresholds {:.4}; of {} queries without a positive, {:.4} registered, {:.4} given any fix; \
              registered poses off by 2 m or 5 degrees or more: {:.4} of all queries",
             summary.recall_at_1_reranked,
+            summary.recall_at_1_accepted,
             summary.without_positive,
             summary.false_fix_rate,
             summary.false_position_rate,

@@ -162,6 +162,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let pose = PoseParams {
         top_k: MapConfig::DEFAULT_REGISTER_TOP_K,
         accept_score: MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE,
+        unregistered_feature_distance: MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE,
         window_m: map.reference_radius_m(),
     };
     let mut locator = Locator::new(map.clone(), &projection, params, pose)?;

@@ -32,6 +32,8 @@ pub struct QueryOutcome {
     pub registered: bool,
     /// True when the localizer gives any fix (registered or estimated).
     pub fixed: bool,
+    /// Distance from the localizer's fix (registered or estimated) to the ground truth (m).
+    pub fix_error_m: Option<f64>,
     /// Position and yaw errors of the registered pose (m, degrees).
     pub pose_error: Option<(f64, f64)>,
     /// Best registration score of the top-k entries.
@@ -98,6 +100,7 @@ pub fn evaluate_queries(
                 .collect(),
             registered: registered.is_some(),
             fixed: located.fix.is_ok(),
+            fix_error_m: located.fix.as_ref().ok().map(|f| planar(f.position, t)),
             pose_error: registered.and_then(|f| Some((planar(f.position, t), yaw_error_deg(f.yaw_rad?, pose.yaw)))),
             registration_score: located.registration.map(|(_, r)| r.score),
             reranked_correct: planar(pos(reranked), t) < positive_m,

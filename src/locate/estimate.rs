@@ -74,6 +74,10 @@ pub enum NoFix {
         /// Map length.
         want: usize,
     },
+    /// Registration failed and the top-1 feature distance is above the threshold for a position
+    /// without registration.
+    #[error("not registered, and top-1 feature distance {0:.3} too far for a position without registration")]
+    Unregistered(f64),
     /// Trilateration failed.
     #[error("position solver failed: {0}")]
     Solver(SolveError),

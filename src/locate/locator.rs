@@ -18,6 +18,9 @@ pub struct PoseParams {
     pub top_k: usize,
     /// Lowest registration score accepted as a pose.
     pub accept_score: f64,
+    /// With registration on, the estimator's position (no heading) stands in for a failed
+    /// registration only when the top-1 feature distance is at most this.
+    pub unregistered_feature_distance: f64,
     /// Half side of the translation window searched around each entry, and the radius around an
     /// entry within which a registration is taken (m): the map's reference radius.
     pub window_m: f64,
@@ -144,6 +147,9 @@ impl Locator {
         times.register = t.elapsed();
         let fix = match registration {
             Some((entry, reg)) if reg.score >= self.pose.accept_score => Ok(self.registered_fix(entry, &reg)),
+            _ if self.registering.is_some() && top_d > self.pose.unregistered_feature_distance => {
+                Err(NoFix::Unregistered(top_d))
+            }
             Some((_, reg)) => estimated.clone().map(|fix| Fix { registration_score: Some(reg.score), ..fix }),
             None => estimated.clone(),
         };
