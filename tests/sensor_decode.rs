@@ -21,7 +21,7 @@ use bevplace_edge::sensor::packet::{
     AZIMUTH_UNITS, BANK_ID_OFFSET, BLOCKS_PER_PACKET, BLOCK_LEN, DATA_PACKET_LEN, POSITION_PACKET_LEN,
     PRODUCT_ID_OFFSET, RETURNS_OFFSET, RETURNS_PER_PACKET, RETURN_LEN, RETURN_MODE_OFFSET, TIMESTAMP_OFFSET,
 };
-use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, ReplayError, DATA_PORT, POSITION_PORT};
+use bevplace_edge::sensor::pcap::{PcapReplay, RawReplay, DATA_PORT, POSITION_PORT};
 use bevplace_edge::sim::{SimConfig, SimPacket, Simulation};
 
 /// `../shared/datasets/velodyne`, or `None` after a SKIP line for `test`.
@@ -403,13 +403,13 @@ fn truncated_real_payloads_and_a_cut_capture_are_errors() {
         PacketError::WrongLength { got: POSITION_PACKET_LEN - 1, expected: POSITION_PACKET_LEN }
     );
 
-    // A capture cut mid-record: the records before, one error, then the end.
+    // A capture cut inside its last (here only) record: a torn tail, no error and no datagram.
     let bytes = std::fs::read(dir.join("pcap/single.pcap")).unwrap();
     let cut = &bytes[..bytes.len() - 7];
     let mut replay = PcapReplay::new(std::io::Cursor::new(cut.to_vec())).unwrap();
-    let err = replay.next_datagram();
-    assert!(matches!(err, Some(Err(ReplayError::Pcap(_)))), "{err:?}");
     assert!(replay.next_datagram().is_none());
+    let torn = replay.stats().torn_tail.expect("a torn tail");
+    assert_eq!((torn.record, torn.expected - torn.have), (1, 7));
 }
 
 /// A simulated HDL-32E packet with returns in every block and empty slots, a decoder that keeps

@@ -10,8 +10,6 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
-
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{FixConverter, LiveFix};
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
@@ -37,7 +35,7 @@ fn ms(d: Duration) -> f64 {
 }
 
 fn read_payloads(path: &Path, port: u16) -> anyhow::Result<Vec<Vec<u8>>> {
-    let mut capture = Capture::open(path, port).with_context(|| format!("opening {}", path.display()))?;
+    let mut capture = Capture::open(path, port)?;
     let mut payloads = Vec::new();
     while let Some(received) = capture.next_payload()? {
         payloads.push(received.payload.to_vec());

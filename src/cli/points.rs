@@ -58,6 +58,7 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
         "{written} revolutions from {} packets ({} points); dropped: {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered; {} gaps; {} incomplete revolutions",
         s.packets, s.points, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
     );
+    anyhow::ensure!(written > 0, "capture {}: no revolution in {} payloads", args.capture.display(), s.packets);
     Ok(())
 }
 

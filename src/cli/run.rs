@@ -61,5 +61,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             report.latency_ms_p99
         );
     }
-    Ok(())
+    match report.input_error {
+        Some(error) => anyhow::bail!("the input failed: {error}"),
+        None => Ok(()),
+    }
 }

@@ -11,13 +11,12 @@ use super::setup::payload_source;
 use super::sink::{FixSink, LiveFix, NoFixReason};
 use super::stage::{enter, Stage};
 use crate::bev::BevImage;
-use crate::config::Config;
+use crate::config::{Config, SourceConfig};
 use crate::locate::FixQuality;
 use crate::map::Map;
 use crate::model::Descriptor;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
 use crate::scan_path::{BevStage, DescribeStage, LocateStage, ScanPathSetup, StageTimes};
-use crate::sensor::SourceError;
 
 /// Errors that stop the localizer before it runs.
 #[derive(Debug, thiserror::Error)]
@@ -57,6 +56,12 @@ pub struct RunReport {
     pub sink_errors: u64,
     /// Scans described after a newer one had gone out (parallel workers), dropped as stale.
     pub out_of_order: u64,
+    /// Silence periods of a live source (each one no-fix).
+    pub silences: u64,
+    /// Why the input failed (a capture that could not be read or held nothing usable, a socket
+    /// error); `None` when it ended normally or the run was stopped. A run with an input error
+    /// is a failed run.
+    pub input_error: Option<String>,
 }
 
 struct Job<T> {
@@ -118,11 +123,11 @@ impl Localizer {
         }
         let mut report = RunReport::default();
         let mut latencies = LatencyLog::with_capacity(LATENCY_WINDOW);
-        let mut scan_count = 0;
+        let mut received = Received::default();
         std::thread::scope(|scope| {
             scope.spawn(|| {
                 enter(Stage::Receive);
-                receive_stage(&mut scans, &pool, &q_bev, stop, &mut scan_count);
+                receive_stage(&mut scans, &pool, &q_bev, stop, &cfg.source, &mut received);
                 q_bev.close();
             });
             scope.spawn(|| {
@@ -148,7 +153,9 @@ impl Localizer {
             estimate_stage(&mut locator, &q_match, &frames, sinks, &mut report, &mut latencies, &mut progress);
             enter(previous);
         });
-        report.scans = scan_count;
+        report.scans = received.scans;
+        report.silences = received.silences;
+        report.input_error = received.error;
         report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
         let mut window = latencies.in_order();
         let third = window.len() / 3;
@@ -202,13 +209,24 @@ fn quantile(values: &mut [f64], q: f64) -> f64 {
     values.get(((values.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN)
 }
 
+/// What the receive stage saw.
+#[derive(Default)]
+struct Received {
+    scans: u64,
+    silences: u64,
+    error: Option<String>,
+}
+
 fn receive_stage<S: ScanSource>(
     scans: &mut S,
     pool: &LatestQueue<PointCloud>,
     out: &LatestQueue<Item<PointCloud>>,
     stop: &AtomicBool,
-    count: &mut u64,
+    source: &SourceConfig,
+    seen: &mut Received,
 ) {
+    // Silence periods in a row: the first is logged as a warning, the end of the stretch too.
+    let mut silent_run = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let mut cloud = match pool.pop_timeout(POLL) {
             Ok(Some(c)) => c,
@@ -218,17 +236,38 @@ fn receive_stage<S: ScanSource>(
         match scans.next_scan(&mut cloud) {
             Ok(Some(info)) => {
                 let (done_at, wall_us) = (Instant::now(), now_us());
-                *count += 1;
+                seen.scans += 1;
+                if silent_run > 0 {
+                    log::info!("sensor data usable again after {silent_run} silence periods");
+                    silent_run = 0;
+                }
                 push_recycling(out, pool, Item::Work(Job { scan: info.index, payload: cloud, done_at, wall_us }));
             }
             Ok(None) => return,
-            Err(ScanSourceError::Payload(SourceError::Silence(_))) => {
+            Err(ScanSourceError::Silence(report)) => {
                 pool.push(cloud);
-                log::warn!("sensor silent");
+                seen.silences += 1;
+                if silent_run == 0 {
+                    log::warn!(
+                        "sensor silent: {report}; no-fix every {} ms while it lasts",
+                        report.silence.after.as_millis()
+                    );
+                } else {
+                    log::debug!("sensor silent: {report}");
+                }
+                silent_run += 1;
                 out.push(Item::NoFix { scan: None, reason: NoFixReason::SensorSilence, wall_us: now_us() });
             }
             Err(e) => {
-                log::error!("source failed: {e}");
+                // Payload errors name their capture or address; the assembler's do not.
+                let error = match (&e, source) {
+                    (ScanSourceError::NoRevolution { .. }, SourceConfig::Pcap { path, .. }) => {
+                        format!("capture {}: {e}", path.display())
+                    }
+                    _ => e.to_string(),
+                };
+                log::error!("input failed: {error}");
+                seen.error = Some(error);
                 return;
             }
         }

@@ -6,10 +6,16 @@ use std::time::Duration;
 use crate::config::SourceConfig;
 use crate::sensor::{Capture, Pace, PayloadSource, SensorModel, SourceError, UdpConfig, UdpSource};
 
-/// The source could not be opened.
+/// The source could not be opened (the message names the capture or address).
 #[derive(Debug, thiserror::Error)]
 #[error("source: {0}")]
-pub struct SourceSetupError(#[from] pub SourceError);
+pub struct SourceSetupError(pub SourceError);
+
+impl From<SourceError> for SourceSetupError {
+    fn from(e: SourceError) -> Self {
+        SourceSetupError(e)
+    }
+}
 
 /// The payload source a source section describes (live UDP, or a capture at its recorded pace).
 pub fn payload_source(

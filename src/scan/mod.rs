@@ -6,7 +6,7 @@ pub mod pcd;
 pub mod source;
 
 pub use cloud::{CloudFull, Point, PointCloud};
-pub use source::{KittiBinFolder, PacketScans, ScanInfo, ScanSource, ScanSourceError};
+pub use source::{KittiBinFolder, PacketScans, ScanInfo, ScanSource, ScanSourceError, SilenceReport};
 
 /// Errors reading or writing a point cloud file.
 #[derive(Debug, thiserror::Error)]

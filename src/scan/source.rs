@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use super::{fill_from_sensor, kitti_bin, PointCloud, ScanError};
-use crate::sensor::{PayloadSource, ScanAssembler, SourceError};
+use crate::sensor::{PayloadSource, ScanAssembler, Silence, SourceError};
 
 /// What a source says about the scan it delivered.
 #[derive(Debug, Clone, PartialEq)]
@@ -21,12 +21,57 @@ pub struct ScanInfo {
 /// Errors of a scan source.
 #[derive(Debug, thiserror::Error)]
 pub enum ScanSourceError {
-    /// The payload source failed (including silence of a live sensor).
-    #[error(transparent)]
-    Payload(#[from] SourceError),
+    /// The payload source failed.
+    #[error("{0}")]
+    Payload(SourceError),
+    /// A live source delivered no revolution within its silence timeout.
+    #[error("{0}")]
+    Silence(SilenceReport),
+    /// A recording ended without one revolution (the counts say what it held).
+    #[error("no revolution in {packets} payloads ({wrong_length} not 1206 bytes, {bad} bad, {unknown_product} of an unknown product, {decoded} data packets in {incomplete} incomplete revolutions)")]
+    NoRevolution {
+        /// Payloads offered to the assembler.
+        packets: u64,
+        /// Of them, not 1206 bytes long.
+        wrong_length: u64,
+        /// Of them, invalid data packets.
+        bad: u64,
+        /// Of them, of an unrecognised product.
+        unknown_product: u64,
+        /// Of them, decoded.
+        decoded: u64,
+        /// Revolutions dropped for covering too little of a turn.
+        incomplete: u64,
+    },
     /// A scan file failed to load.
     #[error(transparent)]
     File(#[from] ScanError),
+}
+
+impl From<SourceError> for ScanSourceError {
+    fn from(e: SourceError) -> Self {
+        ScanSourceError::Payload(e)
+    }
+}
+
+/// A live source's silence with what the assembler made of the datagrams it did hear.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SilenceReport {
+    /// What the source heard.
+    pub silence: Silence,
+    /// Valid data packets among the datagrams (which completed no revolution).
+    pub data_packets: u64,
+}
+
+impl std::fmt::Display for SilenceReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.data_packets > 0 {
+            let ms = self.silence.after.as_millis();
+            write!(f, "no complete revolution for {ms} ms ({} valid data packets)", self.data_packets)
+        } else {
+            write!(f, "{} (no valid data packet)", self.silence)
+        }
+    }
 }
 
 /// A source of scans.
@@ -35,18 +80,21 @@ pub trait ScanSource {
     fn next_scan(&mut self, cloud: &mut PointCloud) -> Result<Option<ScanInfo>, ScanSourceError>;
 }
 
-/// Revolutions assembled from a payload source.
+/// Revolutions assembled from a payload source. Each delivered revolution marks the source's data
+/// usable ([`PayloadSource::mark_usable`]): a live source is silent while no revolution completes,
+/// whatever datagrams arrive. A recording that ends before its first revolution is an error.
 pub struct PacketScans<S: PayloadSource> {
     source: S,
     assembler: ScanAssembler,
     index: u64,
     finished: bool,
+    decoded_at_mark: u64,
 }
 
 impl<S: PayloadSource> PacketScans<S> {
     /// Assemble revolutions of `source` with `assembler`.
     pub fn new(source: S, assembler: ScanAssembler) -> Self {
-        PacketScans { source, assembler, index: 0, finished: false }
+        PacketScans { source, assembler, index: 0, finished: false, decoded_at_mark: 0 }
     }
 
     /// The assembler (for its statistics).
@@ -58,6 +106,18 @@ impl<S: PayloadSource> PacketScans<S> {
     pub fn source(&self) -> &S {
         &self.source
     }
+
+    fn no_revolution(&self) -> ScanSourceError {
+        let s = self.assembler.stats();
+        ScanSourceError::NoRevolution {
+            packets: s.packets,
+            wrong_length: s.wrong_length,
+            bad: s.bad_packets,
+            unknown_product: s.unknown_product,
+            decoded: s.decoded,
+            incomplete: s.incomplete_scans,
+        }
+    }
 }
 
 impl<S: PayloadSource> ScanSource for PacketScans<S> {
@@ -66,9 +126,21 @@ impl<S: PayloadSource> ScanSource for PacketScans<S> {
             return Ok(None);
         }
         loop {
-            let Some(received) = self.source.next_payload()? else {
+            let received = match self.source.next_payload() {
+                Ok(r) => r,
+                Err(SourceError::Silence(silence)) => {
+                    let decoded = self.assembler.stats().decoded;
+                    let data_packets = decoded - self.decoded_at_mark;
+                    self.decoded_at_mark = decoded;
+                    return Err(ScanSourceError::Silence(SilenceReport { silence, data_packets }));
+                }
+                Err(e) => return Err(e.into()),
+            };
+            let Some(received) = received else {
                 self.finished = true;
-                let Some(scan) = self.assembler.flush() else { return Ok(None) };
+                let Some(scan) = self.assembler.flush() else {
+                    return if self.index == 0 { Err(self.no_revolution()) } else { Ok(None) };
+                };
                 let dropped_points = fill_from_sensor(scan.points, cloud);
                 self.index += 1;
                 return Ok(Some(ScanInfo { index: self.index - 1, timestamp: Duration::ZERO, dropped_points }));
@@ -77,6 +149,8 @@ impl<S: PayloadSource> ScanSource for PacketScans<S> {
             if let Some(scan) = self.assembler.push(received.payload) {
                 let dropped_points = fill_from_sensor(scan.points, cloud);
                 self.index += 1;
+                self.decoded_at_mark = self.assembler.stats().decoded;
+                self.source.mark_usable();
                 return Ok(Some(ScanInfo { index: self.index - 1, timestamp, dropped_points }));
             }
         }
@@ -119,5 +193,97 @@ impl ScanSource for KittiBinFolder {
         self.next += 1;
         kitti_bin::read(path, cloud)?;
         Ok(Some(ScanInfo { index: self.next as u64 - 1, timestamp: Duration::ZERO, dropped_points: 0 }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SensorConfig;
+    use crate::sensor::pcap::PcapReplay;
+    use crate::sensor::{Received, SensorModel, DATA_PORT};
+
+    /// Payloads and silences in a given order; counts the revolutions marked usable.
+    struct Scripted {
+        items: std::vec::IntoIter<Option<Vec<u8>>>,
+        current: Vec<u8>,
+        marked: u64,
+    }
+
+    impl PayloadSource for Scripted {
+        fn next_payload(&mut self) -> Result<Option<Received<'_>>, SourceError> {
+            match self.items.next() {
+                None => Ok(None),
+                Some(None) => {
+                    Err(SourceError::Silence(Silence { after: Duration::from_millis(500), datagrams: 0, foreign: 0 }))
+                }
+                Some(Some(p)) => {
+                    self.current = p;
+                    Ok(Some(Received { payload: &self.current, timestamp: Duration::ZERO }))
+                }
+            }
+        }
+
+        fn mark_usable(&mut self) {
+            self.marked += 1;
+        }
+    }
+
+    fn demo_payloads(n: usize) -> Vec<Vec<u8>> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/demo/sim-vlp16.pcap");
+        let mut replay = PcapReplay::open(&path).unwrap();
+        let mut out = Vec::new();
+        while let Some(d) = replay.next_datagram() {
+            let d = d.unwrap();
+            if d.dst_port == DATA_PORT && out.len() < n {
+                out.push(d.payload.to_vec());
+            }
+        }
+        out
+    }
+
+    fn scans(items: Vec<Option<Vec<u8>>>) -> PacketScans<Scripted> {
+        let assembler = crate::scan_path::assembler(&SensorConfig::for_model(SensorModel::Vlp16)).unwrap();
+        PacketScans::new(Scripted { items: items.into_iter(), current: Vec::new(), marked: 0 }, assembler)
+    }
+
+    /// Only a delivered revolution marks the source's data usable; a silence reports the valid
+    /// data packets heard since the last revolution.
+    #[test]
+    fn revolutions_mark_the_source_usable_and_silence_counts_data_packets() {
+        let real = demo_payloads(400);
+        let mut items: Vec<Option<Vec<u8>>> = (0..50).map(|i| Some(vec![i as u8; 512 + i])).collect();
+        items.push(None);
+        items.extend(real[..20].iter().cloned().map(Some));
+        items.push(None);
+        items.extend(real[20..].iter().cloned().map(Some));
+        let mut scans = scans(items);
+        let mut cloud = PointCloud::with_capacity(100_000);
+        let first = scans.next_scan(&mut cloud).unwrap_err();
+        assert!(matches!(first, ScanSourceError::Silence(SilenceReport { data_packets: 0, .. })), "{first}");
+        let second = scans.next_scan(&mut cloud).unwrap_err();
+        assert!(matches!(second, ScanSourceError::Silence(SilenceReport { data_packets: 20, .. })), "{second}");
+        assert!(second.to_string().starts_with("no complete revolution for 500 ms"), "{second}");
+        assert_eq!(scans.source().marked, 0, "no revolution yet");
+        let mut delivered = 0;
+        while let Some(info) = scans.next_scan(&mut cloud).unwrap() {
+            delivered += 1;
+            assert_eq!(info.index + 1, delivered);
+        }
+        assert!(delivered >= 2, "{delivered}");
+        let by_push = scans.assembler().stats().scans;
+        assert_eq!(scans.source().marked, by_push, "each revolution completed by a packet marks the source");
+    }
+
+    /// A recording that ends before a revolution says what its payloads were.
+    #[test]
+    fn a_recording_without_a_revolution_is_an_error() {
+        let mut items: Vec<Option<Vec<u8>>> = (0..7).map(|_| Some(vec![0; 512])).collect();
+        items.extend(demo_payloads(3).into_iter().map(Some));
+        let mut scans = scans(items);
+        let mut cloud = PointCloud::with_capacity(100_000);
+        let err = scans.next_scan(&mut cloud).unwrap_err();
+        assert!(matches!(err, ScanSourceError::NoRevolution { packets: 10, wrong_length: 7, decoded: 3, .. }), "{err}");
+        assert!(scans.next_scan(&mut cloud).unwrap().is_none(), "then the end");
     }
 }

@@ -22,5 +22,7 @@ pub use decode::{
 pub use model::SensorModel;
 pub use nmea_rmc::{NmeaError, Rmc};
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
-pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats};
-pub use source::{Capture, Pace, PayloadSource, Received, SourceError, UdpConfig, UdpSource, DATA_PORT};
+pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats, TornTail};
+pub use source::{
+    Capture, CaptureError, Pace, PayloadSource, Received, Silence, SourceError, UdpConfig, UdpSource, DATA_PORT,
+};

@@ -4,18 +4,19 @@
 //! Linux cooked capture (SLL and SLL2), BSD loopback, or raw IP link types; then IPv4 and
 //! UDP. Anything else (IPv6, TCP, IP fragments, lengths that do not add up) is counted in
 //! [`ReplayStats`] and skipped, never fatal. IP and UDP checksums are not verified
-//! (checksum offload leaves them unset in many captures). A capture whose record structure is
-//! broken (truncated file, corrupt block) ends the replay with one error.
+//! (checksum offload leaves them unset in many captures). A file that ends inside its last record
+//! (a torn tail) ends the replay there, counted; a broken record structure elsewhere (a corrupt
+//! capture) ends it with one error naming the record: see [`PcapReplay`].
 
 use std::fs::File;
-use std::io::{self, BufReader, Chain, Cursor, Read};
+use std::io::{self, BufReader, Read};
 use std::path::Path;
 use std::time::Duration;
 
-use pcap_file::pcap::PcapReader;
+use pcap_file::pcap::PcapParser;
 use pcap_file::pcapng::blocks::interface_description::InterfaceDescriptionOption;
-use pcap_file::pcapng::{Block, PcapNgReader};
-use pcap_file::{DataLink, PcapError, TsResolution};
+use pcap_file::pcapng::{Block, PcapNgParser};
+use pcap_file::{DataLink, Endianness, PcapError, TsResolution};
 
 use super::packet::DATA_PACKET_LEN;
 
@@ -24,18 +25,37 @@ pub const DATA_PORT: u16 = 2368;
 /// Velodyne position packets are sent to this UDP port by default.
 pub const POSITION_PORT: u16 = 8308;
 
-/// Why a capture could not be read.
+/// Why a capture could not be read. Each message is complete: none wraps another error as its source.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     /// Reading the file failed.
-    #[error("cannot read capture: {0}")]
-    Io(#[from] io::Error),
-    /// The pcap/pcapng structure is broken.
-    #[error("corrupt capture: {0}")]
-    Pcap(#[from] PcapError),
+    #[error("read failed: {0}")]
+    Io(io::Error),
+    /// The record structure is broken (see [`PcapReplay`] for where a torn tail ends and this begins).
+    #[error("corrupt capture: record {record} at byte {offset}: {reason}")]
+    Corrupt {
+        /// Record number (1 = the first record after the file header).
+        record: u64,
+        /// Byte offset of the record in the file.
+        offset: u64,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The pcap or pcapng file header is cut short or invalid.
+    #[error("bad capture header: {0}")]
+    BadHeader(String),
     /// The file starts with neither a pcap nor a pcapng magic number.
-    #[error("not a pcap or pcapng file (magic {0:02x?})")]
+    #[error("not a pcap or pcapng file (it starts with {0:02x?})")]
     UnknownFormat([u8; 4]),
+    /// The file is shorter than a magic number.
+    #[error("not a pcap or pcapng file ({0} bytes)")]
+    TooShort(usize),
+}
+
+impl From<io::Error> for ReplayError {
+    fn from(e: io::Error) -> Self {
+        ReplayError::Io(e)
+    }
 }
 
 /// Why a frame yielded no UDP payload.
@@ -88,6 +108,8 @@ pub struct Datagram<'a> {
 /// Counters of a replay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ReplayStats {
+    /// Records read after the file header (pcap packet records, or pcapng blocks of any type).
+    pub records: u64,
     /// Frames (packet records) read.
     pub frames: u64,
     /// UDP datagrams returned.
@@ -102,6 +124,10 @@ pub struct ReplayStats {
     pub fragments: u64,
     /// Frames of an unsupported link type, or with an invalid record timestamp.
     pub unsupported: u64,
+    /// The first unsupported link type met.
+    pub unsupported_link: Option<u32>,
+    /// The incomplete last record, if the file ends inside one.
+    pub torn_tail: Option<TornTail>,
 }
 
 impl ReplayStats {
@@ -218,58 +244,182 @@ fn parse_ipv4_udp(ip: &[u8]) -> Result<UdpFrame<'_>, FrameError> {
     Ok(UdpFrame { src_port: be16(udp, 0), dst_port: be16(udp, 2), payload: &udp[8..len] })
 }
 
-/// The reader after its first four bytes were read to identify the format.
-pub type Sniffed<R> = Chain<Cursor<[u8; 4]>, R>;
+/// The largest record (pcap packet record or pcapng block) a capture may hold; a longer one is
+/// taken as corruption. Also the size of the replay's read buffer.
+pub const MAX_RECORD: usize = 1 << 20;
 
-enum Source<R: Read> {
+/// The last record of a capture when the file ends inside it (what a killed tcpdump leaves).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TornTail {
+    /// Record number of the torn record (1 = the first record after the file header).
+    pub record: u64,
+    /// Bytes of it in the file.
+    pub have: usize,
+    /// Bytes it would have: as its header announces, or a header's worth when the header is cut.
+    pub expected: usize,
+}
+
+/// A read buffer owned by the replay, so that a parse that ran out of bytes can still look at them.
+struct Input<R: Read> {
+    reader: R,
+    buf: Vec<u8>,
+    start: usize,
+    end: usize,
+    /// File offset of `buf[start]`.
+    offset: u64,
+    eof: bool,
+}
+
+impl<R: Read> Input<R> {
+    fn new(reader: R) -> Self {
+        Input { reader, buf: vec![0; MAX_RECORD], start: 0, end: 0, offset: 0, eof: false }
+    }
+
+    fn avail(&self) -> &[u8] {
+        &self.buf[self.start..self.end]
+    }
+
+    /// Reads more bytes; `false` at the end of the file or when the buffer is full of one record.
+    fn fill(&mut self) -> io::Result<bool> {
+        if self.start > 0 {
+            self.buf.copy_within(self.start..self.end, 0);
+            self.end -= self.start;
+            self.start = 0;
+        }
+        if self.end == self.buf.len() || self.eof {
+            return Ok(false);
+        }
+        loop {
+            match self.reader.read(&mut self.buf[self.end..]) {
+                Ok(0) => {
+                    self.eof = true;
+                    return Ok(false);
+                }
+                Ok(n) => {
+                    self.end += n;
+                    return Ok(true);
+                }
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// True when no byte is left.
+    fn at_end(&mut self) -> io::Result<bool> {
+        Ok(self.start == self.end && !self.fill()?)
+    }
+
+    /// Runs `step` on the unparsed bytes, reading more while it needs more, and consumes the bytes
+    /// it used. `Ok(None)`: it needs more than the file (or the buffer) holds.
+    fn step<T>(&mut self, mut step: impl FnMut(&[u8]) -> Result<(usize, T), PcapError>) -> Result<Option<T>, Step> {
+        loop {
+            match step(&self.buf[self.start..self.end]) {
+                Ok((used, value)) => {
+                    self.start += used;
+                    self.offset += used as u64;
+                    return Ok(Some(value));
+                }
+                Err(PcapError::IncompleteBuffer) => {
+                    if !self.fill().map_err(Step::Io)? {
+                        return Ok(None);
+                    }
+                }
+                Err(e) => return Err(Step::Invalid(e.to_string())),
+            }
+        }
+    }
+}
+
+/// Why a step failed.
+enum Step {
+    Io(io::Error),
+    Invalid(String),
+}
+
+enum Format {
     Pcap {
-        reader: PcapReader<Sniffed<R>>,
+        parser: PcapParser,
         link: DataLink,
         nanos: bool,
     },
     PcapNg {
-        reader: PcapNgReader<Sniffed<R>>,
+        parser: Box<PcapNgParser>,
         /// Link type and `if_tsresol` of each interface of the current section.
         interfaces: Vec<(DataLink, u8)>,
     },
 }
 
+/// What one record held.
+enum Record {
+    /// A UDP datagram, now in the replay's payload buffer.
+    Datagram,
+    /// Anything else (counted).
+    Other,
+}
+
 /// Reads the UDP datagrams of a pcap or pcapng capture, one at a time.
+///
+/// Where a capture stops being readable: a file that ends inside its last record (header or data,
+/// the record's announced length being one a capture can hold) has a torn tail: the replay ends
+/// there, [`ReplayStats::torn_tail`] says so, and every complete record before it counts. Anything
+/// else that breaks the record structure (a length no capture writes, a pcapng block whose lengths
+/// disagree, a record longer than [`MAX_RECORD`]) is a corrupt capture: one error naming the record
+/// and its byte offset, then the end.
 pub struct PcapReplay<R: Read> {
-    source: Source<R>,
+    input: Input<R>,
+    format: Format,
     stats: ReplayStats,
     payload: Vec<u8>,
     meta: (Duration, u16, u16),
     done: bool,
 }
 
-impl PcapReplay<BufReader<File>> {
+impl PcapReplay<File> {
     /// Opens a capture file (format detected from its magic number).
     pub fn open(path: &Path) -> Result<Self, ReplayError> {
-        PcapReplay::new(BufReader::new(File::open(path)?))
+        PcapReplay::new(File::open(path)?)
     }
 }
 
 impl<R: Read> PcapReplay<R> {
     /// Wraps a reader positioned at the start of a pcap or pcapng stream.
-    pub fn new(mut reader: R) -> Result<Self, ReplayError> {
-        let mut magic = [0u8; 4];
-        reader.read_exact(&mut magic)?;
-        let chained = Cursor::new(magic).chain(reader);
-        let source = match magic {
+    pub fn new(reader: R) -> Result<Self, ReplayError> {
+        let mut input = Input::new(reader);
+        while input.avail().len() < 4 && input.fill()? {}
+        let magic: [u8; 4] = match input.avail().get(..4) {
+            Some(m) => m.try_into().unwrap_or_default(),
+            None => return Err(ReplayError::TooShort(input.avail().len())),
+        };
+        let header = |e: Step| match e {
+            Step::Io(e) => ReplayError::Io(e),
+            Step::Invalid(reason) => ReplayError::BadHeader(reason),
+        };
+        let cut = || ReplayError::BadHeader("the file header is cut short".into());
+        let format = match magic {
             [0xd4, 0xc3, 0xb2, 0xa1]
             | [0xa1, 0xb2, 0xc3, 0xd4]
             | [0x4d, 0x3c, 0xb2, 0xa1]
             | [0xa1, 0xb2, 0x3c, 0x4d] => {
-                let reader = PcapReader::new(chained)?;
-                let header = reader.header();
-                Source::Pcap { link: header.datalink, nanos: header.ts_resolution == TsResolution::NanoSecond, reader }
+                let parser = input
+                    .step(|b| PcapParser::new(b).map(|(rest, p)| (b.len() - rest.len(), p)))
+                    .map_err(header)?
+                    .ok_or_else(cut)?;
+                let header = parser.header();
+                Format::Pcap { link: header.datalink, nanos: header.ts_resolution == TsResolution::NanoSecond, parser }
             }
-            [0x0a, 0x0d, 0x0d, 0x0a] => Source::PcapNg { reader: PcapNgReader::new(chained)?, interfaces: Vec::new() },
+            [0x0a, 0x0d, 0x0d, 0x0a] => {
+                let parser = input
+                    .step(|b| PcapNgParser::new(b).map(|(rest, p)| (b.len() - rest.len(), p)))
+                    .map_err(header)?
+                    .ok_or_else(cut)?;
+                Format::PcapNg { parser: Box::new(parser), interfaces: Vec::new() }
+            }
             other => return Err(ReplayError::UnknownFormat(other)),
         };
         Ok(PcapReplay {
-            source,
+            input,
+            format,
             stats: ReplayStats::default(),
             payload: Vec::with_capacity(65_536),
             meta: (Duration::ZERO, 0, 0),
@@ -282,113 +432,202 @@ impl<R: Read> PcapReplay<R> {
         &self.stats
     }
 
-    /// The next UDP datagram; `None` at the end. After an error, always `None`.
-    /// The payload buffer is reused: no allocation per datagram.
+    /// The next UDP datagram; `None` at the end (also after a torn tail). After an error, always
+    /// `None`. The payload buffer is reused: no allocation per datagram.
     #[allow(clippy::should_implement_trait)]
     pub fn next_datagram(&mut self) -> Option<Result<Datagram<'_>, ReplayError>> {
         if self.done {
             return None;
         }
-        let PcapReplay { source, stats, payload, meta, done } = self;
         loop {
-            let found = match source {
-                Source::Pcap { reader, link, nanos } => {
-                    let raw = match reader.next_raw_packet() {
-                        None => {
-                            *done = true;
-                            return None;
-                        }
-                        Some(Err(e)) => {
-                            *done = true;
-                            return Some(Err(e.into()));
-                        }
-                        Some(Ok(raw)) => raw,
-                    };
-                    stats.frames += 1;
-                    let frac_ns = if *nanos { raw.ts_frac as u64 } else { raw.ts_frac as u64 * 1000 };
-                    if frac_ns >= 1_000_000_000 {
-                        stats.unsupported += 1;
-                        continue;
-                    }
-                    let ts = Duration::new(raw.ts_sec as u64, frac_ns as u32);
-                    match parse_udp_frame(*link, &raw.data) {
-                        Ok(f) => {
-                            payload.clear();
-                            payload.extend_from_slice(f.payload);
-                            *meta = (ts, f.src_port, f.dst_port);
-                            true
-                        }
-                        Err(e) => {
-                            stats.count(e);
-                            false
-                        }
-                    }
+            match self.input.at_end() {
+                Ok(false) => {}
+                Ok(true) => {
+                    self.done = true;
+                    return None;
                 }
-                Source::PcapNg { reader, interfaces } => {
-                    let block = match reader.next_block() {
-                        None => {
-                            *done = true;
-                            return None;
-                        }
-                        Some(Err(e)) => {
-                            *done = true;
-                            return Some(Err(e.into()));
-                        }
-                        Some(Ok(b)) => b,
-                    };
-                    let (interface, raw_ts, data) = match &block {
-                        Block::SectionHeader(_) => {
-                            interfaces.clear();
-                            continue;
-                        }
-                        Block::InterfaceDescription(idb) => {
-                            let tsresol = idb
-                                .options
-                                .iter()
-                                .find_map(|o| match o {
-                                    InterfaceDescriptionOption::IfTsResol(r) => Some(*r),
-                                    _ => None,
-                                })
-                                .unwrap_or(6);
-                            interfaces.push((idb.linktype, tsresol));
-                            continue;
-                        }
-                        Block::EnhancedPacket(epb) => (epb.interface_id as usize, epb.timestamp, &epb.data),
-                        Block::SimplePacket(spb) => (0, Duration::ZERO, &spb.data),
-                        _ => continue,
-                    };
-                    stats.frames += 1;
-                    let Some(&(link, tsresol)) = interfaces.get(interface) else {
-                        stats.unsupported += 1;
-                        continue;
-                    };
-                    let Some(ts) = pcapng_time(raw_ts, tsresol) else {
-                        stats.unsupported += 1;
-                        continue;
-                    };
-                    match parse_udp_frame(link, data) {
-                        Ok(f) => {
-                            payload.clear();
-                            payload.extend_from_slice(f.payload);
-                            *meta = (ts, f.src_port, f.dst_port);
-                            true
-                        }
-                        Err(e) => {
-                            stats.count(e);
-                            false
-                        }
-                    }
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(e.into()));
+                }
+            }
+            let (record, offset) = (self.stats.records + 1, self.input.offset);
+            let PcapReplay { input, format, stats, payload, meta, .. } = self;
+            let step = match format {
+                Format::Pcap { parser, link, nanos } => {
+                    input.step(|b| pcap_record(parser, *link, *nanos, b, stats, payload, meta))
+                }
+                Format::PcapNg { parser, interfaces } => {
+                    input.step(|b| pcapng_block(parser, interfaces, b, stats, payload, meta))
                 }
             };
-            if found {
-                stats.datagrams += 1;
+            let found = match step {
+                Ok(Some(found)) => found,
+                Ok(None) => {
+                    self.done = true;
+                    let have = self.input.avail().len();
+                    return match self.format.torn_tail(self.input.avail(), self.input.eof) {
+                        Ok(expected) => {
+                            self.stats.torn_tail = Some(TornTail { record, have, expected });
+                            None
+                        }
+                        Err(reason) => Some(Err(ReplayError::Corrupt { record, offset, reason })),
+                    };
+                }
+                Err(Step::Io(e)) => {
+                    self.done = true;
+                    return Some(Err(e.into()));
+                }
+                Err(Step::Invalid(reason)) => {
+                    self.done = true;
+                    return Some(Err(ReplayError::Corrupt { record, offset, reason }));
+                }
+            };
+            self.stats.records += 1;
+            if let Record::Datagram = found {
+                self.stats.datagrams += 1;
                 return Some(Ok(Datagram {
-                    timestamp: meta.0,
-                    src_port: meta.1,
-                    dst_port: meta.2,
-                    payload: payload.as_slice(),
+                    timestamp: self.meta.0,
+                    src_port: self.meta.1,
+                    dst_port: self.meta.2,
+                    payload: self.payload.as_slice(),
                 }));
             }
+        }
+    }
+}
+
+impl Format {
+    /// The file ended (`eof`) or the buffer filled inside a record whose bytes so far are `tail`:
+    /// the record's full length if that is a torn tail, else why the capture is corrupt.
+    fn torn_tail(&self, tail: &[u8], eof: bool) -> Result<usize, String> {
+        let word = |at: usize, big: bool| {
+            let b: [u8; 4] = tail[at..at + 4].try_into().unwrap_or_default();
+            if big {
+                u32::from_be_bytes(b)
+            } else {
+                u32::from_le_bytes(b)
+            }
+        };
+        let length = match self {
+            Format::Pcap { .. } if tail.len() < 16 => 16,
+            Format::Pcap { parser, .. } => {
+                let big = parser.header().endianness == Endianness::Big;
+                let (captured, original) = (word(8, big) as usize, word(12, big) as usize);
+                if captured > original {
+                    return Err(format!("captured length {captured} exceeds the original length {original}"));
+                }
+                16 + captured
+            }
+            Format::PcapNg { .. } if tail.len() < 12 => 12,
+            Format::PcapNg { parser, .. } => {
+                // A section header states its own byte order.
+                let big = if word(0, false) == 0x0A0D0D0A {
+                    tail[8..12] == [0x1A, 0x2B, 0x3C, 0x4D]
+                } else {
+                    parser.section().endianness == Endianness::Big
+                };
+                word(4, big) as usize
+            }
+        };
+        if length > MAX_RECORD || !eof {
+            return Err(format!("a record length of {length} bytes, more than the {MAX_RECORD} a record may hold"));
+        }
+        Ok(length)
+    }
+}
+
+/// Parses one classic pcap record from `b`; returns the bytes used and what it held.
+fn pcap_record(
+    parser: &PcapParser,
+    link: DataLink,
+    nanos: bool,
+    b: &[u8],
+    stats: &mut ReplayStats,
+    payload: &mut Vec<u8>,
+    meta: &mut (Duration, u16, u16),
+) -> Result<(usize, Record), PcapError> {
+    let (rest, raw) = parser.next_raw_packet(b)?;
+    if raw.incl_len > raw.orig_len {
+        return Err(PcapError::InvalidField("captured length exceeds the original length"));
+    }
+    stats.frames += 1;
+    let frac_ns = if nanos { raw.ts_frac as u64 } else { raw.ts_frac as u64 * 1000 };
+    let record = if frac_ns >= 1_000_000_000 {
+        stats.unsupported += 1;
+        Record::Other
+    } else {
+        frame(link, Duration::new(raw.ts_sec as u64, frac_ns as u32), &raw.data, stats, payload, meta)
+    };
+    Ok((b.len() - rest.len(), record))
+}
+
+/// Parses one pcapng block from `b`; returns the bytes used and what it held.
+fn pcapng_block(
+    parser: &mut PcapNgParser,
+    interfaces: &mut Vec<(DataLink, u8)>,
+    b: &[u8],
+    stats: &mut ReplayStats,
+    payload: &mut Vec<u8>,
+    meta: &mut (Duration, u16, u16),
+) -> Result<(usize, Record), PcapError> {
+    let (rest, block) = parser.next_block(b)?;
+    let used = b.len() - rest.len();
+    let (interface, raw_ts, data) = match &block {
+        Block::SectionHeader(_) => {
+            interfaces.clear();
+            return Ok((used, Record::Other));
+        }
+        Block::InterfaceDescription(idb) => {
+            let tsresol = idb
+                .options
+                .iter()
+                .find_map(|o| match o {
+                    InterfaceDescriptionOption::IfTsResol(r) => Some(*r),
+                    _ => None,
+                })
+                .unwrap_or(6);
+            interfaces.push((idb.linktype, tsresol));
+            return Ok((used, Record::Other));
+        }
+        Block::EnhancedPacket(epb) => (epb.interface_id as usize, epb.timestamp, &epb.data),
+        Block::SimplePacket(spb) => (0, Duration::ZERO, &spb.data),
+        _ => return Ok((used, Record::Other)),
+    };
+    stats.frames += 1;
+    let Some(&(link, tsresol)) = interfaces.get(interface) else {
+        stats.unsupported += 1;
+        return Ok((used, Record::Other));
+    };
+    let Some(ts) = pcapng_time(raw_ts, tsresol) else {
+        stats.unsupported += 1;
+        return Ok((used, Record::Other));
+    };
+    Ok((used, frame(link, ts, data, stats, payload, meta)))
+}
+
+/// Unwraps one frame; a UDP payload goes to `payload`, anything else is counted.
+fn frame(
+    link: DataLink,
+    ts: Duration,
+    data: &[u8],
+    stats: &mut ReplayStats,
+    payload: &mut Vec<u8>,
+    meta: &mut (Duration, u16, u16),
+) -> Record {
+    match parse_udp_frame(link, data) {
+        Ok(f) => {
+            payload.clear();
+            payload.extend_from_slice(f.payload);
+            *meta = (ts, f.src_port, f.dst_port);
+            Record::Datagram
+        }
+        Err(e) => {
+            if e == FrameError::UnsupportedLink && stats.unsupported_link.is_none() {
+                stats.unsupported_link = Some(u32::from(link));
+            }
+            stats.count(e);
+            Record::Other
         }
     }
 }
@@ -479,6 +718,7 @@ impl<R: Read> RawReplay<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::Cursor;
 
     fn udp_ipv4(payload: &[u8], sport: u16, dport: u16) -> Vec<u8> {
         let total = 20 + 8 + payload.len();
@@ -584,23 +824,54 @@ mod tests {
         let st = replay.stats();
         assert_eq!((st.frames, st.datagrams, st.not_ipv4, st.malformed), (4, 2, 1, 1));
 
-        // A file cut inside a record: the good records, then one error, then the end.
-        let cut = &bytes[..bytes.len() - 100];
-        let mut replay = PcapReplay::new(Cursor::new(cut.to_vec())).unwrap();
-        let mut ok = 0;
-        let mut errors = 0;
+        // A file cut inside its last record (data or header): the complete records, then the end,
+        // the torn tail counted.
+        let last = bytes.len() - (16 + good.len());
+        for cut in [bytes.len() - 100, last + 15, last + 1] {
+            let (ok, errors, replay) = replay_all(&bytes[..cut]);
+            assert_eq!((ok, errors), (1, 0), "cut at {cut}");
+            let expected = if cut - last < 16 { 16 } else { 16 + good.len() };
+            assert_eq!(replay.stats().torn_tail, Some(TornTail { record: 4, have: cut - last, expected }));
+            assert_eq!(replay.stats().records, 3);
+        }
+        let (ok, errors, replay) = replay_all(&bytes[..last]);
+        assert_eq!((ok, errors, replay.stats().torn_tail), (1, 0, None), "a cut between records is no tear");
+
+        // A record length no capture writes (in the middle, or in the last record), or a captured
+        // length above the original length: corrupt, one error naming the record, then the end.
+        let second = 24 + 16 + good.len();
+        for (at, value) in [(second + 8, 0xFFFF_FF00u32), (last + 8, 0xFFFF_FF00), (second + 12, 10)] {
+            let mut bad = bytes.clone();
+            bad[at..at + 4].copy_from_slice(&value.to_le_bytes());
+            let (_, errors, mut replay) = replay_all(&bad);
+            assert_eq!(errors, 1, "{at}");
+            assert!(replay.next_datagram().is_none());
+        }
+        let mut bad = bytes.clone();
+        bad[second + 8..second + 12].copy_from_slice(&0xFFFF_FF00u32.to_le_bytes());
+        let mut replay = PcapReplay::new(Cursor::new(bad)).unwrap();
+        assert!(replay.next_datagram().unwrap().is_ok());
+        let err = replay.next_datagram().unwrap().unwrap_err().to_string();
+        assert!(err.starts_with(&format!("corrupt capture: record 2 at byte {second}: ")), "{err}");
+
+        assert!(matches!(PcapReplay::new(Cursor::new(vec![1, 2, 3, 4, 5])), Err(ReplayError::UnknownFormat(_))));
+        assert!(matches!(PcapReplay::new(Cursor::new(vec![0xd4, 0xc3])), Err(ReplayError::TooShort(2))));
+        assert!(matches!(
+            PcapReplay::new(Cursor::new(vec![0xd4, 0xc3, 0xb2, 0xa1, 0])),
+            Err(ReplayError::BadHeader(_))
+        ));
+    }
+
+    fn replay_all(bytes: &[u8]) -> (usize, usize, PcapReplay<Cursor<Vec<u8>>>) {
+        let mut replay = PcapReplay::new(Cursor::new(bytes.to_vec())).unwrap();
+        let (mut ok, mut errors) = (0, 0);
         while let Some(d) = replay.next_datagram() {
             match d {
                 Ok(_) => ok += 1,
                 Err(_) => errors += 1,
             }
         }
-        assert_eq!((ok, errors), (1, 1));
-        assert!(replay.next_datagram().is_none());
-
-        assert!(matches!(PcapReplay::new(Cursor::new(vec![1, 2, 3, 4, 5])), Err(ReplayError::UnknownFormat(_))));
-        assert!(PcapReplay::new(Cursor::new(vec![0xd4, 0xc3])).is_err());
-        assert!(PcapReplay::new(Cursor::new(vec![0xd4, 0xc3, 0xb2, 0xa1, 0])).is_err());
+        (ok, errors, replay)
     }
 
     #[test]
