@@ -45,7 +45,7 @@ pub enum ReplayError {
     #[error("bad capture header: {0}")]
     BadHeader(String),
     /// The file starts with neither a pcap nor a pcapng magic number.
-    #[error("not a pcap or pcapng file (it starts with {0:02x?})")]
+    #[error("not a pcap or pcapng file (it starts with \"{}\")", .0.escape_ascii())]
     UnknownFormat([u8; 4]),
     /// The file is shorter than a magic number.
     #[error("not a pcap or pcapng file ({0} bytes)")]
