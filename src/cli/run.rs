@@ -65,5 +65,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             report.dropped,
         );
     }
-    Ok(())
+    match report.input_error {
+        Some(error) => anyhow::bail!("the input failed: {error}"),
+        None => Ok(()),
+    }
 }
