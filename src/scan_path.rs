@@ -32,6 +32,9 @@ pub enum SetupError {
     /// The registration settings cannot be used with the map.
     #[error(transparent)]
     Locator(#[from] LocatorError),
+    /// The tracker settings cannot be used.
+    #[error(transparent)]
+    Track(#[from] crate::track::OdometryError),
 }
 
 /// The scan assembler a sensor section describes (the one place it is built): for the named
@@ -88,6 +91,9 @@ pub enum NoFixReason {
     NotRecognised(f64),
     /// Registration failed and the match is too far in feature space for a position without it.
     Unregistered(f64),
+    /// Tracking: no registered global fix has corrected the current track yet (before the first,
+    /// after a break of the odometry, or too far since the last).
+    NotLocalised,
     /// Trilateration failed.
     Solver(crate::locate::SolveError),
     /// The model failed on the scan.
@@ -105,6 +111,8 @@ pub struct NoFixCounts {
     pub not_recognised: u64,
     /// [`NoFixReason::Unregistered`].
     pub unregistered: u64,
+    /// [`NoFixReason::NotLocalised`].
+    pub not_localised: u64,
     /// [`NoFixReason::Solver`].
     pub solver: u64,
     /// [`NoFixReason::Model`]: inference failed or gave no valid descriptor.
@@ -119,6 +127,7 @@ impl NoFixCounts {
             NoFixReason::TooFewPoints(_) => &mut self.too_few_points,
             NoFixReason::NotRecognised(_) => &mut self.not_recognised,
             NoFixReason::Unregistered(_) => &mut self.unregistered,
+            NoFixReason::NotLocalised => &mut self.not_localised,
             NoFixReason::Solver(_) => &mut self.solver,
             NoFixReason::Model(_) => &mut self.model_error,
         };
@@ -287,6 +296,13 @@ impl ScanPathSetup {
             self.config.pose_params(&self.map),
         )?;
         Ok(LocateStage { locator })
+    }
+
+    /// The tracker of the `[track]` section for this projection.
+    pub fn tracker(&self) -> Result<crate::track::Tracker, SetupError> {
+        let geometry = crate::register::Geometry::from_bev_params(&self.bev);
+        let t = &self.config.track;
+        Ok(crate::track::Tracker::new(geometry, t.odometry(), t.fuse())?)
     }
 
     /// The whole path on one thread.

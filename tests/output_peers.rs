@@ -35,6 +35,7 @@ fn fixes() -> Vec<OutputFix> {
         quality,
         geodetic: Some(ltp.to_geodetic(local)),
         reset_counter: i as u8,
+        motion: None,
     };
     vec![
         make(0, [12.5, -340.25, 3.0], Some(0.75), OutputQuality::Estimated, [[0.04, 0.012], [0.012, 0.09]]),

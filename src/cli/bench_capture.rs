@@ -94,7 +94,7 @@ pub fn measure(
             fill_from_sensor(scan.points, &mut cloud);
             let fill_ms = ms(t.elapsed());
             let fix = path.step(&cloud, &mut times);
-            let live = LiveFix { scan: None, time_unix_us: 0, fix, latency_ms: None };
+            let live = LiveFix { scan: None, time_unix_us: 0, fix, latency_ms: None, track: None };
             let t = Instant::now();
             let out = converter.convert(&live);
             let mut bytes = mavlink.gps_input(&out).len();

@@ -53,8 +53,25 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         } else {
             "latency: no fixes".to_string()
         };
+        let tracked = if report.fixes_tracked > 0 || report.global != Default::default() {
+            let g = &report.global;
+            format!(
+                "; {} tracked fixes, global fixes {} initialised / {} applied / {} held / {} re-localised / {} stale, \
+                 correction latency median {:.0} ms, p99 {:.0} ms",
+                report.fixes_tracked,
+                g.initialised,
+                g.applied,
+                g.held,
+                g.relocalised,
+                g.stale,
+                report.global_latency_ms_median,
+                report.global_latency_ms_p99
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix ({} model errors); dropped {:?}; {latency}",
+            "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix ({} model errors); dropped {:?}; {latency}{tracked}",
             report.scans,
             report.duration_s,
             report.fixes_registered,

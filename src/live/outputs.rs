@@ -15,7 +15,7 @@ use crate::output::mavlink::{MavlinkConfig, MavlinkEncoder};
 use crate::output::nmea::{NmeaConfig, NmeaEncoder};
 use crate::output::rate::RateLimiter;
 use crate::output::udp_json::UdpJsonSender;
-use crate::output::{Geodetic, OutputFix, OutputQuality};
+use crate::output::{Geodetic, Motion, OutputFix, OutputQuality};
 
 /// A jump larger than this between consecutive fixes increments the reset counter (m).
 const JUMP_M: f64 = 5.0;
@@ -25,6 +25,8 @@ pub struct FixConverter {
     plane: Option<LocalTangentPlane>,
     axes: MapAxes,
     last: Option<[f64; 2]>,
+    /// The tracker's re-localisation count at the last fix, when it was tracked.
+    last_resets: Option<u8>,
     reset_counter: u8,
 }
 
@@ -44,7 +46,7 @@ impl FixConverter {
             ),
             None => None,
         };
-        Ok(FixConverter { plane, axes, last: None, reset_counter: 0 })
+        Ok(FixConverter { plane, axes, last: None, last_resets: None, reset_counter: 0 })
     }
 
     /// The map axes relative to east-north-up.
@@ -63,11 +65,17 @@ impl FixConverter {
             self.last = None;
             return OutputFix::no_fix(fix.time_unix_us);
         };
-        let jumped =
-            self.last.is_none_or(|p| ((p[0] - f.position[0]).powi(2) + (p[1] - f.position[1]).powi(2)).sqrt() > JUMP_M);
+        // A tracked fix jumps when the tracker says so (its re-localisations); any other when it is
+        // far from the last one.
+        let jumped = match (self.last, &fix.track, self.last_resets) {
+            (None, _, _) => true,
+            (Some(_), Some(t), Some(r)) => t.resets != r,
+            (Some(p), _, _) => ((p[0] - f.position[0]).powi(2) + (p[1] - f.position[1]).powi(2)).sqrt() > JUMP_M,
+        };
         if jumped {
             self.reset_counter = self.reset_counter.wrapping_add(1);
         }
+        self.last_resets = fix.track.map(|t| t.resets);
         self.last = Some(f.position);
         let local = [f.position[0], f.position[1], 0.0];
         OutputFix {
@@ -81,9 +89,15 @@ impl FixConverter {
                 FixQuality::Registered => OutputQuality::Registered,
                 FixQuality::Estimated => OutputQuality::Estimated,
                 FixQuality::MatchOnly => OutputQuality::MatchOnly,
+                FixQuality::Tracked => OutputQuality::Tracked,
             },
             geodetic: self.plane.as_ref().map(|p| p.to_geodetic(local)),
             reset_counter: self.reset_counter,
+            motion: fix.track.map(|t| Motion {
+                velocity_body: t.velocity_body,
+                velocity_variance: t.velocity_variance,
+                yaw_rate: t.yaw_rate,
+            }),
         }
     }
 }

@@ -1,22 +1,28 @@
 //! The live localizer: source -> assemble -> BEV -> inference -> match/estimate -> sinks, one thread
 //! per stage with drop-oldest queues between them, so an overloaded pipeline localises the newest
-//! scan and counts what it skipped.
+//! scan and counts what it skipped. With tracking on (`[track] enabled`, docs/track.md) the BEV
+//! stage also tracks every scan and writes its fix to the sinks; the match stage's registered fixes
+//! come back to it as corrections, so fixes leave at the sensor rate while the global path runs at
+//! its own.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use super::emit::{quantile, Emitter, LatencyLog, LATENCY_WINDOW};
 use super::queue::LatestQueue;
 use super::setup::payload_source;
-use super::sink::{FixSink, LiveFix, NoFixReason};
+use super::sink::{FixSink, LiveFix, NoFixReason, TrackInfo};
 use super::stage::{enter, Stage};
 use crate::bev::BevImage;
 use crate::config::{Config, SourceConfig};
-use crate::locate::FixQuality;
+use crate::locate::{Fix, FixQuality};
 use crate::map::Map;
 use crate::model::Descriptor;
+use crate::register::Pose2;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
 use crate::scan_path::{BevStage, DescribeStage, LocateStage, NoFixCounts, ScanPathSetup, StageTimes};
+use crate::track::{GlobalFix, GlobalOutcome, Tracker};
 
 /// Errors that stop the localizer before it runs.
 #[derive(Debug, thiserror::Error)]
@@ -34,12 +40,23 @@ pub enum RunError {
 pub struct RunReport {
     /// Scans assembled.
     pub scans: u64,
-    /// Fixes registered against a map entry (position and heading).
+    /// Fixes registered against a map entry (position and heading); with tracking, the global
+    /// fixes offered to the tracker.
     pub fixes_registered: u64,
     /// Fixes trilaterated.
     pub fixes_estimated: u64,
     /// Match-only fixes.
     pub fixes_match_only: u64,
+    /// Fixes carried by the tracker (one per scan once localised).
+    pub fixes_tracked: u64,
+    /// What became of the global fixes offered to the tracker.
+    pub global: GlobalCounts,
+    /// Median latency from a global fix's scan (its last packet) to its correction taking effect (ms).
+    pub global_latency_ms_median: f64,
+    /// 99th percentile of that latency (ms).
+    pub global_latency_ms_p99: f64,
+    /// Re-localisations of the tracker (the reset counter's increments).
+    pub relocalisations: u8,
     /// No-fix outputs.
     pub no_fixes: u64,
     /// The no-fix outputs by reason.
@@ -64,6 +81,23 @@ pub struct RunReport {
     /// error); `None` when it ended normally or the run was stopped. A run with an input error
     /// is a failed run.
     pub input_error: Option<String>,
+}
+
+/// Global fixes and what the tracker made of them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GlobalCounts {
+    /// Set the correction of a track that had none.
+    pub initialised: u64,
+    /// Applied as a smoothed correction.
+    pub applied: u64,
+    /// Held for confirmation (far from the tracked pose).
+    pub held: u64,
+    /// Confirmed a held fix: re-localised.
+    pub relocalised: u64,
+    /// Too late for the tracker's history.
+    pub stale: u64,
+    /// Global results without a registered pose (not recognised, position only, model error).
+    pub no_pose: u64,
 }
 
 struct Job<T> {
@@ -124,8 +158,14 @@ impl Localizer {
             frames.push(Frame { image: BevImage::zeros(side, side), descriptor: Descriptor::zeros(descriptor_dim) });
         }
         let mut report = RunReport::default();
-        let mut latencies = LatencyLog::with_capacity(LATENCY_WINDOW);
         let mut received = Received::default();
+        let interval = Duration::from_secs_f64(cfg.pipeline.report_interval_s);
+        let mut emitter = Emitter::new(sinks, interval);
+        let mut tracking = if cfg.track.enabled { Some((setup.tracker()?, TrackState::default())) } else { None };
+        // Registered global fixes on their way back to the tracker (a few: one comes every inference).
+        let q_global = LatestQueue::new(4);
+        let (mut track_emitter, mut match_emitter) =
+            if tracking.is_some() { (Some(&mut emitter), None) } else { (None, Some(&mut emitter)) };
         std::thread::scope(|scope| {
             scope.spawn(|| {
                 enter(Stage::Receive);
@@ -134,7 +174,13 @@ impl Localizer {
             });
             scope.spawn(|| {
                 enter(Stage::Bev);
-                bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model);
+                match (tracking.as_mut(), track_emitter.take()) {
+                    (Some((tracker, state)), Some(emitter)) => {
+                        let track = TrackStage { tracker, state, global: &q_global, emitter, started };
+                        bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model, Some(track));
+                    }
+                    _ => bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model, None),
+                }
                 q_model.close();
             });
             scope.spawn(|| {
@@ -150,16 +196,33 @@ impl Localizer {
                 q_match.close();
             });
             let previous = enter(Stage::Estimate);
-            let interval = Duration::from_secs_f64(cfg.pipeline.report_interval_s);
-            let mut progress = Progress::new(interval);
-            estimate_stage(&mut locator, &q_match, &frames, sinks, &mut report, &mut latencies, &mut progress);
+            let output = match match_emitter.take() {
+                Some(emitter) => MatchOutput::Sinks(emitter),
+                None => MatchOutput::Tracker(&q_global),
+            };
+            estimate_stage(&mut locator, &q_match, &frames, output, &mut report);
             enter(previous);
         });
+        let c = &emitter.counts;
+        report.fixes_registered += c.registered;
+        report.fixes_estimated += c.estimated;
+        report.fixes_match_only += c.match_only;
+        report.fixes_tracked = c.tracked;
+        report.no_fixes = c.no_fixes;
+        report.no_fix_reasons = c.no_fix_reasons;
+        report.sink_errors = c.sink_errors;
+        if let Some((tracker, state)) = &tracking {
+            report.global = state.counts;
+            report.relocalisations = tracker.resets();
+            let mut global = state.latencies.in_order();
+            report.global_latency_ms_median = quantile(&mut global, 0.5);
+            report.global_latency_ms_p99 = quantile(&mut global, 0.99);
+        }
         report.scans = received.scans;
         report.silences = received.silences;
         report.input_error = received.error;
         report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
-        let mut window = latencies.in_order();
+        let mut window = emitter.latencies.in_order();
         let third = window.len() / 3;
         report.latency_ms_median_thirds =
             [quantile(&mut window[..third].to_vec(), 0.5), quantile(&mut window[window.len() - third..].to_vec(), 0.5)];
@@ -173,42 +236,6 @@ impl Localizer {
         );
         Ok(report)
     }
-}
-
-/// Fixes whose latency the run summary keeps (the most recent ones).
-const LATENCY_WINDOW: usize = 100_000;
-
-/// The latencies of the most recent fixes, in memory reserved at start.
-struct LatencyLog {
-    values: Vec<f64>,
-    next: usize,
-}
-
-impl LatencyLog {
-    fn with_capacity(capacity: usize) -> Self {
-        LatencyLog { values: Vec::with_capacity(capacity), next: 0 }
-    }
-
-    fn push(&mut self, latency_ms: f64) {
-        if self.values.len() < self.values.capacity() {
-            self.values.push(latency_ms);
-        } else {
-            self.values[self.next] = latency_ms;
-            self.next = (self.next + 1) % self.values.len();
-        }
-    }
-
-    /// Oldest first.
-    fn in_order(&self) -> Vec<f64> {
-        let (newer, older) = self.values.split_at(self.next);
-        older.iter().chain(newer).copied().collect()
-    }
-}
-
-/// The q-quantile (nearest rank) of `values`, sorting them; NaN when empty.
-fn quantile(values: &mut [f64], q: f64) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values.get(((values.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN)
 }
 
 /// What the receive stage saw.
@@ -301,12 +328,116 @@ struct Frame {
     descriptor: Descriptor,
 }
 
+/// A registered global fix on its way to the tracker.
+struct GlobalResult {
+    fix: GlobalFix,
+    located: Fix,
+    done_at: Instant,
+}
+
+/// What the tracking part of the BEV stage keeps for the report.
+struct TrackState {
+    counts: GlobalCounts,
+    latencies: LatencyLog,
+    /// The global fix last applied and when its scan ended.
+    last_global: Option<(Fix, Instant)>,
+}
+
+impl Default for TrackState {
+    fn default() -> Self {
+        TrackState { counts: GlobalCounts::default(), latencies: LatencyLog::with_capacity(LATENCY_WINDOW), last_global: None }
+    }
+}
+
+/// The tracking part of the BEV stage: the tracker, the corrections coming back, the sinks.
+struct TrackStage<'a, 'e> {
+    tracker: &'a mut Tracker,
+    state: &'a mut TrackState,
+    global: &'a LatestQueue<GlobalResult>,
+    emitter: &'a mut Emitter<'e>,
+    started: Instant,
+}
+
+impl TrackStage<'_, '_> {
+    /// Apply the global fixes that came back since the last scan.
+    fn corrections(&mut self) {
+        while let Ok(Some(g)) = self.global.pop_timeout(Duration::ZERO) {
+            let outcome = self.tracker.global(&g.fix);
+            let c = &mut self.state.counts;
+            match outcome {
+                GlobalOutcome::Initialised => c.initialised += 1,
+                GlobalOutcome::Applied => c.applied += 1,
+                GlobalOutcome::Held => c.held += 1,
+                GlobalOutcome::Relocalised => c.relocalised += 1,
+                GlobalOutcome::Stale => c.stale += 1,
+            }
+            if matches!(outcome, GlobalOutcome::Initialised | GlobalOutcome::Applied | GlobalOutcome::Relocalised) {
+                self.state.latencies.push(g.done_at.elapsed().as_secs_f64() * 1e3);
+                self.state.last_global = Some((g.located, g.done_at));
+            }
+        }
+    }
+
+    /// Track one projected scan and write its fix (or no-fix) to the sinks.
+    fn track(&mut self, scan: u64, done_at: Instant, wall_us: u64, image: &BevImage) {
+        self.corrections();
+        let time_s = done_at.saturating_duration_since(self.started).as_secs_f64();
+        let tracked = self.tracker.scan(scan, time_s, image);
+        let fix = match (tracked.map, tracked.odom, &self.state.last_global) {
+            (Some(m), Some(o), Some((base, corrected_at))) => {
+                let fix = Fix {
+                    position: [m.pose.x, m.pose.y],
+                    covariance: m.covariance,
+                    yaw_rad: Some(m.pose.yaw),
+                    yaw_variance: Some(m.yaw_variance),
+                    quality: FixQuality::Tracked,
+                    clamped: 0,
+                    ..base.clone()
+                };
+                let track = TrackInfo {
+                    velocity_body: [o.velocity[0], o.velocity[1]],
+                    velocity_variance: o.velocity_variance,
+                    yaw_rate: o.velocity[2],
+                    resets: m.resets,
+                    correction_scan: m.correction_scan,
+                    correction_age_s: done_at.saturating_duration_since(*corrected_at).as_secs_f64(),
+                    since_correction_m: m.since_correction_m,
+                };
+                Some((fix, track))
+            }
+            _ => None,
+        };
+        let latency_ms = Some(done_at.elapsed().as_secs_f64() * 1e3);
+        let out = match fix {
+            Some((fix, track)) => LiveFix { scan: Some(scan), time_unix_us: wall_us, fix: Ok(fix), latency_ms, track: Some(track) },
+            None => LiveFix {
+                scan: Some(scan),
+                time_unix_us: wall_us,
+                fix: Err(NoFixReason::NotLocalised),
+                latency_ms: None,
+                track: None,
+            },
+        };
+        let timed = out.is_fix().then_some(done_at);
+        self.emitter.emit(&out, timed);
+    }
+
+    /// Write a no-fix (silence, too few points) to the sinks.
+    fn no_fix(&mut self, scan: Option<u64>, reason: NoFixReason, wall_us: u64) {
+        self.corrections();
+        self.emitter.emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }, None);
+    }
+}
+
+/// Projects every scan; with `track`, tracks it and writes its fix, and passes it on to the global
+/// path (which, under load, takes only the newest).
 fn bev_stage(
     bev: &mut BevStage,
     input: &LatestQueue<Item<PointCloud>>,
     clouds: &LatestQueue<PointCloud>,
     frames: &LatestQueue<Frame>,
     out: &LatestQueue<Item<Frame>>,
+    mut track: Option<TrackStage>,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
@@ -318,12 +449,23 @@ fn bev_stage(
                 if let Some(reason) = reason {
                     Item::NoFix { scan: Some(job.scan), reason, wall_us: job.wall_us }
                 } else {
+                    if let Some(t) = track.as_mut() {
+                        t.track(job.scan, job.done_at, job.wall_us, bev.image());
+                    }
                     let Some(mut frame) = take(frames) else { return };
                     frame.image.copy_from(bev.image());
                     Item::Work(Job { scan: job.scan, payload: frame, done_at: job.done_at, wall_us: job.wall_us })
                 }
             }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
+        };
+        let next = match (next, track.as_mut()) {
+            // With tracking the no-fixes go out here; the global path needs only scans.
+            (Item::NoFix { scan, reason, wall_us }, Some(t)) => {
+                t.no_fix(scan, reason, wall_us);
+                continue;
+            }
+            (next, _) => next,
         };
         push_recycling(out, frames, next);
     }
@@ -358,64 +500,18 @@ fn model_stage(
     }
 }
 
-/// The periodic progress line: outputs and latency since the last one (no allocation between lines).
-struct Progress {
-    interval: Duration,
-    since: Instant,
-    fixes: u64,
-    no_fixes: u64,
-    latency_count: u64,
-    latency_sum_ms: f64,
-    latency_max_ms: f64,
+/// Where the match stage's results go: the sinks, or (tracking) the tracker.
+enum MatchOutput<'a, 'e> {
+    Sinks(&'a mut Emitter<'e>),
+    Tracker(&'a LatestQueue<GlobalResult>),
 }
 
-impl Progress {
-    fn new(interval: Duration) -> Self {
-        Progress {
-            interval,
-            since: Instant::now(),
-            fixes: 0,
-            no_fixes: 0,
-            latency_count: 0,
-            latency_sum_ms: 0.0,
-            latency_max_ms: 0.0,
-        }
-    }
-
-    fn record(&mut self, fix: bool, latency_ms: Option<f64>) {
-        if fix {
-            self.fixes += 1;
-        } else {
-            self.no_fixes += 1;
-        }
-        if let Some(l) = latency_ms {
-            self.latency_count += 1;
-            self.latency_sum_ms += l;
-            self.latency_max_ms = self.latency_max_ms.max(l);
-        }
-        if self.since.elapsed() >= self.interval {
-            let latency_mean = self.latency_sum_ms / self.latency_count.max(1) as f64;
-            log::info!(
-                "last {:.1} s: {} fixes, {} no-fix; latency to the outputs mean {latency_mean:.0} ms, max {:.0} ms",
-                self.since.elapsed().as_secs_f64(),
-                self.fixes,
-                self.no_fixes,
-                self.latency_max_ms
-            );
-            *self = Progress::new(self.interval);
-        }
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
 fn estimate_stage(
     locator: &mut LocateStage,
     input: &LatestQueue<Item<Frame>>,
     frames: &LatestQueue<Frame>,
-    sinks: &mut [Box<dyn FixSink>],
+    mut output: MatchOutput,
     report: &mut RunReport,
-    latencies: &mut LatencyLog,
-    progress: &mut Progress,
 ) {
     let mut times = StageTimes::default();
     let mut newest = None;
@@ -434,33 +530,37 @@ fn estimate_stage(
                 let fix = locator.locate(&job.payload.image, &job.payload.descriptor, &mut times);
                 frames.push(job.payload);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
-                LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
+                LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency), track: None }
             }
             Item::NoFix { scan, reason, wall_us } => {
                 newest = newest.max(scan);
-                LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }
+                LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }
             }
         };
-        match out.quality() {
-            Some(FixQuality::Registered) => report.fixes_registered += 1,
-            Some(FixQuality::Estimated) => report.fixes_estimated += 1,
-            Some(FixQuality::MatchOnly) => report.fixes_match_only += 1,
-            None => report.no_fixes += 1,
-        }
-        if let Err(reason) = &out.fix {
-            report.no_fix_reasons.record(reason);
-        }
-        for sink in sinks.iter_mut() {
-            if let Err(e) = sink.send(&out) {
-                report.sink_errors += 1;
-                log::warn!("output {}: {e}", sink.name());
+        match &mut output {
+            MatchOutput::Sinks(emitter) => emitter.emit(&out, done_at),
+            MatchOutput::Tracker(global) => {
+                match out.quality() {
+                    Some(FixQuality::Registered) => report.fixes_registered += 1,
+                    Some(FixQuality::Estimated) => report.fixes_estimated += 1,
+                    Some(FixQuality::MatchOnly) => report.fixes_match_only += 1,
+                    _ => report.global.no_pose += 1,
+                }
+                let registered = out.fix.as_ref().ok().and_then(|f| {
+                    let (yaw, yaw_variance) = (f.yaw_rad?, f.yaw_variance?);
+                    (f.quality == FixQuality::Registered).then_some((f, yaw, yaw_variance))
+                });
+                if let (Some((f, yaw, yaw_variance)), Some(scan), Some(done_at)) = (registered, out.scan, done_at) {
+                    let fix = GlobalFix {
+                        scan,
+                        pose: Pose2::new(f.position[0], f.position[1], yaw),
+                        covariance: f.covariance,
+                        yaw_variance,
+                    };
+                    global.push(GlobalResult { fix, located: f.clone(), done_at });
+                }
             }
         }
-        let latency = done_at.map(|t| t.elapsed().as_secs_f64() * 1e3);
-        if let Some(l) = latency {
-            latencies.push(l);
-        }
-        progress.record(out.quality().is_some(), latency);
     }
 }
 

@@ -31,6 +31,8 @@ pub enum FixQuality {
     /// Fewer than three references, or a trilateration that left the references' radius: the top
     /// match's position, with a larger covariance.
     MatchOnly,
+    /// Carried by the tracker's odometry from the last registered global fix (src/track/).
+    Tracked,
 }
 
 /// A position fix in the map frame.

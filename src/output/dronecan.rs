@@ -360,6 +360,7 @@ mod tests {
             quality: OutputQuality::Estimated,
             geodetic: Some(Geodetic { lat_deg: 1.0, lon_deg: 2.0, alt_m: 3.0, geoid_separation_m: 0.0 }),
             reset_counter: 0,
+            motion: None,
         };
         let mut enc = DroneCanEncoder::new(DroneCanConfig::default()).unwrap();
         assert_eq!(fix2_payload(&fix, enc.config()).len(), 62);

@@ -17,6 +17,19 @@ pub enum OutputQuality {
     Estimated,
     /// A single place-recognition match, not confirmed by tracking.
     MatchOnly,
+    /// Tracked by odometry since a registered global fix (position, heading and velocity).
+    Tracked,
+}
+
+/// Motion of a tracked fix.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Motion {
+    /// Velocity in the body frame: forward, left (m/s).
+    pub velocity_body: [f64; 2],
+    /// Variance of each velocity component ((m/s)^2).
+    pub velocity_variance: f64,
+    /// Yaw rate, counter-clockwise (rad/s).
+    pub yaw_rate: f64,
 }
 
 /// A WGS84 position.
@@ -62,6 +75,8 @@ pub struct OutputFix {
     pub geodetic: Option<Geodetic>,
     /// Incremented by the localiser whenever its estimate jumps (relocalisation); wraps.
     pub reset_counter: u8,
+    /// Velocity and yaw rate, for tracked fixes.
+    pub motion: Option<Motion>,
 }
 
 impl OutputFix {
@@ -77,6 +92,7 @@ impl OutputFix {
             quality: OutputQuality::MatchOnly,
             geodetic: None,
             reset_counter: 0,
+            motion: None,
         }
     }
 

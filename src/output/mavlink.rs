@@ -95,22 +95,41 @@ impl MavlinkEncoder {
 
     /// ODOMETRY (331) in LOCAL_FRD (north-aligned via the map axes); None for no fix. Without a
     /// heading the quaternion is NaN, which ArduPilot's EKF3 reads as "no yaw": position only.
+    /// A tracked fix also carries its body-frame velocity (FRD: forward, right; vz 0, the localizer
+    /// is planar) and yaw rate (FRD: clockwise), with their variances; otherwise they are NaN.
     pub fn odometry(&mut self, fix: &OutputFix) -> Option<&[u8]> {
         let pose = LocalPose::of(fix, &self.config.axes)?;
+        let mut velocity_covariance = [f32::NAN; 21];
+        let (vx, vy, vz, yawspeed) = match fix.motion {
+            Some(m) => {
+                let v = m.velocity_variance as f32;
+                // Upper triangle of the 6x6 (vx, vy, vz, roll, pitch, yaw rate) matrix, row by row.
+                velocity_covariance = [0.0; 21];
+                velocity_covariance[0] = v;
+                velocity_covariance[6] = v;
+                velocity_covariance[11] = v;
+                // Roll and pitch rates and the yaw rate's variance are not known.
+                for i in [15, 16, 17, 18, 19, 20] {
+                    velocity_covariance[i] = f32::NAN;
+                }
+                (m.velocity_body[0] as f32, -m.velocity_body[1] as f32, 0.0, -m.yaw_rate as f32)
+            }
+            None => (f32::NAN, f32::NAN, f32::NAN, f32::NAN),
+        };
         let data = ODOMETRY_DATA {
             time_usec: fix.time_unix_us,
             x: pose.ned[0] as f32,
             y: pose.ned[1] as f32,
             z: pose.ned[2] as f32,
             q: pose.quaternion(),
-            vx: f32::NAN,
-            vy: f32::NAN,
-            vz: f32::NAN,
+            vx,
+            vy,
+            vz,
             rollspeed: f32::NAN,
             pitchspeed: f32::NAN,
-            yawspeed: f32::NAN,
+            yawspeed,
             pose_covariance: pose.covariance(),
-            velocity_covariance: [f32::NAN; 21],
+            velocity_covariance,
             frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
             child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
             reset_counter: fix.reset_counter,
@@ -205,7 +224,7 @@ impl MavlinkEncoder {
 pub fn quality_percent(fix: &OutputFix) -> i8 {
     let from_sigma = (100.0 - 10.0 * drms_m(&fix.covariance_xy)).clamp(1.0, 100.0);
     let cap = match fix.quality {
-        OutputQuality::Registered | OutputQuality::Estimated => 100.0,
+        OutputQuality::Registered | OutputQuality::Estimated | OutputQuality::Tracked => 100.0,
         OutputQuality::MatchOnly => 50.0,
     };
     from_sigma.min(cap).round() as i8
@@ -264,6 +283,7 @@ mod tests {
             quality: OutputQuality::Estimated,
             geodetic: Some(Geodetic { lat_deg: 47.1, lon_deg: 8.2, alt_m: 500.0, geoid_separation_m: 48.0 }),
             reset_counter: 2,
+            motion: None,
         }
     }
 

@@ -13,4 +13,4 @@ pub mod nmea;
 pub mod rate;
 pub mod udp_json;
 
-pub use fix::{Geodetic, OutputFix, OutputQuality};
+pub use fix::{Geodetic, Motion, OutputFix, OutputQuality};

@@ -53,7 +53,7 @@ impl NmeaEncoder {
             Some(g) => {
                 push_lat_lon(&mut body, g.lat_deg, g.lon_deg);
                 let quality = match fix.quality {
-                    OutputQuality::Registered | OutputQuality::Estimated => 1,
+                    OutputQuality::Registered | OutputQuality::Estimated | OutputQuality::Tracked => 1,
                     OutputQuality::MatchOnly => 6,
                 };
                 push(
@@ -85,7 +85,7 @@ impl NmeaEncoder {
                 push(&mut body, format_args!(",A"));
                 push_lat_lon(&mut body, g.lat_deg, g.lon_deg);
                 let mode = match fix.quality {
-                    OutputQuality::Registered | OutputQuality::Estimated => 'A',
+                    OutputQuality::Registered | OutputQuality::Estimated | OutputQuality::Tracked => 'A',
                     OutputQuality::MatchOnly => 'E',
                 };
                 push(&mut body, format_args!(",,,{date},,,{mode}"));
@@ -191,6 +191,7 @@ mod tests {
             quality: OutputQuality::Estimated,
             geodetic: Some(Geodetic { lat_deg: -33.5, lon_deg: -70.25, alt_m: 600.0, geoid_separation_m: 30.0 }),
             reset_counter: 0,
+            motion: None,
         }
     }
 

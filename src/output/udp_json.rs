@@ -124,6 +124,7 @@ mod tests {
             quality: OutputQuality::MatchOnly,
             geodetic: Some(Geodetic { lat_deg: x, lon_deg: x, alt_m: x, geoid_separation_m: 1e300 }),
             reset_counter: u8::MAX,
+            motion: None,
         };
         let mut line = Vec::new();
         write_line(&fix, &mut line).unwrap();
@@ -151,6 +152,7 @@ mod tests {
             quality: OutputQuality::MatchOnly,
             geodetic: Some(Geodetic { lat_deg: 1.5, lon_deg: 2.5, alt_m: 10.0, geoid_separation_m: 4.0 }),
             reset_counter: 3,
+            motion: None,
         };
         tx.send(&fix).unwrap();
         tx.send(&OutputFix::no_fix(43)).unwrap();

@@ -40,6 +40,9 @@ pub struct Odom {
     pub pose: Pose2,
     /// Velocity in the sensor frame (forward, left; m/s) and yaw rate (rad/s), from the last step.
     pub velocity: [f64; 3],
+    /// Variance of each velocity component ((m/s)^2): twice the step registration's position
+    /// variance over the step time squared (0 for a segment's first scan, whose velocity is unknown).
+    pub velocity_variance: f64,
     /// Path length of the segment up to this scan (m).
     pub distance_m: f64,
     /// Registration score of the step (None for the first scan of a segment).
@@ -173,6 +176,7 @@ impl Odometry {
             segment: self.segment,
             pose,
             velocity: [step.x / dt, step.y / dt, step.yaw / dt],
+            velocity_variance: 2.0 * registration.covariance[0][0].max(registration.covariance[1][1]) / (dt * dt),
             distance_m: last.odom.distance_m + step.x.hypot(step.y),
             score: Some(registration.score),
             lost: None,
@@ -217,6 +221,7 @@ impl Odometry {
             segment: self.segment,
             pose: Pose2::default(),
             velocity: [0.0; 3],
+            velocity_variance: 0.0,
             distance_m: 0.0,
             score: None,
             lost,

@@ -21,7 +21,7 @@ fn drive(scans: usize) -> Vec<Pose2> {
 }
 
 fn odom(segment: u32, pose: Pose2, distance_m: f64) -> Odom {
-    Odom { segment, pose, velocity: [0.0; 3], distance_m, score: Some(0.9), lost: None }
+    Odom { segment, pose, velocity: [0.0; 3], velocity_variance: 0.01, distance_m, score: Some(0.9), lost: None }
 }
 
 fn fuser() -> Fuser {
