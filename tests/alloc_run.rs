@@ -106,6 +106,21 @@ fn discard(mut master: std::fs::File) -> std::thread::JoinHandle<usize> {
 
 #[test]
 fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
+    check(false);
+}
+
+/// With tracking every scan's fix leaves from the BEV stage, ahead of inference: outputs no longer
+/// pair with inference calls, so only the pipeline's own allocations are judged.
+#[test]
+fn tracking_every_scan_allocates_nothing_outside_inference() {
+    check(true);
+}
+
+/// The two runs share the allocation counters: one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn check(tracking: bool) {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     std::env::set_current_dir(&root).unwrap();
     let (mavlink, nmea) = (open_pty().unwrap(), open_pty().unwrap());
@@ -124,6 +139,7 @@ fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
         format!("outputs.nmea={{device=\"{}\", baud=115200, rate_hz=1e6}}", nmea.path),
         format!("outputs.udp={{address=\"{}\", rate_hz=1e6}}", udp.local_addr().unwrap()),
         "outputs.can={interface=\"test0\", node_id=42, rate_hz=1e6}".into(),
+        format!("track.enabled={tracking}"),
     ];
     let config = Config::load(&root.join("config/replay-demo.toml"), &overrides).unwrap();
     let localizer = Localizer::new(config.clone()).unwrap();
@@ -172,6 +188,9 @@ fn a_warm_scan_allocates_only_inside_inference_and_boundedly_there() {
         steady.len()
     );
     assert_eq!(pipeline, 0, "allocations outside inference after warm-up: {per_scan:?}");
+    if tracking {
+        return;
+    }
     // The count per call varies with the image by a few dozen, and a snapshot taken while the next
     // scan is inside inference moves some of its allocations to the scan before (the stages run on
     // their own threads): pairs like 13572 + 13684 around 13628. Means over windows of 4 scans are

@@ -102,6 +102,9 @@ pub struct GlobalCounts {
 
 struct Job<T> {
     scan: u64,
+    /// The scan's time by the source's clock (capture time of a replay, receive time of a socket):
+    /// the tracker's clock, right at any replay speed.
+    time: Duration,
     payload: T,
     done_at: Instant,
     wall_us: u64,
@@ -176,7 +179,7 @@ impl Localizer {
                 enter(Stage::Bev);
                 match (tracking.as_mut(), track_emitter.take()) {
                     (Some((tracker, state)), Some(emitter)) => {
-                        let track = TrackStage { tracker, state, global: &q_global, emitter, started };
+                        let track = TrackStage { tracker, state, global: &q_global, emitter };
                         bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model, Some(track));
                     }
                     _ => bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model, None),
@@ -270,7 +273,11 @@ fn receive_stage<S: ScanSource>(
                     log::info!("sensor data usable again after {silent_run} silence periods");
                     silent_run = 0;
                 }
-                push_recycling(out, pool, Item::Work(Job { scan: info.index, payload: cloud, done_at, wall_us }));
+                push_recycling(
+                    out,
+                    pool,
+                    Item::Work(Job { scan: info.index, time: info.timestamp, payload: cloud, done_at, wall_us }),
+                );
             }
             Ok(None) => return,
             Err(ScanSourceError::Silence(report)) => {
@@ -345,7 +352,11 @@ struct TrackState {
 
 impl Default for TrackState {
     fn default() -> Self {
-        TrackState { counts: GlobalCounts::default(), latencies: LatencyLog::with_capacity(LATENCY_WINDOW), last_global: None }
+        TrackState {
+            counts: GlobalCounts::default(),
+            latencies: LatencyLog::with_capacity(LATENCY_WINDOW),
+            last_global: None,
+        }
     }
 }
 
@@ -355,7 +366,6 @@ struct TrackStage<'a, 'e> {
     state: &'a mut TrackState,
     global: &'a LatestQueue<GlobalResult>,
     emitter: &'a mut Emitter<'e>,
-    started: Instant,
 }
 
 impl TrackStage<'_, '_> {
@@ -379,10 +389,9 @@ impl TrackStage<'_, '_> {
     }
 
     /// Track one projected scan and write its fix (or no-fix) to the sinks.
-    fn track(&mut self, scan: u64, done_at: Instant, wall_us: u64, image: &BevImage) {
+    fn track(&mut self, scan: u64, time: Duration, done_at: Instant, wall_us: u64, image: &BevImage) {
         self.corrections();
-        let time_s = done_at.saturating_duration_since(self.started).as_secs_f64();
-        let tracked = self.tracker.scan(scan, time_s, image);
+        let tracked = self.tracker.scan(scan, time.as_secs_f64(), image);
         let fix = match (tracked.map, tracked.odom, &self.state.last_global) {
             (Some(m), Some(o), Some((base, corrected_at))) => {
                 let fix = Fix {
@@ -409,7 +418,9 @@ impl TrackStage<'_, '_> {
         };
         let latency_ms = Some(done_at.elapsed().as_secs_f64() * 1e3);
         let out = match fix {
-            Some((fix, track)) => LiveFix { scan: Some(scan), time_unix_us: wall_us, fix: Ok(fix), latency_ms, track: Some(track) },
+            Some((fix, track)) => {
+                LiveFix { scan: Some(scan), time_unix_us: wall_us, fix: Ok(fix), latency_ms, track: Some(track) }
+            }
             None => LiveFix {
                 scan: Some(scan),
                 time_unix_us: wall_us,
@@ -425,7 +436,8 @@ impl TrackStage<'_, '_> {
     /// Write a no-fix (silence, too few points) to the sinks.
     fn no_fix(&mut self, scan: Option<u64>, reason: NoFixReason, wall_us: u64) {
         self.corrections();
-        self.emitter.emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }, None);
+        self.emitter
+            .emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }, None);
     }
 }
 
@@ -450,11 +462,12 @@ fn bev_stage(
                     Item::NoFix { scan: Some(job.scan), reason, wall_us: job.wall_us }
                 } else {
                     if let Some(t) = track.as_mut() {
-                        t.track(job.scan, job.done_at, job.wall_us, bev.image());
+                        t.track(job.scan, job.time, job.done_at, job.wall_us, bev.image());
                     }
                     let Some(mut frame) = take(frames) else { return };
                     frame.image.copy_from(bev.image());
-                    Item::Work(Job { scan: job.scan, payload: frame, done_at: job.done_at, wall_us: job.wall_us })
+                    let Job { scan, time, done_at, wall_us, .. } = job;
+                    Item::Work(Job { scan, time, payload: frame, done_at, wall_us })
                 }
             }
             Item::NoFix { scan, reason, wall_us } => Item::NoFix { scan, reason, wall_us },
