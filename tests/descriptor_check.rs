@@ -141,6 +141,18 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
         "source.speed=1000.0".into(),
         "pipeline.queue_depth=64".into(),
     ];
+    // With tracking (the default) no scan is ever localised: every output is NotLocalised and the
+    // global path counts a model error for each scan it described.
+    let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
+    let localizer = Localizer::new(config).unwrap();
+    let fixes = Arc::new(Mutex::new(Vec::new()));
+    let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect(fixes.clone()))];
+    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    assert_eq!((report.fixes_tracked, report.no_fix_reasons.not_localised), (0, report.scans), "{report:?}");
+    assert_eq!(report.global_failures.model_error, report.scans, "{report:?}");
+    assert!(fixes.lock().unwrap().iter().all(|f| f.fix == Err(NoFixReason::NotLocalised)));
+    // Without tracking every output is the model error itself.
+    let overrides = [overrides, vec!["track.enabled=false".into()]].concat();
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
     let localizer = Localizer::new(config).unwrap();
     let fixes = Arc::new(Mutex::new(Vec::new()));

@@ -78,7 +78,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             report.fixes_estimated,
             report.fixes_match_only,
             report.no_fixes,
-            report.no_fix_reasons.model_error,
+            report.no_fix_reasons.model_error + report.global_failures.model_error,
             report.dropped,
         );
     }

@@ -348,7 +348,7 @@ fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> anyhow::Result<()> {
     let mut csv = std::fs::File::create(dir.join("track.csv"))?;
     writeln!(
         csv,
-        "frame,true_x,true_y,true_yaw_deg,covered,x,y,yaw_deg,error_m,global,segment,odom_x,odom_y,odom_yaw_deg,lost"
+        "frame,true_x,true_y,true_yaw_deg,covered,x,y,yaw_deg,error_m,global,segment,odom_x,odom_y,odom_yaw_deg,lost,sigma_m"
     )?;
     for r in rows {
         let (x, y, yaw, e) = match r.fix {

@@ -51,6 +51,9 @@ pub struct RunReport {
     pub fixes_tracked: u64,
     /// What became of the global fixes offered to the tracker.
     pub global: GlobalCounts,
+    /// With tracking: the global path's results without a fix, by reason (a model error among them);
+    /// the outputs meanwhile say `NotLocalised` or carry the tracked pose.
+    pub global_failures: NoFixCounts,
     /// Median latency from a global fix's scan (its last packet) to its correction taking effect (ms).
     pub global_latency_ms_median: f64,
     /// 99th percentile of that latency (ms).
@@ -215,7 +218,7 @@ impl Localizer {
         report.no_fix_reasons = c.no_fix_reasons;
         report.sink_errors = c.sink_errors;
         if let Some((tracker, state)) = &tracking {
-            report.global = state.counts;
+            report.global = GlobalCounts { no_pose: report.global.no_pose, ..state.counts };
             report.relocalisations = tracker.resets();
             let mut global = state.latencies.in_order();
             report.global_latency_ms_median = quantile(&mut global, 0.5);
@@ -558,6 +561,9 @@ fn estimate_stage(
                     Some(FixQuality::Estimated) => report.fixes_estimated += 1,
                     Some(FixQuality::MatchOnly) => report.fixes_match_only += 1,
                     _ => report.global.no_pose += 1,
+                }
+                if let Err(reason) = &out.fix {
+                    report.global_failures.record(reason);
                 }
                 let registered = out.fix.as_ref().ok().and_then(|f| {
                     let (yaw, yaw_variance) = (f.yaw_rad?, f.yaw_variance?);
