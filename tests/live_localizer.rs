@@ -42,7 +42,10 @@ fn demo_config(overrides: &[&str]) -> Config {
 
 #[test]
 fn replay_demo_fixes_follow_the_ground_truth() {
-    let localizer = Localizer::new(demo_config(&["source.speed=1000.0", "pipeline.queue_depth=64"])).unwrap();
+    // The global path's own fixes, one per scan: at 1000x the tracker would see every scan before
+    // the first global fix came back (tests/track_live.rs replays at the recorded pace with it).
+    let overrides = ["source.speed=1000.0", "pipeline.queue_depth=64", "track.enabled=false"];
+    let localizer = Localizer::new(demo_config(&overrides)).unwrap();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect { fixes: fixes.clone(), stop_after_silences: None })];
     let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();

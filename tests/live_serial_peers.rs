@@ -71,6 +71,8 @@ fn replay(mavlink: &Pty, nmea: &Pty) -> Vec<LiveFix> {
     let overrides: Vec<String> = [
         "source.speed=1000.0".to_string(),
         "pipeline.queue_depth=64".into(),
+        // The global path's fixes, one per scan (tracked fixes: tests/track_live.rs).
+        "track.enabled=false".into(),
         format!(
             "geodetic={{lat_deg={}, lon_deg={}, alt_m={}, heading_deg={}}}",
             ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, ORIGIN.heading_deg

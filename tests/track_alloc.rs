@@ -45,6 +45,7 @@ fn tracking_and_corrections_do_not_allocate() {
         tracker.scan(k as u64, k as f64 * 0.1, image);
     }
     tracker.global(&fix(2));
+    let empty = BevImage::zeros(151, 151);
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     for (k, image) in scans.iter().enumerate().skip(5) {
         let tracked = tracker.scan(k as u64, k as f64 * 0.1, image);
@@ -54,7 +55,7 @@ fn tracking_and_corrections_do_not_allocate() {
         }
     }
     // An empty scan and a gap break the track without allocating either.
-    tracker.scan(100, 10.0, &BevImage::zeros(151, 151));
+    tracker.scan(100, 10.0, &empty);
     tracker.scan(101, 20.0, &scans[0]);
     assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0, "the steady state allocated");
 }
