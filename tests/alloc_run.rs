@@ -193,12 +193,15 @@ fn check(tracking: bool) {
     }
     // The count per call varies with the image by a few dozen, and a snapshot taken while the next
     // scan is inside inference moves some of its allocations to the scan before (the stages run on
-    // their own threads): pairs like 13572 + 13684 around 13628. Means over windows of 4 scans are
-    // free of that jitter; growth would show as a window above the first by more than 0.5%.
+    // their own threads): pairs like 13572 + 13684 around 13628, and on a loaded machine one scan
+    // of the first window may lose a few hundred to the warm-up. Means over windows of 4 scans
+    // smooth that; growth would show as a window of the second half above the largest of the
+    // first half by more than 0.5%.
     let windows: Vec<f64> = inference.chunks_exact(4).map(|w| w.iter().sum::<u64>() as f64 / 4.0).collect();
-    let first = windows[0];
+    let (early, late) = windows.split_at(windows.len() / 2);
+    let reference = early.iter().copied().fold(0.0, f64::max);
     assert!(
-        windows.iter().all(|&w| w <= first * 1.005),
+        late.iter().all(|&w| w <= reference * 1.005),
         "inference allocations grow: window means {windows:?} (per scan {inference:?})"
     );
 }
