@@ -9,28 +9,14 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixSink, LiveFix, Localizer, NoFixReason};
-use bevplace_edge::sensor::pcap::{PcapReplay, DATA_PORT};
+use bevplace_edge::live::{FixSink, Localizer, NoFixReason};
 
 mod common;
+use common::live::{demo_payloads, Collect, Heard};
 use common::root;
 
 /// The localizer's silence timeout in this test (ms).
 const SILENCE_MS: u64 = 400;
-
-type Heard = Arc<Mutex<Vec<(Instant, LiveFix)>>>;
-
-struct Collect(Heard);
-
-impl FixSink for Collect {
-    fn name(&self) -> &str {
-        "collect"
-    }
-    fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
-        self.0.lock().unwrap().push((Instant::now(), fix.clone()));
-        Ok(())
-    }
-}
 
 fn vm_rss_kb() -> u64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -39,19 +25,6 @@ fn vm_rss_kb() -> u64 {
         .find_map(|l| l.strip_prefix("VmRSS:"))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
         .unwrap_or(0)
-}
-
-/// The data payloads of the shipped demo capture.
-fn demo_payloads() -> Vec<Vec<u8>> {
-    let mut replay = PcapReplay::open(&root().join("models/demo/sim-vlp16.pcap")).expect("the demo capture");
-    let mut payloads = Vec::new();
-    while let Some(d) = replay.next_datagram() {
-        let d = d.expect("the demo capture reads");
-        if d.dst_port == DATA_PORT {
-            payloads.push(d.payload.to_vec());
-        }
-    }
-    payloads
 }
 
 /// (no-fix for silence, other no-fix, fixes) heard in `from..to`.

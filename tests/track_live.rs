@@ -5,7 +5,6 @@
 //!   a jump back to its start) gives no-fix during the silence and re-localises after, every fix
 //!   within 1 m of the simulator's truth.
 
-use std::io::Read;
 use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -15,25 +14,11 @@ use bevplace_edge::config::Config;
 use bevplace_edge::dataset::read_poses;
 use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix, Localizer, NoFixReason};
 use bevplace_edge::locate::FixQuality;
-use bevplace_edge::sensor::pcap::{PcapReplay, DATA_PORT};
 use serde_json::Value;
 
 mod common;
+use common::live::{demo_payloads, drain, Collect, Heard};
 use common::{open_pty, python_has, root, run_serial_peer, Pty};
-
-type Heard = Arc<Mutex<Vec<(Instant, LiveFix)>>>;
-
-struct Collect(Heard);
-
-impl FixSink for Collect {
-    fn name(&self) -> &str {
-        "collect"
-    }
-    fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
-        self.0.lock().unwrap().push((Instant::now(), fix.clone()));
-        Ok(())
-    }
-}
 
 /// MAVLink 2 frames in a byte stream, by their framing.
 fn frames(bytes: &[u8]) -> usize {
@@ -56,18 +41,7 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     }
     std::env::set_current_dir(root()).unwrap();
     let pty = open_pty().unwrap();
-    let mut master = pty.master.try_clone().unwrap();
-    let reader = std::thread::spawn(move || {
-        let mut bytes = Vec::new();
-        let mut chunk = [0u8; 4096];
-        while let Ok(n) = master.read(&mut chunk) {
-            if n == 0 {
-                break;
-            }
-            bytes.extend_from_slice(&chunk[..n]);
-        }
-        bytes
-    });
+    let reader = drain(pty.master.try_clone().unwrap());
     let overrides =
         vec![format!("outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"odometry\"], rate_hz=1e6}}", pty.path)];
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
@@ -122,19 +96,6 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     assert!((mean - 8.0).abs() < 1.0, "mean forward speed {mean}");
     // Localised once, never reset: the counter stays at its first value.
     assert!(expected.iter().all(|f| f.reset_counter == expected[0].reset_counter));
-}
-
-/// The demo capture's data payloads.
-fn demo_payloads() -> Vec<Vec<u8>> {
-    let mut replay = PcapReplay::open(&root().join("models/demo/sim-vlp16.pcap")).expect("the demo capture");
-    let mut payloads = Vec::new();
-    while let Some(d) = replay.next_datagram() {
-        let d = d.expect("the demo capture reads");
-        if d.dst_port == DATA_PORT {
-            payloads.push(d.payload.to_vec());
-        }
-    }
-    payloads
 }
 
 /// The payloads at the recorded rate (3016 packets in 4 s).
