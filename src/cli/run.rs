@@ -53,12 +53,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         } else {
             "latency: no fixes".to_string()
         };
-        let tracked = if report.fixes_tracked > 0 || report.global != Default::default() {
+        let model_errors = report.no_fix_reasons.model_error + report.global_failures.model_error;
+        if report.tracking {
             let g = &report.global;
-            format!(
-                "; {} tracked fixes, global fixes {} initialised / {} applied / {} held / {} re-localised / {} stale, \
-                 correction latency median {:.0} ms, p99 {:.0} ms",
-                report.fixes_tracked,
+            println!(
+                "{} scans in {:.1} s: {} tracked fixes, {} no-fix ({model_errors} model errors); dropped {:?}; {latency}",
+                report.scans, report.duration_s, report.fixes_tracked, report.no_fixes, report.dropped,
+            );
+            println!(
+                "global path: {} registered, {} estimated, {} match-only; corrections {} initialised / {} applied / \
+                 {} held / {} re-localised / {} stale, latency median {:.0} ms, p99 {:.0} ms",
+                report.fixes_registered,
+                report.fixes_estimated,
+                report.fixes_match_only,
                 g.initialised,
                 g.applied,
                 g.held,
@@ -66,21 +73,20 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 g.stale,
                 report.global_latency_ms_median,
                 report.global_latency_ms_p99
-            )
+            );
         } else {
-            String::new()
-        };
-        println!(
-            "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix ({} model errors); dropped {:?}; {latency}{tracked}",
-            report.scans,
-            report.duration_s,
-            report.fixes_registered,
-            report.fixes_estimated,
-            report.fixes_match_only,
-            report.no_fixes,
-            report.no_fix_reasons.model_error + report.global_failures.model_error,
-            report.dropped,
-        );
+            println!(
+                "{} scans in {:.1} s: {} registered fixes, {} estimated, {} match-only, {} no-fix ({model_errors} model errors); \
+                 dropped {:?}; {latency}",
+                report.scans,
+                report.duration_s,
+                report.fixes_registered,
+                report.fixes_estimated,
+                report.fixes_match_only,
+                report.no_fixes,
+                report.dropped,
+            );
+        }
     }
     match report.input_error {
         Some(error) => anyhow::bail!("the input failed: {error}"),

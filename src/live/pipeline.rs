@@ -47,6 +47,8 @@ pub struct RunReport {
     pub fixes_estimated: u64,
     /// Match-only fixes.
     pub fixes_match_only: u64,
+    /// Tracking was on (`[track] enabled`).
+    pub tracking: bool,
     /// Fixes carried by the tracker (one per scan once localised).
     pub fixes_tracked: u64,
     /// What became of the global fixes offered to the tracker.
@@ -217,6 +219,7 @@ impl Localizer {
         report.no_fixes = c.no_fixes;
         report.no_fix_reasons = c.no_fix_reasons;
         report.sink_errors = c.sink_errors;
+        report.tracking = tracking.is_some();
         if let Some((tracker, state)) = &tracking {
             report.global = GlobalCounts { no_pose: report.global.no_pose, ..state.counts };
             report.relocalisations = tracker.resets();
