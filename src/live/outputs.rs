@@ -97,6 +97,7 @@ impl FixConverter {
                 velocity_body: t.velocity_body,
                 velocity_variance: t.velocity_variance,
                 yaw_rate: t.yaw_rate,
+                correction_age_s: t.correction_age_s,
             }),
         }
     }

@@ -30,6 +30,8 @@ pub struct Motion {
     pub velocity_variance: f64,
     /// Yaw rate, counter-clockwise (rad/s).
     pub yaw_rate: f64,
+    /// Age of the global correction the fix rests on (s).
+    pub correction_age_s: f64,
 }
 
 /// A WGS84 position.

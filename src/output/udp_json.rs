@@ -2,9 +2,10 @@
 //!
 //! Fields: `time_unix_us`, `valid`, `reset_counter`, and for a valid fix `quality` ("estimated" or
 //! "match_only", "registered"), `local` ([x, y, z] m, map frame), `covariance_xy` (m²), `yaw_rad` and
-//! `yaw_std_rad` (when known) and
-//! `lat_deg`, `lon_deg`, `alt_m` (ellipsoidal), `alt_msl_m` (when geodetic). A no-fix line carries no
-//! position at all.
+//! `yaw_std_rad` (when known), for a tracked fix (`quality` "tracked") `velocity_body` ([forward, left]
+//! m/s), `yaw_rate` (rad/s, counter-clockwise) and `correction_age_s` (age of the global correction it
+//! rests on), and `lat_deg`, `lon_deg`, `alt_m` (ellipsoidal), `alt_msl_m` (when geodetic). A no-fix line
+//! carries no position at all.
 
 use super::fix::{OutputFix, OutputQuality};
 use serde::Serialize;
@@ -35,6 +36,15 @@ pub struct JsonFix {
     /// Standard deviation of the yaw, rad.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub yaw_std_rad: Option<f64>,
+    /// Body-frame velocity (forward, left), m/s, for a tracked fix.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub velocity_body: Option<[f64; 2]>,
+    /// Yaw rate (counter-clockwise), rad/s, for a tracked fix.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub yaw_rate: Option<f64>,
+    /// Age of the global correction a tracked fix rests on, s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub correction_age_s: Option<f64>,
     /// WGS84 latitude, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lat_deg: Option<f64>,
@@ -62,6 +72,9 @@ impl From<&OutputFix> for JsonFix {
             covariance_xy: valid.then_some(fix.covariance_xy),
             yaw_rad: if valid { fix.yaw_rad } else { None },
             yaw_std_rad: if valid { fix.yaw_std_rad } else { None },
+            velocity_body: fix.motion.filter(|_| valid).map(|m| m.velocity_body),
+            yaw_rate: fix.motion.filter(|_| valid).map(|m| m.yaw_rate),
+            correction_age_s: fix.motion.filter(|_| valid).map(|m| m.correction_age_s),
             lat_deg: g.map(|g| g.lat_deg),
             lon_deg: g.map(|g| g.lon_deg),
             alt_m: g.map(|g| g.alt_m),
@@ -109,7 +122,7 @@ impl UdpJsonSender {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::output::fix::Geodetic;
+    use crate::output::fix::{Geodetic, Motion};
 
     #[test]
     fn longest_line_fits() {
@@ -121,10 +134,10 @@ mod tests {
             yaw_rad: Some(x),
             yaw_std_rad: Some(x),
             covariance_xy: [[x; 2]; 2],
-            quality: OutputQuality::MatchOnly,
+            quality: OutputQuality::Tracked,
             geodetic: Some(Geodetic { lat_deg: x, lon_deg: x, alt_m: x, geoid_separation_m: 1e300 }),
             reset_counter: u8::MAX,
-            motion: None,
+            motion: Some(Motion { velocity_body: [x; 2], velocity_variance: x, yaw_rate: x, correction_age_s: x }),
         };
         let mut line = Vec::new();
         write_line(&fix, &mut line).unwrap();
