@@ -113,7 +113,11 @@ fn junk_datagrams_are_silence_and_real_payloads_give_fixes() {
     let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let to = format!("127.0.0.1:{port}");
     let source = format!("source={{kind=\"udp\", bind=\"{to}\", silence_timeout_ms={SILENCE_MS}}}");
-    let config = Config::load(&root().join("config/replay-demo.toml"), &[source]).unwrap();
+    // The global path's own fixes: each phase sends only 2 s of data, and with tracking the first
+    // fix of a phase would wait for a global fix that may come after its last scan on a slow machine
+    // (tests/track_live.rs covers silence with tracking).
+    let config =
+        Config::load(&root().join("config/replay-demo.toml"), &[source, "track.enabled=false".into()]).unwrap();
     let localizer = Localizer::new(config).unwrap();
     let payloads = demo_payloads();
     let heard: Heard = Arc::new(Mutex::new(Vec::new()));

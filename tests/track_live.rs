@@ -42,8 +42,12 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     std::env::set_current_dir(root()).unwrap();
     let pty = open_pty().unwrap();
     let reader = drain(pty.master.try_clone().unwrap());
-    let overrides =
-        vec![format!("outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"odometry\"], rate_hz=1e6}}", pty.path)];
+    // Half the recorded pace: the first global fix (one inference, about 0.4-1 s) comes back well
+    // before the last scan even on a slow machine; the tracker goes by the capture's own clock.
+    let overrides = vec![
+        format!("outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"odometry\"], rate_hz=1e6}}", pty.path),
+        "source.speed=0.5".into(),
+    ];
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
     let localizer = Localizer::new(config.clone()).unwrap();
     let mut sinks = configured_sinks(&config, localizer.map().header().origin).unwrap();
@@ -98,14 +102,15 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     assert!(expected.iter().all(|f| f.reset_counter == expected[0].reset_counter));
 }
 
-/// The payloads at the recorded rate (3016 packets in 4 s).
+/// The payloads at half the recorded rate (3016 packets in 8 s: scans 0.2 s apart by the receive
+/// clock, so a slow machine's first global fix still finds most of a pass to correct).
 fn send_payloads(socket: &UdpSocket, to: &str, payloads: &[Vec<u8>]) {
     let start = Instant::now();
     for (i, chunk) in payloads.chunks(16).enumerate() {
         for p in chunk {
             let _ = socket.send_to(p, to);
         }
-        let due = Duration::from_secs_f64(4.0 * (i + 1) as f64 * 16.0 / payloads.len() as f64);
+        let due = Duration::from_secs_f64(8.0 * (i + 1) as f64 * 16.0 / payloads.len() as f64);
         if let Some(wait) = due.checked_sub(start.elapsed()) {
             std::thread::sleep(wait);
         }
