@@ -74,6 +74,7 @@ struct Outcomes {
     held: usize,
     relocalised: usize,
     stale: usize,
+    invalid: usize,
     /// Global queries that gave no registered pose (not recognised, or position only).
     no_pose: usize,
 }
@@ -199,6 +200,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
                 GlobalOutcome::Held => outcomes.held += 1,
                 GlobalOutcome::Relocalised => outcomes.relocalised += 1,
                 GlobalOutcome::Stale => outcomes.stale += 1,
+                GlobalOutcome::Invalid => outcomes.invalid += 1,
             }
             global = Some(outcome);
         }

@@ -101,6 +101,8 @@ pub struct GlobalCounts {
     pub relocalised: u64,
     /// Too late for the tracker's history.
     pub stale: u64,
+    /// Not finite: refused.
+    pub invalid: u64,
     /// Global results without a registered pose (not recognised, position only, model error).
     pub no_pose: u64,
 }
@@ -386,6 +388,7 @@ impl TrackStage<'_, '_> {
                 GlobalOutcome::Held => c.held += 1,
                 GlobalOutcome::Relocalised => c.relocalised += 1,
                 GlobalOutcome::Stale => c.stale += 1,
+                GlobalOutcome::Invalid => c.invalid += 1,
             }
             if matches!(outcome, GlobalOutcome::Initialised | GlobalOutcome::Applied | GlobalOutcome::Relocalised) {
                 self.state.latencies.push(g.done_at.elapsed().as_secs_f64() * 1e3);

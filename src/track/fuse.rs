@@ -77,6 +77,8 @@ pub enum GlobalOutcome {
     Relocalised,
     /// Its scan is no longer in the history, or was not tracked.
     Stale,
+    /// Not finite (pose or covariance) or with a negative variance: refused.
+    Invalid,
 }
 
 /// A tracked pose in the map frame.
@@ -162,6 +164,15 @@ impl Fuser {
 
     /// Apply a global fix; it is matched to its scan's odometry in the history.
     pub fn global(&mut self, fix: &GlobalFix) -> GlobalOutcome {
+        let values = [fix.pose.x, fix.pose.y, fix.pose.yaw, fix.yaw_variance];
+        let cov = fix.covariance;
+        if !(values.iter().chain(cov.iter().flatten()).all(|v| v.is_finite())
+            && fix.yaw_variance >= 0.0
+            && cov[0][0] >= 0.0
+            && cov[1][1] >= 0.0)
+        {
+            return GlobalOutcome::Invalid;
+        }
         let Some(rec) = self.history.iter().rev().find(|r| r.scan == fix.scan).copied() else {
             return GlobalOutcome::Stale;
         };

@@ -155,11 +155,11 @@ impl Odometry {
         let predicted = last.odom.pose.compose(&Pose2::new(v[0] * dt, v[1] * dt, v[2] * dt));
         let from_keyframe = self.register(self.keyframe, self.keyframe_pose.inverse().compose(&predicted));
         let (registration, fell_back) = match from_keyframe {
-            Ok(r) if r.score >= self.params.accept_score => (r, false),
+            Ok(r) if self.usable(&r) => (r, false),
             first => match (self.previous != self.keyframe)
                 .then(|| self.register(self.previous, last.odom.pose.inverse().compose(&predicted)))
             {
-                Some(Ok(r)) if r.score >= self.params.accept_score => (r, true),
+                Some(Ok(r)) if self.usable(&r) => (r, true),
                 _ => {
                     let lost = match first {
                         Ok(r) => TrackLost::LowScore(r.score),
@@ -199,6 +199,13 @@ impl Odometry {
     fn register(&mut self, reference: usize, prior: Pose2) -> Result<crate::register::Registration, NoRegistration> {
         let window = SearchWindow::around(prior, self.params.window_m, self.params.window_yaw_rad);
         self.registrar.register(&self.images[self.query], &self.images[reference], &window)
+    }
+
+    /// A registration the track may continue with: at or above the acceptance score, and finite.
+    fn usable(&self, r: &crate::register::Registration) -> bool {
+        let finite =
+            [r.pose.x, r.pose.y, r.pose.yaw].iter().chain(r.covariance.iter().flatten()).all(|v| v.is_finite());
+        finite && r.score >= self.params.accept_score
     }
 
     /// An image buffer that is neither the keyframe nor the previous scan.

@@ -140,3 +140,17 @@ fn no_map_pose_beyond_the_uncorrected_distance() {
     let far = TrackConfig::default().max_uncorrected_m + 1.0;
     assert!(f.map_pose(&odom(0, Pose2::new(far, 0.0, 0.0), far)).is_none());
 }
+
+#[test]
+fn fixes_that_are_not_finite_are_refused() {
+    let mut f = fuser();
+    f.record(0, 0.0, odom(0, Pose2::default(), 0.0));
+    for bad in [
+        GlobalFix { pose: Pose2::new(f64::NAN, 0.0, 0.0), ..global(0, Pose2::default()) },
+        GlobalFix { covariance: [[f64::INFINITY, 0.0], [0.0, 1.0]], ..global(0, Pose2::default()) },
+        GlobalFix { yaw_variance: -1.0, ..global(0, Pose2::default()) },
+    ] {
+        assert_eq!(f.global(&bad), GlobalOutcome::Invalid);
+    }
+    assert!(f.map_pose(&odom(0, Pose2::default(), 0.0)).is_none(), "no correction from refused fixes");
+}
