@@ -46,6 +46,7 @@ struct StageReport {
     inference_ms_median: f64,
     total_ms_median: f64,
     total_ms_p99: f64,
+    peak_rss_kb: Option<u64>,
 }
 
 #[derive(serde::Serialize)]
@@ -53,6 +54,12 @@ struct StageLine {
     stage: &'static str,
     median_ms: f64,
     p99_ms: f64,
+}
+
+/// The process's peak resident set (VmHWM, kB), where the system says (Linux).
+fn peak_rss_kb() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?.trim().trim_end_matches("kB").trim().parse().ok()
 }
 
 fn p99(values: &[f64]) -> f64 {
@@ -81,6 +88,7 @@ fn run_capture(args: &BenchArgs, capture: &std::path::Path) -> anyhow::Result<()
         scans: times.rows.len(),
         inference_ms_median: stages[3].median_ms,
         total_ms_p99: p99(&totals),
+        peak_rss_kb: peak_rss_kb(),
         total_ms_median: median(&mut totals),
         stages,
     };
@@ -103,6 +111,7 @@ struct Report {
     runs: usize,
     inference_ms_median: f64,
     inference_ms_p99: f64,
+    peak_rss_kb: Option<u64>,
 }
 
 /// Run `bench`.
@@ -136,14 +145,32 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         runs: args.runs,
         inference_ms_median: median(&mut times),
         inference_ms_p99: p99,
+        peak_rss_kb: peak_rss_kb(),
     };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{}: inference median {:.1} ms, p99 {:.1} ms over {} runs, {} threads",
-            report.model, report.inference_ms_median, report.inference_ms_p99, report.runs, report.threads
+            "{}: inference median {:.1} ms, p99 {:.1} ms over {} runs, {} threads; peak RSS {}",
+            report.model,
+            report.inference_ms_median,
+            report.inference_ms_p99,
+            report.runs,
+            report.threads,
+            report.peak_rss_kb.map_or("unknown".into(), |kb| format!("{kb} kB"))
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn peak_rss_covers_a_touched_buffer() {
+        let buffer = vec![1u8; 64 << 20];
+        std::hint::black_box(&buffer);
+        let peak = super::peak_rss_kb().expect("VmHWM on Linux");
+        assert!(peak >= 64 * 1024, "peak {peak} kB with 64 MiB resident");
+    }
 }
