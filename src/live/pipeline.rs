@@ -442,9 +442,13 @@ impl TrackStage<'_, '_> {
         self.emitter.emit(&out, timed);
     }
 
-    /// Write a no-fix (silence, too few points) to the sinks.
+    /// Write a no-fix (silence, too few points) to the sinks; after a silence the next scan starts a
+    /// new track whatever its timestamp says.
     fn no_fix(&mut self, scan: Option<u64>, reason: NoFixReason, wall_us: u64) {
         self.corrections();
+        if reason == NoFixReason::SensorSilence {
+            self.tracker.reset_odometry();
+        }
         self.emitter
             .emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }, None);
     }
