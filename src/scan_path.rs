@@ -74,12 +74,6 @@ pub fn assembler(sensor: &SensorConfig) -> Result<ScanAssembler, SetupError> {
     Ok(ScanAssembler::new(decoder, assembly))
 }
 
-/// Most points of one scan of the sensor a section names, or of any sensor when it names none
-/// (the capacity of every cloud buffer).
-pub fn max_points(sensor: &SensorConfig) -> usize {
-    sensor.max_points()
-}
-
 /// Why a scan gave no position.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub enum NoFixReason {
@@ -274,7 +268,7 @@ impl ScanPathSetup {
 
     /// Capacity of every point buffer.
     pub fn max_points(&self) -> usize {
-        max_points(&self.config.sensor)
+        self.config.sensor.max_points()
     }
 
     /// A projection stage.

@@ -4,11 +4,9 @@
 //! of the fixes the pipeline produced, the registered heading included (ODOMETRY, VISION_POSITION_ESTIMATE,
 //! GPS_INPUT yaw, NMEA HDT). A missing python3 or package prints SKIP (tools/peers).
 
-use std::io::Read;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 
 use bevplace_edge::config::Config;
 use bevplace_edge::live::Localizer;
@@ -17,6 +15,7 @@ use bevplace_edge::map::GeodeticOrigin;
 use serde_json::Value;
 
 mod common;
+use common::live::drain;
 use common::{open_pty, python_has, run_serial_peer, Pty};
 
 const ORIGIN: GeodeticOrigin =
@@ -32,21 +31,6 @@ impl FixSink for Collect {
         self.0.lock().unwrap().push(fix.clone());
         Ok(())
     }
-}
-
-/// Reads everything the localizer writes to the pty until every slave descriptor is closed.
-fn drain(mut master: std::fs::File) -> JoinHandle<Vec<u8>> {
-    std::thread::spawn(move || {
-        let mut bytes = Vec::new();
-        let mut chunk = [0u8; 4096];
-        while let Ok(n) = master.read(&mut chunk) {
-            if n == 0 {
-                break;
-            }
-            bytes.extend_from_slice(&chunk[..n]);
-        }
-        bytes
-    })
 }
 
 /// Message ids of a MAVLink 2 byte stream, by its framing (STX 0xFD, payload length, 12 + len + 2 bytes,

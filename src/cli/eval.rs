@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Args;
 use sha2::{Digest, Sha256};
 
-use bevplace_edge::bev::BevImage;
+use bevplace_edge::bev::{BevImage, BevParams};
 use bevplace_edge::config::MapConfig;
 use bevplace_edge::dataset::{read_poses, FrameRange, Pose};
 use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall, write_plots};
@@ -105,15 +105,19 @@ struct Summary {
     encoding: &'static str,
 }
 
-/// Run `eval`.
-pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
-    let model_bytes =
-        std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
-    let map = Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?;
-    let queries_projection = args.input.projection()?;
+/// The map at `path`, refused unless built with `model`, and the projection of the input's images:
+/// the map's and the input's must agree where both are stated (registration needs one).
+pub(super) fn map_and_projection(
+    model: &ModelArgs,
+    path: &std::path::Path,
+    input: &InputArgs,
+) -> anyhow::Result<(Map, BevParams)> {
+    let model_bytes = std::fs::read(&model.model).with_context(|| format!("reading {}", model.model.display()))?;
+    let map = Map::load(path, Some(&Sha256::digest(&model_bytes).into()))?;
+    let queries_projection = input.projection()?;
     let projection = match (&queries_projection, &map.header().projection) {
         (Some(query), Some(_)) => {
-            map.check_projection(query, &args.map.display().to_string())?;
+            map.check_projection(query, &path.display().to_string())?;
             query.clone()
         }
         (Some(p), None) | (None, Some(p)) => p.clone(),
@@ -124,6 +128,12 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     if queries_projection.is_none() || map.header().projection.is_none() {
         log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match");
     }
+    Ok((map, projection))
+}
+
+/// Run `eval`.
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let (map, projection) = map_and_projection(&args.model, &args.map, &args.input)?;
     let poses = read_poses(&args.poses)?;
     let Frames { indices, mut described, mut images, .. } =
         args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;

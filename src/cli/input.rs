@@ -10,7 +10,7 @@ use bevplace_edge::bev::{BevImage, BevParams};
 use bevplace_edge::dataset::FrameRange;
 use bevplace_edge::eval::{describe_images, describe_paths, Described};
 use bevplace_edge::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
-use bevplace_edge::scan_path::{max_points, BevStage};
+use bevplace_edge::scan_path::BevStage;
 use bevplace_edge::sensor::Capture;
 
 use super::bev::{ProjectionArgs, MAX_POINTS};
@@ -121,7 +121,7 @@ impl InputArgs {
         } else {
             let path = self.pcap.as_ref().context("one of --bev-dir, --bin-dir, --pcap is required")?;
             let sensor = self.decode.sensor_config()?;
-            let max_points = max_points(&sensor);
+            let max_points = sensor.max_points();
             let mut scans = PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?);
             (project_all(&mut scans, &params, max_points)?, format!("--pcap {}", path.display()))
         };

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use clap::Args;
 
 use bevplace_edge::scan::{fill_from_sensor, pcd, PointCloud};
-use bevplace_edge::scan_path::max_points;
 use bevplace_edge::sensor::{Capture, PayloadSource, ScanAssembler};
 
 use super::capture::CaptureArgs;
@@ -27,7 +26,7 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
     let mut assembler = args.decode.assembler()?;
     let mut capture = Capture::open(&args.capture, args.decode.port)?;
     std::fs::create_dir_all(&args.output)?;
-    let mut cloud = PointCloud::with_capacity(max_points(&args.decode.sensor_config()?));
+    let mut cloud = PointCloud::with_capacity(args.decode.sensor_config()?.max_points());
     let mut written = 0usize;
     let mut spread = Spread::default();
     let mut announced = false;

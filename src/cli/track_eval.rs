@@ -15,15 +15,13 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use sha2::{Digest, Sha256};
 
 use bevplace_edge::config::{apply_override, MapConfig, TrackConfig};
 use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::eval::{quantile, relative_drift, write_trajectory};
 use bevplace_edge::locate::{EstimateParams, FixQuality, LocateTimes, Locator, PoseParams};
-use bevplace_edge::map::Map;
 use bevplace_edge::register::{wrap_angle, Geometry, Pose2};
-use bevplace_edge::track::{GlobalFix, GlobalOutcome, Tracker};
+use bevplace_edge::track::{GlobalCounts, GlobalFix, GlobalOutcome, Tracker};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -67,18 +65,6 @@ pub struct TrackEvalArgs {
     json: bool,
 }
 
-#[derive(serde::Serialize, Default)]
-struct Outcomes {
-    initialised: usize,
-    applied: usize,
-    held: usize,
-    relocalised: usize,
-    stale: usize,
-    invalid: usize,
-    /// Global queries that gave no registered pose (not recognised, or position only).
-    no_pose: usize,
-}
-
 #[derive(serde::Serialize)]
 struct Summary {
     frames: usize,
@@ -106,7 +92,7 @@ struct Summary {
     global_started: usize,
     global_latency_ms_median: f64,
     inference_ms_median: f64,
-    global: Outcomes,
+    global: GlobalCounts,
 }
 
 /// One frame of the replay.
@@ -140,18 +126,8 @@ fn track_config(set: &[String]) -> anyhow::Result<TrackConfig> {
 /// Run `track-eval`.
 pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let track = track_config(&args.set)?;
-    let model_bytes =
-        std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
-    let map = Arc::new(Map::load(&args.map, Some(&Sha256::digest(&model_bytes).into()))?);
-    let projection = match (args.input.projection()?, &map.header().projection) {
-        (Some(query), Some(_)) => {
-            map.check_projection(&query, &args.map.display().to_string())?;
-            query
-        }
-        (Some(p), None) => p,
-        (None, Some(p)) => p.clone(),
-        (None, None) => anyhow::bail!("neither the map nor the frames state their projection: pass --preset"),
-    };
+    let (map, projection) = super::eval::map_and_projection(&args.model, &args.map, &args.input)?;
+    let map = Arc::new(map);
     let poses = read_poses(&args.poses)?;
     let Frames { indices, described, images, .. } =
         args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
@@ -178,7 +154,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let mut pending: Vec<(usize, Option<GlobalFix>)> = Vec::new();
     let mut free_at = 0usize;
     let mut last_start: Option<usize> = None;
-    let mut outcomes = Outcomes::default();
+    let mut outcomes = GlobalCounts::default();
     let mut breaks = 0;
     for (k, (&frame, image)) in indices.iter().zip(&images).enumerate() {
         let p = poses[frame];
@@ -194,14 +170,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
                     continue;
                 }
             };
-            match outcome {
-                GlobalOutcome::Initialised => outcomes.initialised += 1,
-                GlobalOutcome::Applied => outcomes.applied += 1,
-                GlobalOutcome::Held => outcomes.held += 1,
-                GlobalOutcome::Relocalised => outcomes.relocalised += 1,
-                GlobalOutcome::Stale => outcomes.stale += 1,
-                GlobalOutcome::Invalid => outcomes.invalid += 1,
-            }
+            outcomes.record(outcome);
             global = Some(outcome);
         }
         let t = Instant::now();

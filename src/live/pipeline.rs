@@ -22,7 +22,7 @@ use crate::model::Descriptor;
 use crate::register::Pose2;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
 use crate::scan_path::{BevStage, DescribeStage, LocateStage, NoFixCounts, ScanPathSetup, StageTimes};
-use crate::track::{GlobalFix, GlobalOutcome, Tracker};
+use crate::track::{GlobalCounts, GlobalFix, GlobalOutcome, Tracker};
 
 /// Errors that stop the localizer before it runs.
 #[derive(Debug, thiserror::Error)]
@@ -86,25 +86,6 @@ pub struct RunReport {
     /// error); `None` when it ended normally or the run was stopped. A run with an input error
     /// is a failed run.
     pub input_error: Option<String>,
-}
-
-/// Global fixes and what the tracker made of them.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct GlobalCounts {
-    /// Set the correction of a track that had none.
-    pub initialised: u64,
-    /// Applied as a smoothed correction.
-    pub applied: u64,
-    /// Held for confirmation (far from the tracked pose).
-    pub held: u64,
-    /// Confirmed a held fix: re-localised.
-    pub relocalised: u64,
-    /// Too late for the tracker's history.
-    pub stale: u64,
-    /// Not finite: refused.
-    pub invalid: u64,
-    /// Global results without a registered pose (not recognised, position only, model error).
-    pub no_pose: u64,
 }
 
 struct Job<T> {
@@ -381,15 +362,7 @@ impl TrackStage<'_, '_> {
     fn corrections(&mut self) {
         while let Ok(Some(g)) = self.global.pop_timeout(Duration::ZERO) {
             let outcome = self.tracker.global(&g.fix);
-            let c = &mut self.state.counts;
-            match outcome {
-                GlobalOutcome::Initialised => c.initialised += 1,
-                GlobalOutcome::Applied => c.applied += 1,
-                GlobalOutcome::Held => c.held += 1,
-                GlobalOutcome::Relocalised => c.relocalised += 1,
-                GlobalOutcome::Stale => c.stale += 1,
-                GlobalOutcome::Invalid => c.invalid += 1,
-            }
+            self.state.counts.record(outcome);
             if matches!(outcome, GlobalOutcome::Initialised | GlobalOutcome::Applied | GlobalOutcome::Relocalised) {
                 self.state.latencies.push(g.done_at.elapsed().as_secs_f64() * 1e3);
                 self.state.last_global = Some((g.located, g.done_at));

@@ -81,6 +81,40 @@ pub enum GlobalOutcome {
     Invalid,
 }
 
+/// Global fixes offered to a tracker and what it made of them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GlobalCounts {
+    /// Set the correction of a track that had none.
+    pub initialised: u64,
+    /// Applied as a smoothed correction.
+    pub applied: u64,
+    /// Held for confirmation (far from the tracked pose).
+    pub held: u64,
+    /// Confirmed a held fix: re-localised.
+    pub relocalised: u64,
+    /// Too late for the tracker's history.
+    pub stale: u64,
+    /// Not finite: refused.
+    pub invalid: u64,
+    /// Global results without a registered pose (not recognised, position only, model error).
+    pub no_pose: u64,
+}
+
+impl GlobalCounts {
+    /// Count one outcome.
+    pub fn record(&mut self, outcome: GlobalOutcome) {
+        let count = match outcome {
+            GlobalOutcome::Initialised => &mut self.initialised,
+            GlobalOutcome::Applied => &mut self.applied,
+            GlobalOutcome::Held => &mut self.held,
+            GlobalOutcome::Relocalised => &mut self.relocalised,
+            GlobalOutcome::Stale => &mut self.stale,
+            GlobalOutcome::Invalid => &mut self.invalid,
+        };
+        *count += 1;
+    }
+}
+
 /// A tracked pose in the map frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapPose {

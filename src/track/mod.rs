@@ -5,7 +5,7 @@
 pub mod fuse;
 pub mod odometry;
 
-pub use fuse::{FuseParams, Fuser, GlobalFix, GlobalOutcome, MapPose};
+pub use fuse::{FuseParams, Fuser, GlobalCounts, GlobalFix, GlobalOutcome, MapPose};
 pub use odometry::{Odom, Odometry, OdometryError, OdometryParams, TrackLost};
 
 use crate::bev::BevImage;
