@@ -2,15 +2,20 @@
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::map::DistanceMapping;
-use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, MapBody, MapError};
+use bevplace_edge::map::{build_map, BuildInput, Encoding, GeodeticOrigin, Map, MapBody, MapError, MapQuery};
 use bevplace_edge::model::Descriptor;
 
 fn small_map(encoding: Encoding) -> MapBody {
-    build_small(encoding, |_| {}).unwrap()
+    build_small(encoding, None, |_| {}).unwrap()
 }
 
-/// A small map of 24 entries, its descriptors changed by `tamper` before building.
-fn build_small(encoding: Encoding, tamper: impl FnOnce(&mut Vec<Descriptor>)) -> Result<MapBody, String> {
+/// A small map of 24 entries (descriptors projected onto `dims` axes), its descriptors changed by
+/// `tamper` before building.
+fn build_small(
+    encoding: Encoding,
+    dims: Option<usize>,
+    tamper: impl FnOnce(&mut Vec<Descriptor>),
+) -> Result<MapBody, String> {
     let positions: Vec<[f64; 2]> = (0..24).map(|i| [i as f64 * 1.5, (i as f64 * 0.3).sin() * 4.0]).collect();
     let mut descriptors: Vec<Descriptor> = (0..24)
         .map(|i| {
@@ -34,6 +39,7 @@ fn build_small(encoding: Encoding, tamper: impl FnOnce(&mut Vec<Descriptor>)) ->
         descriptors: &descriptors,
         images: &images,
         encoding,
+        dims,
         model_sha256: [7; 32],
         projection: Some(bevplace_edge::bev::BevParams::default()),
         frame: "test".into(),
@@ -47,10 +53,51 @@ fn build_small(encoding: Encoding, tamper: impl FnOnce(&mut Vec<Descriptor>)) ->
 #[test]
 fn round_trip_every_encoding() {
     for enc in [Encoding::F32, Encoding::F16, Encoding::Int8] {
-        let body = small_map(enc);
-        let bytes = body.to_bytes().unwrap();
-        assert_eq!(MapBody::from_bytes(&bytes, "mem").unwrap(), body);
+        for dims in [None, Some(4)] {
+            let body = build_small(enc, dims, |_| {}).unwrap();
+            assert_eq!(body.header.stored_dim(), dims.unwrap_or(16));
+            let bytes = body.to_bytes().unwrap();
+            assert_eq!(MapBody::from_bytes(&bytes, "mem").unwrap(), body);
+        }
     }
+}
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("mapfile-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A map read from a file keeps its images in the file; they decode to what was built, and
+/// distances through the stored projection are those of the projected descriptors.
+#[test]
+fn a_loaded_map_reads_its_images_from_the_file() {
+    let body = build_small(Encoding::F32, Some(4), |_| {}).unwrap();
+    let dir = temp_dir("load");
+    let path = dir.join("m.map");
+    body.write(&path).unwrap();
+    let map = Map::load(&path, Some(&[7; 32])).unwrap();
+    assert_eq!(map.images().resident_bytes(), 8 * 25, "only the offsets are in memory");
+    let side = map.images().side();
+    let (mut a, mut b) = (BevImage::zeros(side, side), BevImage::zeros(side, side));
+    let mut stream = Vec::with_capacity(map.images().max_stream_len());
+    for i in 0..24 {
+        map.images().decode_into(i, &mut stream, &mut a).unwrap();
+        body.images.decode_into(i, &mut Vec::new(), &mut b).unwrap();
+        assert_eq!(a, b, "image {i}");
+    }
+    let query: Vec<f32> = (0..16).map(|k| ((2.1 + k as f32) * 0.7).sin() / 2.9).collect();
+    let mut out = Vec::new();
+    map.distances_squared(&query, &mut MapQuery::for_map(&map), &mut out);
+    let (projected, residual) =
+        body.header.compression.as_ref().unwrap().project_descriptor(&Descriptor::from_values(query));
+    for (i, d) in out.iter().enumerate() {
+        let want = projected.distance_squared(&body.descriptors.decode(i, 4)) + residual + body.residuals[i];
+        assert!((d - want).abs() <= 1e-4 * want.max(1e-3), "entry {i}: {d} vs {want}");
+    }
+    // Written again from the file-backed body: the same bytes.
+    assert_eq!(MapBody::read(&path).unwrap().to_bytes().unwrap(), body.to_bytes().unwrap());
+    std::fs::remove_dir_all(dir).unwrap();
 }
 
 /// A NaN, all-zero or unnormalised descriptor is not built into a map (as a descriptor cache filled
@@ -64,15 +111,41 @@ fn descriptors_that_are_not_finite_unit_vectors_are_refused() {
         ("unnormalised", |d| d[0].values_mut().iter_mut().for_each(|v| *v *= 2.0)),
     ];
     for (name, tamper) in cases {
-        let err = build_small(Encoding::F32, tamper).err().unwrap_or_else(|| panic!("{name}: map built"));
+        let err = build_small(Encoding::F32, None, tamper).err().unwrap_or_else(|| panic!("{name}: map built"));
         println!("{name}: {err}");
         assert!(err.contains("not a valid descriptor"), "{name}: {err}");
     }
 }
 
+/// Both readers (bytes in memory, and a file whose images stay on disk) reject every corruption of a
+/// projected map.
+#[test]
+fn every_flipped_byte_of_a_file_is_rejected() {
+    let bytes = build_small(Encoding::Int8, Some(3), |_| {}).unwrap().to_bytes().unwrap();
+    let dir = temp_dir("flip");
+    let path = dir.join("bad.map");
+    for i in 0..bytes.len() {
+        let mut bad = bytes.clone();
+        bad[i] ^= 0x10;
+        std::fs::write(&path, &bad).unwrap();
+        match MapBody::read(&path) {
+            Err(MapError::Invalid { reason, .. }) => assert!(!reason.is_empty()),
+            other => panic!("byte {i} ^ 0x10 was not rejected from the file: {other:?}"),
+        }
+    }
+    for len in (0..bytes.len()).step_by(7) {
+        std::fs::write(&path, &bytes[..len]).unwrap();
+        assert!(MapBody::read(&path).is_err(), "file truncated to {len} bytes accepted");
+    }
+    std::fs::write(&path, &bytes).unwrap();
+    assert!(MapBody::read(&path).is_ok());
+    println!("{} bytes: every flipped byte rejected from the file", bytes.len());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 #[test]
 fn every_flipped_byte_and_every_truncation_is_rejected() {
-    let bytes = small_map(Encoding::Int8).to_bytes().unwrap();
+    let bytes = build_small(Encoding::Int8, Some(3), |_| {}).unwrap().to_bytes().unwrap();
     let mut rejected = 0;
     for i in 0..bytes.len() {
         for mask in [0x01u8, 0xFF] {
@@ -118,10 +191,35 @@ fn invalid_content_behind_a_valid_checksum_is_rejected() {
 
 #[test]
 fn a_map_of_the_previous_format_is_refused_with_how_to_rebuild_it() {
-    let mut bytes = small_map(Encoding::Int8).to_bytes().unwrap();
-    bytes[8..10].copy_from_slice(&1u16.to_le_bytes());
-    let err = MapBody::from_bytes(&bytes, "old.map").expect_err("a version 1 map").to_string();
-    assert!(err.contains("format version 1") && err.contains("map build"), "{err}");
+    for version in [1u16, 3] {
+        let mut bytes = small_map(Encoding::Int8).to_bytes().unwrap();
+        bytes[8..10].copy_from_slice(&version.to_le_bytes());
+        let err = MapBody::from_bytes(&bytes, "old.map").expect_err("an old map").to_string();
+        assert!(err.contains(&format!("format version {version}")) && err.contains("map build"), "{err}");
+        let dir = temp_dir(&format!("v{version}"));
+        std::fs::write(dir.join("old.map"), &bytes).unwrap();
+        let err = Map::load(&dir.join("old.map"), None).err().expect("an old map file").to_string();
+        assert!(err.contains(&format!("format version {version}")) && err.contains("map build"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
+
+/// A projection of the wrong size or with a non-finite value behind a valid checksum is refused.
+#[test]
+fn an_inconsistent_projection_is_rejected() {
+    let body = build_small(Encoding::F32, Some(4), |_| {}).unwrap();
+    let mut wrong_input = body.clone();
+    wrong_input.header.descriptor_dim = 15;
+    assert!(MapBody::from_bytes(&wrong_input.to_bytes().unwrap(), "dim").is_err());
+    let mut unprojected = body.clone();
+    unprojected.header.compression = None;
+    assert!(MapBody::from_bytes(&unprojected.to_bytes().unwrap(), "unprojected").is_err());
+    let mut negative = body.clone();
+    negative.residuals[2] = -1.0;
+    assert!(MapBody::from_bytes(&negative.to_bytes().unwrap(), "residual").is_err());
+    let mut missing = body;
+    missing.residuals.pop();
+    assert!(MapBody::from_bytes(&missing.to_bytes().unwrap(), "residuals").is_err());
 }
 
 #[test]

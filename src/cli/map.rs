@@ -9,7 +9,7 @@ use sha2::{Digest, Sha256};
 
 use bevplace_edge::bev::describe_projection;
 use bevplace_edge::dataset::{read_poses, FrameRange};
-use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap};
+use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap, DEFAULT_DIMS};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -24,6 +24,8 @@ pub enum MapCommand {
         /// Map file.
         map: PathBuf,
     },
+    /// Query time, size and memory of synthetic route-shaped maps of N entries.
+    Bench(Box<super::map_bench::MapBenchArgs>),
 }
 
 /// Arguments of `map build`.
@@ -45,6 +47,11 @@ pub struct BuildArgs {
     /// Descriptor encoding: f32, f16 or int8.
     #[arg(long, default_value = "int8", value_parser = parse_encoding)]
     encoding: Encoding,
+    /// Store the descriptors projected onto D principal axes fitted on the map's own descriptors
+    /// (docs/map.md): a number, `full` (the whole descriptor), or `auto`: the default D when that
+    /// makes the map smaller (more than about 4 D entries), else full.
+    #[arg(long, default_value = "auto", value_parser = parse_dims)]
+    dims: Dims,
     /// Reference radius of the position estimator (m): the entries within it of the top match are
     /// its references. The map's one setting of it.
     #[arg(long, default_value_t = 5.0)]
@@ -61,6 +68,43 @@ pub struct BuildArgs {
     /// Output map file.
     #[arg(short, long)]
     output: PathBuf,
+}
+
+/// The `--dims` choice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Dims {
+    /// [`DEFAULT_DIMS`] when the projection costs less than it saves.
+    Auto,
+    /// The whole descriptor.
+    Full,
+    /// This many axes.
+    Axes(usize),
+}
+
+impl Dims {
+    /// Axes to project on for a map of `entries` descriptors of `dim` values (None: whole).
+    fn resolve(self, entries: usize, dim: usize) -> Option<usize> {
+        match self {
+            Dims::Full => None,
+            Dims::Axes(d) => Some(d),
+            Dims::Auto => {
+                // The projection (D x dim f32) must cost less than the bytes it saves per entry.
+                let saved = entries.saturating_mul(dim.saturating_sub(DEFAULT_DIMS));
+                (DEFAULT_DIMS < dim && saved > 4 * DEFAULT_DIMS * dim).then_some(DEFAULT_DIMS)
+            }
+        }
+    }
+}
+
+fn parse_dims(s: &str) -> Result<Dims, String> {
+    match s {
+        "auto" => Ok(Dims::Auto),
+        "full" => Ok(Dims::Full),
+        n => match n.parse::<usize>() {
+            Ok(d) if d > 0 => Ok(Dims::Axes(d)),
+            _ => Err(format!("'{s}' is not auto, full or a positive number of dimensions")),
+        },
+    }
 }
 
 fn parse_encoding(s: &str) -> Result<Encoding, String> {
@@ -84,6 +128,7 @@ pub fn run(command: &MapCommand) -> anyhow::Result<()> {
     match command {
         MapCommand::Build(args) => build(args),
         MapCommand::Info { map } => info(map),
+        MapCommand::Bench(args) => super::map_bench::run(args),
     }
 }
 
@@ -110,6 +155,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         descriptors: &described.descriptors,
         images: &images,
         encoding: args.encoding,
+        dims: args.dims.resolve(indices.len(), described.descriptors.first().map_or(0, |d| d.values().len())),
         model_sha256: Sha256::digest(&model_bytes).into(),
         projection,
         frame: args.frame.clone(),
@@ -126,8 +172,11 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
     };
     let (body, report) = build_map(&input).map_err(anyhow::Error::msg)?;
     output.commit(&body)?;
+    let projected = report.retained_variance.map_or(String::new(), |v| {
+        format!(" of {} dims ({:.1} % of the variance)", body.header.stored_dim(), v * 100.0)
+    });
     println!(
-        "wrote {}: {} entries, {} encoding, {} fallback mappings (global alpha {:.3} beta {:.3} gamma {:.3})",
+        "wrote {}: {} entries, {} encoding{projected}, {} fallback mappings (global alpha {:.3} beta {:.3} gamma {:.3})",
         args.output.display(),
         body.entries.len(),
         body.header.encoding.name(),
@@ -149,11 +198,20 @@ fn info(path: &Path) -> anyhow::Result<()> {
     println!(
         "descriptors: {} x {} {}, {} bytes ({:.0} bytes per entry)",
         entries,
-        h.descriptor_dim,
+        h.stored_dim(),
         h.encoding.name(),
         map.descriptors().bytes(),
         map.descriptors().bytes() as f64 / entries as f64
     );
+    if let Some(c) = &h.compression {
+        println!(
+            "projection: {} -> {} dims (PCA of the map's descriptors, {:.1} % of their variance), {} bytes",
+            c.input_dim(),
+            c.dims(),
+            c.retained_variance * 100.0,
+            c.bytes()
+        );
+    }
     println!(
         "registration images: {} x {}x{} cells, {} bytes ({:.0} bytes per entry)",
         map.images().len(),
@@ -174,4 +232,22 @@ fn info(path: &Path) -> anyhow::Result<()> {
     }
     println!("built by: {}", h.built_by);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dims_parse_and_auto_projects_only_maps_it_makes_smaller() {
+        assert_eq!(parse_dims("auto"), Ok(Dims::Auto));
+        assert_eq!(parse_dims("full"), Ok(Dims::Full));
+        assert_eq!(parse_dims("128"), Ok(Dims::Axes(128)));
+        assert!(parse_dims("0").is_err() && parse_dims("-3").is_err() && parse_dims("x").is_err());
+        assert_eq!(Dims::Auto.resolve(146, 8192), None, "the demo map: the projection would outweigh it");
+        assert_eq!(Dims::Auto.resolve(3000, 8192), Some(DEFAULT_DIMS));
+        assert_eq!(Dims::Auto.resolve(3000, 64), None, "already shorter than the default");
+        assert_eq!(Dims::Full.resolve(3000, 8192), None);
+        assert_eq!(Dims::Axes(32).resolve(10, 8192), Some(32));
+    }
 }

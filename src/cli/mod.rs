@@ -9,6 +9,7 @@ mod eval;
 mod eval_bev;
 mod input;
 mod map;
+mod map_bench;
 mod points;
 mod run;
 mod simulate;
@@ -119,6 +120,26 @@ pub fn error_line(error: &anyhow::Error) -> String {
         }
     }
     line
+}
+
+/// A locator for `map` with the `[map]` section's default thresholds (for the evaluation commands).
+pub fn default_locator(
+    map: std::sync::Arc<bevplace_edge::map::Map>,
+    projection: &bevplace_edge::bev::BevParams,
+) -> Result<bevplace_edge::locate::Locator, bevplace_edge::locate::LocatorError> {
+    use bevplace_edge::config::MapConfig;
+    use bevplace_edge::locate::{EstimateParams, Locator, PoseParams};
+    let params = EstimateParams {
+        accept_feature_distance: MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE,
+        ..EstimateParams::for_map(&map)
+    };
+    let pose = PoseParams {
+        top_k: MapConfig::DEFAULT_REGISTER_TOP_K,
+        accept_score: MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE,
+        unregistered_feature_distance: MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE,
+        window_m: map.reference_radius_m(),
+    };
+    Locator::new(map, projection, params, pose)
 }
 
 /// Median of a list of values (0 for an empty list).

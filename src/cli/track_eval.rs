@@ -16,10 +16,10 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::config::{apply_override, MapConfig, TrackConfig};
+use bevplace_edge::config::{apply_override, TrackConfig};
 use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::eval::{quantile, relative_drift, write_trajectory};
-use bevplace_edge::locate::{EstimateParams, FixQuality, LocateTimes, Locator, PoseParams};
+use bevplace_edge::locate::{FixQuality, LocateTimes};
 use bevplace_edge::register::{wrap_angle, Geometry, Pose2};
 use bevplace_edge::track::{GlobalCounts, GlobalFix, GlobalOutcome, Tracker};
 
@@ -132,17 +132,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let Frames { indices, described, images, .. } =
         args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
     let inference_ms = inference_ms(&args.model, &described.times_ms, &images)?;
-    let params = EstimateParams {
-        accept_feature_distance: MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE,
-        ..EstimateParams::for_map(&map)
-    };
-    let pose = PoseParams {
-        top_k: MapConfig::DEFAULT_REGISTER_TOP_K,
-        accept_score: MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE,
-        unregistered_feature_distance: MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE,
-        window_m: map.reference_radius_m(),
-    };
-    let mut locator = Locator::new(map.clone(), &projection, params, pose)?;
+    let mut locator = super::default_locator(map.clone(), &projection)?;
     let geometry = Geometry::from_bev_params(&projection);
     let mut tracker = Tracker::new(geometry, track.odometry(), track.fuse())?;
 

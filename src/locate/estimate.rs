@@ -1,7 +1,7 @@
 //! The paper's position estimator over a loaded map.
 
 use super::trilaterate::{trilaterate, SolveError};
-use crate::map::{Map, QuantisedQuery};
+use crate::map::{Map, MapQuery};
 
 /// Estimator settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -103,7 +103,7 @@ pub struct Reference {
 #[derive(Debug, Default)]
 pub struct Scratch {
     distances: Vec<f32>,
-    query: QuantisedQuery,
+    query: MapQuery,
     observations: Vec<([f64; 2], f64)>,
 }
 
@@ -112,7 +112,7 @@ impl Scratch {
     pub fn for_map(map: &Map) -> Self {
         Scratch {
             distances: Vec::with_capacity(map.entries().len()),
-            query: QuantisedQuery::with_dim(map.header().descriptor_dim as usize),
+            query: MapQuery::for_map(map),
             observations: Vec::with_capacity(map.max_neighbours()),
         }
     }

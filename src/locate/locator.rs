@@ -57,6 +57,8 @@ pub struct Locator {
     /// None when registration is off.
     registering: Option<Registering>,
     entry_image: BevImage,
+    /// An entry's image stream read from the map file.
+    entry_stream: Vec<u8>,
     candidates: Vec<(f32, usize)>,
 }
 
@@ -99,6 +101,7 @@ impl Locator {
         } else {
             None
         };
+        let longest_stream = map.images().max_stream_len();
         Ok(Locator {
             scratch: Scratch::for_map(&map),
             map,
@@ -106,6 +109,7 @@ impl Locator {
             pose,
             registering,
             entry_image: BevImage::zeros(side, side),
+            entry_stream: Vec::with_capacity(longest_stream),
             candidates: Vec::with_capacity(pose.top_k),
         })
     }
@@ -168,7 +172,7 @@ impl Locator {
             if self.map.entries()[entry].yaw.is_none() {
                 continue;
             }
-            if self.map.images().decode_into(entry, &mut self.entry_image).is_err() {
+            if self.map.images().decode_into(entry, &mut self.entry_stream, &mut self.entry_image).is_err() {
                 continue;
             }
             if registrar.prepare(&self.entry_image, reference).is_err() {

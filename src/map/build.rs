@@ -1,5 +1,9 @@
-//! Building a map: fit each entry's distance mapping, encode the descriptors.
+//! Building a map: fit the optional descriptor projection, fit each entry's distance mapping (on
+//! the distances the map will compute), encode the descriptors.
 
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use super::compress::Compression;
 use super::encoding::{EncodedDescriptors, Encoding};
 use super::file::{GeodeticOrigin, MapBody, MapEntry, MapHeader};
 use super::images::EntryImages;
@@ -24,6 +28,8 @@ pub struct BuildInput<'a> {
     pub images: &'a [BevImage],
     /// Storage encoding.
     pub encoding: Encoding,
+    /// Project the descriptors onto this many principal axes fitted on them (`None`: store them whole).
+    pub dims: Option<usize>,
     /// SHA-256 of the model file.
     pub model_sha256: [u8; 32],
     /// The projection of the BEV images (`None`: images of unstated projection).
@@ -45,10 +51,8 @@ pub struct BuildReport {
     pub fallbacks: usize,
     /// The global mapping.
     pub global: DistanceMapping,
-}
-
-fn distance(a: &Descriptor, b: &Descriptor) -> f64 {
-    (a.distance_squared(b) as f64).max(0.0).sqrt()
+    /// Share of the descriptors' variance the projection keeps (with `dims`).
+    pub retained_variance: Option<f32>,
 }
 
 fn planar(a: &[f64; 2], b: &[f64; 2]) -> f64 {
@@ -78,43 +82,39 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
         d.check_unit()
             .map_err(|fault| format!("descriptor {i} is not a valid descriptor ({fault}): no map written"))?;
     }
-    let step = ((n * n) / GLOBAL_PAIRS).max(1);
-    let pooled: Vec<(f64, f64)> = (0..n * n)
-        .step_by(step)
-        .filter(|k| k / n != k % n)
-        .map(|k| {
-            (
-                planar(&input.positions[k / n], &input.positions[k % n]),
-                distance(&input.descriptors[k / n], &input.descriptors[k % n]),
-            )
+    let compression = match input.dims {
+        Some(dims) => {
+            Some(Compression::fit(input.descriptors, dims).map_err(|e| format!("descriptor projection: {e}"))?)
+        }
+        None => None,
+    };
+    let projected: Vec<Descriptor>;
+    let mut residuals = Vec::new();
+    let stored = match &compression {
+        Some(c) => {
+            (projected, residuals) = input.descriptors.iter().map(|d| c.project_descriptor(d)).unzip();
+            &projected[..]
+        }
+        None => input.descriptors,
+    };
+    let (mappings, global) = fit_mappings(input.positions, stored, &residuals)?;
+    let fallbacks = mappings.iter().filter(|(_, fallback)| *fallback).count();
+    let entries = mappings
+        .into_iter()
+        .enumerate()
+        .map(|(i, (mapping, fallback))| {
+            let [x, y] = input.positions[i];
+            let (z, yaw) = input.z_yaw.map_or((None, None), |v| (Some(v[i][0]), Some(v[i][1])));
+            MapEntry { x, y, z, yaw, mapping, fallback }
         })
         .collect();
-    let global = DistanceMapping::fit(&pooled).map_err(|e| format!("global distance mapping: {e}"))?;
-    let mut fallbacks = 0;
-    let mut entries = Vec::with_capacity(n);
-    for i in 0..n {
-        let pairs: Vec<(f64, f64)> = (0..n)
-            .filter(|&j| j != i && planar(&input.positions[i], &input.positions[j]) <= FIT_RADIUS_M)
-            .map(|j| {
-                (
-                    planar(&input.positions[i], &input.positions[j]),
-                    distance(&input.descriptors[i], &input.descriptors[j]),
-                )
-            })
-            .collect();
-        let (mapping, fallback) = match DistanceMapping::fit(&pairs) {
-            Ok(m) => (m, false),
-            Err(_) => (global, true),
-        };
-        fallbacks += usize::from(fallback);
-        let [x, y] = input.positions[i];
-        let (z, yaw) = input.z_yaw.map_or((None, None), |v| (Some(v[i][0]), Some(v[i][1])));
-        entries.push(MapEntry { x, y, z, yaw, mapping, fallback });
-    }
+    let descriptors = EncodedDescriptors::encode(stored, input.encoding);
+    let retained_variance = compression.as_ref().map(|c| c.retained_variance);
     let header = MapHeader {
         model_sha256: input.model_sha256,
         descriptor_dim: dim as u32,
         encoding: input.encoding,
+        compression,
         projection: input.projection.clone(),
         frame: input.frame.clone(),
         origin: input.origin,
@@ -122,6 +122,48 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
         fallback_mapping: global,
         built_by: input.built_by.clone(),
     };
-    let descriptors = EncodedDescriptors::encode(input.descriptors, input.encoding);
-    Ok((MapBody { header, entries, descriptors, images }, BuildReport { fallbacks, global }))
+    Ok((
+        MapBody { header, entries, descriptors, residuals, images },
+        BuildReport { fallbacks, global, retained_variance },
+    ))
+}
+
+/// Each entry's distance mapping, fitted to its pairs with the entries within [`FIT_RADIUS_M`] (the
+/// global fit, flagged `true`, where that fails), and the global fit of pooled pairs. `stored` and
+/// `residuals`: the descriptors as the map stores them (projected, with their residuals, when it
+/// projects; no residuals otherwise), so the fit sees the distances the map computes.
+pub(super) fn fit_mappings(
+    positions: &[[f64; 2]],
+    stored: &[Descriptor],
+    residuals: &[f32],
+) -> Result<(Vec<(DistanceMapping, bool)>, DistanceMapping), String> {
+    let n = positions.len();
+    let residual = |i: usize| residuals.get(i).copied().unwrap_or(0.0) as f64;
+    let distance = |i: usize, j: usize| {
+        ((stored[i].distance_squared(&stored[j]) as f64).max(0.0) + residual(i) + residual(j)).sqrt()
+    };
+    let step = ((n * n) / GLOBAL_PAIRS).max(1);
+    let pooled: Vec<(f64, f64)> = (0..n * n)
+        .step_by(step)
+        .filter(|k| k / n != k % n)
+        .map(|k| (planar(&positions[k / n], &positions[k % n]), distance(k / n, k % n)))
+        .collect();
+    let global = DistanceMapping::fit(&pooled).map_err(|e| format!("global distance mapping: {e}"))?;
+    let tree =
+        ImmutableKdTree::<f64, 2>::new_from_slice(positions).map_err(|e| format!("cannot index the positions: {e}"))?;
+    let mappings = (0..n)
+        .map(|i| {
+            let near = tree.query(&positions[i]).within::<SquaredEuclidean<f64>>(FIT_RADIUS_M * FIT_RADIUS_M).execute();
+            let mut near: Vec<usize> = near.iter().map(|r| r.item as usize).filter(|&j| j != i).collect();
+            // In entry order: the fit sees its pairs in a reproducible order.
+            near.sort_unstable();
+            let pairs: Vec<(f64, f64)> =
+                near.into_iter().map(|j| (planar(&positions[i], &positions[j]), distance(i, j))).collect();
+            match DistanceMapping::fit(&pairs) {
+                Ok(m) => (m, false),
+                Err(_) => (global, true),
+            }
+        })
+        .collect();
+    Ok((mappings, global))
 }

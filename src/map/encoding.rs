@@ -1,5 +1,8 @@
 //! Compact descriptor encodings of the map and distance computation against them.
 
+use std::borrow::Cow;
+use std::io::{self, Read};
+
 use half::f16;
 
 use super::int8_distance::{self, QuantisedQuery};
@@ -135,6 +138,53 @@ impl EncodedDescriptors {
                 int8_distance::distances_squared(quantised, codes, scales, out);
             }
         }
+    }
+
+    /// Bytes a value takes in the file.
+    pub fn value_bytes(encoding: Encoding) -> usize {
+        match encoding {
+            Encoding::F32 => 4,
+            Encoding::F16 => 2,
+            Encoding::Int8 => 1,
+        }
+    }
+
+    /// The values as the file stores them (little-endian), and the per-entry scales (int8).
+    pub(super) fn raw(&self) -> (Cow<'_, [u8]>, &[f32]) {
+        match self {
+            EncodedDescriptors::F32(v) => (Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect()), &[]),
+            EncodedDescriptors::F16(v) => (Cow::Borrowed(v), &[]),
+            EncodedDescriptors::Int8 { codes, scales } => (Cow::Borrowed(bytemuck::cast_slice(codes)), scales),
+        }
+    }
+
+    /// Read `values` values of `encoding` as [`EncodedDescriptors::raw`] wrote them (int8 codes go
+    /// straight into their buffer).
+    pub(super) fn read_raw(
+        encoding: Encoding,
+        values: usize,
+        scales: Vec<f32>,
+        reader: &mut impl Read,
+    ) -> io::Result<Self> {
+        Ok(match encoding {
+            Encoding::Int8 => {
+                let mut codes = vec![0i8; values];
+                reader.read_exact(bytemuck::cast_slice_mut(&mut codes))?;
+                EncodedDescriptors::Int8 { codes, scales }
+            }
+            Encoding::F16 => {
+                let mut bytes = vec![0u8; values * 2];
+                reader.read_exact(&mut bytes)?;
+                EncodedDescriptors::F16(bytes)
+            }
+            Encoding::F32 => {
+                let mut bytes = vec![0u8; values * 4];
+                reader.read_exact(&mut bytes)?;
+                EncodedDescriptors::F32(
+                    bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+                )
+            }
+        })
     }
 
     /// Decode entry `i` (of length `dim`).

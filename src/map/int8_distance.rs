@@ -9,6 +9,9 @@
 
 /// Values summed in i32 before the sum is widened.
 const BLOCK: usize = 256;
+/// From this many stored values on, the rows are split over rayon's threads (all cores); each row's
+/// distance is computed the same way wherever it runs.
+pub const PARALLEL_MIN_VALUES: usize = 1 << 21;
 
 /// A query descriptor quantised for the kernel; reuse it between queries (no allocation once sized).
 #[derive(Debug, Default, Clone)]
@@ -35,8 +38,24 @@ impl QuantisedQuery {
     }
 }
 
-/// Squared distances from `query` to every row of `codes` (rows of `query`'s length, one scale each).
+/// Squared distances from `query` to every row of `codes` (rows of `query`'s length, one scale each);
+/// a large map's rows are split over all cores.
 pub fn distances_squared(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
+    use rayon::prelude::*;
+    let dim = query.codes.len().max(1);
+    let threads = rayon::current_num_threads();
+    if codes.len() < PARALLEL_MIN_VALUES || threads < 2 {
+        return distances_one_thread(query, codes, scales, out);
+    }
+    let rows = out.len().div_ceil(threads).max(1);
+    out.par_chunks_mut(rows)
+        .zip(codes.par_chunks(rows * dim))
+        .zip(scales.par_chunks(rows))
+        .for_each(|((o, c), s)| distances_one_thread(query, c, s, o));
+}
+
+/// [`distances_squared`] on the calling thread.
+pub fn distances_one_thread(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -168,6 +187,22 @@ mod tests {
             a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
             b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn a_map_split_over_threads_gives_the_distances_of_one_thread() {
+        let dim = 4096;
+        let rows = PARALLEL_MIN_VALUES / dim + 37;
+        let codes: Vec<i8> = pseudo(9, dim * rows).iter().map(|v| (v * 254.0) as i8).collect();
+        let scales: Vec<f32> = (0..rows).map(|i| 0.002 + (i % 13) as f32 * 1e-4).collect();
+        let mut query = QuantisedQuery::default();
+        query.set(&pseudo(21, dim));
+        let (mut a, mut b) = (vec![0f32; rows], vec![0f32; rows]);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        pool.install(|| distances_squared(&query, &codes, &scales, &mut a));
+        distances_one_thread(&query, &codes, &scales, &mut b);
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(a.iter().all(|v| *v > 0.0));
     }
 
     #[test]

@@ -1,16 +1,19 @@
 //! The prebuilt map: entries with positions, descriptors and distance mappings, in one checked file.
 
 mod build;
+mod compress;
 mod encoding;
 mod file;
 mod images;
 mod int8_distance;
 mod mapping;
+pub mod synthetic;
 
 pub use build::{build_map, BuildInput, BuildReport};
+pub use compress::{CompressError, Compression, DEFAULT_DIMS};
 pub use encoding::{EncodedDescriptors, Encoding};
 pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, PendingMap, FORMAT_VERSION, MAGIC};
-pub use images::{EntryImages, ImageStreamError};
+pub use images::{EntryImages, ImageStreamError, ImagesBuilder};
 pub use int8_distance::QuantisedQuery;
 pub use mapping::{DistanceMapping, FitError, Recovered};
 
@@ -142,9 +145,33 @@ impl Map {
             .collect()
     }
 
-    /// Squared descriptor distances from `query` to every entry, into `out` (`quantised`: the
-    /// kernel's reusable copy of the query).
-    pub fn distances_squared(&self, query: &[f32], quantised: &mut QuantisedQuery, out: &mut Vec<f32>) {
-        self.body.descriptors.distances_squared(query, quantised, out);
+    /// Squared descriptor distances from `query` (a model descriptor) to every entry, into `out`;
+    /// `buffers` hold the query's projection and quantised copy between calls. With a projection,
+    /// the distance is that of the projections plus both residuals (`compress`).
+    pub fn distances_squared(&self, query: &[f32], buffers: &mut MapQuery, out: &mut Vec<f32>) {
+        let Some(c) = &self.body.header.compression else {
+            return self.body.descriptors.distances_squared(query, &mut buffers.quantised, out);
+        };
+        let residual = c.project(query, &mut buffers.projected);
+        self.body.descriptors.distances_squared(&buffers.projected, &mut buffers.quantised, out);
+        for (d, r) in out.iter_mut().zip(&self.body.residuals) {
+            *d += residual + r;
+        }
+    }
+}
+
+/// A query's buffers for [`Map::distances_squared`]: its projection and its quantised copy, sized
+/// for a map once (no allocation after).
+#[derive(Debug, Default)]
+pub struct MapQuery {
+    projected: Vec<f32>,
+    quantised: QuantisedQuery,
+}
+
+impl MapQuery {
+    /// Buffers for queries against `map`.
+    pub fn for_map(map: &Map) -> Self {
+        let dim = map.header().stored_dim();
+        MapQuery { projected: Vec::with_capacity(dim), quantised: QuantisedQuery::with_dim(dim) }
     }
 }
