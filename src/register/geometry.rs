@@ -17,6 +17,10 @@ pub struct Geometry {
     pub sensor: [f64; 2],
     /// Data can only exist where `|x| < extent[0]` and `|y| < extent[1]` (the projection's crop), metres.
     pub extent: [f64; 2],
+    /// With truncated cell indices, the (row, column) whose cells are twice as wide (they hold
+    /// `-cell < x < cell`, the sensor at their centre). The engine splits them in two, which gives a linear
+    /// layout one cell larger each way ([`Geometry::linear`]).
+    pub split: Option<[usize; 2]>,
 }
 
 impl Geometry {
@@ -28,9 +32,9 @@ impl Geometry {
     pub fn from_bev_params(params: &BevParams) -> Self {
         let half = params.half_cells as f64;
         let cs = params.cell_size;
-        let centre = match params.cell_index {
-            CellIndex::Floor => half + 0.5,
-            CellIndex::Truncate => half,
+        let (centre, split) = match params.cell_index {
+            CellIndex::Floor => (half + 0.5, None),
+            CellIndex::Truncate => (half, Some([params.half_cells; 2])),
         };
         let side = params.side();
         let image_half = (half + 0.5) * cs;
@@ -40,6 +44,31 @@ impl Geometry {
             cell_size: cs,
             sensor: [centre - params.cell_offset[0] / cs, centre - params.cell_offset[1] / cs],
             extent: [params.crop[0].min(image_half), params.crop[1].min(image_half)],
+            split,
+        }
+    }
+
+    /// The linear layout the engine registers in: with [`Geometry::split`], each double-width row and column
+    /// split in two, so that every cell is `cell_size` wide and the sensor lies on the corner between the
+    /// halves; otherwise the same layout.
+    pub fn linear(&self) -> Geometry {
+        match self.split {
+            None => *self,
+            Some(_) => Geometry {
+                rows: self.rows + 1,
+                cols: self.cols + 1,
+                sensor: [self.sensor[0] + 0.5, self.sensor[1] + 0.5],
+                split: None,
+                ..*self
+            },
+        }
+    }
+
+    /// Row (axis 0) or column (axis 1) `i` of the linear layout: the one of this layout it comes from.
+    pub fn source_index(&self, axis: usize, i: usize) -> usize {
+        match self.split {
+            Some(s) if i > s[axis] => i - 1,
+            _ => i,
         }
     }
 
@@ -72,6 +101,7 @@ impl Geometry {
             && self.extent.iter().all(|&e| e > 0.0)
             && (8..=4096).contains(&self.rows)
             && (8..=4096).contains(&self.cols)
+            && self.split.is_none_or(|s| s[0] < self.rows && s[1] < self.cols)
     }
 }
 
@@ -90,12 +120,39 @@ mod tests {
         let [x, y] = g.metric(r, c);
         assert!((x - 10.0).abs() < 1e-9 && (y - 2.0).abs() < 1e-9);
         assert!(g.contains(24.9, -24.9) && !g.contains(25.1, 0.0));
+        assert_eq!(g.split, Some([75, 75]));
+    }
+
+    #[test]
+    fn split_layout_is_linear() {
+        let g = Geometry::kitti_published();
+        let l = g.linear();
+        assert_eq!((l.rows, l.cols, l.sensor, l.split), (152, 152, [75.5, 75.5], None));
+        // Truncation: x = 1.0 m is row 75 - int(2.5) = 73, x = -1.0 m row 77, x = +-0.3 m row 75.
+        let row_of = |x: f64| g.source_index(0, l.pixel(x, 0.0)[0].round() as usize);
+        assert_eq!([row_of(1.0), row_of(-1.0), row_of(0.3), row_of(-0.3)], [73, 77, 75, 75]);
+        // Each linear cell centre lies in the source cell it was copied from (cell r < 75 holds
+        // [(75 - r) 0.4, (76 - r) 0.4), r > 75 holds ((74 - r) 0.4, (75 - r) 0.4]).
+        for i in 0..l.rows {
+            let x = l.metric(i as f64, 0.0)[0];
+            let r = g.source_index(0, i) as f64;
+            let (lo, hi) = if r < 75.0 {
+                ((75.0 - r) * 0.4, (76.0 - r) * 0.4)
+            } else if r > 75.0 {
+                ((74.0 - r) * 0.4, (75.0 - r) * 0.4)
+            } else {
+                (-0.4, 0.4)
+            };
+            assert!(lo < x && x < hi, "linear row {i} at x = {x} outside source row {r}");
+        }
+        let floor = Geometry::from_bev_params(&BevParams::default());
+        assert_eq!(floor.linear(), floor);
     }
 
     #[test]
     fn floor_layout_puts_the_sensor_on_a_corner() {
         let g = Geometry::from_bev_params(&BevParams::default());
-        assert_eq!(g.sensor, [75.5, 75.5]);
+        assert_eq!((g.sensor, g.split), ([75.5, 75.5], None));
         // x = 0.2 m is the centre of row 75 (75 - floor(0.5)).
         assert!((g.pixel(0.2, 0.2)[0] - 75.0).abs() < 1e-9);
     }

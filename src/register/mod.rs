@@ -6,7 +6,8 @@
 //! reference frame, and the query's map pose is `entry_pose.compose(&pose)`. For two frames i (reference) and
 //! j (query) with world poses T_i, T_j, the answer is the planar part of T_i^-1 T_j. Image axes: a point
 //! (x, y) lies at row `sensor_row - x / cell`, column `sensor_col - y / cell` ([`Geometry`]; rows grow with -x,
-//! columns with -y, the sensor at cell (75, 75) of the published KITTI images).
+//! columns with -y, the sensor at cell (75, 75) of the published KITTI images, whose truncated cell index makes
+//! row and column 75 twice as wide: the engine splits them and registers in [`Geometry::linear`]).
 //!
 //! **Method** (docs/register.md has the measurements behind it). (1) Correlative search at 3.2 m cells over
 //! the window's yaws (every 7.5 degrees; all 360 for a wide window) and whole-cell shifts, scored as the sum
@@ -32,6 +33,7 @@
 //! registering allocate nothing. It knows nothing of maps, threads or outputs.
 
 mod coarse;
+mod deskew;
 mod geometry;
 mod prepare;
 mod refine;
@@ -40,6 +42,7 @@ mod rotate;
 use std::f64::consts::PI;
 
 use coarse::{best_shift, yaw_peaks, Bounds, Candidate, SHIFT_PEAKS};
+pub use deskew::Sweep;
 pub use geometry::Geometry;
 pub use prepare::Prepared;
 use prepare::{PrepScratch, FACTORS};
@@ -191,6 +194,9 @@ pub enum NoRegistration {
     /// No hypothesis overlapped enough signal to be refined.
     #[error("no hypothesis with enough overlap")]
     NoOverlap,
+    /// A sweep or velocity for deskewing that is not finite (or a negative period).
+    #[error("sweep or velocity unusable")]
+    BadMotion,
 }
 
 /// Accept a registration whose score is at least this (KITTI 00 and 06: every true pair and none of the
@@ -208,7 +214,10 @@ pub struct ConfigError(&'static str);
 /// The registration engine: owns its scratch, made once from the image size.
 #[derive(Debug)]
 pub struct Registrar {
+    /// The images' layout.
     geometry: Geometry,
+    /// The linear layout registered in (`geometry.linear()`).
+    grid: Geometry,
     config: RegisterConfig,
     area: DataArea,
     prep: PrepScratch,
@@ -246,6 +255,7 @@ impl Registrar {
         if c.max_iterations == 0 || !(c.covariance_scale.is_finite() && c.covariance_scale > 0.0) {
             return Err(ConfigError("max_iterations at least 1, covariance_scale finite and > 0"));
         }
+        let grid = geometry.linear();
         let max_radius = (c.max_translation_m / (geometry.cell_size * FACTORS[LEVELS - 1] as f64)).ceil() as usize;
         let n = 2 * max_radius.max(FINE_RADIUS) + 1;
         let search = SearchScratch {
@@ -260,11 +270,12 @@ impl Registrar {
         let pads = [FINE_RADIUS + 1, FINE_RADIUS + 1, max_radius.max(FINE_RADIUS) + 1];
         Ok(Registrar {
             geometry,
+            grid,
             config,
-            area: DataArea::new(&geometry, (3.0 * c.fine_sigma).ceil() * geometry.cell_size),
-            prep: PrepScratch::new(&geometry, c.fine_sigma, c.coarse_sigma),
+            area: DataArea::new(&grid, (3.0 * c.fine_sigma).ceil() * grid.cell_size),
+            prep: PrepScratch::new(&grid, c.fine_sigma, c.coarse_sigma),
             search,
-            own: [Prepared::new(&geometry, pads), Prepared::new(&geometry, pads)],
+            own: [Prepared::new(&grid, pads), Prepared::new(&grid, pads)],
         })
     }
 
@@ -292,7 +303,31 @@ impl Registrar {
         if !self.compatible(out) {
             return Err(NoRegistration::NotPrepared);
         }
-        prepare::prepare(image, &mut self.prep, out);
+        prepare::prepare(image, &self.geometry, None, &mut self.prep, out);
+        Ok(())
+    }
+
+    /// [`Registrar::prepare`] for a scan taken while moving: deskewed to mid-sweep, from the sweep's timing
+    /// and the sensor's velocity (forward, left m/s; yaw rate rad/s; sensor frame).
+    pub fn prepare_moving(
+        &mut self,
+        image: &BevImage,
+        sweep: &Sweep,
+        velocity: [f64; 3],
+        out: &mut Prepared,
+    ) -> Result<(), NoRegistration> {
+        out.ready = false;
+        if image.height() != self.geometry.rows || image.width() != self.geometry.cols {
+            return Err(NoRegistration::SizeMismatch);
+        }
+        if !self.compatible(out) {
+            return Err(NoRegistration::NotPrepared);
+        }
+        let moving = sweep.period_s > 0.0 && velocity.iter().any(|v| *v != 0.0);
+        if !(sweep.is_usable() && velocity.iter().all(|v| v.is_finite())) {
+            return Err(NoRegistration::BadMotion);
+        }
+        prepare::prepare(image, &self.geometry, moving.then_some((sweep, velocity)), &mut self.prep, out);
         Ok(())
     }
 
@@ -306,7 +341,7 @@ impl Registrar {
         if !(query.ready && reference.ready && self.compatible(query) && self.compatible(reference)) {
             return Err(NoRegistration::NotPrepared);
         }
-        search(&mut self.search, &self.geometry, &self.config, &self.area, query, reference, window)
+        search(&mut self.search, &self.grid, &self.config, &self.area, query, reference, window)
     }
 
     /// Prepare both images into the engine's own buffers and register them.
@@ -322,9 +357,9 @@ impl Registrar {
             if image.height() != self.geometry.rows || image.width() != self.geometry.cols {
                 return Err(NoRegistration::SizeMismatch);
             }
-            prepare::prepare(image, &mut self.prep, out);
+            prepare::prepare(image, &self.geometry, None, &mut self.prep, out);
         }
-        search(&mut self.search, &self.geometry, &self.config, &self.area, q, r, window)
+        search(&mut self.search, &self.grid, &self.config, &self.area, q, r, window)
     }
 
     fn compatible(&self, p: &Prepared) -> bool {

@@ -1,6 +1,7 @@
 //! An image made ready for registration: a blurred full-resolution copy with its gradients (refinement), and
 //! three pooled, blurred, zero-padded coarse levels with their occupied cells as weighted points (search).
 
+use super::deskew::{deskew, Sweep};
 use super::geometry::Geometry;
 use crate::bev::BevImage;
 
@@ -107,6 +108,8 @@ impl Prepared {
 pub(super) struct PrepScratch {
     raw: Vec<f32>,
     occupancy: Vec<f32>,
+    /// Where a deskewed copy goes before it is swapped in.
+    moved: Vec<f32>,
     pooled: [Vec<f32>; 3],
     tmp: Vec<f32>,
     fine_kernel: Vec<f32>,
@@ -121,6 +124,7 @@ impl PrepScratch {
         PrepScratch {
             raw: vec![0.0; n],
             occupancy: vec![0.0; n],
+            moved: vec![0.0; n],
             pooled,
             tmp: vec![0.0; (geometry.rows + 2 * radius) * geometry.cols],
             fine_kernel: gaussian_kernel(fine_sigma),
@@ -187,16 +191,37 @@ fn pool2(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
     }
 }
 
-/// Fill `out` from `image` (whose size `out` was made for).
-pub(super) fn prepare(image: &BevImage, scratch: &mut PrepScratch, out: &mut Prepared) {
+/// Fill `out` (made for `layout.linear()`) from `image` (of `layout`'s size): split rows and columns are
+/// copied into both halves; with `motion` (the sweep and the sensor's velocity), deskewed.
+pub(super) fn prepare(
+    image: &BevImage,
+    layout: &Geometry,
+    motion: Option<(&Sweep, [f64; 3])>,
+    scratch: &mut PrepScratch,
+    out: &mut Prepared,
+) {
     let (rows, cols) = (out.rows, out.cols);
+    let px = image.pixels();
     let mut occupied = 0;
-    for ((f, o), &p) in scratch.raw.iter_mut().zip(scratch.occupancy.iter_mut()).zip(image.pixels()) {
-        *f = p as f32 / 255.0;
-        *o = f32::from(u8::from(p > 0));
-        occupied += usize::from(p > 0);
+    for r in 0..rows {
+        let src = &px[layout.source_index(0, r) * image.width()..][..image.width()];
+        let raw = &mut scratch.raw[r * cols..(r + 1) * cols];
+        let occupancy = &mut scratch.occupancy[r * cols..(r + 1) * cols];
+        for (c, (f, o)) in raw.iter_mut().zip(occupancy.iter_mut()).enumerate() {
+            let p = src[layout.source_index(1, c)];
+            *f = p as f32 / 255.0;
+            *o = f32::from(u8::from(p > 0));
+            occupied += usize::from(p > 0);
+        }
     }
     out.occupied = occupied;
+    if let Some((sweep, velocity)) = motion {
+        let grid = layout.linear();
+        for buffer in [&mut scratch.raw, &mut scratch.occupancy] {
+            deskew(buffer, &grid, sweep, velocity, &mut scratch.moved);
+            std::mem::swap(buffer, &mut scratch.moved);
+        }
+    }
 
     blur(&scratch.raw, rows, cols, &scratch.fine_kernel, &mut scratch.tmp, &mut out.value, 0);
     let b = &out.value;
@@ -269,6 +294,24 @@ mod tests {
     }
 
     #[test]
+    fn truncated_centre_row_and_column_are_split() {
+        // Published layout: row 77 holds -1.2 < x <= -0.8, row 75 holds -0.4 < x < 0.4; the engine's linear
+        // grid is 152 x 152 with the sensor at 75.5, so they become row 78 (x = -1.0) and rows 75 and 76.
+        let g = Geometry::kitti_published();
+        let l = g.linear();
+        let mut img = BevImage::zeros(151, 151);
+        img.pixels_mut()[77 * 151 + 40] = 255;
+        img.pixels_mut()[75 * 151 + 20] = 255;
+        let mut scratch = PrepScratch::new(&l, 0.0, 1.0);
+        let mut p = Prepared::new(&l, [3, 3, 4]);
+        prepare(&img, &g, None, &mut scratch, &mut p);
+        let lit: Vec<(usize, usize)> =
+            (0..l.rows * l.cols).filter(|&i| p.value[i] > 0.5).map(|i| (i / l.cols, i % l.cols)).collect();
+        assert_eq!(lit, [(75, 20), (76, 20), (78, 40)]);
+        assert!((l.metric(78.0, 40.0)[0] + 1.0).abs() < 1e-9 && p.occupied() == 3);
+    }
+
+    #[test]
     fn pooled_points_sit_at_their_block_centres() {
         let g = Geometry::kitti_published();
         let mut img = BevImage::zeros(151, 151);
@@ -277,7 +320,7 @@ mod tests {
         img.pixels_mut()[51 * 151 + 61] = 255;
         let mut scratch = PrepScratch::new(&g, 1.0, 1.0);
         let mut p = Prepared::new(&g, [3, 3, 4]);
-        prepare(&img, &mut scratch, &mut p);
+        prepare(&img, &g, None, &mut scratch, &mut p);
         assert_eq!(p.occupied(), 2);
         let pt = p.levels[0].points[0];
         assert_eq!(p.levels[0].points.len(), 1);

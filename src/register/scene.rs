@@ -35,26 +35,32 @@ pub(crate) fn town(seed: u64) -> Vec<[f64; 3]> {
     pts
 }
 
-/// What a sensor at `pose` (world) sees of `world`: weights per cell capped at 10 and scaled to 255.
+/// What a sensor at `pose` (world) sees of `world`: weights per cell capped at 10 and scaled to 255. Splatted
+/// in the linear layout, then a split row and column (truncated cell indices) gets both its halves.
 pub(crate) fn render(world: &[[f64; 3]], pose: Pose2, g: &Geometry) -> BevImage {
     let inv = pose.inverse();
-    let mut acc = vec![0.0f64; g.rows * g.cols];
+    let l = g.linear();
+    let mut linear = vec![0.0f64; l.rows * l.cols];
     for p in world {
         let s = inv.compose(&Pose2::new(p[0], p[1], 0.0));
         if !g.contains(s.x, s.y) {
             continue;
         }
         // Bilinear splat, so that sub-cell motion shows in the image.
-        let [r, c] = g.pixel(s.x, s.y);
+        let [r, c] = l.pixel(s.x, s.y);
         let (fr, fc) = (r.floor(), c.floor());
         let (a, b) = (r - fr, c - fc);
         for (dr, dc, w) in [(0, 0, (1.0 - a) * (1.0 - b)), (0, 1, (1.0 - a) * b), (1, 0, a * (1.0 - b)), (1, 1, a * b)]
         {
             let (rr, cc) = (fr as i64 + dr, fc as i64 + dc);
-            if rr >= 0 && cc >= 0 && (rr as usize) < g.rows && (cc as usize) < g.cols {
-                acc[rr as usize * g.cols + cc as usize] += p[2] * w;
+            if rr >= 0 && cc >= 0 && (rr as usize) < l.rows && (cc as usize) < l.cols {
+                linear[rr as usize * l.cols + cc as usize] += p[2] * w;
             }
         }
+    }
+    let mut acc = vec![0.0f64; g.rows * g.cols];
+    for (i, v) in linear.iter().enumerate() {
+        acc[g.source_index(0, i / l.cols) * g.cols + g.source_index(1, i % l.cols)] += v;
     }
     let max = acc.iter().map(|v| v.min(10.0)).fold(0.0, f64::max).max(1e-9);
     let px = acc.iter().map(|v| (v.min(10.0) / max * 255.0).round() as u8).collect();
