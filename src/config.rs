@@ -458,6 +458,16 @@ pub struct TrackConfig {
     pub max_uncorrected_m: f64,
     /// Scans of odometry kept to meet late global fixes (covers the global path's latency).
     pub history: usize,
+    /// Duration of one sweep of the scans (s): the tracker deskews each image with its predicted velocity
+    /// (docs/track.md); 0 turns that off (scans already deskewed). Default: KITTI's 10 Hz HDL-64E.
+    pub sweep_s: f64,
+    /// Azimuth where a sweep starts and ends (degrees, sensor frame, counter-clockwise from forward;
+    /// KITTI: 180, the rear). `run` takes it from `sensor.cut_deg` instead (its scans are cut there).
+    pub sweep_start_deg: f64,
+    /// The sensor turns clockwise seen from above (Velodynes do).
+    pub sweep_clockwise: bool,
+    /// Blur of the images for the odometry's fine alignment (cells; docs/track.md).
+    pub fine_sigma_cells: f64,
 }
 
 impl Default for TrackConfig {
@@ -479,6 +489,10 @@ impl Default for TrackConfig {
             yaw_drift_deg_per_m: 0.05,
             max_uncorrected_m: 500.0,
             history: 100,
+            sweep_s: 0.1,
+            sweep_start_deg: 180.0,
+            sweep_clockwise: true,
+            fine_sigma_cells: 0.7,
         }
     }
 }
@@ -493,7 +507,21 @@ impl TrackConfig {
             keyframe_distance_m: self.keyframe_distance_m,
             keyframe_yaw_rad: self.keyframe_yaw_deg.to_radians(),
             max_gap_s: self.max_gap_s,
+            sweep: crate::register::Sweep {
+                period_s: self.sweep_s,
+                start_rad: self.sweep_start_deg.to_radians(),
+                clockwise: self.sweep_clockwise,
+            },
+            fine_sigma: self.fine_sigma_cells,
         }
+    }
+
+    /// The odometry settings for scans cut at the encoder azimuth `cut_deg` (clockwise from forward, as
+    /// `sensor.cut_deg`): the sweep starts there.
+    pub fn odometry_for_cut(&self, cut_deg: f32) -> crate::track::OdometryParams {
+        let mut params = self.odometry();
+        params.sweep.start_rad = -(cut_deg as f64).to_radians();
+        params
     }
 
     /// The correction settings.
@@ -544,6 +572,12 @@ impl TrackConfig {
         }
         if !(1..=10_000).contains(&t.history) {
             return Err(ConfigError::Invalid("track.history must be 1 to 10000 scans".into()));
+        }
+        if !((0.0..=1.0).contains(&t.sweep_s) && t.sweep_start_deg.is_finite()) {
+            return Err(ConfigError::Invalid("track.sweep_s within [0, 1] s, track.sweep_start_deg finite".into()));
+        }
+        if !(0.0..=3.0).contains(&t.fine_sigma_cells) {
+            return Err(ConfigError::Invalid("track.fine_sigma_cells within [0, 3]".into()));
         }
         Ok(())
     }
@@ -996,6 +1030,9 @@ path = "m.map"
             ("sensor.min_points=100000000".into(), "sensor.min_points"),
             ("sensor.max_range_m=1e30".into(), "max_range_m"),
             ("map.accept_feature_distance=3.0".into(), "map.accept_feature_distance must be in (0, 2]"),
+            ("track.sweep_s=-0.1".into(), "track.sweep_s within [0, 1] s"),
+            ("track.sweep_start_deg=nan".into(), "track.sweep_s within [0, 1] s, track.sweep_start_deg finite"),
+            ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells within [0, 3]"),
         ];
         for (set, says) in refused {
             let err = Config::from_str_with(MINIMAL, "t", std::slice::from_ref(&set)).err();

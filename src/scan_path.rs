@@ -296,7 +296,7 @@ impl ScanPathSetup {
     pub fn tracker(&self) -> Result<crate::track::Tracker, SetupError> {
         let geometry = crate::register::Geometry::from_bev_params(&self.bev);
         let t = &self.config.track;
-        Ok(crate::track::Tracker::new(geometry, t.odometry(), t.fuse())?)
+        Ok(crate::track::Tracker::new(geometry, t.odometry_for_cut(self.config.sensor.cut_deg), t.fuse())?)
     }
 
     /// The whole path on one thread.

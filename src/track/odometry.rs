@@ -12,7 +12,9 @@
 use std::f64::consts::PI;
 
 use crate::bev::BevImage;
-use crate::register::{wrap_angle, Geometry, NoRegistration, Pose2, Prepared, RegisterConfig, Registrar, SearchWindow};
+use crate::register::{
+    wrap_angle, Geometry, NoRegistration, Pose2, Prepared, RegisterConfig, Registrar, SearchWindow, Sweep,
+};
 
 /// Tracker settings (owned by `config::TrackConfig`, which validates them).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,6 +31,10 @@ pub struct OdometryParams {
     pub keyframe_yaw_rad: f64,
     /// Scans further apart in time than this (s) do not continue a segment (the prediction is void).
     pub max_gap_s: f64,
+    /// The scans' sweep: each image is deskewed with the predicted velocity (a zero period: not at all).
+    pub sweep: Sweep,
+    /// Blur of the images for the fine alignment (cells; the global path's is 1).
+    pub fine_sigma: f64,
 }
 
 /// The odometry of one scan.
@@ -88,6 +94,10 @@ pub struct Odometry {
     query: usize,
     /// Odom pose of the keyframe.
     keyframe_pose: Pose2,
+    /// The first scan of the segment, kept to deskew it once the velocity is known (it is the keyframe
+    /// until `skewed_keyframe` is cleared).
+    first_image: BevImage,
+    skewed_keyframe: bool,
     last: Option<Last>,
     segment: u32,
 }
@@ -106,10 +116,17 @@ impl Odometry {
             [p.window_m, p.window_yaw_rad, p.accept_score, p.keyframe_distance_m, p.keyframe_yaw_rad, p.max_gap_s]
                 .iter()
                 .all(|v| v.is_finite());
-        if !usable || p.window_m <= 0.0 || p.window_yaw_rad <= 0.0 || p.window_yaw_rad > PI || p.max_gap_s <= 0.0 {
+        if !usable
+            || !p.sweep.is_usable()
+            || p.window_m <= 0.0
+            || p.window_yaw_rad <= 0.0
+            || p.window_yaw_rad > PI
+            || p.max_gap_s <= 0.0
+        {
             return Err(OdometryError(format!("unusable settings {params:?}")));
         }
-        let config = RegisterConfig { max_translation_m: p.window_m, ..RegisterConfig::default() };
+        let config =
+            RegisterConfig { max_translation_m: p.window_m, fine_sigma: p.fine_sigma, ..RegisterConfig::default() };
         let registrar = Registrar::new(geometry, config).map_err(|e| OdometryError(e.to_string()))?;
         let images = [registrar.prepared(), registrar.prepared(), registrar.prepared()];
         Ok(Odometry {
@@ -120,6 +137,8 @@ impl Odometry {
             previous: 0,
             query: 1,
             keyframe_pose: Pose2::default(),
+            first_image: BevImage::zeros(geometry.rows, geometry.cols),
+            skewed_keyframe: false,
             last: None,
             // The first segment is numbered 0.
             segment: u32::MAX,
@@ -135,7 +154,15 @@ impl Odometry {
     /// the current segment or, when it cannot ([`Odom::lost`] says why), as the origin of the next.
     /// `Err`: the image itself is unusable (too little structure); the next scan starts a new segment.
     pub fn track(&mut self, image: &BevImage, time_s: f64) -> Result<Odom, TrackLost> {
-        if let Err(e) = self.registrar.prepare(image, &mut self.images[self.query]) {
+        // Deskewed with the velocity the prediction uses (none without a usable previous scan).
+        let velocity = match self.last {
+            Some(last) if time_s - last.time_s > 0.0 && time_s - last.time_s <= self.params.max_gap_s => {
+                last.odom.velocity
+            }
+            _ => [0.0; 3],
+        };
+        let sweep = self.params.sweep;
+        if let Err(e) = self.registrar.prepare_moving(image, &sweep, velocity, &mut self.images[self.query]) {
             self.last = None;
             return Err(TrackLost::Image(e));
         }
@@ -144,11 +171,19 @@ impl Odometry {
             return Err(TrackLost::Image(NoRegistration::EmptyQuery));
         }
         let Some(last) = self.last else {
-            return Ok(self.start_segment(time_s, None));
+            return Ok(self.start_segment(image, time_s, None));
         };
         let dt = time_s - last.time_s;
         if !(dt > 0.0 && dt <= self.params.max_gap_s) {
-            return Ok(self.start_segment(time_s, Some(TrackLost::Gap(dt))));
+            return Ok(self.start_segment(image, time_s, Some(TrackLost::Gap(dt))));
+        }
+        if self.skewed_keyframe && sweep.period_s > 0.0 && velocity.iter().any(|v| *v != 0.0) {
+            // The segment's first scan, still the keyframe, deskewed with the first velocity known.
+            let keyframe = &mut self.images[self.keyframe];
+            if self.registrar.prepare_moving(&self.first_image, &sweep, velocity, keyframe).is_err() {
+                return Ok(self.start_segment(image, time_s, Some(TrackLost::Image(NoRegistration::NotPrepared))));
+            }
+            self.skewed_keyframe = false;
         }
         // Constant velocity: the motion of the last step repeated over dt.
         let v = last.odom.velocity;
@@ -165,7 +200,7 @@ impl Odometry {
                         Ok(r) => TrackLost::LowScore(r.score),
                         Err(e) => TrackLost::Registration(e),
                     };
-                    return Ok(self.start_segment(time_s, Some(lost)));
+                    return Ok(self.start_segment(image, time_s, Some(lost)));
                 }
             },
         };
@@ -188,6 +223,7 @@ impl Odometry {
         {
             self.keyframe = self.query;
             self.keyframe_pose = pose;
+            self.skewed_keyframe = false;
         }
         self.previous = self.query;
         self.query = self.free();
@@ -218,7 +254,10 @@ impl Odometry {
         self.last = None;
     }
 
-    fn start_segment(&mut self, time_s: f64, lost: Option<TrackLost>) -> Odom {
+    /// `image` (prepared into the query buffer) starts the next segment.
+    fn start_segment(&mut self, image: &BevImage, time_s: f64, lost: Option<TrackLost>) -> Odom {
+        self.first_image.pixels_mut().copy_from_slice(image.pixels());
+        self.skewed_keyframe = true;
         self.segment = self.segment.wrapping_add(1);
         self.keyframe = self.query;
         self.previous = self.query;

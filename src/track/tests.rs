@@ -154,3 +154,44 @@ fn fixes_that_are_not_finite_are_refused() {
     }
     assert!(f.map_pose(&odom(0, Pose2::default(), 0.0)).is_none(), "no correction from refused fixes");
 }
+
+/// What a sensor sweeping clockwise from the rear in 0.1 s sees of `world` while driving `path` (pose at a
+/// time, s): each world point is seen from the pose at the time its azimuth is swept (mid-sweep at `t`).
+fn render_skewed(world: &[[f64; 3]], path: impl Fn(f64) -> Pose2, t: f64, g: &Geometry) -> BevImage {
+    let sweep = crate::register::Sweep::kitti();
+    let mid = path(t);
+    let mut seen = Vec::with_capacity(world.len());
+    for p in world {
+        let local = mid.inverse().compose(&Pose2::new(p[0], p[1], 0.0));
+        let from = path(t + sweep.time_from_middle(local.y.atan2(local.x)));
+        // The same point expressed so that `render` from `mid` places it where the sensor at `from` saw it.
+        let s = mid.compose(&from.inverse().compose(&Pose2::new(p[0], p[1], 0.0)));
+        seen.push([s.x, s.y, p[2]]);
+    }
+    render(&seen, mid, g)
+}
+
+#[test]
+fn deskewing_removes_the_heading_drift_of_a_skewed_drive() {
+    // 12 m/s along a straight street: each sweep spans 1.2 m. Without deskewing the odometry turns.
+    let g = geometry();
+    let world = town(3);
+    let path = |t: f64| Pose2::new(-30.0 + 12.0 * t, 1.0, 0.02 * t);
+    let drift = |sweep_s: f64| {
+        let params = TrackConfig { sweep_s, ..TrackConfig::default() }.odometry();
+        let mut odometry = Odometry::new(g, params).unwrap();
+        let mut last = None;
+        for k in 0..40 {
+            let o = odometry.track(&render_skewed(&world, path, k as f64 * 0.1, &g), k as f64 * 0.1).unwrap();
+            assert_eq!(o.segment, 0, "scan {k} broke the track: {:?}", o.lost);
+            last = Some(o.pose);
+        }
+        let want = path(0.0).inverse().compose(&path(3.9));
+        let got = last.unwrap();
+        ((got.x - want.x).hypot(got.y - want.y), wrap_angle(got.yaw - want.yaw).abs().to_degrees())
+    };
+    let (skewed_m, skewed_deg) = drift(0.0);
+    let (deskewed_m, deskewed_deg) = drift(0.1);
+    assert!(deskewed_deg < 0.3 * skewed_deg, "yaw error {deskewed_deg:.3} deskewed vs {skewed_deg:.3} deg");
+    assert!(deskewed_m < 0.5 * skewed_m, "position error {deskewed_m:.3} deskewed vs {skewed_m:.3} m");
+}
