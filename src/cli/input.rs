@@ -85,6 +85,44 @@ impl InputArgs {
         }
     }
 
+    /// The BEV images of `frames` (default all) of the input, which must have `poses` frames, without
+    /// descriptors: their indices, the images and their projection (`--bev-dir` needs `--preset` or
+    /// `--params`).
+    pub fn images(
+        &self,
+        frames: Option<FrameRange>,
+        poses: usize,
+    ) -> anyhow::Result<(Vec<usize>, Vec<BevImage>, BevParams)> {
+        let select = |count: usize| -> anyhow::Result<Vec<usize>> {
+            anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
+            let range = frames.unwrap_or(FrameRange { start: 0, end: count });
+            anyhow::ensure!(range.end <= count, "frames {}..{} requested, {count} available", range.start, range.end);
+            Ok(range.iter().collect())
+        };
+        if let Some(dir) = &self.bev_dir {
+            let params = self.projection()?.context("--bev-dir needs --preset or --params (the images' projection)")?;
+            let paths = sorted_pngs(dir)?;
+            let indices = select(paths.len())?;
+            let images = indices.iter().map(|&i| BevImage::read_png(&paths[i])).collect::<Result<_, _>>()?;
+            return Ok((indices, images, params));
+        }
+        let params = self.projection.resolve()?;
+        let images = if let Some(dir) = &self.bin_dir {
+            project_all(&mut KittiBinFolder::open(dir)?, &params, MAX_POINTS)?
+        } else {
+            let path = self.pcap.as_ref().context("one of --bev-dir, --bin-dir, --pcap is required")?;
+            let max_points = self.decode.sensor_config()?.max_points();
+            project_all(
+                &mut PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?),
+                &params,
+                max_points,
+            )?
+        };
+        let indices = select(images.len())?;
+        let images = indices.iter().map(|&i| images[i].clone()).collect();
+        Ok((indices, images, params))
+    }
+
     /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
     /// `poses` frames.
     pub fn describe(

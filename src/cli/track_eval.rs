@@ -21,7 +21,7 @@ use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::eval::{quantile, relative_drift, write_trajectory};
 use bevplace_edge::locate::{EstimateParams, FixQuality, LocateTimes, Locator, PoseParams};
 use bevplace_edge::register::{wrap_angle, Geometry, Pose2};
-use bevplace_edge::track::{GlobalCounts, GlobalFix, GlobalOutcome, Tracker};
+use bevplace_edge::track::{GlobalCounts, GlobalFix, GlobalOutcome, Odometry, Tracker};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -35,8 +35,8 @@ pub struct TrackEvalArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Map file (the database part of the sequence).
-    #[arg(long)]
-    map: PathBuf,
+    #[arg(long, required_unless_present = "odometry_only")]
+    map: Option<PathBuf>,
     #[command(flatten)]
     input: InputArgs,
     /// Poses of the frames, KITTI layout.
@@ -63,6 +63,22 @@ pub struct TrackEvalArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Only the odometry: no model, map or global fixes; prints its drift and cost.
+    #[arg(long)]
+    odometry_only: bool,
+}
+
+#[derive(serde::Serialize)]
+struct OdometrySummary {
+    frames: usize,
+    drift_translation_pct: f64,
+    drift_yaw_deg_per_100m: f64,
+    drift_pairs: usize,
+    track_ms_median: f64,
+    track_ms_p99: f64,
+    track_breaks: usize,
+    /// Median registration score of the tracked steps.
+    score_median: f64,
 }
 
 #[derive(serde::Serialize)]
@@ -126,7 +142,11 @@ fn track_config(set: &[String]) -> anyhow::Result<TrackConfig> {
 /// Run `track-eval`.
 pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let track = track_config(&args.set)?;
-    let (map, projection) = super::eval::map_and_projection(&args.model, &args.map, &args.input)?;
+    if args.odometry_only {
+        return odometry_only(args, &track);
+    }
+    let map_path = args.map.as_ref().context("--map is required")?;
+    let (map, projection) = super::eval::map_and_projection(&args.model, map_path, &args.input)?;
     let map = Arc::new(map);
     let poses = read_poses(&args.poses)?;
     let Frames { indices, described, images, .. } =
@@ -290,6 +310,64 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
             s.inference_ms_median,
             s.relocalisations,
             serde_json::to_string(&s.global)?
+        );
+    }
+    Ok(())
+}
+
+/// `--odometry-only`: the odometry of every frame, its KITTI drift against the poses and its cost.
+fn odometry_only(args: &TrackEvalArgs, track: &TrackConfig) -> anyhow::Result<()> {
+    let poses = read_poses(&args.poses)?;
+    let (indices, images, projection) = args.input.images(args.frames, poses.len())?;
+    let mut odometry = Odometry::new(Geometry::from_bev_params(&projection), track.odometry())?;
+    let (mut truth, mut odom, mut track_ms, mut rows) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut scores = Vec::new();
+    let mut breaks = 0;
+    for (k, (&frame, image)) in indices.iter().zip(&images).enumerate() {
+        let p = poses[frame];
+        let true_pose = Pose2::new(p.position[0], p.position[1], p.yaw);
+        truth.push(true_pose);
+        let t = Instant::now();
+        let tracked = odometry.track(image, k as f64 * FRAME_S);
+        track_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let lost = match &tracked {
+            Ok(o) => o.lost.map(|l| l.to_string()),
+            Err(e) => Some(e.to_string()),
+        };
+        breaks += usize::from(lost.is_some());
+        scores.extend(tracked.as_ref().ok().and_then(|o| o.score));
+        let pose = tracked.ok().map(|o| (o.segment, o.pose));
+        odom.push(pose);
+        let (covered, fix, sigma_m, global) = (false, None, None, None);
+        rows.push(Row { frame, truth: true_pose, covered, fix, sigma_m, odom: pose, lost, global });
+    }
+    if let Some(dir) = &args.plots {
+        write_outputs(dir, &rows)?;
+    }
+    let (drift_t, drift_r, drift_pairs) = relative_drift(&truth, &odom);
+    let s = OdometrySummary {
+        frames: indices.len(),
+        drift_translation_pct: drift_t,
+        drift_yaw_deg_per_100m: drift_r,
+        drift_pairs,
+        track_ms_median: quantile(&track_ms, 0.5),
+        track_ms_p99: quantile(&track_ms, 0.99),
+        track_breaks: breaks,
+        score_median: quantile(&scores, 0.5),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        println!(
+            "{} frames: odometry drift {:.3} % and {:.3} deg/100 m over {} KITTI segments; tracking {:.2} ms median \
+             ({:.2} p99), {} breaks",
+            s.frames,
+            s.drift_translation_pct,
+            s.drift_yaw_deg_per_100m,
+            s.drift_pairs,
+            s.track_ms_median,
+            s.track_ms_p99,
+            s.track_breaks
         );
     }
     Ok(())
