@@ -1009,6 +1009,19 @@ path = "m.map"
         .is_err());
     }
 
+    /// `run`'s sweep starts where the sensor's scans are cut: encoder azimuth turns clockwise from forward.
+    #[test]
+    fn the_sweep_of_run_starts_at_the_sensor_cut() {
+        let t = TrackConfig::default();
+        assert!((t.odometry().sweep.start_rad - std::f64::consts::PI).abs() < 1e-12);
+        let cut = t.odometry_for_cut(90.0).sweep;
+        assert!((cut.start_rad + std::f64::consts::FRAC_PI_2).abs() < 1e-6 && cut.clockwise);
+        // The sweep begins at the cut and turns clockwise (azimuth decreasing): just past the cut is
+        // half a sweep before the middle, just before it half a sweep after.
+        assert!((cut.time_from_middle(-std::f64::consts::FRAC_PI_2 - 1e-6) + 0.05).abs() < 1e-6);
+        assert!((cut.time_from_middle(-std::f64::consts::FRAC_PI_2 + 1e-6) - 0.05).abs() < 1e-6);
+    }
+
     /// Zero, absurd and unbounded sizes, rates and timeouts are refused with the key and its range.
     #[test]
     fn limits_are_checked() {
