@@ -5,6 +5,8 @@
 
 --fast writes the fast layout (graph_fast.py: the same descriptors up to float rounding, several
 times faster group CNN in tract); without it the plain layout the committed models use.
+--split LANES writes the fast layout as parts run side by side on LANES threads (graph_split.py)
+into the folder --out (split.json and the parts; give the folder as the model).
 """
 
 import argparse
@@ -18,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bevnet  # noqa: E402
 import graph  # noqa: E402
+import graph_split  # noqa: E402
 import layouts  # noqa: E402
 import seeded  # noqa: E402
 
@@ -34,6 +37,13 @@ def export(net, out, size, source, layout="plain"):
     return out
 
 
+def export_split(net, out, size, source, lanes):
+    """Write the split model of net into the folder out; returns the manifest's path."""
+    doc = f"BEVPlace descriptor; weights: {source}; split layout, {lanes} lanes"
+    parts = graph_split.build(graph.params_from_net(net), size, size, doc=doc, lanes=lanes)
+    return graph_split.save(parts, out, doc)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", help="torch.save checkpoint with the authors' state_dict keys")
@@ -41,7 +51,10 @@ def main():
     ap.add_argument("--size", type=int, default=151, help="BEV image height and width in pixels")
     ap.add_argument("--seed", type=int, default=0, help="seed of the reference weights (without --checkpoint)")
     ap.add_argument("--fast", action="store_true", help="write the fast layout (graph_fast.py)")
+    ap.add_argument("--split", type=int, metavar="LANES", help="write the split layout for LANES threads (1 to 8)")
     args = ap.parse_args()
+    if args.split is not None and (args.fast or not 1 <= args.split <= 8):
+        ap.error("--split takes 1 to 8 lanes and excludes --fast")
     if args.size < 32:
         ap.error("--size must be at least 32 pixels")
     if args.checkpoint:
@@ -51,9 +64,14 @@ def main():
     else:
         net = seeded.seeded_net(args.seed, args.size)
         source = f"seeded reference weights, seed {args.seed}"
+    size = f"[1, 1, {args.size}, {args.size}]"
+    if args.split is not None:
+        path = export_split(net, args.out, args.size, source, args.split)
+        total = sum(p.stat().st_size for p in path.parent.glob("*.onnx"))
+        print(f"wrote {path} and its parts ({total} bytes): {source}, split layout, {args.split} lanes, input {size}")
+        return
     layout = "fast" if args.fast else "plain"
     path = export(net, args.out, args.size, source, layout)
-    size = f"[1, 1, {args.size}, {args.size}]"
     print(f"wrote {path} ({path.stat().st_size} bytes): {source}, {layout} layout, input {size}")
 
 

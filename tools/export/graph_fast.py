@@ -116,7 +116,7 @@ def _instance_norm_reduce(g, x):
     return g.op("Mul", [d, inv], "inorm")
 
 
-def _extractor_reduce_norm(g, x, p):
+def extractor_reduce_norm(g, x, p):
     """The light CNN (graph.py's extractor) with the instance norms as reductions."""
     conv = graph.conv
     x = g.op("Relu", [_instance_norm_reduce(g, conv(g, x, p["w0"], pad=2))])
@@ -127,7 +127,36 @@ def _extractor_reduce_norm(g, x, p):
     return graph.l2_normalize(g, x, axis=1, eps=1e-6)
 
 
-def _softmax_rows(g, logits):
+def keypoint_major(s_index, s_weight, n):
+    """graph.sample_tables' warp-major columns reordered keypoint-major: column = keypoint * 25 + warp
+    (warp = s * 5 + t, its map cell)."""
+    order = (np.arange(25)[None, :] * n + np.arange(n)[:, None]).reshape(-1)
+    return s_index[:, order], s_weight[:, order]
+
+
+def sample_rows(g, all_feats, s_index, s_weight):
+    """Keypoint sampling from channels-last features [pixels, 32] -> group rows [columns, 32]: per
+    bilinear neighbour one row Gather and its weight, summed by Adds (tract fuses them; a ReduceSum
+    over the neighbour axis is slower)."""
+    rows = None
+    for k in range(4):
+        part = g.op("Gather", [all_feats, g.const(s_index[k].astype(np.int32), "sample_index")], axis=0)
+        part = g.op("Mul", [part, g.const(s_weight[k][:, None].astype(np.float32), "sample_weight")])
+        rows = part if rows is None else g.op("Add", [rows, part], "group_rows")
+    return rows
+
+
+def local_features(g, rows, params, n, columns="tiles3"):
+    """Bilinear group CNN on the rows [25 n, 32] of n keypoints -> L2-normalised local features [n, 128]."""
+    cnn = _GroupCNN(g, params, n, columns)
+    x1 = g.op("Reshape", [cnn.branch(rows, "network1"), g.ints([n, 25, 8])])
+    x2 = g.op("Reshape", [cnn.branch(rows, "network2"), g.ints([n, 25, 16])])
+    x1 = g.op("Transpose", [x1], perm=[0, 2, 1])
+    local = g.op("Reshape", [g.op("MatMul", [x1, x2]), g.ints([n, 128])])
+    return graph.l2_normalize(g, local, axis=1, eps=1e-6)
+
+
+def softmax_rows(g, logits):
     """Softmax over axis 1 as Exp(x - max) / sum (tract's Softmax node is slow on [n, 64])."""
     top = g.op("ReduceMax", [logits], "max", axes=[1], keepdims=1)
     e = g.op("Exp", [g.op("Sub", [logits, top], "shifted")])
@@ -143,28 +172,11 @@ def build(params, height=151, width=151, doc="", columns="tiles3", norm="reduce"
     n = pts.shape[0]
 
     warped, spans = graph.blur_and_warp(g, height, width, warps, groups)
-    extractor = {"op": None, "reduce": _extractor_reduce_norm}[norm]
+    extractor = {"op": None, "reduce": extractor_reduce_norm}[norm]
     all_feats, feat_offsets = graph.features(g, warped, spans, params, warps, groups, extractor, channels_last=True)
 
-    # Keypoint sampling from the channels-last features [pixels, 32], keypoint-major: row = keypoint *
-    # 25 + warp (warp = s * 5 + t, its map cell); per bilinear neighbour one row Gather and its
-    # weight, summed by Adds (tract fuses them; a ReduceSum over the neighbour axis is slower).
-    s_index, s_weight = graph.sample_tables(warps, feat_offsets, pts)
-    order = (np.arange(25)[None, :] * n + np.arange(n)[:, None]).reshape(-1)
-    s_index, s_weight = s_index[:, order], s_weight[:, order]
-    rows = None
-    for k in range(4):
-        part = g.op("Gather", [all_feats, g.const(s_index[k].astype(np.int32), "sample_index")], axis=0)
-        part = g.op("Mul", [part, g.const(s_weight[k][:, None].astype(np.float32), "sample_weight")])
-        rows = part if rows is None else g.op("Add", [rows, part], "group_rows")  # [25 n, 32]
-
-    # Bilinear group CNN -> local features [n, 128].
-    cnn = _GroupCNN(g, params, n, columns)
-    x1 = g.op("Reshape", [cnn.branch(rows, "network1"), g.ints([n, 25, 8])])
-    x2 = g.op("Reshape", [cnn.branch(rows, "network2"), g.ints([n, 25, 16])])
-    x1 = g.op("Transpose", [x1], perm=[0, 2, 1])
-    local = g.op("Reshape", [g.op("MatMul", [x1, x2]), g.ints([n, 128])])
-    local = graph.l2_normalize(g, local, axis=1, eps=1e-6)
-
-    graph.netvlad_and_output(g, local, params, softmax=_softmax_rows)
+    s_index, s_weight = keypoint_major(*graph.sample_tables(warps, feat_offsets, pts), n)
+    rows = sample_rows(g, all_feats, s_index, s_weight)
+    local = local_features(g, rows, params, n, columns)
+    graph.netvlad_and_output(g, local, params, softmax=softmax_rows)
     return graph.finish(g, height, width, doc)
