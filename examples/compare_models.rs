@@ -1,6 +1,6 @@
-//! Descriptors and run times of two (or more) ONNX descriptor models in tract, same images, same
-//! process, interleaved runs:
-//! `cargo run --release --example compare_models -- [--threads T] [--runs R] [--dump DIR] A.onnx B.onnx [C.onnx ...] IMG.png ...`
+//! Descriptors and run times of two (or more) descriptor models (ONNX files or split model folders) in
+//! tract, same images, same process, interleaved runs:
+//! `cargo run --release --example compare_models -- [--threads T] [--runs R] [--dump DIR] A.onnx B.onnx [C/ ...] IMG.png ...`
 //!
 //! For every image it prints, for each model after the first, the cosine and the max abs difference
 //! of its descriptor to the first model's; at the end the median and minimum time per image of every model
@@ -29,7 +29,7 @@ fn main() -> anyhow::Result<()> {
             "--threads" => threads = args.next().expect("--threads T").parse()?,
             "--runs" => runs = args.next().expect("--runs R").parse()?,
             "--dump" => dump = Some(args.next().expect("--dump DIR").into()),
-            _ if a.ends_with(".onnx") => models.push(a.into()),
+            _ if a.ends_with(".onnx") || std::path::Path::new(&a).is_dir() => models.push(a.into()),
             _ => images.push(a.into()),
         }
     }

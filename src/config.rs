@@ -287,7 +287,7 @@ impl BevConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
-    /// ONNX file.
+    /// ONNX file, or a split model's folder (`export.py --split`, docs/model.md).
     pub path: PathBuf,
     /// Input rows.
     #[serde(default = "default_side")]
@@ -298,7 +298,7 @@ pub struct ModelConfig {
     /// Descriptor length.
     #[serde(default = "default_dim")]
     pub descriptor_dim: usize,
-    /// Threads of one inference call.
+    /// Threads of one inference call (a split model uses at most one a lane).
     #[serde(default = "default_threads")]
     pub threads: usize,
     /// Inference workers, each with its own copy of the model, describing scans side by side

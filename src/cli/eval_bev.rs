@@ -6,7 +6,8 @@ use anyhow::Context;
 use clap::Args;
 
 use bevplace_edge::dataset::{BevSequence, FrameRange};
-use bevplace_edge::eval::{content_key, describe_paths, recall, DescriptorCache};
+use bevplace_edge::eval::{describe_paths, recall, DescriptorCache};
+use bevplace_edge::model::model_sha256;
 
 use super::{median, ModelArgs};
 
@@ -105,8 +106,11 @@ pub fn run(args: &EvalBevArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The descriptor cache of a model file (keyed by the file's content).
+/// The descriptor cache of a model (keyed by its [`model_sha256`]'s first 16 bytes: the file's
+/// content, or a split model's manifest).
 pub fn open_cache(dir: &Path, model: &Path, dim: usize) -> anyhow::Result<DescriptorCache> {
-    let bytes = std::fs::read(model).with_context(|| format!("reading {}", model.display()))?;
-    Ok(DescriptorCache::open(dir, &content_key(&bytes), dim)?)
+    let digest = model_sha256(model).with_context(|| format!("reading {}", model.display()))?;
+    let mut key = [0u8; 16];
+    key.copy_from_slice(&digest[..16]);
+    Ok(DescriptorCache::open(dir, &key, dim)?)
 }

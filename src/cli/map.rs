@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use sha2::{Digest, Sha256};
 
 use bevplace_edge::bev::describe_projection;
 use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap};
+use bevplace_edge::model::model_sha256;
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -91,8 +91,8 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
     // Before any descriptor is computed: an output that cannot be written fails now.
     let output = PendingMap::create(&args.output)?;
     let poses = read_poses(&args.poses)?;
-    let model_bytes =
-        std::fs::read(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
+    let model_sha256 =
+        model_sha256(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
     let bar = ProgressBar::new(0)
         .with_style(ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left").expect("valid template"));
     let progress = |done: usize, todo: usize| {
@@ -110,7 +110,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         descriptors: &described.descriptors,
         images: &images,
         encoding: args.encoding,
-        model_sha256: Sha256::digest(&model_bytes).into(),
+        model_sha256,
         projection,
         frame: args.frame.clone(),
         origin: args.origin,

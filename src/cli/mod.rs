@@ -58,7 +58,7 @@ enum Command {
 /// Model options shared by the subcommands that run the network.
 #[derive(Args, Clone)]
 pub struct ModelArgs {
-    /// ONNX model file (exported by tools/export).
+    /// ONNX model file, or split model folder (exported by tools/export).
     #[arg(long, default_value = "models/bevplace-ref-fast.onnx")]
     model: PathBuf,
     /// BEV image rows the model must take.

@@ -3,7 +3,9 @@
 mod descriptor;
 #[cfg(feature = "onnx")]
 mod onnx;
+#[cfg(feature = "onnx")]
+mod split;
 
 pub use descriptor::{Descriptor, DescriptorFault, NORM_TOLERANCE};
 #[cfg(feature = "onnx")]
-pub use onnx::{DescriptorModel, ModelError, ModelPlan, ModelSpec};
+pub use onnx::{model_sha256, DescriptorModel, ModelError, ModelPlan, ModelSpec};

@@ -1,4 +1,5 @@
-//! Loading, checking and running the exported ONNX descriptor graph with tract.
+//! Loading, checking and running the exported descriptor model with tract: one ONNX graph, or a
+//! split model's folder (`split.rs`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -7,6 +8,7 @@ use sha2::{Digest, Sha256};
 use tract_hir::infer::Factoid;
 use tract_onnx::prelude::*;
 
+use super::split::{self, SplitPlan, SplitRunner};
 use super::{Descriptor, DescriptorFault};
 use crate::bev::BevImage;
 
@@ -63,7 +65,7 @@ pub struct ModelSpec {
     pub input_width: usize,
     /// Descriptor length.
     pub descriptor_dim: usize,
-    /// Inference threads (1 = single-threaded).
+    /// Inference threads (1 = single-threaded); a split model uses at most one a lane.
     pub threads: usize,
 }
 
@@ -73,23 +75,34 @@ impl Default for ModelSpec {
     }
 }
 
-/// A loaded, checked and optimised descriptor graph: loaded once, shared by every worker, each of
+/// A loaded, checked and optimised descriptor model: loaded once, shared by every worker, each of
 /// which runs it with its own [`DescriptorModel`] state.
 #[derive(Clone)]
 pub struct ModelPlan {
     spec: ModelSpec,
-    plan: Arc<TypedSimplePlan>,
+    plan: Plan,
     path: PathBuf,
     sha256: [u8; 32],
 }
 
-/// A descriptor model ready to run: a shared [`ModelPlan`] with this worker's reusable run state
+#[derive(Clone)]
+enum Plan {
+    Graph(Arc<TypedSimplePlan>),
+    Split(Arc<SplitPlan>),
+}
+
+/// A descriptor model ready to run: a shared [`ModelPlan`] with this worker's reusable run states
 /// and input buffer.
 pub struct DescriptorModel {
     spec: ModelSpec,
-    state: TypedSimpleState,
+    runner: Runner,
     input: Arc<Tensor>,
     path: PathBuf,
+}
+
+enum Runner {
+    Graph(TypedSimpleState),
+    Split(SplitRunner),
 }
 
 fn load_error(path: &Path) -> impl Fn(TractError) -> ModelError + '_ {
@@ -97,14 +110,26 @@ fn load_error(path: &Path) -> impl Fn(TractError) -> ModelError + '_ {
 }
 
 impl ModelPlan {
-    /// Read `path`, check its input `[1, 1, H, W]` f32 and output `[1, D]` f32 against `spec` and
-    /// optimise it once for `spec.threads`.
+    /// Read `path` (an ONNX file, or a split model's folder or manifest), check its input
+    /// `[1, 1, H, W]` f32 and output `[1, D]` f32 against `spec` and optimise it once for
+    /// `spec.threads`.
     pub fn load(path: &Path, spec: &ModelSpec) -> Result<Self, ModelError> {
-        let sha256 = file_sha256(path)
+        let sha256 = model_sha256(path)
             .map_err(|e| ModelError::Load { path: path.to_path_buf(), reason: format!("cannot read: {e}") })?;
         let shape_error = |reason: String| ModelError::Shape { path: path.to_path_buf(), reason };
         if spec.threads == 0 {
             return Err(shape_error("threads must be at least 1".into()));
+        }
+        if let Some(manifest) = split::manifest_path(path) {
+            let (plan, out_shape) = SplitPlan::load(&manifest, spec.input_height, spec.input_width)?;
+            if out_shape.as_slice() != [1, spec.descriptor_dim] {
+                return Err(shape_error(format!(
+                    "output {out_shape:?}, configuration expects f32 [1, {}]",
+                    spec.descriptor_dim
+                )));
+            }
+            let plan = Plan::Split(Arc::new(plan));
+            return Ok(ModelPlan { spec: spec.clone(), plan, path: path.to_path_buf(), sha256 });
         }
         let mut model = tract_onnx::onnx().model_for_path(path).map_err(load_error(path))?;
         if model.inputs.len() != 1 || model.outputs.len() != 1 {
@@ -145,16 +170,22 @@ impl ModelPlan {
             ..Default::default()
         };
         let plan = optimized.into_runnable_with_options(&options).map_err(load_error(path))?;
-        Ok(ModelPlan { spec: spec.clone(), plan, path: path.to_path_buf(), sha256 })
+        Ok(ModelPlan { spec: spec.clone(), plan: Plan::Graph(plan), path: path.to_path_buf(), sha256 })
     }
 
-    /// A run state of its own on this plan (one per worker).
+    /// Run states of its own on this plan (one per worker; a split model's start its lanes' threads).
     pub fn instance(&self) -> Result<DescriptorModel, ModelError> {
         let path = &self.path;
-        let state = TypedSimpleState::new(&self.plan).map_err(load_error(path))?;
+        let runner = match &self.plan {
+            Plan::Graph(plan) => Runner::Graph(TypedSimpleState::new(plan).map_err(load_error(path))?),
+            Plan::Split(plan) => Runner::Split(
+                SplitRunner::new(plan, self.spec.threads)
+                    .map_err(|reason| ModelError::Load { path: path.clone(), reason })?,
+            ),
+        };
         let want_in = [1, 1, self.spec.input_height, self.spec.input_width];
         let input = Arc::new(Tensor::zero::<f32>(&want_in).map_err(load_error(path))?);
-        Ok(DescriptorModel { spec: self.spec.clone(), state, input, path: path.clone() })
+        Ok(DescriptorModel { spec: self.spec.clone(), runner, input, path: path.clone() })
     }
 
     /// What the model was checked against.
@@ -162,12 +193,12 @@ impl ModelPlan {
         &self.spec
     }
 
-    /// The ONNX file.
+    /// The ONNX file or split model folder.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
-    /// SHA-256 of the ONNX file's bytes (what a map records of its model).
+    /// The model's [`model_sha256`] (what a map records of its model).
     pub fn sha256(&self) -> &[u8; 32] {
         &self.sha256
     }
@@ -184,7 +215,7 @@ impl DescriptorModel {
         &self.spec
     }
 
-    /// The ONNX file.
+    /// The ONNX file or split model folder.
     pub fn path(&self) -> &Path {
         &self.path
     }
@@ -214,8 +245,12 @@ impl DescriptorModel {
         for (slot, &px) in slots.iter_mut().zip(image.pixels()) {
             *slot = px as f32;
         }
-        let outputs = self.state.run(tvec![TValue::from_const(self.input.clone())]).map_err(run_error)?;
-        let plain = outputs[0].try_as_plain_ram().map_err(run_error)?;
+        let input = TValue::from_const(self.input.clone());
+        let output = match &mut self.runner {
+            Runner::Graph(state) => state.run(tvec![input]).map_err(run_error)?.remove(0),
+            Runner::Split(runner) => runner.run(input).map_err(ModelError::Run)?,
+        };
+        let plain = output.try_as_plain_ram().map_err(run_error)?;
         let values = plain.as_slice::<f32>().map_err(run_error)?;
         out.values_mut().copy_from_slice(values);
         out.check_unit().map_err(|fault| ModelError::Descriptor { path: self.path.clone(), fault })
@@ -227,6 +262,12 @@ impl DescriptorModel {
         self.describe_into(image, &mut out)?;
         Ok(out)
     }
+}
+
+/// SHA-256 that identifies a model: of an ONNX file's bytes, or of a split model's manifest (which
+/// holds every part's SHA-256, checked at load).
+pub fn model_sha256(path: &Path) -> std::io::Result<[u8; 32]> {
+    file_sha256(&split::manifest_path(path).unwrap_or_else(|| path.to_path_buf()))
 }
 
 /// SHA-256 of a file, streamed.

@@ -1,0 +1,196 @@
+//! Split models (`export.py --split`) in tract: the seeded split model reproduces the PyTorch fixtures
+//! and the fast graph on 1 and 2 threads, the paper checkpoint's split model the authors' descriptors
+//! (when ../shared and torch are there), and broken split models are clear load errors.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+
+use bevplace_edge::bev::BevImage;
+use bevplace_edge::model::{model_sha256, Descriptor, DescriptorModel, ModelSpec};
+use bevplace_edge::npy;
+
+mod common;
+use common::{root, skip};
+
+static EXPORT: Mutex<()> = Mutex::new(());
+
+/// `export.py --split 2 [ARGS]` into the ignored `target/models/NAME`, reused while newer than every
+/// exporter source; `None` (after a skip line) without torch.
+fn split_model(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
+    let _once = EXPORT.lock().unwrap_or_else(|e| e.into_inner());
+    let out = root().join("target/models").join(name);
+    let newest_source = std::fs::read_dir(root().join("tools/export"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "py"))
+        .filter_map(|e| e.metadata().ok()?.modified().ok())
+        .max();
+    let manifest = out.join("split.json");
+    if std::fs::metadata(&manifest).ok().and_then(|m| m.modified().ok()) >= newest_source {
+        return Some(out);
+    }
+    let has_torch = Command::new("python3").args(["-c", "import torch, onnx"]).status().is_ok_and(|s| s.success());
+    if !has_torch {
+        skip(test, "python3 with torch and onnx is not installed (pip install -r tools/export/requirements.txt)");
+        return None;
+    }
+    let status = Command::new("python3")
+        .arg(root().join("tools/export/export.py"))
+        .args(["--split", "2", "--out"])
+        .arg(&out)
+        .args(args)
+        .status()
+        .expect("run exporter");
+    assert!(status.success(), "exporting the split model failed");
+    Some(out)
+}
+
+fn fixture_images() -> Vec<PathBuf> {
+    let fixtures = root().join("models/fixtures/bevplace-ref");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixtures.join("manifest.json")).unwrap()).unwrap();
+    manifest["images"].as_array().unwrap().iter().map(|v| fixtures.join(v.as_str().unwrap())).collect()
+}
+
+/// Min cosine of `a`'s and `b`'s descriptors over `images`.
+fn min_cosine(a: &mut DescriptorModel, b: &mut DescriptorModel, images: &[PathBuf]) -> f64 {
+    images
+        .iter()
+        .map(|p| {
+            let image = BevImage::read_png(p).unwrap();
+            a.describe(&image).unwrap().cosine(&b.describe(&image).unwrap())
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn seeded_split_model_reproduces_fixtures_and_fast_graph() {
+    let test = "seeded_split_model_reproduces_fixtures_and_fast_graph";
+    let Some(split) = split_model(test, "bevplace-ref-split", &[]) else { return };
+    let images = fixture_images();
+    let expected = npy::read_f32(&root().join("models/fixtures/bevplace-ref/expected.npy")).unwrap();
+    let mut fast = DescriptorModel::load(&root().join("models/bevplace-ref-fast.onnx"), &ModelSpec::default()).unwrap();
+    for threads in [1, 2] {
+        let spec = ModelSpec { threads, ..ModelSpec::default() };
+        let mut model = DescriptorModel::load(&split, &spec).unwrap();
+        let dim = spec.descriptor_dim;
+        let mut worst = f64::INFINITY;
+        for (i, path) in images.iter().enumerate() {
+            let got = model.describe(&BevImage::read_png(path).unwrap()).unwrap();
+            let want = Descriptor::from_values(expected.data[i * dim..(i + 1) * dim].to_vec());
+            worst = worst.min(got.cosine(&want));
+        }
+        let to_fast = min_cosine(&mut model, &mut fast, &images);
+        println!("split, {threads} threads: min cosine {worst:.9} to the fixtures, {to_fast:.9} to the fast graph");
+        assert!(worst >= 0.999_999, "{threads} threads: min cosine to the fixtures {worst}");
+        assert!(to_fast >= 0.999_99, "{threads} threads: min cosine to the fast graph {to_fast}");
+    }
+}
+
+#[test]
+fn paper_split_model_agrees_with_fast_graph_and_authors() {
+    let test = "paper_split_model_agrees_with_fast_graph_and_authors";
+    let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
+    let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
+    let ckpt = shared.join("checkpoints/bevplace_paper_kitti.pth.tar");
+    let Some(split) = split_model(test, "bevplace-paper-split", &["--checkpoint".as_ref(), ckpt.as_os_str()]) else {
+        return;
+    };
+    let fast_path = root().join("models/local/bevplace-paper-fast.onnx");
+    if !fast_path.exists() {
+        skip(test, &format!("{} is not there (models/README.md)", fast_path.display()));
+        return;
+    }
+    let spec = ModelSpec { threads: 2, ..ModelSpec::default() };
+    let mut model = DescriptorModel::load(&split, &spec).unwrap();
+    let mut fast = DescriptorModel::load(&fast_path, &spec).unwrap();
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&reference).unwrap()).unwrap();
+    for set in ["KITTI", "KITTIRot"] {
+        let images: Vec<PathBuf> = manifest[set]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| shared.join(format!("datasets/kitti_bev/{set}/00/imgs/{}", v.as_str().unwrap())))
+            .collect();
+        let expected = npy::read_f32(&shared.join(format!("reference/{set}_00_descriptors.npy"))).unwrap();
+        let dim = spec.descriptor_dim;
+        let mut to_authors = f64::INFINITY;
+        for (i, path) in images.iter().enumerate() {
+            let got = model.describe(&BevImage::read_png(path).unwrap()).unwrap();
+            to_authors =
+                to_authors.min(got.cosine(&Descriptor::from_values(expected.data[i * dim..(i + 1) * dim].to_vec())));
+        }
+        let to_fast = min_cosine(&mut model, &mut fast, &images);
+        println!(
+            "{set} 00, {} images: split min cosine {to_fast:.10} to the fast graph, {to_authors:.10} to the authors",
+            images.len()
+        );
+        assert!(to_fast >= 0.999_99, "{set}: min cosine to the fast graph {to_fast}");
+        assert!(to_authors >= 0.999_9, "{set}: min cosine to the authors {to_authors}");
+    }
+}
+
+/// A folder with `split.json` holding `manifest`, and `extract0.onnx` holding `part`.
+fn broken(name: &str, manifest: &str, part: &[u8]) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bev-split-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("split.json"), manifest).unwrap();
+    std::fs::write(dir.join("extract0.onnx"), part).unwrap();
+    dir
+}
+
+fn manifest_with(extract_file: &str, sha256: &str) -> String {
+    let part = |f: &str| format!(r#"{{"file": "{f}", "sha256": "{sha256}"}}"#);
+    format!(
+        r#"{{"format": "bevplace-split", "version": 1, "lanes": 1, "keypoints_per_lane": 841,
+            "extract": [{}], "sample": [{}], "group": {}, "head": {}}}"#,
+        part(extract_file),
+        part("sample0.onnx"),
+        part("group.onnx"),
+        part("head.onnx")
+    )
+}
+
+#[test]
+fn broken_split_models_are_clear_errors() {
+    let junk = b"not protobuf \xff\xff";
+    let junk_sha = "8f0d2f2e6f5c5e7e1b7f1e8d2c0a0b1c2d3e4f5061728394a5b6c7d8e9f00112";
+    let cases = [
+        ("format", r#"{"format": "other", "version": 1}"#.to_string(), "not a split manifest"),
+        ("version", manifest_with("extract0.onnx", junk_sha).replace("\"version\": 1", "\"version\": 9"), "version 9"),
+        ("lanes", manifest_with("extract0.onnx", junk_sha).replace("\"lanes\": 1", "\"lanes\": 2"), "lanes 2"),
+        ("escape", manifest_with("../extract0.onnx", junk_sha), "plain file name"),
+        ("sha", manifest_with("extract0.onnx", junk_sha), "the manifest says"),
+        ("missing", manifest_with("absent.onnx", junk_sha), "cannot read"),
+        ("json", "{ not json".to_string(), "not a split manifest"),
+    ];
+    for (name, manifest, want) in cases {
+        let dir = broken(name, &manifest, junk);
+        let err =
+            DescriptorModel::load(&dir, &ModelSpec::default()).err().unwrap_or_else(|| panic!("{name} must fail"));
+        let text = err.to_string();
+        assert!(text.contains("cannot load model") && text.contains(want), "{name}: {text}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+    let dir = broken("empty", "", junk);
+    std::fs::remove_file(dir.join("split.json")).unwrap();
+    assert!(DescriptorModel::load(&dir, &ModelSpec::default()).is_err());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn split_model_identity_is_its_manifest() {
+    let dir = broken("identity", &manifest_with("extract0.onnx", "00"), b"x");
+    let manifest = std::fs::read(dir.join("split.json")).unwrap();
+    let want: [u8; 32] = sha2_of(&manifest);
+    assert_eq!(model_sha256(&dir).unwrap(), want);
+    assert_eq!(model_sha256(&dir.join("split.json")).unwrap(), want);
+    assert_ne!(model_sha256(&dir.join("extract0.onnx")).unwrap(), want);
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+fn sha2_of(bytes: &[u8]) -> [u8; 32] {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).into()
+}
