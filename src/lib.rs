@@ -11,6 +11,7 @@ pub mod eval;
 pub mod live;
 pub mod locate;
 pub mod map;
+pub mod memory;
 pub mod model;
 pub mod npy;
 pub mod output;

@@ -2,7 +2,13 @@
 
 mod cli;
 
+/// mimalloc: tract allocates its intermediates on every scan; mimalloc serves them from pages it keeps
+/// (the system allocator's per-thread arenas grow the resident set instead, docs/model.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
+    bevplace_edge::memory::loading();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     // A write past the file-size limit (ulimit -f) then fails with an error the command reports and
     // cleans up after, instead of the signal killing the process.

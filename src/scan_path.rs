@@ -243,6 +243,7 @@ impl ScanPathSetup {
         let plan = ModelPlan::load(&config.model.path, &spec)?;
         let map = Map::load(&config.map.path, Some(plan.sha256()))?;
         map.check_projection(&bev, &config.map.path.display().to_string())?;
+        crate::memory::steady();
         Ok(ScanPathSetup { config: config.clone(), bev, plan, map: Arc::new(map) })
     }
 

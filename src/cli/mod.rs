@@ -87,7 +87,9 @@ impl ModelArgs {
     }
 
     pub(crate) fn load(&self) -> anyhow::Result<DescriptorModel> {
-        Ok(DescriptorModel::load(&self.model, &self.spec())?)
+        let model = DescriptorModel::load(&self.model, &self.spec())?;
+        bevplace_edge::memory::steady();
+        Ok(model)
     }
 }
 

@@ -120,6 +120,7 @@ impl ModelPlan {
         if spec.threads == 0 {
             return Err(shape_error("threads must be at least 1".into()));
         }
+        keep_no_packed_operands();
         if let Some(manifest) = split::manifest_path(path) {
             let (plan, out_shape) = SplitPlan::load(&manifest, spec.input_height, spec.input_width)?;
             if out_shape.as_slice() != [1, spec.descriptor_dim] {
@@ -261,6 +262,16 @@ impl DescriptorModel {
         let mut out = self.new_descriptor();
         self.describe_into(image, &mut out)?;
         Ok(out)
+    }
+}
+
+/// tract 0.23.10 lets every run state keep the packed operands of its matrix products between runs
+/// (up to 64 MiB a state, `TRACT_KEPT_PACK_BYTES`) to repack them in place. Measured no faster here
+/// under mimalloc, and up to 64 MiB (one graph) or 129 MiB (a split model's states) more resident
+/// (docs/model.md): keep none. The environment variable still overrides this.
+fn keep_no_packed_operands() {
+    if let Err(e) = tract_core::knobs::set_config_global("TRACT_KEPT_PACK_BYTES", "0") {
+        log::warn!("cannot limit tract's kept packs: {e:#}");
     }
 }
 

@@ -4,10 +4,11 @@ tract (our binary's `bench`), of onnxruntime on both, and of the authors' steps 
 end-to-end scan path (`bench --capture`: decode .. encode) with each layout of a model of the same
 architecture. Rounds alternate the runtimes, so slow phases of a noisy machine hit all of them.
 
-    python3 tools/bench/acceptance.py --plain P.onnx --fast F.onnx --image IMG... \
+    python3 tools/bench/acceptance.py --plain P.onnx --fast F.onnx [--split S/] --image IMG... \
         [--checkpoint C] [--e2e-plain M.onnx:CONFIG] [--e2e-fast M.onnx:CONFIG] [--threads 2]
 
-Prints a Markdown table, and with --json one object per row.
+--split adds the split model's folder (export.py --split) in tract. Prints a Markdown table (with
+each tract row's largest `bench` peak RSS), and with --json one object per row.
 """
 
 import argparse
@@ -31,7 +32,7 @@ def tract_images(binary, model, images, threads, runs):
         cmd += ["--image", str(image)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT).stdout
     report = json.loads(out.strip().splitlines()[-1])
-    return report["inference_ms_median"]
+    return report["inference_ms_median"], report.get("peak_rss_kb")
 
 
 def tract_capture(binary, model, config, threads, passes):
@@ -76,6 +77,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plain", required=True)
     ap.add_argument("--fast", required=True)
+    ap.add_argument("--split", help="split model folder (export.py --split) to time in tract too")
     ap.add_argument("--image", action="append", required=True, help="BEV PNG (repeatable)")
     ap.add_argument("--checkpoint", help="PyTorch checkpoint for the authors' steps (omit to skip)")
     ap.add_argument("--e2e-plain", help="MODEL:CONFIG for `bench --capture`, plain layout")
@@ -87,14 +89,21 @@ def main():
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     grays = [cv2.imread(p, cv2.IMREAD_GRAYSCALE) for p in args.image]
-    rows = {}
+    rows, rss = {}, {}
 
     def add(name, value):
         rows.setdefault(name, []).append(value)
 
+    def add_tract(name, model):
+        ms, peak_kb = tract_images(args.binary, model, args.image, args.threads, args.runs)
+        add(name, ms)
+        rss[name] = max(rss.get(name, 0), peak_kb or 0)
+
     for _ in range(args.rounds):
-        add("tract, fast export", tract_images(args.binary, args.fast, args.image, args.threads, args.runs))
-        add("tract, plain export", tract_images(args.binary, args.plain, args.image, args.threads, args.runs))
+        if args.split:
+            add_tract("tract, split export", args.split)
+        add_tract("tract, fast export", args.fast)
+        add_tract("tract, plain export", args.plain)
         add("onnxruntime, plain export", onnxruntime(args.plain, grays, args.threads, args.runs))
         add("onnxruntime, fast export", onnxruntime(args.fast, grays, args.threads, args.runs))
         if args.checkpoint:
@@ -107,14 +116,15 @@ def main():
                 add(f"  of which inference, {label} export", inference)
     base = float(np.median(rows["onnxruntime, plain export"]))
     print(f"{args.threads} threads, {len(args.image)} images, {args.rounds} rounds of {args.runs} runs\n")
-    print("| what | median ms per scan (per round) | vs onnxruntime plain |")
-    print("|---|---|---|")
+    print("| what | median ms per scan (per round) | vs onnxruntime plain | peak RSS (bench) |")
+    print("|---|---|---|---|")
     for name, values in rows.items():
         med = float(np.median(values))
         per_round = " / ".join(f"{v:.1f}" for v in values)
-        print(f"| {name} | {med:.1f} ({per_round}) | {med / base:.2f}x |")
+        peak = f"{rss[name]} kB" if rss.get(name) else "-"
+        print(f"| {name} | {med:.1f} ({per_round}) | {med / base:.2f}x | {peak} |")
         if args.json:
-            print(json.dumps({"what": name, "median_ms": med, "rounds_ms": values}))
+            print(json.dumps({"what": name, "median_ms": med, "rounds_ms": values, "peak_rss_kb": rss.get(name)}))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,120 @@
+//! Where the memory of the global path goes: heap bytes live and at their peak in each phase (model
+//! load, run states, first and later scans, map load), with the process's resident set after each:
+//! `cargo run --release --example mem_profile -- MODEL [MAP] [RUNS]`.
+//!
+//! The counts come from a global allocator that wraps mimalloc (the binary's) and tracks live bytes;
+//! "calls" are the allocator calls (allocations and reallocations) of the phase; the memory policy is
+//! the binary's (bevplace_edge::memory).
+
+use std::alloc::{GlobalAlloc, Layout};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use bevplace_edge::bev::BevImage;
+use bevplace_edge::map::Map;
+use bevplace_edge::model::{ModelPlan, ModelSpec};
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+static CALLS: AtomicUsize = AtomicUsize::new(0);
+/// Allocations of at least 1 MiB in the phase, and their bytes.
+static LARGE: AtomicUsize = AtomicUsize::new(0);
+static LARGE_BYTES: AtomicUsize = AtomicUsize::new(0);
+static LARGEST: AtomicUsize = AtomicUsize::new(0);
+
+struct Tracking;
+
+fn grow(size: usize) {
+    let live = LIVE.fetch_add(size, Ordering::Relaxed) + size;
+    PEAK.fetch_max(live, Ordering::Relaxed);
+    CALLS.fetch_add(1, Ordering::Relaxed);
+    if size >= 1 << 20 {
+        LARGE.fetch_add(1, Ordering::Relaxed);
+        LARGE_BYTES.fetch_add(size, Ordering::Relaxed);
+        LARGEST.fetch_max(size, Ordering::Relaxed);
+    }
+}
+
+unsafe impl GlobalAlloc for Tracking {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        grow(layout.size());
+        unsafe { mimalloc::MiMalloc.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        unsafe { mimalloc::MiMalloc.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        grow(new_size);
+        unsafe { mimalloc::MiMalloc.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Tracking = Tracking;
+
+fn status_kb(key: &str) -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(key))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// Runs `f` as a phase and prints its heap and resident figures.
+fn phase<T>(name: &str, f: impl FnOnce() -> T) -> T {
+    let before = LIVE.load(Ordering::Relaxed);
+    PEAK.store(before, Ordering::Relaxed);
+    let calls = CALLS.load(Ordering::Relaxed);
+    for counter in [&LARGE, &LARGE_BYTES, &LARGEST] {
+        counter.store(0, Ordering::Relaxed);
+    }
+    let out = f();
+    let mib = |b: usize| b as f64 / (1 << 20) as f64;
+    let live = LIVE.load(Ordering::Relaxed);
+    println!(
+        "{name:>13}: heap {:6.1} MiB ({:+6.1}), peak {:6.1} (+{:5.1}); {:7} calls, {:3} of >= 1 MiB ({:5.1} MiB, largest {:4.1}); RSS {:6.1} MiB (anon {:6.1}, file {:5.1}), peak {:6.1}",
+        mib(live),
+        mib(live) - mib(before),
+        mib(PEAK.load(Ordering::Relaxed)),
+        mib(PEAK.load(Ordering::Relaxed) - before),
+        CALLS.load(Ordering::Relaxed) - calls,
+        LARGE.load(Ordering::Relaxed),
+        mib(LARGE_BYTES.load(Ordering::Relaxed)),
+        mib(LARGEST.load(Ordering::Relaxed)),
+        status_kb("VmRSS:") as f64 / 1024.0,
+        status_kb("RssAnon:") as f64 / 1024.0,
+        status_kb("RssFile:") as f64 / 1024.0,
+        status_kb("VmHWM:") as f64 / 1024.0
+    );
+    out
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let model_path = PathBuf::from(args.get(1).expect("usage: mem_profile MODEL [MAP] [RUNS]"));
+    let map_path = args.get(2).filter(|a| !a.is_empty()).map(PathBuf::from);
+    let runs: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
+    bevplace_edge::memory::loading();
+    let image = BevImage::read_png(std::path::Path::new("models/fixtures/bevplace-ref/scene_a.png"))?;
+    phase("start", || ());
+    let spec = ModelSpec { threads: 2, ..ModelSpec::default() };
+    let plan = phase("model load", || ModelPlan::load(&model_path, &spec))?;
+    let mut model = phase("run states", || plan.instance())?;
+    phase("steady", bevplace_edge::memory::steady);
+    let mut out = model.new_descriptor();
+    phase("first scan", || model.describe_into(&image, &mut out))?;
+    for i in 0..runs {
+        phase(&format!("scan {}", i + 2), || model.describe_into(&image, &mut out))?;
+    }
+    if let Some(path) = map_path {
+        bevplace_edge::memory::loading();
+        let map = phase("map load", || Map::load(&path, None))?;
+        phase("steady", bevplace_edge::memory::steady);
+        println!("map: {} entries, {} file bytes", map.entries().len(), map.file_bytes());
+        phase("scan with map", || model.describe_into(&image, &mut out))?;
+    }
+    Ok(())
+}
