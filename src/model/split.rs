@@ -219,12 +219,18 @@ impl Worker {
                 };
                 let _ = ready_tx.send(Ok(()));
                 while let Ok(job) = job_rx.recv() {
-                    for lane in states.iter_mut() {
-                        let out = match &job {
+                    let outs: TVec<Reply> = states
+                        .iter_mut()
+                        .map(|lane| match &job {
                             Job::Front(bev) => lane.front(bev),
                             Job::Back(features) => lane.back(features),
-                        };
-                        if reply_tx.send(out.map_err(|e| format!("{e:#}"))).is_err() {
+                        })
+                        .map(|out| out.map_err(|e| format!("{e:#}")))
+                        .collect();
+                    // The job's inputs go before the replies, so the caller gets its input buffer back.
+                    drop(job);
+                    for out in outs {
+                        if reply_tx.send(out).is_err() {
                             return;
                         }
                     }
