@@ -59,7 +59,7 @@ enum Command {
 /// Model options shared by the subcommands that run the network.
 #[derive(Args, Clone)]
 pub struct ModelArgs {
-    /// ONNX model file (exported by tools/export).
+    /// ONNX model file, or split model folder (exported by tools/export).
     #[arg(long, default_value = "models/bevplace-ref-fast.onnx")]
     model: PathBuf,
     /// BEV image rows the model must take.
@@ -88,7 +88,9 @@ impl ModelArgs {
     }
 
     pub(crate) fn load(&self) -> anyhow::Result<DescriptorModel> {
-        Ok(DescriptorModel::load(&self.model, &self.spec())?)
+        let model = DescriptorModel::load(&self.model, &self.spec())?;
+        bevplace_edge::memory::steady();
+        Ok(model)
     }
 }
 
