@@ -48,11 +48,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
-        let latency = if report.latency_ms_median.is_finite() {
-            format!("latency median {:.1} ms, p99 {:.1} ms", report.latency_ms_median, report.latency_ms_p99)
-        } else {
-            "latency: no fixes".to_string()
-        };
+        let latency = latency_text(report.latency_ms_median, report.latency_ms_p99, 1);
         let model_errors = report.no_fix_reasons.model_error + report.global_failures.model_error;
         if report.tracking {
             let g = &report.global;
@@ -62,7 +58,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             );
             println!(
                 "global path: {} registered, {} estimated, {} match-only; corrections {} initialised / {} applied / \
-                 {} held / {} re-localised / {} stale, latency median {:.0} ms, p99 {:.0} ms",
+                 {} held / {} re-localised / {} stale, {}",
                 report.fixes_registered,
                 report.fixes_estimated,
                 report.fixes_match_only,
@@ -71,8 +67,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 g.held,
                 g.relocalised,
                 g.stale,
-                report.global_latency_ms_median,
-                report.global_latency_ms_p99
+                latency_text(report.global_latency_ms_median, report.global_latency_ms_p99, 0)
             );
         } else {
             println!(
@@ -91,5 +86,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     match report.input_error {
         Some(error) => anyhow::bail!("the input failed: {error}"),
         None => Ok(()),
+    }
+}
+
+/// "latency median M ms, p99 P ms" with `digits` decimals, or "latency: no fixes" when there were none.
+fn latency_text(median_ms: f64, p99_ms: f64, digits: usize) -> String {
+    if median_ms.is_finite() {
+        format!("latency median {median_ms:.digits$} ms, p99 {p99_ms:.digits$} ms")
+    } else {
+        "latency: no fixes".to_string()
     }
 }
