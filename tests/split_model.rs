@@ -15,9 +15,17 @@ use common::{root, skip};
 
 static EXPORT: Mutex<()> = Mutex::new(());
 
-/// `export.py --split 2 [ARGS]` into the ignored `target/models/NAME`, reused while newer than every
-/// exporter source; `None` (after a skip line) without torch.
+/// `export.py --split 2 [ARGS]` into the ignored `target/models/NAME`; `None` (after a skip line)
+/// without torch.
 fn split_model(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
+    let mut all: Vec<&std::ffi::OsStr> = vec!["--split".as_ref(), "2".as_ref()];
+    all.extend_from_slice(args);
+    export(test, name, &all)
+}
+
+/// `export.py --out target/models/NAME [ARGS]` (a split folder when NAME has no `.onnx`), reused
+/// while newer than every exporter source; `None` (after a skip line) without torch.
+fn export(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
     let _once = EXPORT.lock().unwrap_or_else(|e| e.into_inner());
     let out = root().join("target/models").join(name);
     let newest_source = std::fs::read_dir(root().join("tools/export"))
@@ -26,8 +34,8 @@ fn split_model(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<Path
         .filter(|e| e.path().extension().is_some_and(|x| x == "py"))
         .filter_map(|e| e.metadata().ok()?.modified().ok())
         .max();
-    let manifest = out.join("split.json");
-    if std::fs::metadata(&manifest).ok().and_then(|m| m.modified().ok()) >= newest_source {
+    let made = if name.ends_with(".onnx") { out.clone() } else { out.join("split.json") };
+    if std::fs::metadata(&made).ok().and_then(|m| m.modified().ok()) >= newest_source {
         return Some(out);
     }
     let has_torch = Command::new("python3").args(["-c", "import torch, onnx"]).status().is_ok_and(|s| s.success());
@@ -37,12 +45,12 @@ fn split_model(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<Path
     }
     let status = Command::new("python3")
         .arg(root().join("tools/export/export.py"))
-        .args(["--split", "2", "--out"])
+        .arg("--out")
         .arg(&out)
         .args(args)
         .status()
         .expect("run exporter");
-    assert!(status.success(), "exporting the split model failed");
+    assert!(status.success(), "exporting {name} failed");
     Some(out)
 }
 
@@ -97,11 +105,8 @@ fn paper_split_model_agrees_with_fast_graph_and_authors() {
     let Some(split) = split_model(test, "bevplace-paper-split", &["--checkpoint".as_ref(), ckpt.as_os_str()]) else {
         return;
     };
-    let fast_path = root().join("models/local/bevplace-paper-fast.onnx");
-    if !fast_path.exists() {
-        skip(test, &format!("{} is not there (models/README.md)", fast_path.display()));
-        return;
-    }
+    let fast_args: [&std::ffi::OsStr; 3] = ["--fast".as_ref(), "--checkpoint".as_ref(), ckpt.as_os_str()];
+    let Some(fast_path) = export(test, "bevplace-paper-fast.onnx", &fast_args) else { return };
     let spec = ModelSpec { threads: 2, ..ModelSpec::default() };
     let mut model = DescriptorModel::load(&split, &spec).unwrap();
     let mut fast = DescriptorModel::load(&fast_path, &spec).unwrap();
