@@ -115,17 +115,9 @@ fn paper_checkpoint_reproduces_authors_descriptors() {
     let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
     let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
     let Some(model_path) = paper_model(&shared) else { return };
-    let manifest: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(shared.join("reference/manifest.json")).unwrap()).unwrap();
     let mut model = DescriptorModel::load(&model_path, &ModelSpec::default()).unwrap();
     for set in ["KITTI", "KITTIRot"] {
-        let images: Vec<PathBuf> = manifest[set]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| shared.join(format!("datasets/kitti_bev/{set}/00/imgs/{}", v.as_str().unwrap())))
-            .collect();
-        let expected = npy::read_f32(&shared.join(format!("reference/{set}_00_descriptors.npy"))).unwrap();
+        let (images, expected) = common::reference_set(&shared, set);
         let (min_cos, max_abs, mut cosines) = compare(&mut model, &images, &expected);
         cosines.sort_by(f64::total_cmp);
         let median = cosines[cosines.len() / 2];

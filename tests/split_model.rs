@@ -110,15 +110,8 @@ fn paper_split_model_agrees_with_fast_graph_and_authors() {
     let spec = ModelSpec { threads: 2, ..ModelSpec::default() };
     let mut model = DescriptorModel::load(&split, &spec).unwrap();
     let mut fast = DescriptorModel::load(&fast_path, &spec).unwrap();
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&reference).unwrap()).unwrap();
     for set in ["KITTI", "KITTIRot"] {
-        let images: Vec<PathBuf> = manifest[set]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| shared.join(format!("datasets/kitti_bev/{set}/00/imgs/{}", v.as_str().unwrap())))
-            .collect();
-        let expected = npy::read_f32(&shared.join(format!("reference/{set}_00_descriptors.npy"))).unwrap();
+        let (images, expected) = common::reference_set(&shared, set);
         let dim = spec.descriptor_dim;
         let mut to_authors = f64::INFINITY;
         for (i, path) in images.iter().enumerate() {

@@ -39,9 +39,12 @@ pub struct MapBenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
-    /// Internal: load and query this map file (the child process).
+    /// Internal: load and query this map file (the child process)...
     #[arg(long, hide = true)]
     measure: Option<PathBuf>,
+    /// ... whose first this many entries came from `--like`.
+    #[arg(long, hide = true, default_value_t = 0)]
+    measure_real: usize,
 }
 
 /// What the child measured.
@@ -100,7 +103,7 @@ pub fn run(args: &MapBenchArgs) -> anyhow::Result<()> {
         drop(made);
         let build_s = t.elapsed().as_secs_f64();
         let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-        let measured = child(&path, args);
+        let measured = child(&path, args, like.as_ref().map_or(0, |b| b.entries.len()));
         if keep.is_none() {
             let _ = std::fs::remove_file(&path);
         }
@@ -145,16 +148,11 @@ fn print_row(entries: usize, dims: usize, descriptors: usize, file_bytes: u64, b
 }
 
 /// Run the measurement in a child process of this binary.
-fn child(path: &Path, args: &MapBenchArgs) -> anyhow::Result<Measured> {
+fn child(path: &Path, args: &MapBenchArgs, real: usize) -> anyhow::Result<Measured> {
     let exe = std::env::current_exe().context("locating this binary")?;
     let mut command = Command::new(exe);
     command.args(["map", "bench", "--entries", "1", "--queries", &args.queries.to_string(), "--measure"]).arg(path);
-    if let Some(d) = args.dims {
-        command.args(["--dims", &d.to_string()]);
-    }
-    if let Some(like) = &args.like {
-        command.arg("--like").arg(like);
-    }
+    command.args(["--measure-real", &real.to_string()]);
     let out = command.output().context("running the measurement")?;
     if !out.status.success() {
         bail!("measuring {} failed: {}", path.display(), String::from_utf8_lossy(&out.stderr).trim());
@@ -168,10 +166,7 @@ fn measure(path: &Path, args: &MapBenchArgs) -> anyhow::Result<Measured> {
     let t = Instant::now();
     let map = Arc::new(Map::load(path, None)?);
     let load_ms = t.elapsed().as_secs_f64() * 1e3;
-    let like = args.like.as_ref().map(|p| MapBody::read(p)).transpose()?;
-    let real = like.as_ref().map_or(0, |b| b.entries.len());
-    let queries = synthetic::queries(&map, real, args.queries + 3).map_err(anyhow::Error::msg)?;
-    drop(like);
+    let queries = synthetic::queries(&map, args.measure_real, args.queries + 3).map_err(anyhow::Error::msg)?;
     let projection = map.header().projection.clone().context("the map states no projection")?;
     let mut locator = super::default_locator(map.clone(), &projection)?;
     let (mut total, mut retrieve, mut register) = (Vec::new(), Vec::new(), Vec::new());

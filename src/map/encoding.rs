@@ -41,7 +41,7 @@ impl Encoding {
 }
 
 /// The descriptors of all entries, encoded, row after row.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum EncodedDescriptors {
     /// Float32 values.
     F32(Vec<f32>),

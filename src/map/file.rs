@@ -279,8 +279,8 @@ fn parse_body(
     let mut parts = None;
     let mut buffer = Vec::new();
     match (decoded, layout, fault.is_none()) {
-        (Ok(meta), Some((values, streams_len)), true) => {
-            let scales = meta.scales.clone();
+        (Ok(mut meta), Some((values, streams_len)), true) => {
+            let scales = std::mem::take(&mut meta.scales);
             let descriptors = EncodedDescriptors::read_raw(meta.header.encoding, values, scales, &mut r).map_err(io)?;
             let side = meta.image_side as usize;
             let mut cells = vec![0u8; if side <= 8193 { side * side } else { 0 }];

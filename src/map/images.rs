@@ -235,7 +235,7 @@ impl EntryImages {
     }
 
     /// Check the sizes and offsets of `entries` streams (not their content: [`check_stream`]).
-    pub fn validate_layout(&self, entries: usize) -> Result<(), String> {
+    fn validate_layout(&self, entries: usize) -> Result<(), String> {
         let side = self.side();
         if side == 0 || side > 8193 {
             return Err(format!("entry image side {side}"));

@@ -229,7 +229,6 @@ pub fn make(spec: &Spec) -> Result<MapBody, String> {
         entries.push(MapEntry { x, y, z: None, yaw: Some(yaw), mapping, fallback: false });
         images.push(&pool[k % pool.len()]);
     }
-    let compression_is_none = compression.is_none();
     let header = match spec.like {
         Some(like) => MapHeader {
             compression,
@@ -249,7 +248,8 @@ pub fn make(spec: &Spec) -> Result<MapBody, String> {
             built_by: format!("bevplace-edge map bench: {synthetic} synthetic entries"),
         },
     };
-    if compression_is_none {
+    // Residuals belong to a projection: an unprojected map has none.
+    if header.compression.is_none() {
         residuals.clear();
     }
     Ok(MapBody {

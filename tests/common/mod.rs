@@ -55,6 +55,21 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The reference images of `set` (KITTI or KITTIRot) sequence 00 listed in `shared`'s
+/// `reference/manifest.json`, and the authors' descriptors of them (one row each).
+pub fn reference_set(shared: &std::path::Path, set: &str) -> (Vec<PathBuf>, bevplace_edge::npy::NpyF32) {
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(shared.join("reference/manifest.json")).unwrap()).unwrap();
+    let images = manifest[set]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| shared.join(format!("datasets/kitti_bev/{set}/00/imgs/{}", v.as_str().unwrap())))
+        .collect();
+    let expected = bevplace_edge::npy::read_f32(&shared.join(format!("reference/{set}_00_descriptors.npy"))).unwrap();
+    (images, expected)
+}
+
 /// `../shared/<relative>` beside the checkout, or `None` after a [`skip`] line for `test`.
 pub fn shared_path(test: &str, relative: &str) -> Option<PathBuf> {
     let path = root().join("..").join("shared").join(relative);
