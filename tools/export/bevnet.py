@@ -65,10 +65,10 @@ class BilinearGroupCNN(nn.Module):
         return getattr(self, f"{net}_embed3")(x)
 
     def forward(self, g):
-        """g: [n, 32, 5, 5] group features -> [n, 128] local features."""
+        """g: [n, 32, S, 5] group features (S = 5 scales, fewer in a variant) -> [n, 128] local features."""
         n = g.shape[0]
-        x1 = self.branch("network1", g).reshape(n, 8, 25)
-        x2 = self.branch("network2", g).reshape(n, 16, 25).permute(0, 2, 1)
+        x1 = self.branch("network1", g).reshape(n, 8, -1)
+        x2 = self.branch("network2", g).reshape(n, 16, -1).permute(0, 2, 1)
         return l2_normalize(torch.bmm(x1, x2).reshape(n, LOCAL_DIM), dim=1)
 
 

@@ -18,6 +18,49 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
 
+@dataclass(frozen=True)
+class Variant:
+    """A cheaper computation than the paper's, with the same weights, input and output: keypoints
+    every `keypoint_step` pixels, only the centre `crop` x `crop` pixels of the image (None: all),
+    and the warps of the scales from index `first_scale` on (the finest scales are the costliest)."""
+
+    keypoint_step: int = KEYPOINT_STEP
+    crop: int | None = None
+    first_scale: int = 0
+
+    def is_paper(self):
+        return self == Variant()
+
+    def validate(self, height, width):
+        if not 2 <= self.keypoint_step <= 20:
+            raise ValueError("keypoint step must be 2 to 20 pixels")
+        if self.crop is not None and not 32 <= self.crop <= min(height, width):
+            raise ValueError(f"crop must be 32 to {min(height, width)} pixels")
+        if not 0 <= self.first_scale < len(SCALES) - 1:
+            raise ValueError(f"first scale must be 0 to {len(SCALES) - 2}")
+
+    def inner_size(self, height, width):
+        """The size the network sees."""
+        return (height, width) if self.crop is None else (self.crop, self.crop)
+
+    def crop_offset(self, height, width):
+        """Top-left (row, column) of the centre crop."""
+        h, w = self.inner_size(height, width)
+        return (height - h) // 2, (width - w) // 2
+
+    def warps(self, height, width):
+        """The warps of the kept scales, in the authors' order (of the inner size)."""
+        return warps(*self.inner_size(height, width))[self.first_scale * len(ROTATIONS_DEG) :]
+
+    def describe(self):
+        parts = [f"keypoint step {self.keypoint_step}"]
+        if self.crop is not None:
+            parts.append(f"centre crop {self.crop}")
+        if self.first_scale:
+            parts.append(f"scales from {SCALES[self.first_scale]:g}")
+        return ", ".join(parts)
+
+
 @dataclass
 class Warp:
     """One of the 25 affine warps: scale index, rotation index, 2x3 matrix, output width and height."""
@@ -52,11 +95,11 @@ def warps(height, width):
     return out
 
 
-def keypoints(height, width):
-    """Dense keypoints every KEYPOINT_STEP pixels, (x, y) integer [n, 2], x fastest."""
+def keypoints(height, width, step=KEYPOINT_STEP):
+    """Dense keypoints every `step` pixels (the authors': KEYPOINT_STEP), (x, y) integer [n, 2], x fastest."""
     xs, ys = np.meshgrid(
-        np.arange(KEYPOINT_STEP, height - KEYPOINT_STEP, KEYPOINT_STEP),
-        np.arange(KEYPOINT_STEP, width - KEYPOINT_STEP, KEYPOINT_STEP),
+        np.arange(step, height - step, step),
+        np.arange(step, width - step, step),
     )
     return np.hstack((xs.reshape(-1, 1), ys.reshape(-1, 1)))
 

@@ -132,12 +132,13 @@ def params_from_net(net):
     return p
 
 
-def blur_and_warp(g, height, width, warps, groups):
-    """Cumulative blur and the 25 warps as one gather: ([2, all warped pixels], spans per group)."""
+def blur_and_warp(g, height, width, warps, groups, source="bev"):
+    """Cumulative blur of the image `source` [1, 1, height, width] and the warps as one gather:
+    ([2, all warped pixels], spans per group)."""
     # Cumulative blur of the gray image: blurred[s] is blurred s times.
     k = geometry.gaussian_kernel_1d()
     kernel = np.outer(k, k).astype(np.float32)[None, None]
-    blurred = ["bev"]
+    blurred = [source]
     for _ in range(4):
         padded = g.op("Pad", [blurred[-1], g.ints([0, 0, 2, 2, 0, 0, 2, 2], "pads")], "pad", mode="reflect")
         blurred.append(g.op("Conv", [padded, g.const(kernel, "gauss")], "blur", kernel_shape=[5, 5]))

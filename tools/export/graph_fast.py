@@ -53,19 +53,20 @@ def row_toeplitz(w):
 
 
 class _GroupCNN:
-    """The group CNN on channels-last rows [25 n, C] (row = keypoint * 25 + s * 5 + t)."""
+    """The group CNN on channels-last rows [S 5 n, C] (row = keypoint * 5 S + s * 5 + t; S = 5 map rows
+    unless a variant drops scales)."""
 
-    def __init__(self, g, params, n, columns):
-        self.g, self.p, self.n = g, params, n
+    def __init__(self, g, params, n, columns, scales=5):
+        self.g, self.p, self.n, self.s = g, params, n, scales
         self.column_groups = COLUMN_GROUPS[columns]
 
     def conv3(self, x, name, cin, relu=False):
-        """3x3 convolution, padding 1: [25 n, Cin] -> [25 n, Cout]."""
-        g, n = self.g, self.n
+        """3x3 convolution, padding 1: [5 S n, Cin] -> [5 S n, Cout]."""
+        g, n, rows = self.g, self.n, self.s
         w, b = self.p[f"{name}.weight"], self.p[f"{name}.bias"]
         cout = w.shape[0]
         full = row_toeplitz(w)
-        x4 = g.op("Reshape", [x, g.ints([n, 5, 5, cin])])
+        x4 = g.op("Reshape", [x, g.ints([n, rows, 5, cin])])
         # The input columns of every column group once, then the map rows of each output row from them
         # (one single-axis Slice each: tract copies a two-axis Slice twice).
         col_parts = []
@@ -76,8 +77,8 @@ class _GroupCNN:
             else:
                 col_parts.append(x4)
         outs = []
-        for s in range(5):
-            lo, hi = max(s - 1, 0), min(s + 2, 5)
+        for s in range(rows):
+            lo, hi = max(s - 1, 0), min(s + 2, rows)
             for cols, col_part in zip(self.column_groups, col_parts):
                 tlo, thi = max(cols[0] - 1, 0), min(cols[-1] + 2, 5)
                 part = g.op("Slice", [col_part, g.ints([lo]), g.ints([hi]), g.ints([1])], "rows")
@@ -86,10 +87,10 @@ class _GroupCNN:
                 y = g.op("MatMul", [part, g.const(mat.astype(np.float32), "wrow")], "mm")
                 y = g.op("Add", [y, g.const(np.tile(b, len(cols)).astype(np.float32), "b")], "bias")
                 outs.append(g.op("Relu", [y]) if relu else y)
-        return g.op("Reshape", [g.op("Concat", outs, "rows_out", axis=1), g.ints([n * 25, cout])])
+        return g.op("Reshape", [g.op("Concat", outs, "rows_out", axis=1), g.ints([n * rows * 5, cout])])
 
     def conv1(self, x, name):
-        """1x1 convolution: [25 n, Cin] -> [25 n, Cout]."""
+        """1x1 convolution: [5 S n, Cin] -> [5 S n, Cout]."""
         g = self.g
         w = self.p[f"{name}.weight"][:, :, 0, 0]
         y = g.op("MatMul", [x, g.const(w.T.astype(np.float32), "wmat")], "mm")
@@ -128,9 +129,10 @@ def extractor_reduce_norm(g, x, p):
 
 
 def keypoint_major(s_index, s_weight, n):
-    """graph.sample_tables' warp-major columns reordered keypoint-major: column = keypoint * 25 + warp
+    """graph.sample_tables' warp-major columns reordered keypoint-major: column = keypoint * warps + warp
     (warp = s * 5 + t, its map cell)."""
-    order = (np.arange(25)[None, :] * n + np.arange(n)[:, None]).reshape(-1)
+    cells = s_index.shape[1] // n
+    order = (np.arange(cells)[None, :] * n + np.arange(n)[:, None]).reshape(-1)
     return s_index[:, order], s_weight[:, order]
 
 
@@ -146,11 +148,12 @@ def sample_rows(g, all_feats, s_index, s_weight):
     return rows
 
 
-def local_features(g, rows, params, n, columns="tiles3"):
-    """Bilinear group CNN on the rows [25 n, 32] of n keypoints -> L2-normalised local features [n, 128]."""
-    cnn = _GroupCNN(g, params, n, columns)
-    x1 = g.op("Reshape", [cnn.branch(rows, "network1"), g.ints([n, 25, 8])])
-    x2 = g.op("Reshape", [cnn.branch(rows, "network2"), g.ints([n, 25, 16])])
+def local_features(g, rows, params, n, columns="tiles3", scales=5):
+    """Bilinear group CNN on the rows [5 S n, 32] of n keypoints -> L2-normalised local features [n, 128]."""
+    cnn = _GroupCNN(g, params, n, columns, scales)
+    cells = 5 * scales
+    x1 = g.op("Reshape", [cnn.branch(rows, "network1"), g.ints([n, cells, 8])])
+    x2 = g.op("Reshape", [cnn.branch(rows, "network2"), g.ints([n, cells, 16])])
     x1 = g.op("Transpose", [x1], perm=[0, 2, 1])
     local = g.op("Reshape", [g.op("MatMul", [x1, x2]), g.ints([n, 128])])
     return graph.l2_normalize(g, local, axis=1, eps=1e-6)
@@ -163,20 +166,28 @@ def softmax_rows(g, logits):
     return g.op("Div", [e, g.op("ReduceSum", [e, g.ints([1])], "total", keepdims=1)], "assign")
 
 
-def build(params, height=151, width=151, doc="", columns="tiles3", norm="reduce"):
-    """The fast-layout ONNX model for images of height x width (same input and output as graph.build)."""
+def build(params, height=151, width=151, doc="", columns="tiles3", norm="reduce", variant=None):
+    """The fast-layout ONNX model for images of height x width (same input and output as graph.build);
+    a geometry.Variant computes less (the default: the paper's graph)."""
+    variant = variant or geometry.Variant()
+    variant.validate(height, width)
     g = graph.GraphBuilder()
-    warps = geometry.warps(height, width)
+    source, inner = "bev", variant.inner_size(height, width)
+    if variant.crop is not None:
+        top, left = variant.crop_offset(height, width)
+        starts, ends = g.ints([top, left]), g.ints([top + inner[0], left + inner[1]])
+        source = g.op("Slice", ["bev", starts, ends, g.ints([2, 3])], "crop")
+    warps = variant.warps(height, width)
     groups = graph.size_groups(warps)
-    pts = geometry.keypoints(height, width)
+    pts = geometry.keypoints(*inner, variant.keypoint_step)
     n = pts.shape[0]
 
-    warped, spans = graph.blur_and_warp(g, height, width, warps, groups)
+    warped, spans = graph.blur_and_warp(g, *inner, warps, groups, source)
     extractor = {"op": None, "reduce": extractor_reduce_norm}[norm]
     all_feats, feat_offsets = graph.features(g, warped, spans, params, warps, groups, extractor, channels_last=True)
 
     s_index, s_weight = keypoint_major(*graph.sample_tables(warps, feat_offsets, pts), n)
     rows = sample_rows(g, all_feats, s_index, s_weight)
-    local = local_features(g, rows, params, n, columns)
+    local = local_features(g, rows, params, n, columns, len(warps) // 5)
     graph.netvlad_and_output(g, local, params, softmax=softmax_rows)
     return graph.finish(g, height, width, doc)

@@ -23,16 +23,21 @@ def input_transform(gray):
     return t.permute(1, 2, 0).contiguous().numpy()
 
 
-def warp_images(gray):
-    """The 25 network inputs, float32 [3, h, w] each, and the keypoints warped into each of them."""
-    img = input_transform(gray)
-    h, w = gray.shape
-    pts = geometry.keypoints(h, w)
+def warp_images(gray, variant=None):
+    """The 25 network inputs, float32 [3, h, w] each, and the keypoints warped into each of them
+    (a geometry.Variant: those of its crop, keypoints and scales)."""
+    variant = variant or geometry.Variant()
+    top, left = variant.crop_offset(*gray.shape)
+    h, w = variant.inner_size(*gray.shape)
+    img = input_transform(gray[top : top + h, left : left + w])
+    pts = geometry.keypoints(h, w, variant.keypoint_step)
     images, points = [], []
     current = img.copy()
     for warp in geometry.warps(h, w):
         if warp.scale_index > 0 and warp.rotation_index == 0:
             current = cv2.GaussianBlur(current, (5, 5), 1.5)
+        if warp.scale_index < variant.first_scale:
+            continue
         out = cv2.warpAffine(
             current,
             warp.matrix,
@@ -59,18 +64,18 @@ def sample_features(image_width, points, feats):
 
 
 @torch.no_grad()
-def forward(net, gray):
-    """Descriptor and intermediates of one BEV image (uint8 [H, W]).
+def forward(net, gray, variant=None):
+    """Descriptor and intermediates of one BEV image (uint8 [H, W]); a geometry.Variant computes less.
 
     Returns a dict with 'warps' (25 x [3, h, w]), 'keypoints' ([25, n, 2]), 'group_features'
     ([n, 32, 5, 5]), 'local_features' ([n, 128]) and 'descriptor' ([8192]), all numpy float32.
     """
-    images, points = warp_images(gray)
+    images, points = warp_images(gray, variant)
     sampled = []
     for image, pts in zip(images, points):
         feats = net.cnn(torch.from_numpy(image)[None])
         sampled.append(sample_features(image.shape[2], pts, feats))
-    group = torch.stack(sampled, dim=2).reshape(sampled[0].shape[0], -1, 5, 5)
+    group = torch.stack(sampled, dim=2).reshape(sampled[0].shape[0], 32, -1, 5)
     local = net.group_cnn(group)
     desc = net.netvlad(local)
     return {
