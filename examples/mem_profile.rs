@@ -2,7 +2,7 @@
 //! load, run states, first and later scans, map load), with the process's resident set after each:
 //! `cargo run --release --example mem_profile -- MODEL [MAP] [RUNS]`.
 //!
-//! The counts come from a global allocator that wraps mimalloc (the binary's) and tracks live bytes;
+//! The counts come from a global allocator that wraps the binary's (bevplace_edge::memory::ALLOCATOR) and tracks live bytes;
 //! "calls" are the allocator calls (allocations and reallocations) of the phase; the memory policy is
 //! the binary's (bevplace_edge::memory).
 
@@ -38,16 +38,16 @@ fn grow(size: usize) {
 unsafe impl GlobalAlloc for Tracking {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         grow(layout.size());
-        unsafe { mimalloc::MiMalloc.alloc(layout) }
+        unsafe { bevplace_edge::memory::ALLOCATOR.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-        unsafe { mimalloc::MiMalloc.dealloc(ptr, layout) }
+        unsafe { bevplace_edge::memory::ALLOCATOR.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
         grow(new_size);
-        unsafe { mimalloc::MiMalloc.realloc(ptr, layout, new_size) }
+        unsafe { bevplace_edge::memory::ALLOCATOR.realloc(ptr, layout, new_size) }
     }
 }
 

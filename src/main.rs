@@ -2,10 +2,9 @@
 
 mod cli;
 
-/// mimalloc: tract allocates its intermediates on every scan; mimalloc serves them from pages it keeps
-/// (the system allocator's per-thread arenas grow the resident set instead, docs/model.md).
+/// The allocator of the memory policy (bevplace_edge::memory).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: bevplace_edge::memory::Allocator = bevplace_edge::memory::ALLOCATOR;
 
 fn main() -> std::process::ExitCode {
     bevplace_edge::memory::loading();
