@@ -1,6 +1,8 @@
 //! Where the memory of the global path goes: heap bytes live and at their peak in each phase (model
 //! load, run states, first and later scans, map load), with the process's resident set after each:
-//! `cargo run --release --example mem_profile -- MODEL [MAP] [RUNS]`.
+//! `cargo run --release --example mem_profile -- MODEL [MAP] [RUNS] [NODES]`. With NODES, a single
+//! ONNX graph is also run once node by node (tract, one thread) and the heap after each node is
+//! printed for the NODES nodes around the peak: where a scan's intermediates pile up.
 //!
 //! The counts come from a global allocator that wraps the binary's (bevplace_edge::memory::ALLOCATOR) and tracks live bytes;
 //! "calls" are the allocator calls (allocations and reallocations) of the phase; the memory policy is
@@ -97,6 +99,7 @@ fn main() -> anyhow::Result<()> {
     let model_path = PathBuf::from(args.get(1).expect("usage: mem_profile MODEL [MAP] [RUNS]"));
     let map_path = args.get(2).filter(|a| !a.is_empty()).map(PathBuf::from);
     let runs: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let nodes: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(0);
     bevplace_edge::memory::loading();
     let image = BevImage::read_png(std::path::Path::new("models/fixtures/bevplace-ref/scene_a.png"))?;
     phase("start", || ());
@@ -115,6 +118,58 @@ fn main() -> anyhow::Result<()> {
         phase("steady", bevplace_edge::memory::steady);
         println!("map: {} entries, {} file bytes", map.entries().len(), map.file_bytes());
         phase("scan with map", || model.describe_into(&image, &mut out))?;
+    }
+    if nodes > 0 {
+        node_trace(&model_path, &image, nodes)?;
+    }
+    Ok(())
+}
+
+/// Heap live after each node of one run of the ONNX graph at `path`; prints `around` nodes about
+/// the peak and the largest rises.
+fn node_trace(path: &std::path::Path, image: &BevImage, around: usize) -> anyhow::Result<()> {
+    use tract_onnx::prelude::*;
+    let (h, w) = (image.height(), image.width());
+    let plan = tract_onnx::onnx()
+        .model_for_path(path)?
+        .with_input_fact(0, f32::fact([1, 1, h, w]).into())?
+        .into_optimized()?;
+    let plan = plan.into_runnable_with_options(&bevplace_edge::model::run_options())?;
+    let (mut plain, mut plain_bytes, mut exotic) = (0usize, 0usize, 0usize);
+    for node in plan.model().nodes() {
+        if let Some(k) = node.op_as::<tract_core::ops::konst::Const>() {
+            if k.exotic_fact().is_some() {
+                exotic += 1;
+            } else {
+                plain += 1;
+                plain_bytes += k.val().len() * k.val().datum_type().size_of();
+            }
+        }
+    }
+    println!("plan constants: {plain} plain ({:.1} MiB), {exotic} packed", plain_bytes as f64 / (1 << 20) as f64);
+    let mut state = TypedSimpleState::new(&plan)?;
+    let pixels: Vec<f32> = image.pixels().iter().map(|&p| p as f32).collect();
+    let input = Tensor::from_shape(&[1, 1, h, w], &pixels)?;
+    let base = LIVE.load(Ordering::Relaxed);
+    let mut trace: Vec<(usize, String)> = Vec::new();
+    state.run_plan_with_eval(tvec![input.into()], |ctx, op_state, node, inputs| {
+        let out = tract_core::plan::eval(ctx, op_state, node, inputs);
+        let shapes: Vec<String> = out.iter().flatten().map(|t| format!("{:?}", t.shape())).collect();
+        trace.push((
+            LIVE.load(Ordering::Relaxed),
+            format!("{} ({}) -> {}", node.name, node.op.name(), shapes.join(", ")),
+        ));
+        out
+    })?;
+    let mib = |b: usize| b as f64 / (1 << 20) as f64;
+    let peak = (0..trace.len()).max_by_key(|&i| trace[i].0).unwrap_or(0);
+    println!(
+        "node trace: {} nodes, heap above the plan at the peak {:.1} MiB (node {peak})",
+        trace.len(),
+        mib(trace[peak].0.saturating_sub(base))
+    );
+    for (i, (live, what)) in trace.iter().enumerate().skip(peak.saturating_sub(around)).take(2 * around + 1) {
+        println!("{i:5} {:7.1} MiB  {what}", mib(live.saturating_sub(base)));
     }
     Ok(())
 }

@@ -8,4 +8,4 @@ mod split;
 
 pub use descriptor::{Descriptor, DescriptorFault, NORM_TOLERANCE};
 #[cfg(feature = "onnx")]
-pub use onnx::{model_sha256, DescriptorModel, ModelError, ModelPlan, ModelSpec};
+pub use onnx::{model_sha256, run_options, DescriptorModel, ModelError, ModelPlan, ModelSpec};

@@ -168,7 +168,7 @@ impl ModelPlan {
         let optimized = typed.into_optimized().map_err(load_error(path))?;
         let options = RunOptions {
             executor: (spec.threads > 1).then(|| multithread::Executor::multithread(spec.threads)),
-            ..Default::default()
+            ..run_options()
         };
         let plan = optimized.into_runnable_with_options(&options).map_err(load_error(path))?;
         Ok(ModelPlan { spec: spec.clone(), plan: Plan::Graph(plan), path: path.to_path_buf(), sha256 })
@@ -263,6 +263,14 @@ impl DescriptorModel {
         self.describe_into(image, &mut out)?;
         Ok(out)
     }
+}
+
+/// How every plan runs: in tract's plain depth-first node order. tract's default order
+/// ("opt ram") counts live nodes, not bytes: in the fast graph it slices and packs the inputs of all 15
+/// products of a group-CNN convolution before it runs the first, so a scan's intermediates peak at
+/// 56 MiB instead of 37 (`examples/mem_profile`'s node trace, docs/model.md).
+pub fn run_options() -> RunOptions {
+    RunOptions { skip_order_opt_ram: true, ..Default::default() }
 }
 
 /// tract 0.23.10 lets every run state keep the packed operands of its matrix products between runs
