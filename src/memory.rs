@@ -8,7 +8,7 @@
 //!
 //! - 64-bit glibc targets: glibc's allocator, one arena for all threads, blocks up to 32 MiB from the
 //!   arena instead of their own mappings, and no trimming after loading. Measured against mimalloc
-//!   (docs/model.md, "Memory"), it keeps the resident set of `run` about 60 MB lower.
+//!   (docs/model.md, "Memory"), it keeps the resident set of `run` about 80 MB lower.
 //! - elsewhere (musl, whose allocator maps every large block; 32-bit glibc, which maps every block of
 //!   more than 512 KiB): mimalloc, with purging at once while loading and never afterwards.
 //!
