@@ -26,6 +26,7 @@ import onnxruntime as ort
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tools" / "export"))
 
+import acceptance  # noqa: E402  (tools/bench, the script's own folder)
 import reference  # noqa: E402
 
 SEQUENCES = {
@@ -125,9 +126,7 @@ def speeds(binary, models, image, rounds, runs):
     times = {m: [] for m in models}
     for _ in range(rounds):
         for m in models:
-            cmd = [str(binary), "bench", "--model", str(m), "--threads", "2", "--runs", str(runs), "--json"]
-            out = subprocess.run(cmd + ["--image", str(image)], check=True, capture_output=True, text=True, cwd=ROOT)
-            times[m].append(json.loads(out.stdout.strip().splitlines()[-1])["inference_ms_median"])
+            times[m].append(acceptance.tract_images(binary, m, [image], 2, runs)[0])
     return {m: float(np.median(v)) for m, v in times.items()}
 
 
