@@ -68,15 +68,36 @@ pub struct TrackEvalArgs {
     odometry_only: bool,
 }
 
+/// The odometry's figures both summaries report: KITTI drift against the poses, cost and breaks.
 #[derive(serde::Serialize)]
-struct OdometrySummary {
-    frames: usize,
+struct OdometryFigures {
     drift_translation_pct: f64,
     drift_yaw_deg_per_100m: f64,
     drift_pairs: usize,
     track_ms_median: f64,
     track_ms_p99: f64,
     track_breaks: usize,
+}
+
+impl OdometryFigures {
+    fn new(truth: &[Pose2], odometry: &[Option<(u32, Pose2)>], track_ms: &[f64], breaks: usize) -> Self {
+        let (drift_translation_pct, drift_yaw_deg_per_100m, drift_pairs) = relative_drift(truth, odometry);
+        OdometryFigures {
+            drift_translation_pct,
+            drift_yaw_deg_per_100m,
+            drift_pairs,
+            track_ms_median: quantile(track_ms, 0.5),
+            track_ms_p99: quantile(track_ms, 0.99),
+            track_breaks: breaks,
+        }
+    }
+}
+
+#[derive(serde::Serialize)]
+struct OdometrySummary {
+    frames: usize,
+    #[serde(flatten)]
+    odometry: OdometryFigures,
     /// Median registration score of the tracked steps.
     score_median: f64,
 }
@@ -94,12 +115,8 @@ struct Summary {
     yaw_error_median_deg: f64,
     yaw_error_p99_deg: f64,
     within_3_sigma: f64,
-    drift_translation_pct: f64,
-    drift_yaw_deg_per_100m: f64,
-    drift_pairs: usize,
-    track_ms_median: f64,
-    track_ms_p99: f64,
-    track_breaks: usize,
+    #[serde(flatten)]
+    odometry: OdometryFigures,
     relocalisations: u8,
     uncovered_frames: usize,
     uncovered_fixed: usize,
@@ -225,7 +242,6 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     }
 
     let truth: Vec<Pose2> = rows.iter().map(|r| r.truth).collect();
-    let (drift_t, drift_r, drift_pairs) = relative_drift(&truth, &odometry);
     let first_fix = rows.iter().position(|r| r.fix.is_some());
     let after: &[Row] = first_fix.map_or(&[], |i| &rows[i..]);
     let fixed_after = after.iter().filter(|r| r.fix.is_some()).count();
@@ -253,12 +269,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
             let inside = fixed.iter().filter(|r| r.fix.zip(r.sigma_m).is_some_and(|(f, s)| f.1 <= 3.0 * s)).count();
             inside as f64 / fixed.len().max(1) as f64
         },
-        drift_translation_pct: drift_t,
-        drift_yaw_deg_per_100m: drift_r,
-        drift_pairs,
-        track_ms_median: quantile(&track_ms, 0.5),
-        track_ms_p99: quantile(&track_ms, 0.99),
-        track_breaks: breaks,
+        odometry: OdometryFigures::new(&truth, &odometry, &track_ms, breaks),
         relocalisations: tracker.resets(),
         uncovered_frames: uncovered.len(),
         uncovered_fixed: uncovered_errors.len(),
@@ -291,7 +302,11 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
         );
         println!(
             "odometry alone: drift {:.3} % and {:.3} deg/100 m over {} KITTI segments; tracking {:.2} ms median, {} breaks",
-            s.drift_translation_pct, s.drift_yaw_deg_per_100m, s.drift_pairs, s.track_ms_median, s.track_breaks
+            s.odometry.drift_translation_pct,
+            s.odometry.drift_yaw_deg_per_100m,
+            s.odometry.drift_pairs,
+            s.odometry.track_ms_median,
+            s.odometry.track_breaks
         );
         println!(
             "global: {} started, latency median {:.0} ms (inference {:.0} ms); {} relocalisations; outcomes {}",
@@ -334,15 +349,9 @@ fn odometry_only(args: &TrackEvalArgs, track: &TrackConfig) -> anyhow::Result<()
     if let Some(dir) = &args.plots {
         write_outputs(dir, &rows)?;
     }
-    let (drift_t, drift_r, drift_pairs) = relative_drift(&truth, &odom);
     let s = OdometrySummary {
         frames: indices.len(),
-        drift_translation_pct: drift_t,
-        drift_yaw_deg_per_100m: drift_r,
-        drift_pairs,
-        track_ms_median: quantile(&track_ms, 0.5),
-        track_ms_p99: quantile(&track_ms, 0.99),
-        track_breaks: breaks,
+        odometry: OdometryFigures::new(&truth, &odom, &track_ms, breaks),
         score_median: quantile(&scores, 0.5),
     };
     if args.json {
@@ -352,12 +361,12 @@ fn odometry_only(args: &TrackEvalArgs, track: &TrackConfig) -> anyhow::Result<()
             "{} frames: odometry drift {:.3} % and {:.3} deg/100 m over {} KITTI segments; tracking {:.2} ms median \
              ({:.2} p99), {} breaks",
             s.frames,
-            s.drift_translation_pct,
-            s.drift_yaw_deg_per_100m,
-            s.drift_pairs,
-            s.track_ms_median,
-            s.track_ms_p99,
-            s.track_breaks
+            s.odometry.drift_translation_pct,
+            s.odometry.drift_yaw_deg_per_100m,
+            s.odometry.drift_pairs,
+            s.odometry.track_ms_median,
+            s.odometry.track_ms_p99,
+            s.odometry.track_breaks
         );
     }
     Ok(())
