@@ -6,9 +6,10 @@
 //! kept for reuse, so that a scan makes no system calls for memory (no mmap, munmap, madvise or brk)
 //! and the resident set stays at the largest scan's working set plus the allocator's fragmentation.
 //!
-//! - 64-bit glibc targets: glibc's allocator, one arena for all threads, blocks up to 32 MiB from the
-//!   arena instead of their own mappings, and no trimming after loading. Measured against mimalloc
-//!   (docs/model.md, "Memory"), it keeps the resident set of `run` about 80 MB lower.
+//! - 64-bit glibc targets: blocks of 32 KiB or more in an address range of their own, lowest address
+//!   first (`large.rs`); the others from glibc's allocator, one arena for all threads, no mappings of
+//!   their own and no trimming after loading. Measured (docs/model.md, "Memory"): the range keeps the
+//!   resident set of `run` about 40 MB below glibc's allocator alone, which was 80 MB below mimalloc.
 //! - elsewhere (musl, whose allocator maps every large block; 32-bit glibc, which maps every block of
 //!   more than 512 KiB): mimalloc, with purging at once while loading and never afterwards.
 //!
@@ -16,13 +17,76 @@
 //! `MIMALLOC_PURGE_DELAY` (mimalloc) is set in the environment, the allocator's own reading stands.
 
 #[cfg(all(target_env = "gnu", target_pointer_width = "64"))]
+mod large;
+
+#[cfg(all(target_env = "gnu", target_pointer_width = "64"))]
 mod policy {
+    use std::alloc::{GlobalAlloc, Layout, System};
     use std::os::raw::c_int;
 
-    /// The binary's allocator: glibc's.
-    pub type Allocator = std::alloc::System;
+    use super::large;
+
+    /// The binary's allocator: blocks of [`large::MIN_BLOCK`] or more from the large-block range
+    /// (`large.rs`), the others from glibc.
+    pub struct Allocator;
     /// The binary's allocator.
-    pub const ALLOCATOR: Allocator = std::alloc::System;
+    pub const ALLOCATOR: Allocator = Allocator;
+
+    // SAFETY: every block comes from `large` or from System and goes back to the one it came from
+    // (`large::owns`); both return blocks of the layout's size and alignment.
+    unsafe impl GlobalAlloc for Allocator {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            match large::alloc(layout.size(), layout.align()) {
+                Some(ptr) => ptr,
+                // SAFETY: the caller's layout, passed on.
+                None => unsafe { System.alloc(layout) },
+            }
+        }
+
+        unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+            match large::alloc(layout.size(), layout.align()) {
+                Some(ptr) => {
+                    // SAFETY: the block has layout.size() writable bytes.
+                    unsafe { ptr.write_bytes(0, layout.size()) };
+                    ptr
+                }
+                // SAFETY: the caller's layout, passed on.
+                None => unsafe { System.alloc_zeroed(layout) },
+            }
+        }
+
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            if large::owns(ptr) {
+                large::dealloc(ptr, layout.size());
+            } else {
+                // SAFETY: a block System gave for this layout.
+                unsafe { System.dealloc(ptr, layout) }
+            }
+        }
+
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let ours = large::owns(ptr);
+            if !ours && new_size < large::MIN_BLOCK {
+                // SAFETY: a block System gave for this layout, resized by System.
+                return unsafe { System.realloc(ptr, layout, new_size) };
+            }
+            if ours && large::fits_in_place(layout.size(), new_size) {
+                return ptr;
+            }
+            // SAFETY: the caller guarantees new_size > 0 and a valid size for this alignment.
+            let new_layout = unsafe { Layout::from_size_align_unchecked(new_size, layout.align()) };
+            // SAFETY: a fresh block of new_layout; the old block is valid for layout.size() bytes and
+            // does not overlap it.
+            unsafe {
+                let new = self.alloc(new_layout);
+                if !new.is_null() {
+                    std::ptr::copy_nonoverlapping(ptr, new, layout.size().min(new_size));
+                    self.dealloc(ptr, layout);
+                }
+                new
+            }
+        }
+    }
 
     /// Largest block served from the arena (glibc's upper limit on 64-bit).
     const MMAP_THRESHOLD: c_int = 32 << 20;
@@ -37,10 +101,16 @@ mod policy {
     }
 
     pub fn loading() {
+        large::release_freed();
         set(libc::M_ARENA_MAX, "MALLOC_ARENA_MAX", 1);
     }
 
+    pub fn large_range() -> Option<super::LargeRange> {
+        Some(large::usage())
+    }
+
     pub fn steady() {
+        large::keep_freed();
         // SAFETY: malloc_trim only returns free memory to the system; valid at any time.
         unsafe { libc::malloc_trim(0) };
         set(libc::M_MMAP_THRESHOLD, "MALLOC_MMAP_THRESHOLD_", MMAP_THRESHOLD);
@@ -70,6 +140,10 @@ mod policy {
         set_purge_delay(0);
     }
 
+    pub fn large_range() -> Option<super::LargeRange> {
+        None
+    }
+
     pub fn steady() {
         // SAFETY: a plain call into mimalloc's API, valid at any time on any thread.
         unsafe { libmimalloc_sys::mi_collect(true) };
@@ -87,4 +161,22 @@ pub fn loading() {
 /// After loading: hand back what loading freed, then keep freed memory for reuse.
 pub fn steady() {
     policy::steady();
+}
+
+/// What the large-block range (`large.rs`) holds, in bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct LargeRange {
+    /// In blocks now.
+    pub live: usize,
+    /// In blocks at most since loaded ([`steady`]).
+    pub peak: usize,
+    /// Below the highest block ever: the most of the range that can be resident.
+    pub extent: usize,
+    /// Freed but lost for reuse (more separate free ranges than could be tracked).
+    pub lost: usize,
+}
+
+/// What the large-block range holds; None where the binary has none (mimalloc builds).
+pub fn large_range() -> Option<LargeRange> {
+    policy::large_range()
 }
