@@ -77,7 +77,7 @@ fn phase<T>(name: &str, f: impl FnOnce() -> T) -> T {
     let mib = |b: usize| b as f64 / (1 << 20) as f64;
     let live = LIVE.load(Ordering::Relaxed);
     println!(
-        "{name:>13}: heap {:6.1} MiB ({:+6.1}), peak {:6.1} (+{:5.1}); {:7} calls, {:3} of >= 1 MiB ({:5.1} MiB, largest {:4.1}); RSS {:6.1} MiB (anon {:6.1}, file {:5.1}), peak {:6.1}",
+        "{name:>13}: heap {:6.1} MiB ({:+6.1}), peak {:6.1} (+{:5.1}); {:7} calls, {:3} of >= 1 MiB ({:5.1} MiB, largest {:4.1}); RSS {:6.1} MiB (anon {:6.1}, file {:5.1}), peak {:6.1}{}",
         mib(live),
         mib(live) - mib(before),
         mib(PEAK.load(Ordering::Relaxed)),
@@ -89,7 +89,16 @@ fn phase<T>(name: &str, f: impl FnOnce() -> T) -> T {
         status_kb("VmRSS:") as f64 / 1024.0,
         status_kb("RssAnon:") as f64 / 1024.0,
         status_kb("RssFile:") as f64 / 1024.0,
-        status_kb("VmHWM:") as f64 / 1024.0
+        status_kb("VmHWM:") as f64 / 1024.0,
+        bevplace_edge::memory::large_range()
+            .map(|r| format!(
+                "; large blocks {:.1} MiB (peak {:.1}) in a range of {:.1}, lost {:.1}",
+                mib(r.live),
+                mib(r.peak),
+                mib(r.extent),
+                mib(r.lost)
+            ))
+            .unwrap_or_default()
     );
     out
 }
@@ -130,10 +139,9 @@ fn main() -> anyhow::Result<()> {
 fn node_trace(path: &std::path::Path, image: &BevImage, around: usize) -> anyhow::Result<()> {
     use tract_onnx::prelude::*;
     let (h, w) = (image.height(), image.width());
-    let plan = tract_onnx::onnx()
-        .model_for_path(path)?
-        .with_input_fact(0, f32::fact([1, 1, h, w]).into())?
-        .into_optimized()?;
+    let plan =
+        tract_onnx::onnx().model_for_path(path)?.with_input_fact(0, f32::fact([1, 1, h, w]).into())?.into_typed()?;
+    let plan = bevplace_edge::model::optimize(plan)?;
     let plan = plan.into_runnable_with_options(&bevplace_edge::model::run_options())?;
     let (mut plain, mut plain_bytes, mut exotic) = (0usize, 0usize, 0usize);
     for node in plan.model().nodes() {

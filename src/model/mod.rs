@@ -4,8 +4,12 @@ mod descriptor;
 #[cfg(feature = "onnx")]
 mod onnx;
 #[cfg(feature = "onnx")]
+mod optimize;
+#[cfg(feature = "onnx")]
 mod split;
 
 pub use descriptor::{Descriptor, DescriptorFault, NORM_TOLERANCE};
 #[cfg(feature = "onnx")]
 pub use onnx::{model_sha256, run_options, DescriptorModel, ModelError, ModelPlan, ModelSpec};
+#[cfg(feature = "onnx")]
+pub use optimize::{optimize, share_packed_weights};

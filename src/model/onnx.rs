@@ -165,7 +165,7 @@ impl ModelPlan {
                 out.datum_type, out_shape, spec.descriptor_dim
             )));
         }
-        let optimized = typed.into_optimized().map_err(load_error(path))?;
+        let optimized = super::optimize(typed).map_err(load_error(path))?;
         let options = RunOptions {
             executor: (spec.threads > 1).then(|| multithread::Executor::multithread(spec.threads)),
             ..run_options()

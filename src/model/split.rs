@@ -148,7 +148,7 @@ fn load_part(folder: &Path, part: &Part, inputs: &[TVec<usize>]) -> Result<Arc<T
     if typed.output_fact(0).map_err(tract_error)?.datum_type != f32::datum_type() {
         return Err(error("output is not f32".into()));
     }
-    typed.into_optimized().and_then(|m| m.into_runnable_with_options(&super::onnx::run_options())).map_err(tract_error)
+    super::optimize(typed).and_then(|m| m.into_runnable_with_options(&super::onnx::run_options())).map_err(tract_error)
 }
 
 /// One lane's run states: extractor, sampler and group CNN.
