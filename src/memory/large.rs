@@ -18,8 +18,9 @@ use std::sync::Mutex;
 pub const MIN_BLOCK: usize = 32 << 10;
 /// Blocks are whole pages.
 const PAGE: usize = 4096;
-/// Address range reserved for large blocks (no memory is committed until a page is written).
-const RESERVE: usize = 64 << 30;
+/// Address range reserved for large blocks (no memory is committed until a page is written). Where
+/// it cannot be reserved (a `ulimit -v`, strict overcommit) or is full, blocks come from glibc.
+const RESERVE: usize = 4 << 30;
 /// Most free ranges tracked at once (a scan has a few hundred large blocks live at most).
 const MAX_FREE: usize = 4096;
 
