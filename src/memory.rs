@@ -13,6 +13,10 @@
 //! - elsewhere (musl, whose allocator maps every large block; 32-bit glibc, which maps every block of
 //!   more than 512 KiB): mimalloc, with purging at once while loading and never afterwards.
 //!
+//! At [`steady`] the binary's own code and read-only data are also handed back (`MADV_PAGEOUT` on its
+//! read-only file mappings, Linux): most of those pages belong to the parsers and optimisers that only
+//! loading runs; the code a scan runs is read back on its first use and stays.
+//!
 //! Where `MALLOC_ARENA_MAX`, `MALLOC_MMAP_THRESHOLD_`, `MALLOC_TRIM_THRESHOLD_` (glibc) or
 //! `MIMALLOC_PURGE_DELAY` (mimalloc) is set in the environment, the allocator's own reading stands.
 
@@ -158,9 +162,50 @@ pub fn loading() {
     policy::loading();
 }
 
-/// After loading: hand back what loading freed, then keep freed memory for reuse.
+/// After loading: hand back what loading freed and the code only loading ran, then keep freed memory
+/// for reuse.
 pub fn steady() {
     policy::steady();
+    #[cfg(target_os = "linux")]
+    release_code();
+}
+
+/// `MADV_PAGEOUT` on the read-only mappings of the running executable (kernels before 5.4 refuse it:
+/// then the pages stay, as before). Returns the bytes advised.
+#[cfg(target_os = "linux")]
+fn release_code() -> usize {
+    let (Ok(exe), Ok(maps)) = (std::fs::read_link("/proc/self/exe"), std::fs::read_to_string("/proc/self/maps")) else {
+        return 0;
+    };
+    let mut advised = 0;
+    for (start, end) in read_only_mappings(&maps, &exe.to_string_lossy()) {
+        // SAFETY: a whole mapping of this process's executable file, never written (no write
+        // permission): paging it out only makes its next read fault the page back in from the file.
+        if unsafe { libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_PAGEOUT) } == 0 {
+            advised += end - start;
+        }
+    }
+    log::debug!("handed back {} KiB of the executable's pages after loading", advised >> 10);
+    advised
+}
+
+/// The (start, end) of the mappings of `path` in /proc/self/maps text that are not writable.
+#[cfg(any(target_os = "linux", test))]
+fn read_only_mappings(maps: &str, path: &str) -> Vec<(usize, usize)> {
+    maps.lines()
+        .filter_map(|line| {
+            let mut fields = line.split_ascii_whitespace();
+            let range = fields.next()?;
+            let perms = fields.next()?;
+            let name = fields.nth(3)?;
+            if name != path || perms.as_bytes().get(1) != Some(&b'-') {
+                return None;
+            }
+            let (start, end) = range.split_once('-')?;
+            let (start, end) = (usize::from_str_radix(start, 16).ok()?, usize::from_str_radix(end, 16).ok()?);
+            (start < end).then_some((start, end))
+        })
+        .collect()
 }
 
 /// What the large-block range (`large.rs`) holds, in bytes.
@@ -179,4 +224,42 @@ pub struct LargeRange {
 /// What the large-block range holds; None where the binary has none (mimalloc builds).
 pub fn large_range() -> Option<LargeRange> {
     policy::large_range()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::read_only_mappings;
+
+    #[test]
+    fn only_the_executables_unwritable_mappings_are_chosen() {
+        let maps = "\
+55d0a000-55d0b000 r--p 00000000 fe:01 123 /opt/bevplace-edge
+55d0b000-55e0b000 r-xp 00001000 fe:01 123 /opt/bevplace-edge
+55e0b000-55e1b000 rw-p 00101000 fe:01 123 /opt/bevplace-edge
+55e1b000-55e2b000 r-xp 00000000 fe:01 124 /opt/bevplace-edge-old
+7f00000-7f10000 rw-p 00000000 00:00 0
+7f10000-7f20000 r-xp 00000000 fe:01 9 /usr/lib/libc.so.6
+bad line
+ffff-1000 r-xp 0 0 0 /opt/bevplace-edge
+";
+        assert_eq!(
+            read_only_mappings(maps, "/opt/bevplace-edge"),
+            vec![(0x55d0a000, 0x55d0b000), (0x55d0b000, 0x55e0b000)]
+        );
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn the_running_test_binary_has_code_to_hand_back() {
+        let exe = std::fs::read_link("/proc/self/exe").unwrap();
+        let maps = std::fs::read_to_string("/proc/self/maps").unwrap();
+        let mappings = read_only_mappings(&maps, &exe.to_string_lossy());
+        assert!(mappings.iter().any(|&(start, end)| {
+            let here = the_running_test_binary_has_code_to_hand_back as *const () as usize;
+            (start..end).contains(&here)
+        }));
+        // Kernels before 5.4 refuse MADV_PAGEOUT for every mapping; others take all of them.
+        let total: usize = mappings.iter().map(|(start, end)| end - start).sum();
+        assert!([0, total].contains(&super::release_code()));
+    }
 }
