@@ -1,0 +1,76 @@
+"""Peak resident set of `bevplace-edge run` on the shipped capture, for several builds and maps in one
+invocation: each round runs every build with every map (builds alternate, so a slow phase of the
+machine hits all of them), `/usr/bin/time -v` reads the peak; prints the median per cell and the rounds.
+
+    python3 tools/bench/rss_table.py --model M --build NAME=BINARY... --map NAME=MAP... \
+        [--config config/replay-demo.toml] [--rounds 3] [--json]
+
+The model and the maps must belong together (a map records its model's sha256; `run` refuses others).
+"""
+
+import argparse
+import json
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PEAK = re.compile(r"Maximum resident set size \(kbytes\): (\d+)")
+
+
+def named(text):
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"expected NAME=PATH, got {text!r}")
+    return name, Path(path).resolve()
+
+
+def peak_rss_kb(binary, config, model, map_path):
+    """One `run` to the end of the capture; its peak resident set in kB."""
+    cmd = ["/usr/bin/time", "-v", str(binary), "run", "--config", str(config)]
+    cmd += ["--set", f'model.path="{model}"', "--set", f'map.path="{map_path}"']
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if done.returncode != 0:
+        sys.exit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+    found = PEAK.search(done.stderr)
+    if not found:
+        sys.exit(f"no peak resident set in the output of {' '.join(cmd)}")
+    return int(found.group(1))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", required=True, type=Path)
+    ap.add_argument("--build", required=True, action="append", type=named, help="NAME=BINARY")
+    ap.add_argument("--map", required=True, action="append", type=named, help="NAME=MAP")
+    ap.add_argument("--config", type=Path, default=ROOT / "config" / "replay-demo.toml")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    model, config = args.model.resolve(), args.config.resolve()
+
+    peaks = {(b, m): [] for b, _ in args.build for m, _ in args.map}
+    for _ in range(args.rounds):
+        for map_name, map_path in args.map:
+            for build_name, binary in args.build:
+                peaks[build_name, map_name].append(peak_rss_kb(binary, config, model, map_path))
+
+    if args.json:
+        for (b, m), values in peaks.items():
+            print(json.dumps({"build": b, "map": m, "peak_rss_kb_median": statistics.median(values), "rounds": values}))
+        return
+    print("| build | " + " | ".join(m for m, _ in args.map) + " |")
+    print("|---|" + "---|" * len(args.map))
+    for b, _ in args.build:
+        cells = []
+        for m, _ in args.map:
+            values = peaks[b, m]
+            rounds = " / ".join(f"{v:,}" for v in values)
+            cells.append(f"{statistics.median(values):,.0f} kB = {statistics.median(values) / 1024:.1f} MiB ({rounds})")
+        print(f"| {b} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
