@@ -30,7 +30,8 @@ def named(text):
 def peak_rss_kb(binary, config, model, map_path):
     """One `run` to the end of the capture; its peak resident set in kB."""
     cmd = ["/usr/bin/time", "-v", str(binary), "run", "--config", str(config)]
-    cmd += ["--set", f'model.path="{model}"', "--set", f'map.path="{map_path}"']
+    # --set takes TOML values; a JSON string is a TOML basic string (quotes and backslashes escaped).
+    cmd += ["--set", f"model.path={json.dumps(str(model))}", "--set", f"map.path={json.dumps(str(map_path))}"]
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if done.returncode != 0:
         sys.exit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
@@ -67,8 +68,9 @@ def main():
         cells = []
         for m, _ in args.map:
             values = peaks[b, m]
+            median = statistics.median(values)
             rounds = " / ".join(f"{v:,}" for v in values)
-            cells.append(f"{statistics.median(values):,.0f} kB = {statistics.median(values) / 1024:.1f} MiB ({rounds})")
+            cells.append(f"{median:,.0f} kB = {median / 1024:.1f} MiB ({rounds})")
         print(f"| {b} | " + " | ".join(cells) + " |")
 
 
