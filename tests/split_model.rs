@@ -15,10 +15,11 @@ use common::{root, skip};
 
 static EXPORT: Mutex<()> = Mutex::new(());
 
-/// `export.py --split 2 [ARGS]` into the ignored `target/models/NAME`; `None` (after a skip line)
-/// without torch.
-fn split_model(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
-    let mut all: Vec<&std::ffi::OsStr> = vec!["--split".as_ref(), "2".as_ref()];
+/// `export.py --split LANES [ARGS]` into the ignored `target/models/NAME`; `None` (after a skip
+/// line) without torch.
+fn split_model(test: &str, name: &str, lanes: u32, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
+    let lanes = std::ffi::OsString::from(lanes.to_string());
+    let mut all: Vec<&std::ffi::OsStr> = vec!["--split".as_ref(), lanes.as_os_str()];
     all.extend_from_slice(args);
     export(test, name, &all)
 }
@@ -75,11 +76,14 @@ fn min_cosine(a: &mut DescriptorModel, b: &mut DescriptorModel, images: &[PathBu
 #[test]
 fn seeded_split_model_reproduces_fixtures_and_fast_graph() {
     let test = "seeded_split_model_reproduces_fixtures_and_fast_graph";
-    let Some(split) = split_model(test, "bevplace-ref-split", &[]) else { return };
     let images = fixture_images();
     let expected = npy::read_f32(&root().join("models/fixtures/bevplace-ref/expected.npy")).unwrap();
     let mut fast = DescriptorModel::load(&root().join("models/bevplace-ref-fast.onnx"), &ModelSpec::default()).unwrap();
-    for threads in [1, 2] {
+    // 4 lanes on 2 threads: two lanes a thread, one after the other.
+    for (lanes, name, threads) in
+        [(2, "bevplace-ref-split", 1), (2, "bevplace-ref-split", 2), (4, "bevplace-ref-split4", 2)]
+    {
+        let Some(split) = split_model(test, name, lanes, &[]) else { return };
         let spec = ModelSpec { threads, ..ModelSpec::default() };
         let mut model = DescriptorModel::load(&split, &spec).unwrap();
         let dim = spec.descriptor_dim;
@@ -90,9 +94,11 @@ fn seeded_split_model_reproduces_fixtures_and_fast_graph() {
             worst = worst.min(got.cosine(&want));
         }
         let to_fast = min_cosine(&mut model, &mut fast, &images);
-        println!("split, {threads} threads: min cosine {worst:.9} to the fixtures, {to_fast:.9} to the fast graph");
-        assert!(worst >= 0.999_999, "{threads} threads: min cosine to the fixtures {worst}");
-        assert!(to_fast >= 0.999_99, "{threads} threads: min cosine to the fast graph {to_fast}");
+        println!(
+            "split, {lanes} lanes, {threads} threads: min cosine {worst:.9} to the fixtures, {to_fast:.9} to the fast graph"
+        );
+        assert!(worst >= 0.999_999, "{lanes} lanes, {threads} threads: min cosine to the fixtures {worst}");
+        assert!(to_fast >= 0.999_99, "{lanes} lanes, {threads} threads: min cosine to the fast graph {to_fast}");
     }
 }
 
@@ -102,7 +108,8 @@ fn paper_split_model_agrees_with_fast_graph_and_authors() {
     let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
     let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
     let ckpt = shared.join("checkpoints/bevplace_paper_kitti.pth.tar");
-    let Some(split) = split_model(test, "bevplace-paper-split", &["--checkpoint".as_ref(), ckpt.as_os_str()]) else {
+    let Some(split) = split_model(test, "bevplace-paper-split4", 4, &["--checkpoint".as_ref(), ckpt.as_os_str()])
+    else {
         return;
     };
     let fast_args: [&std::ffi::OsStr; 3] = ["--fast".as_ref(), "--checkpoint".as_ref(), ckpt.as_os_str()];

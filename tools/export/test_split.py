@@ -46,7 +46,7 @@ def compare(params, imgs, lanes, size=151):
     return worst
 
 
-@pytest.mark.parametrize("lanes", [2, 3])
+@pytest.mark.parametrize("lanes", [2, 3, 4])
 def test_split_equals_fast_on_seeded_weights(lanes):
     params = graph.params_from_net(seeded.seeded_net(0, 151))
     compare(params, images()[:4], lanes)
