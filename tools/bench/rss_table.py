@@ -2,10 +2,11 @@
 invocation: each round runs every build with every map (builds alternate, so a slow phase of the
 machine hits all of them), `/usr/bin/time -v` reads the peak; prints the median per cell and the rounds.
 
-    python3 tools/bench/rss_table.py --model M --build NAME=BINARY... --map NAME=MAP... \
+    python3 tools/bench/rss_table.py --build NAME=BINARY... (--model M --map NAME=MAP... | --case NAME=MODEL,MAP...) \
         [--config config/replay-demo.toml] [--rounds 3] [--json]
 
-The model and the maps must belong together (a map records its model's sha256; `run` refuses others).
+The columns are the maps (all with --model) or the cases (each its own model and map). A map and its
+model must belong together (a map records its model's sha256; `run` refuses others).
 """
 
 import argparse
@@ -27,6 +28,14 @@ def named(text):
     return name, Path(path).resolve()
 
 
+def case(text):
+    name, sep, paths = text.partition("=")
+    model, comma, map_path = paths.partition(",")
+    if not sep or not name or not comma or not model or not map_path:
+        raise argparse.ArgumentTypeError(f"expected NAME=MODEL,MAP, got {text!r}")
+    return name, (Path(model).resolve(), Path(map_path).resolve())
+
+
 def peak_rss_kb(binary, config, model, map_path):
     """One `run` to the end of the capture; its peak resident set in kB."""
     cmd = ["/usr/bin/time", "-v", str(binary), "run", "--config", str(config)]
@@ -43,30 +52,34 @@ def peak_rss_kb(binary, config, model, map_path):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", required=True, type=Path)
+    ap.add_argument("--model", type=Path, help="the model of every --map")
     ap.add_argument("--build", required=True, action="append", type=named, help="NAME=BINARY")
-    ap.add_argument("--map", required=True, action="append", type=named, help="NAME=MAP")
+    ap.add_argument("--map", action="append", default=[], type=named, help="NAME=MAP (with --model)")
+    ap.add_argument("--case", action="append", default=[], type=case, help="NAME=MODEL,MAP")
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "replay-demo.toml")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    model, config = args.model.resolve(), args.config.resolve()
+    if bool(args.map) == bool(args.case) or bool(args.map) != bool(args.model):
+        ap.error("give either --model with --map, or --case")
+    config = args.config.resolve()
+    columns = [(name, (args.model.resolve(), path)) for name, path in args.map] + args.case
 
-    peaks = {(b, m): [] for b, _ in args.build for m, _ in args.map}
+    peaks = {(b, c): [] for b, _ in args.build for c, _ in columns}
     for _ in range(args.rounds):
-        for map_name, map_path in args.map:
+        for column, (model, map_path) in columns:
             for build_name, binary in args.build:
-                peaks[build_name, map_name].append(peak_rss_kb(binary, config, model, map_path))
+                peaks[build_name, column].append(peak_rss_kb(binary, config, model, map_path))
 
     if args.json:
         for (b, m), values in peaks.items():
             print(json.dumps({"build": b, "map": m, "peak_rss_kb_median": statistics.median(values), "rounds": values}))
         return
-    print("| build | " + " | ".join(m for m, _ in args.map) + " |")
-    print("|---|" + "---|" * len(args.map))
+    print("| build | " + " | ".join(c for c, _ in columns) + " |")
+    print("|---|" + "---|" * len(columns))
     for b, _ in args.build:
         cells = []
-        for m, _ in args.map:
+        for m, _ in columns:
             values = peaks[b, m]
             median = statistics.median(values)
             rounds = " / ".join(f"{v:,}" for v in values)
