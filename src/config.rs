@@ -138,6 +138,30 @@ impl SensorConfig {
         }
     }
 
+    /// Range checks.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |s: String| Err(ConfigError::Invalid(s));
+        let s = self;
+        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m && s.max_range_m <= 1000.0;
+        if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
+            return bad("sensor: need 0 <= min_range_m < max_range_m <= 1000 and 0 <= min_coverage <= 1".into());
+        }
+        let most_points = s.max_points();
+        if !(1..=most_points).contains(&s.min_points) {
+            let model = s.model.map_or("sensor's", |m| m.name());
+            return bad(format!(
+                "sensor.min_points must be 1 to {most_points} (the most points one {model} scan holds)"
+            ));
+        }
+        if !(0.0..360.0).contains(&s.cut_deg) {
+            return bad("sensor.cut_deg must be within [0, 360)".into());
+        }
+        if s.azimuth_window_deg.is_some_and(|w| w.iter().any(|d| !(0.0..=360.0).contains(d))) {
+            return bad("sensor.azimuth_window_deg: both ends within [0, 360]".into());
+        }
+        Ok(())
+    }
+
     /// The azimuth window in the decoder's units.
     pub fn azimuth_window(&self) -> Option<AzimuthWindow> {
         let cdeg = |d: f32| ((d * 100.0).round() as u16) % 36_000;
@@ -196,13 +220,13 @@ impl std::str::FromStr for ReturnMode {
     }
 }
 fn default_min_range() -> f32 {
-    0.4
+    crate::sensor::DecoderConfig::default().min_range_m
 }
 fn default_max_range() -> f32 {
-    200.0
+    crate::sensor::DecoderConfig::default().max_range_m
 }
 fn default_coverage() -> f32 {
-    0.95
+    crate::sensor::AssemblerConfig::for_any_model().min_coverage
 }
 fn default_min_points() -> usize {
     2000
@@ -308,6 +332,37 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
+    /// What the loaded model must take and give, and how many threads one inference uses.
+    pub fn spec(&self) -> crate::model::ModelSpec {
+        crate::model::ModelSpec {
+            input_height: self.input_height,
+            input_width: self.input_width,
+            descriptor_dim: self.descriptor_dim,
+            threads: self.threads,
+        }
+    }
+
+    /// Range checks.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let sides = 1..=ModelConfig::MAX_INPUT_SIDE;
+        if !(1..=ModelConfig::MAX_THREADS).contains(&self.threads)
+            || !(1..=ModelConfig::MAX_DESCRIPTOR_DIM).contains(&self.descriptor_dim)
+            || !sides.contains(&self.input_height)
+            || !sides.contains(&self.input_width)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "model: threads must be 1 to {}, descriptor_dim 1 to {}, input_height and input_width 1 to {}",
+                ModelConfig::MAX_THREADS,
+                ModelConfig::MAX_DESCRIPTOR_DIM,
+                ModelConfig::MAX_INPUT_SIDE
+            )));
+        }
+        if !(1..=16).contains(&self.workers) {
+            return Err(ConfigError::Invalid("model.workers must be 1 to 16".into()));
+        }
+        Ok(())
+    }
+
     /// Most `threads` of one inference call (far above any edge computer's cores; each is a thread
     /// the executor starts).
     pub const MAX_THREADS: usize = 256;
@@ -322,10 +377,10 @@ fn default_workers() -> usize {
 }
 
 fn default_side() -> usize {
-    151
+    crate::model::ModelSpec::default().input_height
 }
 fn default_dim() -> usize {
-    8192
+    crate::model::ModelSpec::default().descriptor_dim
 }
 fn default_threads() -> usize {
     2
@@ -367,6 +422,26 @@ impl MapConfig {
     /// Default of `accept_registration_score` (docs/register.md: every wrong registration measured
     /// scored at most 0.57; 99% of true pairs score above 0.70).
     pub const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
+}
+
+impl MapConfig {
+    /// Range checks.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        // `inf` accepts every match (the evaluation commands' `--set map.accept_feature_distance=inf`).
+        if !(self.accept_feature_distance > 0.0 && self.accept_feature_distance <= 2.0
+            || self.accept_feature_distance == f64::INFINITY)
+        {
+            return Err(ConfigError::Invalid(
+                "map.accept_feature_distance must be in (0, 2]: unit descriptors are at most 2 apart".into(),
+            ));
+        }
+        if self.register_top_k > 64 || !(-1.0..=1.0).contains(&self.accept_registration_score) {
+            return Err(ConfigError::Invalid(
+                "map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into(),
+            ));
+        }
+        Ok(())
+    }
 }
 
 fn default_accept_unregistered() -> f64 {
@@ -636,10 +711,10 @@ pub struct MavlinkConfig {
 }
 
 fn default_sysid() -> u8 {
-    1
+    crate::output::mavlink::MavlinkConfig::default().system_id
 }
 fn default_compid() -> u8 {
-    197
+    crate::output::mavlink::MavlinkConfig::default().component_id
 }
 fn default_messages() -> Vec<MavlinkMessage> {
     vec![MavlinkMessage::Odometry]
@@ -690,7 +765,7 @@ pub struct CanConfig {
 }
 
 fn default_priority() -> u8 {
-    16
+    crate::output::dronecan::DroneCanConfig::default().priority
 }
 
 /// UDP JSON-lines output.
@@ -747,6 +822,44 @@ pub fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigEr
     Ok(())
 }
 
+/// The `[model]`, `[map]` and `[track]` sections of a command that has no configuration file (the
+/// evaluation commands): the model and map paths, then `--set section.key=value` overrides, read
+/// through the same sections, defaults and checks as a configuration file's.
+pub fn offline_sections(
+    model: &Path,
+    map: Option<&Path>,
+    overrides: &[String],
+) -> Result<(ModelConfig, Option<MapConfig>, TrackConfig), ConfigError> {
+    let path = |p: &Path| toml::Value::String(p.to_string_lossy().into_owned());
+    let section = |key: &str, p: &Path| toml::Table::from_iter([(key.to_string(), path(p))]);
+    let mut tree = toml::Table::new();
+    tree.insert("model".into(), toml::Value::Table(section("path", model)));
+    if let Some(map) = map {
+        tree.insert("map".into(), toml::Value::Table(section("path", map)));
+    }
+    for spec in overrides {
+        let known = ["model.", "map.", "track."].iter().any(|s| spec.trim_start().starts_with(s));
+        if !known {
+            return Err(ConfigError::Override(format!("{spec}: only model.*, map.* and track.* settings apply here")));
+        }
+        if map.is_none() && spec.trim_start().starts_with("map.") {
+            return Err(ConfigError::Override(format!("{spec}: no map is used")));
+        }
+        apply_override(&mut tree, spec)?;
+    }
+    let parse = |e: toml::de::Error| ConfigError::Parse { path: "--set".into(), reason: e.to_string() };
+    let mut take = |key: &str| tree.remove(key);
+    let model: ModelConfig = take("model").expect("inserted").try_into().map_err(parse)?;
+    let map: Option<MapConfig> = take("map").map(|m| m.try_into().map_err(parse)).transpose()?;
+    let track: TrackConfig = take("track").map(|t| t.try_into().map_err(parse)).transpose()?.unwrap_or_default();
+    model.validate()?;
+    if let Some(m) = &map {
+        m.validate()?;
+    }
+    track.validate()?;
+    Ok((model, map, track))
+}
+
 impl Config {
     /// The WGS84 tie of the map frame: `[geodetic]` when configured, else the map's own origin.
     pub fn origin_or(&self, map_origin: Option<crate::map::GeodeticOrigin>) -> Option<crate::map::GeodeticOrigin> {
@@ -758,24 +871,6 @@ impl Config {
                 heading_deg: g.heading_deg,
             })
             .or(map_origin)
-    }
-
-    /// The registration settings of the `[map]` section for `map`.
-    pub fn pose_params(&self, map: &crate::map::Map) -> crate::locate::PoseParams {
-        crate::locate::PoseParams {
-            top_k: self.map.register_top_k,
-            accept_score: self.map.accept_registration_score,
-            unregistered_feature_distance: self.map.accept_unregistered_feature_distance,
-            window_m: map.reference_radius_m(),
-        }
-    }
-
-    /// The estimator settings of the `[map]` section for `map`.
-    pub fn estimate_params(&self, map: &crate::map::Map) -> crate::locate::EstimateParams {
-        crate::locate::EstimateParams {
-            accept_feature_distance: self.map.accept_feature_distance,
-            ..crate::locate::EstimateParams::for_map(map)
-        }
     }
 
     /// Read `path`, apply the overrides, check every value. Relative file paths written in the
@@ -811,24 +906,7 @@ impl Config {
     /// Range and consistency checks.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
-        let s = &self.sensor;
-        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m && s.max_range_m <= 1000.0;
-        if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
-            return bad("sensor: need 0 <= min_range_m < max_range_m <= 1000 and 0 <= min_coverage <= 1".into());
-        }
-        let most_points = s.max_points();
-        if !(1..=most_points).contains(&s.min_points) {
-            let model = s.model.map_or("sensor's", |m| m.name());
-            return bad(format!(
-                "sensor.min_points must be 1 to {most_points} (the most points one {model} scan holds)"
-            ));
-        }
-        if !(0.0..360.0).contains(&s.cut_deg) {
-            return bad("sensor.cut_deg must be within [0, 360)".into());
-        }
-        if s.azimuth_window_deg.is_some_and(|w| w.iter().any(|d| !(0.0..=360.0).contains(d))) {
-            return bad("sensor.azimuth_window_deg: both ends within [0, 360]".into());
-        }
+        self.sensor.validate()?;
         match self.source {
             SourceConfig::Pcap { speed, port, .. } => {
                 if !positive(speed) {
@@ -857,29 +935,8 @@ impl Config {
             }
         }
         self.bev.resolve()?;
-        let m = &self.model;
-        let sides = 1..=ModelConfig::MAX_INPUT_SIDE;
-        if !(1..=ModelConfig::MAX_THREADS).contains(&m.threads)
-            || !(1..=ModelConfig::MAX_DESCRIPTOR_DIM).contains(&m.descriptor_dim)
-            || !sides.contains(&m.input_height)
-            || !sides.contains(&m.input_width)
-        {
-            return bad(format!(
-                "model: threads must be 1 to {}, descriptor_dim 1 to {}, input_height and input_width 1 to {}",
-                ModelConfig::MAX_THREADS,
-                ModelConfig::MAX_DESCRIPTOR_DIM,
-                ModelConfig::MAX_INPUT_SIDE
-            ));
-        }
-        if !(1..=16).contains(&self.model.workers) {
-            return bad("model.workers must be 1 to 16".into());
-        }
-        if !positive(self.map.accept_feature_distance) || self.map.accept_feature_distance > 2.0 {
-            return bad("map.accept_feature_distance must be in (0, 2]: unit descriptors are at most 2 apart".into());
-        }
-        if self.map.register_top_k > 64 || !(-1.0..=1.0).contains(&self.map.accept_registration_score) {
-            return bad("map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into());
-        }
+        self.model.validate()?;
+        self.map.validate()?;
         let p = &self.pipeline;
         if !(1..=PipelineConfig::MAX_QUEUE_DEPTH).contains(&p.queue_depth) {
             return bad(format!(

@@ -7,8 +7,11 @@ pub mod bev;
 pub mod config;
 pub mod dataset;
 pub mod eval;
+pub mod fix;
 #[cfg(feature = "onnx")]
 pub mod live;
+#[cfg(feature = "onnx")]
+pub mod localizer;
 pub mod locate;
 pub mod map;
 pub mod memory;
@@ -17,8 +20,6 @@ pub mod npy;
 pub mod output;
 pub mod register;
 pub mod scan;
-#[cfg(feature = "onnx")]
-pub mod scan_path;
 pub mod sensor;
 pub mod sim;
 pub mod track;

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{
-    configured_sinks, current_stage, dronecan_sink, FixSink, JsonLines, LiveFix, Localizer, Stage,
+    configured_sinks, current_stage, dronecan_sink, FixSink, JsonLines, LiveFix, Pipeline, Stage,
 };
 use bevplace_edge::output::dronecan::CanTransport;
 
@@ -142,7 +142,8 @@ fn check(tracking: bool) {
         format!("track.enabled={tracking}"),
     ];
     let config = Config::load(&root.join("config/replay-demo.toml"), &overrides).unwrap();
-    let localizer = Localizer::new(config.clone()).unwrap();
+    let localizer = Pipeline::new(config.clone()).unwrap();
+    bevplace_edge::memory::steady();
     let can = config.outputs.can.clone().unwrap();
     let mut without_can = config.clone();
     without_can.outputs.can = None;

@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixSink, LiveFix, Localizer, NoFixReason};
+use bevplace_edge::live::{FixSink, LiveFix, NoFixReason, Pipeline};
 use bevplace_edge::map::MapBody;
 use bevplace_edge::model::{DescriptorModel, ModelError, ModelSpec};
 use sha2::{Digest, Sha256};
@@ -144,7 +144,8 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
     // With tracking (the default) no scan is ever localised: every output is NotLocalised and the
     // global path counts a model error for each scan it described.
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
-    let localizer = Localizer::new(config).unwrap();
+    let localizer = Pipeline::new(config).unwrap();
+    bevplace_edge::memory::steady();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect(fixes.clone()))];
     let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
@@ -154,7 +155,8 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
     // Without tracking every output is the model error itself.
     let overrides = [overrides, vec!["track.enabled=false".into()]].concat();
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
-    let localizer = Localizer::new(config).unwrap();
+    let localizer = Pipeline::new(config).unwrap();
+    bevplace_edge::memory::steady();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect(fixes.clone()))];
     let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();

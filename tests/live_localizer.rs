@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
 use bevplace_edge::dataset::{read_poses, read_positions};
-use bevplace_edge::live::{FixSink, LiveFix, Localizer, NoFixReason};
+use bevplace_edge::live::{FixSink, LiveFix, NoFixReason, Pipeline};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -45,7 +45,8 @@ fn replay_demo_fixes_follow_the_ground_truth() {
     // The global path's own fixes, one per scan: at 1000x the tracker would see every scan before
     // the first global fix came back (tests/track_live.rs replays at the recorded pace with it).
     let overrides = ["source.speed=1000.0", "pipeline.queue_depth=64", "track.enabled=false"];
-    let localizer = Localizer::new(demo_config(&overrides)).unwrap();
+    let localizer = Pipeline::new(demo_config(&overrides)).unwrap();
+    bevplace_edge::memory::steady();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect { fixes: fixes.clone(), stop_after_silences: None })];
     let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
@@ -96,7 +97,8 @@ fn replay_demo_fixes_follow_the_ground_truth() {
 #[test]
 fn silent_sensor_gives_no_fix_and_never_a_position() {
     let config = demo_config(&["source={kind=\"udp\", bind=\"127.0.0.1:0\", silence_timeout_ms=50}"]);
-    let localizer = Localizer::new(config).unwrap();
+    let localizer = Pipeline::new(config).unwrap();
+    bevplace_edge::memory::steady();
     let stop = Arc::new(AtomicBool::new(false));
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> =
@@ -111,13 +113,13 @@ fn silent_sensor_gives_no_fix_and_never_a_position() {
 /// refused, and the message names both.
 #[test]
 fn run_refuses_a_map_built_with_another_projection() {
-    let err = Localizer::new(demo_config(&["bev.preset=default"])).err().expect("projection mismatch must fail");
+    let err = Pipeline::new(demo_config(&["bev.preset=default"])).err().expect("projection mismatch must fail");
     let message = err.to_string();
     println!("{message}");
     assert!(message.contains("preset kitti-published"), "{message}");
     assert!(message.contains("preset default"), "{message}");
     let with_params = demo_config(&["bev.params={cap=3}"]);
-    let message = Localizer::new(with_params).err().expect("explicit parameters differ too").to_string();
+    let message = Pipeline::new(with_params).err().expect("explicit parameters differ too").to_string();
     assert!(message.contains("preset kitti-published") && message.contains("\"cap\":3"), "{message}");
 }
 

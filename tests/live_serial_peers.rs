@@ -9,7 +9,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::Localizer;
+use bevplace_edge::live::Pipeline;
 use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix};
 use bevplace_edge::map::GeodeticOrigin;
 use serde_json::Value;
@@ -69,7 +69,8 @@ fn replay(mavlink: &Pty, nmea: &Pty) -> Vec<LiveFix> {
     ]
     .to_vec();
     let config = Config::load(&root.join("config/replay-demo.toml"), &overrides).unwrap();
-    let localizer = Localizer::new(config.clone()).unwrap();
+    let localizer = Pipeline::new(config.clone()).unwrap();
+    bevplace_edge::memory::steady();
     let mut sinks = configured_sinks(&config, localizer.map().header().origin).unwrap();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     sinks.push(Box::new(Collect(fixes.clone())));

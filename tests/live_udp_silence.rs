@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixSink, Localizer, NoFixReason};
+use bevplace_edge::live::{FixSink, NoFixReason, Pipeline};
 
 mod common;
 use common::live::{demo_payloads, Collect, Heard};
@@ -118,7 +118,8 @@ fn junk_datagrams_are_silence_and_real_payloads_give_fixes() {
     // (tests/track_live.rs covers silence with tracking).
     let config =
         Config::load(&root().join("config/replay-demo.toml"), &[source, "track.enabled=false".into()]).unwrap();
-    let localizer = Localizer::new(config).unwrap();
+    let localizer = Pipeline::new(config).unwrap();
+    bevplace_edge::memory::steady();
     let payloads = demo_payloads();
     let heard: Heard = Arc::new(Mutex::new(Vec::new()));
     let stop = Arc::new(AtomicBool::new(false));

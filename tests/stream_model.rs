@@ -6,7 +6,7 @@
 mod common;
 
 use bevplace_edge::config::SensorConfig;
-use bevplace_edge::scan_path::assembler;
+use bevplace_edge::localizer::assembler;
 use bevplace_edge::sensor::packet::{BLOCKS_PER_PACKET, BLOCK_LEN, DATA_PACKET_LEN, RETURNS_PER_BLOCK};
 use bevplace_edge::sensor::pcap::{PcapReplay, DATA_PORT};
 use bevplace_edge::sensor::{ScanAssembler, SensorModel, StreamRefusal};

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
 use bevplace_edge::dataset::read_poses;
-use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix, Localizer, NoFixReason};
-use bevplace_edge::locate::FixQuality;
+use bevplace_edge::fix::FixQuality;
+use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix, NoFixReason, Pipeline};
 use serde_json::Value;
 
 mod common;
@@ -49,7 +49,8 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
         "source.speed=0.5".into(),
     ];
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
-    let localizer = Localizer::new(config.clone()).unwrap();
+    let localizer = Pipeline::new(config.clone()).unwrap();
+    bevplace_edge::memory::steady();
     let mut sinks = configured_sinks(&config, localizer.map().header().origin).unwrap();
     let heard: Heard = Arc::new(Mutex::new(Vec::new()));
     sinks.push(Box::new(Collect(heard.clone())));
@@ -124,7 +125,8 @@ fn silence_and_a_jump_give_no_fix_then_relocalise_without_inventing() {
     let to = format!("127.0.0.1:{port}");
     let source = format!("source={{kind=\"udp\", bind=\"{to}\", silence_timeout_ms=500}}");
     let config = Config::load(&root().join("config/replay-demo.toml"), &[source]).unwrap();
-    let localizer = Localizer::new(config).unwrap();
+    let localizer = Pipeline::new(config).unwrap();
+    bevplace_edge::memory::steady();
     let truth = read_poses(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
     let payloads = demo_payloads();
     let heard: Heard = Arc::new(Mutex::new(Vec::new()));
@@ -157,7 +159,7 @@ fn silence_and_a_jump_give_no_fix_then_relocalise_without_inventing() {
     let after: Vec<&LiveFix> = heard.iter().filter(|(t, f)| *t > gap.1 && f.is_fix()).map(|(_, f)| f).collect();
     assert!(before.len() >= 10 && after.len() >= 10, "fixes before {} and after {}", before.len(), after.len());
     assert!(report.relocalisations >= 1, "{report:?}");
-    assert!(after.iter().all(|f| f.track.unwrap().resets >= 1));
+    assert!(after.iter().all(|f| f.fix.as_ref().unwrap().track.unwrap().resets >= 1));
     // Nothing invented: every fix lies within 1 m of the simulator's truth for its scan. The first
     // pass's scan k is truth frame k; the second pass numbers on from the first, where the assembler
     // closed the looped capture's revolution, so its offset (n - 1, n or n + 1 for n truth frames) is

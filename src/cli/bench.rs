@@ -89,9 +89,9 @@ fn run_capture(args: &BenchArgs, capture: &std::path::Path) -> anyhow::Result<()
     let report = StageReport {
         model: args.model.model.display().to_string(),
         capture: capture.display().to_string(),
-        threads: args.model.spec().threads,
+        threads: args.model.spec()?.threads,
         scans: times.rows.len(),
-        inference_ms_median: stages[3].median_ms,
+        inference_ms_median: stages[4].median_ms,
         total_ms_p99: p99(&totals),
         peak_rss_kb: peak_rss_kb(),
         total_ms_median: median(&mut totals),

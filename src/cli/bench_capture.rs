@@ -1,9 +1,10 @@
 //! `bench --capture`: per-stage time of the whole scan path over a replayed capture, one stage after
-//! the other on this thread (no queues), with the sensor, BEV, map and model of a run configuration.
+//! the other on this thread (no queues): the localizer's [`bevplace_edge::localizer::Localizer::step`] with the sensor, BEV,
+//! tracking, map and model of a run configuration.
 //!
 //! Stages per scan: decode (the scan's packets decoded by a standalone decoder), assemble (the
 //! assembler's push of those packets minus that decode time: order checks, cut, point copy), BEV
-//! (point cloud fill and projection), inference, match (distances to every map entry, top-1),
+//! (point cloud fill and projection), track (the tracker, when `[track] enabled`), inference, match (distances to every map entry, top-1),
 //! estimate (references, trilateration), register (the top-k entries) and encode (MAVLink GPS_INPUT + ODOMETRY + VISION_POSITION_ESTIMATE,
 //! NMEA GGA + RMC + GST, DroneCAN Fix2). The capture is read into memory first.
 
@@ -12,22 +13,23 @@ use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{FixConverter, LiveFix};
+use bevplace_edge::localizer::{assembler, Scan, ScanData, Setup, StageTimes as PathTimes};
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
 use bevplace_edge::output::mavlink::{MavlinkConfig, MavlinkEncoder};
 use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
 use bevplace_edge::scan::{fill_from_sensor, PointCloud};
-use bevplace_edge::scan_path::{ScanPathSetup, StageTimes as PathTimes};
 use bevplace_edge::sensor::{Capture, PacketPoints, PayloadSource};
 
 use super::ModelArgs;
 
 /// Stage names, in pipeline order.
-pub const STAGES: [&str; 8] = ["decode", "assemble", "bev", "inference", "match", "estimate", "register", "encode"];
+pub const STAGES: [&str; 9] =
+    ["decode", "assemble", "bev", "track", "inference", "match", "estimate", "register", "encode"];
 
 /// Per-scan stage times (ms), one row per scan.
 pub struct StageTimes {
     /// Rows of `STAGES.len()` values.
-    pub rows: Vec<[f64; 8]>,
+    pub rows: Vec<[f64; 9]>,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -56,10 +58,12 @@ pub fn measure(
     if let Some(threads) = model_args.threads {
         config.model.threads = threads;
     }
-    let setup = ScanPathSetup::load(&config)?;
-    let mut path = setup.scan_path()?;
-    let mut cloud = PointCloud::with_capacity(setup.max_points());
-    let mut converter = FixConverter::new(config.origin_or(setup.map().header().origin)).map_err(anyhow::Error::msg)?;
+    let setup = Setup::load(&config)?;
+    bevplace_edge::memory::steady();
+    let mut localizer = setup.localizer()?;
+    let mut cloud = PointCloud::with_capacity(setup.sections().scans.max_points);
+    let origin = setup.map().and_then(|m| m.header().origin);
+    let mut converter = FixConverter::new(config.origin_or(origin)).map_err(anyhow::Error::msg)?;
     let mut mavlink = MavlinkEncoder::new(MavlinkConfig { axes: converter.axes(), ..MavlinkConfig::default() });
     let nmea = NmeaEncoder::new(NmeaConfig { axes: converter.axes(), ..NmeaConfig::default() });
     let dronecan = DroneCanConfig { axes: converter.axes(), ..DroneCanConfig::default() };
@@ -69,13 +73,14 @@ pub fn measure(
         _ => bevplace_edge::sensor::DATA_PORT,
     };
     let payloads = read_payloads(capture, port)?;
-    let mut asm = setup.assembler()?;
+    let mut asm = assembler(&config.sensor)?;
     // Known once the stream names its model, where the configuration does not.
     let mut decoder = asm.decoder().cloned();
     let mut packet_points = PacketPoints::new();
     let mut rows = Vec::new();
     let mut times = PathTimes::default();
     let (mut decode_ms, mut push_ms) = (0.0, 0.0);
+    let (mut index, mut clock_us, mut prev_us): (u64, i64, Option<i64>) = (0, 0, None);
     for _ in 0..passes {
         for payload in &payloads {
             if decoder.is_none() {
@@ -90,11 +95,20 @@ pub fn measure(
             let scan = asm.push(payload);
             push_ms += ms(t.elapsed());
             let Some(scan) = scan else { continue };
+            let first_us = scan.first_timestamp_us;
             let t = Instant::now();
             fill_from_sensor(scan.points, &mut cloud);
             let fill_ms = ms(t.elapsed());
-            let fix = path.step(&cloud, &mut times);
-            let live = LiveFix { scan: None, time_unix_us: 0, fix, latency_ms: None, track: None };
+            // The scans' clock: first-packet stamps (microseconds past the hour) unwrapped; the next
+            // pass starts after a gap, so the tracker starts a new track there.
+            let stamp = i64::from(first_us);
+            clock_us += prev_us.map_or(0, |p| (stamp - p).rem_euclid(3_600_000_000));
+            prev_us = Some(stamp);
+            let data = ScanData::Points(cloud.points());
+            let scan = Scan { index, time_s: clock_us as f64 * 1e-6, data, descriptor: None };
+            index += 1;
+            let step = localizer.step(&scan, &mut times);
+            let live = LiveFix { scan: None, time_unix_us: 0, fix: step.fix, latency_ms: None };
             let t = Instant::now();
             let out = converter.convert(&live);
             let mut bytes = mavlink.gps_input(&out).len();
@@ -109,6 +123,7 @@ pub fn measure(
                 decode_ms,
                 assemble_ms,
                 fill_ms + ms(times.bev),
+                ms(times.track),
                 ms(times.inference),
                 ms(times.locate.retrieve),
                 ms(times.locate.estimate),

@@ -8,7 +8,6 @@ use clap::Args;
 use bevplace_edge::bev::{BevParams, BevProjector, Preset};
 use bevplace_edge::config::BevConfig;
 use bevplace_edge::scan::{fill_from_sensor, kitti_bin, pcd, PointCloud};
-use bevplace_edge::scan_path::resolve_bev;
 use bevplace_edge::sensor::{Capture, PayloadSource};
 
 use super::capture::CaptureArgs;
@@ -43,7 +42,7 @@ impl ProjectionArgs {
     /// The parameters these options select.
     pub fn resolve(&self) -> anyhow::Result<BevParams> {
         let params = self.params.as_deref().map(read_params).transpose()?;
-        Ok(resolve_bev(&BevConfig { preset: self.preset.unwrap_or_default(), params })?)
+        Ok(BevConfig { preset: self.preset.unwrap_or_default(), params }.resolve()?)
     }
 
     /// The parameters, when any option was given.

@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::Args;
 
 use bevplace_edge::config::{ReturnMode, SensorConfig};
-use bevplace_edge::scan_path::assembler;
+use bevplace_edge::localizer::assembler;
 use bevplace_edge::sensor::{ScanAssembler, SensorModel};
 
 /// Decoding options (the fields of the config's `[sensor]` section).
@@ -22,24 +22,24 @@ pub struct CaptureArgs {
     /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Echo selection: strongest, last or dual.
-    #[arg(long = "return", default_value = "strongest")]
-    pub return_mode: ReturnMode,
-    /// Azimuth (degrees) where revolutions are cut.
-    #[arg(long, default_value_t = 0.0)]
-    pub cut_deg: f32,
-    /// Shortest range kept (m).
-    #[arg(long, default_value_t = 0.4)]
-    pub min_range: f32,
-    /// Longest range kept (m).
-    #[arg(long, default_value_t = 200.0)]
-    pub max_range: f32,
+    /// Echo selection: strongest, last or dual (default: `sensor.return_mode`'s).
+    #[arg(long = "return")]
+    pub return_mode: Option<ReturnMode>,
+    /// Azimuth (degrees) where revolutions are cut (default: `sensor.cut_deg`'s).
+    #[arg(long)]
+    pub cut_deg: Option<f32>,
+    /// Shortest range kept (m; default: `sensor.min_range_m`'s).
+    #[arg(long)]
+    pub min_range: Option<f32>,
+    /// Longest range kept (m; default: `sensor.max_range_m`'s).
+    #[arg(long)]
+    pub max_range: Option<f32>,
     /// Keep only this azimuth sector, degrees A..B (wraps through 0 when A > B).
     #[arg(long, value_parser = parse_window)]
     pub azimuth_window: Option<[f32; 2]>,
-    /// Share of a turn a revolution must cover to be used (0..1).
-    #[arg(long, default_value_t = 0.95)]
-    pub min_coverage: f32,
+    /// Share of a turn a revolution must cover to be used (0..1; default: `sensor.min_coverage`'s).
+    #[arg(long)]
+    pub min_coverage: Option<f32>,
     /// UDP destination port of data packets in pcap captures.
     #[arg(long, default_value_t = bevplace_edge::sensor::DATA_PORT)]
     pub port: u16,
@@ -62,18 +62,20 @@ fn parse_window(s: &str) -> anyhow::Result<[f32; 2]> {
 impl CaptureArgs {
     /// These options as a `[sensor]` section.
     pub fn sensor_config(&self) -> anyhow::Result<SensorConfig> {
-        anyhow::ensure!((0.0..=1.0).contains(&self.min_coverage), "--min-coverage must be within 0..1");
-        Ok(SensorConfig {
+        let base = SensorConfig::new(self.sensor);
+        let sensor = SensorConfig {
             refuse_model_mismatch: !self.accept_model_mismatch,
             calibration: self.calib.clone(),
-            return_mode: self.return_mode,
-            cut_deg: self.cut_deg,
-            min_range_m: self.min_range,
-            max_range_m: self.max_range,
-            min_coverage: self.min_coverage,
+            return_mode: self.return_mode.unwrap_or(base.return_mode),
+            cut_deg: self.cut_deg.unwrap_or(base.cut_deg),
+            min_range_m: self.min_range.unwrap_or(base.min_range_m),
+            max_range_m: self.max_range.unwrap_or(base.max_range_m),
+            min_coverage: self.min_coverage.unwrap_or(base.min_coverage),
             azimuth_window_deg: self.azimuth_window,
-            ..SensorConfig::new(self.sensor)
-        })
+            ..base
+        };
+        sensor.validate()?;
+        Ok(sensor)
     }
 
     /// A scan assembler from these options.

@@ -2,18 +2,14 @@
 
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
-use sha2::{Digest, Sha256};
 
-use bevplace_edge::bev::{BevImage, BevParams};
-use bevplace_edge::config::MapConfig;
+use bevplace_edge::bev::BevImage;
 use bevplace_edge::dataset::{read_poses, FrameRange, Pose};
 use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall, write_plots};
-use bevplace_edge::locate::{EstimateParams, Locator, PoseParams};
-use bevplace_edge::map::Map;
+use bevplace_edge::localizer::Inference;
 use bevplace_edge::register::{rotate_image, Geometry};
 use bevplace_edge::sim::rng::Rng;
 
@@ -44,19 +40,25 @@ pub struct EvalArgs {
     /// Descriptor cache folder.
     #[arg(long, default_value = "target/descriptor-cache")]
     cache_dir: PathBuf,
-    /// Largest accepted top-1 feature distance (default: the config's, `map.accept_feature_distance`;
-    /// `inf`: accept every match).
-    #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE)]
-    accept_feature_distance: f64,
-    /// Entries registered per query (0: no registration); default: the config's.
-    #[arg(long, default_value_t = MapConfig::DEFAULT_REGISTER_TOP_K)]
-    register_top_k: usize,
-    /// Largest top-1 feature distance for a position without registration; default: the config's.
-    #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE)]
-    accept_unregistered_feature_distance: f64,
-    /// Lowest accepted registration score; default: the config's.
-    #[arg(long, default_value_t = MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE)]
-    accept_registration_score: f64,
+    /// Largest accepted top-1 feature distance (`map.accept_feature_distance`; `inf`: accept every
+    /// match); default: the configuration's.
+    #[arg(long)]
+    accept_feature_distance: Option<f64>,
+    /// Entries registered per query (`map.register_top_k`; 0: no registration); default: the
+    /// configuration's.
+    #[arg(long)]
+    register_top_k: Option<usize>,
+    /// Largest top-1 feature distance for a position without registration
+    /// (`map.accept_unregistered_feature_distance`); default: the configuration's.
+    #[arg(long)]
+    accept_unregistered_feature_distance: Option<f64>,
+    /// Lowest accepted registration score (`map.accept_registration_score`); default: the
+    /// configuration's.
+    #[arg(long)]
+    accept_registration_score: Option<f64>,
+    /// A `[map]` or `[model]` setting, `section.key=value` (repeatable), as in a configuration file.
+    #[arg(long = "set")]
+    set: Vec<String>,
     /// Rotate each query image about its sensor by a random angle from this seed (reported in
     /// errors.csv), so that heading is checked on every heading.
     #[arg(long)]
@@ -105,38 +107,31 @@ struct Summary {
     encoding: &'static str,
 }
 
-/// The map at `path`, refused unless built with `model`, and the projection of the input's images:
-/// the map's and the input's must agree where both are stated (registration needs one).
-pub(super) fn map_and_projection(
-    model: &ModelArgs,
-    path: &std::path::Path,
-    input: &InputArgs,
-) -> anyhow::Result<(Map, BevParams)> {
-    let model_bytes = std::fs::read(&model.model).with_context(|| format!("reading {}", model.model.display()))?;
-    let map = Map::load(path, Some(&Sha256::digest(&model_bytes).into()))?;
-    let queries_projection = input.projection()?;
-    let projection = match (&queries_projection, &map.header().projection) {
-        (Some(query), Some(_)) => {
-            map.check_projection(query, &path.display().to_string())?;
-            query.clone()
-        }
-        (Some(p), None) | (None, Some(p)) => p.clone(),
-        (None, None) => anyhow::bail!(
-            "neither the map nor the queries state their projection (registration needs it): pass --preset or --params"
-        ),
-    };
-    if queries_projection.is_none() || map.header().projection.is_none() {
-        log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match");
+impl EvalArgs {
+    /// The `[map]` overrides these options give, then `--set`.
+    fn overrides(&self) -> Vec<String> {
+        let mut sets: Vec<String> = [
+            ("accept_feature_distance", self.accept_feature_distance.map(|v| v.to_string())),
+            ("register_top_k", self.register_top_k.map(|v| v.to_string())),
+            ("accept_unregistered_feature_distance", self.accept_unregistered_feature_distance.map(|v| v.to_string())),
+            ("accept_registration_score", self.accept_registration_score.map(|v| v.to_string())),
+        ]
+        .into_iter()
+        .filter_map(|(key, value)| value.map(|v| format!("map.{key}={}", if v == "inf" { "inf".into() } else { v })))
+        .collect();
+        sets.extend(self.set.iter().cloned());
+        sets
     }
-    Ok((map, projection))
 }
 
 /// Run `eval`.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
-    let (map, projection) = map_and_projection(&args.model, &args.map, &args.input)?;
+    let setup = super::offline_setup(&args.model, Some(&args.map), &args.input, &args.overrides(), Inference::Cached)?;
+    let map = setup.map().context("a map")?.clone();
+    let projection = setup.bev().context("the projection")?.clone();
     let poses = read_poses(&args.poses)?;
     let Frames { indices, mut described, mut images, .. } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
+        args.input.describe(&setup, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
     let mut truth: Vec<Pose> = indices.iter().map(|&i| poses[i]).collect();
     let mut rotations = vec![0.0; images.len()];
     if let Some(seed) = args.rotate_queries {
@@ -150,21 +145,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             // The rotated image is what the sensor sees yawed by -angle.
             pose.yaw -= *angle;
         }
-        let mut cache = open_cache(&args.cache_dir, &args.model.model, args.model.spec().descriptor_dim)?;
-        described = describe_images(&args.model.model, &args.model.spec(), &images, &mut cache, |_, _| {})?;
+        let model = &setup.sections().model.path;
+        let mut cache = open_cache(&args.cache_dir, model, setup.spec().descriptor_dim)?;
+        described = describe_images(model, &setup.spec(), &images, &mut cache, |_, _| {})?;
     }
     let positive_m = args.positive_m;
-    let map = Arc::new(map);
-    let params =
-        EstimateParams { accept_feature_distance: args.accept_feature_distance, ..EstimateParams::for_map(&map) };
-    let pose = PoseParams {
-        top_k: args.register_top_k,
-        accept_score: args.accept_registration_score,
-        unregistered_feature_distance: args.accept_unregistered_feature_distance,
-        window_m: map.reference_radius_m(),
-    };
-    let mut locator = Locator::new(map.clone(), &projection, params, pose)?;
-    let outcomes = evaluate_queries(&mut locator, &images, &described.descriptors, &truth, positive_m);
+    let mut localizer = setup.localizer()?;
+    let locator = localizer.locator().context("a map")?;
+    let outcomes = evaluate_queries(locator, &images, &described.descriptors, &truth, positive_m);
     let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();
     let share = |f: &dyn Fn(&&bevplace_edge::eval::QueryOutcome) -> bool| {
         answerable.iter().filter(|o| f(o)).count() as f64 / answerable.len().max(1) as f64

@@ -56,7 +56,7 @@ pub fn run(args: &EvalBevArgs) -> anyhow::Result<()> {
     let seq = BevSequence::open(&args.seq)?;
     seq.check_range(args.db)?;
     seq.check_range(args.query)?;
-    let spec = args.model.spec();
+    let spec = args.model.spec()?;
     let mut cache = open_cache(&args.cache_dir, &args.model.model, spec.descriptor_dim)?;
     let paths: Vec<PathBuf> = args.db.iter().chain(args.query.iter()).map(|f| seq.image(f).to_path_buf()).collect();
     let json = args.json;

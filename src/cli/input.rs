@@ -9,14 +9,13 @@ use clap::Args;
 use bevplace_edge::bev::{BevImage, BevParams};
 use bevplace_edge::dataset::FrameRange;
 use bevplace_edge::eval::{describe_images, describe_paths, Described};
+use bevplace_edge::localizer::{Localizer, ScanData, ScanShape, Setup};
 use bevplace_edge::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
-use bevplace_edge::scan_path::BevStage;
 use bevplace_edge::sensor::Capture;
 
 use super::bev::{ProjectionArgs, MAX_POINTS};
 use super::capture::CaptureArgs;
 use super::eval_bev::open_cache;
-use super::ModelArgs;
 
 /// One of the three inputs and how to turn point clouds into BEV images.
 #[derive(Args)]
@@ -62,13 +61,19 @@ pub fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(paths)
 }
 
-fn project_all(source: &mut dyn ScanSource, params: &BevParams, max_points: usize) -> anyhow::Result<Vec<BevImage>> {
+/// Every scan of `source` through the localizer's projection.
+fn project_all(
+    source: &mut dyn ScanSource,
+    localizer: &mut Localizer,
+    max_points: usize,
+) -> anyhow::Result<Vec<BevImage>> {
     let mut cloud = PointCloud::with_capacity(max_points);
-    let mut bev = BevStage::new(params.clone(), max_points, 0)?;
     let mut images = Vec::new();
     while let Some(info) = source.next_scan(&mut cloud)? {
         anyhow::ensure!(info.dropped_points == 0, "scan {} has more than {max_points} points", info.index);
-        let image = bev.project(cloud.points()).map_err(|e| anyhow::anyhow!("scan {}: {e:?}", info.index))?;
+        let image = localizer
+            .image(ScanData::Points(cloud.points()))
+            .map_err(|e| anyhow::anyhow!("scan {}: {e:?}", info.index))?;
         images.push(image.clone());
     }
     Ok(images)
@@ -85,58 +90,27 @@ impl InputArgs {
         }
     }
 
-    /// The BEV images of `frames` (default all) of the input, which must have `poses` frames, without
-    /// descriptors: their indices, the images and their projection (`--bev-dir` needs `--preset` or
-    /// `--params`).
-    pub fn images(
-        &self,
-        frames: Option<FrameRange>,
-        poses: usize,
-    ) -> anyhow::Result<(Vec<usize>, Vec<BevImage>, BevParams)> {
-        let select = |count: usize| -> anyhow::Result<Vec<usize>> {
-            anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
-            let range = frames.unwrap_or(FrameRange { start: 0, end: count });
-            anyhow::ensure!(range.end <= count, "frames {}..{} requested, {count} available", range.start, range.end);
-            Ok(range.iter().collect())
-        };
-        if let Some(dir) = &self.bev_dir {
-            let params = self.projection()?.context("--bev-dir needs --preset or --params (the images' projection)")?;
-            let paths = sorted_pngs(dir)?;
-            let indices = select(paths.len())?;
-            let images = indices.iter().map(|&i| BevImage::read_png(&paths[i])).collect::<Result<_, _>>()?;
-            return Ok((indices, images, params));
+    /// The shape of the input's scans: recorded frames, every one used; a capture's revolutions
+    /// are cut at the sensor's `cut_deg`.
+    pub fn scan_shape(&self) -> anyhow::Result<ScanShape> {
+        if self.pcap.is_some() {
+            let sensor = self.decode.sensor_config()?;
+            return Ok(ScanShape { min_points: 0, ..ScanShape::of_sensor(&sensor) });
         }
-        let params = self.projection.resolve()?;
-        let images = if let Some(dir) = &self.bin_dir {
-            project_all(&mut KittiBinFolder::open(dir)?, &params, MAX_POINTS)?
-        } else {
-            let path = self.pcap.as_ref().context("one of --bev-dir, --bin-dir, --pcap is required")?;
-            let max_points = self.decode.sensor_config()?.max_points();
-            project_all(
-                &mut PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?),
-                &params,
-                max_points,
-            )?
-        };
-        let indices = select(images.len())?;
-        let images = indices.iter().map(|&i| images[i].clone()).collect();
-        Ok((indices, images, params))
+        Ok(ScanShape::recorded(MAX_POINTS))
     }
 
-    /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
-    /// `poses` frames.
-    pub fn describe(
+    /// The BEV images of every `step`-th frame of `frames` (default all) of the input, which must
+    /// have `poses` frames: their indices, the images (point clouds projected by `localizer`), their
+    /// paths for a folder of PNGs, and the input as a command-line fragment.
+    pub fn images(
         &self,
-        model: &ModelArgs,
-        cache_dir: &Path,
+        localizer: &mut Localizer,
         frames: Option<FrameRange>,
         step: usize,
         poses: usize,
-        progress: impl FnMut(usize, usize),
-    ) -> anyhow::Result<Frames> {
+    ) -> anyhow::Result<Images> {
         anyhow::ensure!(step > 0, "the frame step must be at least 1");
-        let spec = model.spec();
-        let mut cache = open_cache(cache_dir, &model.model, spec.descriptor_dim)?;
         let select = |count: usize| -> anyhow::Result<Vec<usize>> {
             anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
             let range = frames.unwrap_or(FrameRange { start: 0, end: count });
@@ -144,28 +118,59 @@ impl InputArgs {
             Ok(range.iter().step_by(step).collect())
         };
         if let Some(dir) = &self.bev_dir {
-            let images = sorted_pngs(dir)?;
-            let indices = select(images.len())?;
-            let chosen: Vec<PathBuf> = indices.iter().map(|&i| images[i].clone()).collect();
-            let described = describe_paths(&model.model, &spec, &chosen, &mut cache, false, progress)?;
-            let projection = self.projection()?;
-            let images = chosen.iter().map(|p| BevImage::read_png(p)).collect::<Result<_, _>>()?;
+            let all = sorted_pngs(dir)?;
+            let indices = select(all.len())?;
+            let paths: Vec<PathBuf> = indices.iter().map(|&i| all[i].clone()).collect();
+            let images = paths.iter().map(|p| BevImage::read_png(p)).collect::<Result<_, _>>()?;
             let source = format!("--bev-dir {}", dir.display());
-            return Ok(Frames { indices, described, images, projection, source });
+            return Ok(Images { indices, images, paths: Some(paths), source });
         }
-        let params = self.projection.resolve()?;
-        let (images, source) = if let Some(dir) = &self.bin_dir {
-            (project_all(&mut KittiBinFolder::open(dir)?, &params, MAX_POINTS)?, format!("--bin-dir {}", dir.display()))
+        let max_points = self.scan_shape()?.max_points;
+        let (all, source) = if let Some(dir) = &self.bin_dir {
+            let images = project_all(&mut KittiBinFolder::open(dir)?, localizer, max_points)?;
+            (images, format!("--bin-dir {}", dir.display()))
         } else {
             let path = self.pcap.as_ref().context("one of --bev-dir, --bin-dir, --pcap is required")?;
-            let sensor = self.decode.sensor_config()?;
-            let max_points = sensor.max_points();
             let mut scans = PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?);
-            (project_all(&mut scans, &params, max_points)?, format!("--pcap {}", path.display()))
+            (project_all(&mut scans, localizer, max_points)?, format!("--pcap {}", path.display()))
         };
-        let indices = select(images.len())?;
-        let chosen: Vec<BevImage> = indices.iter().map(|&i| images[i].clone()).collect();
-        let described = describe_images(&model.model, &spec, &chosen, &mut cache, progress)?;
-        Ok(Frames { indices, described, images: chosen, projection: Some(params), source })
+        let indices = select(all.len())?;
+        let images = indices.iter().map(|&i| all[i].clone()).collect();
+        Ok(Images { indices, images, paths: None, source })
     }
+
+    /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
+    /// `poses` frames, with the setup's model through the descriptor cache.
+    pub fn describe(
+        &self,
+        setup: &Setup,
+        cache_dir: &Path,
+        frames: Option<FrameRange>,
+        step: usize,
+        poses: usize,
+        progress: impl FnMut(usize, usize),
+    ) -> anyhow::Result<Frames> {
+        let mut localizer = setup.localizer()?;
+        let Images { indices, images, paths, source } = self.images(&mut localizer, frames, step, poses)?;
+        let model = &setup.sections().model;
+        let spec = setup.spec();
+        let mut cache = open_cache(cache_dir, &model.path, spec.descriptor_dim)?;
+        let described = match &paths {
+            Some(paths) => describe_paths(&model.path, &spec, paths, &mut cache, false, progress)?,
+            None => describe_images(&model.path, &spec, &images, &mut cache, progress)?,
+        };
+        Ok(Frames { indices, described, images, projection: setup.bev().cloned(), source })
+    }
+}
+
+/// The BEV images of an input's frames.
+pub struct Images {
+    /// The frames used (indices into the input and its poses).
+    pub indices: Vec<usize>,
+    /// Their BEV images.
+    pub images: Vec<BevImage>,
+    /// Their files, for a folder of PNGs.
+    pub paths: Option<Vec<PathBuf>>,
+    /// The input, as a command-line fragment.
+    pub source: String,
 }

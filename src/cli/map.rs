@@ -8,8 +8,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use bevplace_edge::bev::describe_projection;
 use bevplace_edge::dataset::{read_poses, FrameRange};
+use bevplace_edge::localizer::Inference;
 use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap, DEFAULT_DIMS};
-use bevplace_edge::model::model_sha256;
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -136,8 +136,8 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
     // Before any descriptor is computed: an output that cannot be written fails now.
     let output = PendingMap::create(&args.output)?;
     let poses = read_poses(&args.poses)?;
-    let model_sha256 =
-        model_sha256(&args.model.model).with_context(|| format!("reading {}", args.model.model.display()))?;
+    let setup = super::offline_setup(&args.model, None, &args.input, &[], Inference::Cached)?;
+    let model_sha256 = *setup.model_sha256().context("the model's identity")?;
     let bar = ProgressBar::new(0)
         .with_style(ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left").expect("valid template"));
     let progress = |done: usize, todo: usize| {
@@ -145,7 +145,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         bar.set_position(done as u64);
     };
     let Frames { indices, described, images, projection, source } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, args.step, poses.len(), progress)?;
+        args.input.describe(&setup, &args.cache_dir, args.frames, args.step, poses.len(), progress)?;
     let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| poses[i].position).collect();
     let z_yaw: Vec<[f64; 2]> = indices.iter().map(|&i| [poses[i].z, poses[i].yaw]).collect();
     bar.finish_and_clear();

@@ -4,15 +4,16 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
 use clap::Args;
 
+use bevplace_edge::config::offline_sections;
+use bevplace_edge::localizer::{Inference, ScanShape, Sections, Setup};
 use bevplace_edge::locate::LocateTimes;
 use bevplace_edge::map::synthetic::{self, Spec};
-use bevplace_edge::map::{Map, MapBody};
+use bevplace_edge::map::MapBody;
 
 use super::bench::{peak_rss_kb, status_kb};
 use super::median;
@@ -160,15 +161,24 @@ fn child(path: &Path, args: &MapBenchArgs, real: usize) -> anyhow::Result<Measur
     serde_json::from_slice(&out.stdout).context("reading the measurement")
 }
 
+/// The localizer's setup for a synthetic map: no model (the `[model]` section's defaults, its file
+/// never read), the `[map]` section's defaults, the map's own projection, no tracking.
+fn synthetic_setup(path: &Path) -> anyhow::Result<Setup> {
+    let (model, map, track) = offline_sections(Path::new(""), Some(path), &["track.enabled=false".into()])?;
+    let sections = Sections { bev: None, model, map, track, scans: ScanShape::recorded(1) };
+    Ok(Setup::new(sections, Inference::Unchecked)?)
+}
+
 /// Load `path` and time queries of it (the child process).
 fn measure(path: &Path, args: &MapBenchArgs) -> anyhow::Result<Measured> {
     let rss_before_load_kb = status_kb("VmRSS:");
     let t = Instant::now();
-    let map = Arc::new(Map::load(path, None)?);
+    let setup = synthetic_setup(path)?;
     let load_ms = t.elapsed().as_secs_f64() * 1e3;
+    let map = setup.map().context("a map")?.clone();
     let queries = synthetic::queries(&map, args.measure_real, args.queries + 3).map_err(anyhow::Error::msg)?;
-    let projection = map.header().projection.clone().context("the map states no projection")?;
-    let mut locator = super::default_locator(map.clone(), &projection)?;
+    let mut localizer = setup.localizer()?;
+    let locator = localizer.locator().context("a map")?;
     let (mut total, mut retrieve, mut register) = (Vec::new(), Vec::new(), Vec::new());
     let mut found = 0;
     for (i, q) in queries.iter().enumerate() {

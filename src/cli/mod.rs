@@ -15,11 +15,15 @@ mod run;
 mod simulate;
 mod track_eval;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand};
 
+use bevplace_edge::config::{offline_sections, MapConfig, ModelConfig, TrackConfig};
+use bevplace_edge::localizer::{Inference, Sections, Setup};
 use bevplace_edge::model::{DescriptorModel, ModelSpec};
+
+use input::InputArgs;
 
 /// LiDAR place recognition and localisation with BEVPlace.
 #[derive(Parser)]
@@ -56,42 +60,82 @@ enum Command {
     Map(map::MapCommand),
 }
 
-/// Model options shared by the subcommands that run the network.
+/// Model options shared by the subcommands that run the network: the `[model]` section on the
+/// command line (its defaults are the section's, except threads: all cores).
 #[derive(Args, Clone)]
 pub struct ModelArgs {
     /// ONNX model file, or split model folder (exported by tools/export).
     #[arg(long, default_value = "models/bevplace-ref-fast.onnx")]
     model: PathBuf,
-    /// BEV image rows the model must take.
-    #[arg(long, default_value_t = 151)]
-    height: usize,
-    /// BEV image columns the model must take.
-    #[arg(long, default_value_t = 151)]
-    width: usize,
-    /// Descriptor length the model must give.
-    #[arg(long, default_value_t = 8192)]
-    descriptor_dim: usize,
+    /// BEV image rows the model must take (`model.input_height`).
+    #[arg(long)]
+    height: Option<usize>,
+    /// BEV image columns the model must take (`model.input_width`).
+    #[arg(long)]
+    width: Option<usize>,
+    /// Descriptor length the model must give (`model.descriptor_dim`).
+    #[arg(long)]
+    descriptor_dim: Option<usize>,
     /// Inference threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
 }
 
 impl ModelArgs {
-    pub(crate) fn spec(&self) -> ModelSpec {
+    /// These options as `--set` overrides of the `[model]` section.
+    fn overrides(&self) -> Vec<String> {
         let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-        ModelSpec {
-            input_height: self.height,
-            input_width: self.width,
-            descriptor_dim: self.descriptor_dim,
-            threads: self.threads.unwrap_or(cores),
-        }
+        let mut sets = vec![format!("model.threads={}", self.threads.unwrap_or(cores))];
+        let keys =
+            [("input_height", self.height), ("input_width", self.width), ("descriptor_dim", self.descriptor_dim)];
+        sets.extend(keys.iter().filter_map(|(k, v)| v.map(|v| format!("model.{k}={v}"))));
+        sets
+    }
+
+    /// The `[model]`, `[map]` and `[track]` sections of a command: these options, the map, and the
+    /// command's `--set` overrides.
+    pub(crate) fn sections(
+        &self,
+        map: Option<&Path>,
+        sets: &[String],
+    ) -> anyhow::Result<(ModelConfig, Option<MapConfig>, TrackConfig)> {
+        let mut all = self.overrides();
+        all.extend_from_slice(sets);
+        Ok(offline_sections(&self.model, map, &all)?)
+    }
+
+    pub(crate) fn spec(&self) -> anyhow::Result<ModelSpec> {
+        Ok(self.sections(None, &[])?.0.spec())
     }
 
     pub(crate) fn load(&self) -> anyhow::Result<DescriptorModel> {
-        let model = DescriptorModel::load(&self.model, &self.spec())?;
+        let model = DescriptorModel::load(&self.model, &self.spec()?)?;
         bevplace_edge::memory::steady();
         Ok(model)
     }
+}
+
+/// The localizer's setup for a command without a configuration file: the model options, the map,
+/// the projection of the input's images (or the map's) and the shape of its scans, `--set`
+/// overrides of `[model]`, `[map]` and `[track]`.
+pub(crate) fn offline_setup(
+    model: &ModelArgs,
+    map: Option<&Path>,
+    input: &InputArgs,
+    sets: &[String],
+    inference: Inference,
+) -> anyhow::Result<Setup> {
+    let (model, map, track) = model.sections(map, sets)?;
+    let bev = input.projection()?;
+    let scans = input.scan_shape()?;
+    let stated = bev.is_some();
+    let setup = Setup::new(Sections { bev, model, map, track, scans }, inference)?;
+    let map_stated = setup.map().map(|m| m.header().projection.is_some());
+    if map_stated.is_some_and(|m| !(m && stated)) {
+        log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match");
+    }
+    bevplace_edge::memory::steady();
+    Ok(setup)
 }
 
 /// Parse the command line and run the subcommand.
@@ -122,26 +166,6 @@ pub fn error_line(error: &anyhow::Error) -> String {
         }
     }
     line
-}
-
-/// A locator for `map` with the `[map]` section's default thresholds (for the evaluation commands).
-pub fn default_locator(
-    map: std::sync::Arc<bevplace_edge::map::Map>,
-    projection: &bevplace_edge::bev::BevParams,
-) -> Result<bevplace_edge::locate::Locator, bevplace_edge::locate::LocatorError> {
-    use bevplace_edge::config::MapConfig;
-    use bevplace_edge::locate::{EstimateParams, Locator, PoseParams};
-    let params = EstimateParams {
-        accept_feature_distance: MapConfig::DEFAULT_ACCEPT_FEATURE_DISTANCE,
-        ..EstimateParams::for_map(&map)
-    };
-    let pose = PoseParams {
-        top_k: MapConfig::DEFAULT_REGISTER_TOP_K,
-        accept_score: MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE,
-        unregistered_feature_distance: MapConfig::DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE,
-        window_m: map.reference_radius_m(),
-    };
-    Locator::new(map, projection, params, pose)
 }
 
 /// Median of a list of values (0 for an empty list).

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Args;
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{configured_sinks, JsonLines, Localizer};
+use bevplace_edge::live::{configured_sinks, JsonLines, Pipeline};
 
 /// Arguments of `run`.
 #[derive(Args)]
@@ -35,7 +35,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
     }
     let outputs = config.clone();
-    let localizer = Localizer::new(config)?;
+    let localizer = Pipeline::new(config)?;
+    bevplace_edge::memory::steady();
     let mut sinks = configured_sinks(&outputs, localizer.map().header().origin).map_err(anyhow::Error::msg)?;
     if let Some(path) = &args.fix_log {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

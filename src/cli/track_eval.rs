@@ -10,18 +10,17 @@
 
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::config::{apply_override, TrackConfig};
 use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::eval::{quantile, relative_drift, write_trajectory};
-use bevplace_edge::locate::{FixQuality, LocateTimes};
-use bevplace_edge::register::{wrap_angle, Geometry, Pose2};
-use bevplace_edge::track::{GlobalCounts, GlobalFix, GlobalOutcome, Odometry, Tracker};
+use bevplace_edge::fix::Fix;
+use bevplace_edge::localizer::{Inference, NoFixReason, StageTimes};
+use bevplace_edge::register::{wrap_angle, Pose2};
+use bevplace_edge::track::{GlobalCounts, GlobalOutcome};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -51,7 +50,8 @@ pub struct TrackEvalArgs {
     /// Latency of every global fix (ms) instead of the measured one.
     #[arg(long)]
     global_latency_ms: Option<f64>,
-    /// A `[track]` setting, `track.key=value` (repeatable); the rest are the defaults of `run`.
+    /// A `[track]`, `[map]` or `[model]` setting, `section.key=value` (repeatable); the rest are the
+    /// defaults of `run`.
     #[arg(long = "set")]
     set: Vec<String>,
     /// Descriptor cache folder.
@@ -141,100 +141,70 @@ struct Row {
     global: Option<GlobalOutcome>,
 }
 
-/// The `[track]` settings with `--set` overrides applied.
-fn track_config(set: &[String]) -> anyhow::Result<TrackConfig> {
-    let mut tree = toml::Table::new();
-    for spec in set {
-        anyhow::ensure!(spec.starts_with("track."), "--set {spec}: only track.* settings apply to track-eval");
-        apply_override(&mut tree, spec)?;
-    }
-    let config: TrackConfig = match tree.remove("track") {
-        Some(t) => t.try_into().context("the [track] settings")?,
-        None => TrackConfig::default(),
-    };
-    config.validate()?;
-    Ok(config)
-}
-
 /// Run `track-eval`.
 pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
-    let track = track_config(&args.set)?;
     if args.odometry_only {
-        return odometry_only(args, &track);
+        return odometry_only(args);
     }
     let map_path = args.map.as_ref().context("--map is required")?;
-    let (map, projection) = super::eval::map_and_projection(&args.model, map_path, &args.input)?;
-    let map = Arc::new(map);
+    let setup = super::offline_setup(&args.model, Some(map_path), &args.input, &args.set, Inference::Cached)?;
+    anyhow::ensure!(setup.sections().track.enabled, "track.enabled=false: nothing to evaluate");
+    let map = setup.map().context("a map")?.clone();
     let poses = read_poses(&args.poses)?;
     let Frames { indices, described, images, .. } =
-        args.input.describe(&args.model, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
+        args.input.describe(&setup, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
     let inference_ms = inference_ms(&args.model, &described.times_ms, &images)?;
-    let mut locator = super::default_locator(map.clone(), &projection)?;
-    let geometry = Geometry::from_bev_params(&projection);
-    let mut tracker = Tracker::new(geometry, track.odometry(), track.fuse())?;
+    let mut localizer = setup.localizer()?;
 
     let radius = map.reference_radius_m();
     let mut rows = Vec::with_capacity(images.len());
     let mut odometry = Vec::with_capacity(images.len());
     let mut track_ms = Vec::with_capacity(images.len());
     let mut latencies = Vec::new();
-    let mut pending: Vec<(usize, Option<GlobalFix>)> = Vec::new();
+    let mut pending: Vec<(usize, u64, Result<Fix, NoFixReason>)> = Vec::new();
     let mut free_at = 0usize;
     let mut last_start: Option<usize> = None;
     let mut outcomes = GlobalCounts::default();
     let mut breaks = 0;
+    let time_of = |k: u64| k as f64 * FRAME_S;
     for (k, (&frame, image)) in indices.iter().zip(&images).enumerate() {
         let p = poses[frame];
         let truth = Pose2::new(p.position[0], p.position[1], p.yaw);
         let mut global = None;
         pending.sort_by_key(|g| g.0);
         while pending.first().is_some_and(|g| g.0 <= k) {
-            let (_, fix) = pending.remove(0);
-            let outcome = match fix {
-                Some(fix) => tracker.global(&fix),
-                None => {
-                    outcomes.no_pose += 1;
-                    continue;
+            let (_, scan, fix) = pending.remove(0);
+            match localizer.correct(scan, time_of(scan), &fix) {
+                Some(outcome) => {
+                    outcomes.record(outcome);
+                    global = Some(outcome);
                 }
-            };
-            outcomes.record(outcome);
-            global = Some(outcome);
+                None => outcomes.no_pose += 1,
+            }
         }
         let t = Instant::now();
-        let tracked = tracker.scan(k as u64, k as f64 * FRAME_S, image);
+        let tracked = localizer.track(k as u64, time_of(k as u64), image).context("tracking is on")?;
         track_ms.push(t.elapsed().as_secs_f64() * 1e3);
         breaks += usize::from(tracked.lost.is_some());
         let odom = tracked.odom.map(|o| (o.segment, o.pose));
         odometry.push(odom);
-        let fix = tracked.map.map(|m| {
-            let error = (m.pose.x - truth.x).hypot(m.pose.y - truth.y);
-            (m.pose, error)
+        let fixed = tracked.fix.as_ref().ok();
+        let fix = fixed.and_then(|f| {
+            let pose = Pose2::new(f.position[0], f.position[1], f.yaw_rad?);
+            Some((pose, (pose.x - truth.x).hypot(pose.y - truth.y)))
         });
-        let sigma_m = tracked.map.map(|m| {
-            let c = m.covariance;
-            let (mean, det) = ((c[0][0] + c[1][1]) / 2.0, c[0][0] * c[1][1] - c[0][1] * c[1][0]);
-            (mean + (mean * mean - det).max(0.0).sqrt()).max(0.0).sqrt()
-        });
+        let sigma_m = fixed.map(Fix::sigma_major_m);
         let covered = !map.within(p.position, radius).is_empty();
         rows.push(Row { frame, truth, covered, fix, sigma_m, odom, lost: tracked.lost.map(|l| l.to_string()), global });
 
         let due = last_start.is_none_or(|s| k >= s + args.global_every.unwrap_or(1));
         if k >= free_at && due {
-            let mut times = LocateTimes::default();
+            let mut times = StageTimes::default();
             let t = Instant::now();
-            let located = locator.locate(image, described.descriptors[k].values(), &mut times);
+            let located = localizer.global(image, Some(&described.descriptors[k]), &mut times);
             let latency_ms = args.global_latency_ms.unwrap_or(inference_ms + t.elapsed().as_secs_f64() * 1e3);
             let ready = k + (latency_ms / (FRAME_S * 1e3)).ceil().max(1.0) as usize;
-            let fix = located.ok().and_then(|f| match (f.quality, f.yaw_rad, f.yaw_variance) {
-                (FixQuality::Registered, Some(yaw), Some(yaw_variance)) => Some(GlobalFix {
-                    scan: k as u64,
-                    pose: Pose2::new(f.position[0], f.position[1], yaw),
-                    covariance: f.covariance,
-                    yaw_variance,
-                }),
-                _ => None,
-            });
-            pending.push((ready, fix));
+            pending.push((ready, k as u64, located));
             latencies.push(latency_ms);
             free_at = ready;
             last_start = Some(k);
@@ -270,7 +240,7 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
             inside as f64 / fixed.len().max(1) as f64
         },
         odometry: OdometryFigures::new(&truth, &odometry, &track_ms, breaks),
-        relocalisations: tracker.resets(),
+        relocalisations: localizer.tracking().map_or(0, |t| t.resets()),
         uncovered_frames: uncovered.len(),
         uncovered_fixed: uncovered_errors.len(),
         uncovered_error_median_m: quantile(&uncovered_errors, 0.5),
@@ -321,27 +291,27 @@ pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
 }
 
 /// `--odometry-only`: the odometry of every frame, its KITTI drift against the poses and its cost.
-fn odometry_only(args: &TrackEvalArgs, track: &TrackConfig) -> anyhow::Result<()> {
+fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
+    let mut set = args.set.clone();
+    set.push("track.enabled=true".into());
+    let setup = super::offline_setup(&args.model, None, &args.input, &set, Inference::Unchecked)?;
+    let mut localizer = setup.localizer()?;
     let poses = read_poses(&args.poses)?;
-    let (indices, images, projection) = args.input.images(args.frames, poses.len())?;
-    let mut odometry = Odometry::new(Geometry::from_bev_params(&projection), track.odometry())?;
+    let frames = args.input.images(&mut localizer, args.frames, 1, poses.len())?;
     let (mut truth, mut odom, mut track_ms, mut rows) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut scores = Vec::new();
     let mut breaks = 0;
-    for (k, (&frame, image)) in indices.iter().zip(&images).enumerate() {
+    for (k, (&frame, image)) in frames.indices.iter().zip(&frames.images).enumerate() {
         let p = poses[frame];
         let true_pose = Pose2::new(p.position[0], p.position[1], p.yaw);
         truth.push(true_pose);
         let t = Instant::now();
-        let tracked = odometry.track(image, k as f64 * FRAME_S);
+        let tracked = localizer.track(k as u64, k as f64 * FRAME_S, image).context("tracking is on")?;
         track_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let lost = match &tracked {
-            Ok(o) => o.lost.map(|l| l.to_string()),
-            Err(e) => Some(e.to_string()),
-        };
+        let lost = tracked.lost.map(|l| l.to_string());
         breaks += usize::from(lost.is_some());
-        scores.extend(tracked.as_ref().ok().and_then(|o| o.score));
-        let pose = tracked.ok().map(|o| (o.segment, o.pose));
+        scores.extend(tracked.odom.and_then(|o| o.score));
+        let pose = tracked.odom.map(|o| (o.segment, o.pose));
         odom.push(pose);
         let (covered, fix, sigma_m, global) = (false, None, None, None);
         rows.push(Row { frame, truth: true_pose, covered, fix, sigma_m, odom: pose, lost, global });
@@ -350,7 +320,7 @@ fn odometry_only(args: &TrackEvalArgs, track: &TrackConfig) -> anyhow::Result<()
         write_outputs(dir, &rows)?;
     }
     let s = OdometrySummary {
-        frames: indices.len(),
+        frames: frames.indices.len(),
         odometry: OdometryFigures::new(&truth, &odom, &track_ms, breaks),
         score_median: quantile(&scores, 0.5),
     };

@@ -6,7 +6,8 @@ use std::time::Duration;
 
 use crate::bev::BevImage;
 use crate::dataset::Pose;
-use crate::locate::{references, FixQuality, LocateTimes, Locator};
+use crate::fix::FixQuality;
+use crate::locate::{references, LocateTimes, Locator};
 use crate::model::Descriptor;
 
 /// Outcome of one query.
@@ -85,7 +86,7 @@ pub fn evaluate_queries(
         let k = one_percent.min(order.len());
         order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
         let registered = located.fix.as_ref().ok().filter(|f| f.quality == FixQuality::Registered);
-        let reranked = registered.map_or(top, |f| f.top_entry);
+        let reranked = registered.and_then(|f| f.matched).map_or(top, |m| m.top_entry);
         outcomes.push(QueryOutcome {
             top_feature_distance: (top_d2 as f64).max(0.0).sqrt(),
             top1_correct: planar(pos(top), t) < positive_m,

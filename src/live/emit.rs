@@ -4,8 +4,8 @@
 use std::time::{Duration, Instant};
 
 use super::sink::{FixSink, LiveFix};
-use crate::locate::FixQuality;
-use crate::scan_path::NoFixCounts;
+use crate::fix::FixQuality;
+use crate::localizer::NoFixCounts;
 
 /// The outputs of a run as counted by the emitter.
 #[derive(Debug, Clone, Default, PartialEq)]

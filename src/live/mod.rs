@@ -10,7 +10,7 @@ mod sink;
 mod stage;
 
 pub use outputs::{configured_sinks, dronecan_sink, FixConverter};
-pub use pipeline::{localizer_from, Localizer, RunError, RunReport};
+pub use pipeline::{pipeline_from, Pipeline, RunError, RunReport};
 pub use queue::LatestQueue;
 pub use setup::{payload_source, SourceSetupError};
 pub use sink::{FixSink, JsonLines, LiveFix, NoFixReason};

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use super::sink::{FixSink, LiveFix};
 use crate::config::{Config, MavlinkConfig as MavlinkSection, MavlinkMessage, NmeaConfig as NmeaSection};
-use crate::locate::FixQuality;
+use crate::fix::FixQuality;
 use crate::map::GeodeticOrigin;
 use crate::output::dronecan::{CanTransport, DroneCanConfig, DroneCanEncoder, Health, Mode};
 use crate::output::geodetic::{LocalTangentPlane, MapAxes};
@@ -67,7 +67,7 @@ impl FixConverter {
         };
         // A tracked fix jumps when the tracker says so (its re-localisations); any other when it is
         // far from the last one.
-        let jumped = match (self.last, &fix.track, self.last_resets) {
+        let jumped = match (self.last, &f.track, self.last_resets) {
             (None, _, _) => true,
             (Some(_), Some(t), Some(r)) => t.resets != r,
             (Some(p), _, _) => ((p[0] - f.position[0]).powi(2) + (p[1] - f.position[1]).powi(2)).sqrt() > JUMP_M,
@@ -75,7 +75,7 @@ impl FixConverter {
         if jumped {
             self.reset_counter = self.reset_counter.wrapping_add(1);
         }
-        self.last_resets = fix.track.map(|t| t.resets);
+        self.last_resets = f.track.map(|t| t.resets);
         self.last = Some(f.position);
         let local = [f.position[0], f.position[1], 0.0];
         OutputFix {
@@ -93,7 +93,7 @@ impl FixConverter {
             },
             geodetic: self.plane.as_ref().map(|p| p.to_geodetic(local)),
             reset_counter: self.reset_counter,
-            motion: fix.track.map(|t| Motion {
+            motion: f.track.map(|t| Motion {
                 velocity_body: t.velocity_body,
                 velocity_variance: t.velocity_variance,
                 yaw_rate: t.yaw_rate,

@@ -12,24 +12,24 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use super::emit::{quantile, Emitter, LatencyLog, LATENCY_WINDOW};
 use super::queue::LatestQueue;
 use super::setup::payload_source;
-use super::sink::{FixSink, LiveFix, NoFixReason, TrackInfo};
+use super::sink::{FixSink, LiveFix, NoFixReason};
 use super::stage::{enter, Stage};
 use crate::bev::BevImage;
 use crate::config::{Config, SourceConfig};
-use crate::locate::{Fix, FixQuality};
+use crate::fix::{Fix, FixQuality};
+use crate::localizer::{assembler, BevStage, DescribeStage, LocateStage, NoFixCounts, Setup, Stages, TrackStage};
+use crate::locate::LocateTimes;
 use crate::map::Map;
 use crate::model::Descriptor;
-use crate::register::Pose2;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
-use crate::scan_path::{BevStage, DescribeStage, LocateStage, NoFixCounts, ScanPathSetup, StageTimes};
-use crate::track::{GlobalCounts, GlobalFix, GlobalOutcome, Tracker};
+use crate::track::{GlobalCounts, GlobalFix};
 
 /// Errors that stop the localizer before it runs.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    /// The scan path (model, map, projection, sensor) could not be built.
+    /// The localizer (model, map, projection, sensor) could not be built.
     #[error(transparent)]
-    Setup(#[from] crate::scan_path::SetupError),
+    Setup(#[from] crate::localizer::SetupError),
     /// The packet source could not be opened.
     #[error(transparent)]
     Source(#[from] super::setup::SourceSetupError),
@@ -109,33 +109,34 @@ fn now_us() -> u64 {
 
 const POLL: Duration = Duration::from_millis(50);
 
-/// A configured localizer, ready to run.
-pub struct Localizer {
-    setup: ScanPathSetup,
+/// The localizer's stages on threads of their own, ready to run.
+pub struct Pipeline {
+    config: Config,
+    setup: Setup,
 }
 
-impl Localizer {
+impl Pipeline {
     /// Load and check the model and map the configuration names.
     pub fn new(config: Config) -> Result<Self, RunError> {
-        Ok(Localizer { setup: ScanPathSetup::load(&config)? })
+        Ok(Pipeline { config: config.clone(), setup: Setup::load(&config)? })
     }
 
     /// The loaded map.
     pub fn map(&self) -> &Map {
-        self.setup.map()
+        self.setup.map().expect("a run's setup has a map")
     }
 
     /// Run until the source ends or `stop` is set; every fix goes to every sink.
     pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &AtomicBool) -> Result<RunReport, RunError> {
         let started = Instant::now();
         let setup = &self.setup;
-        let cfg = setup.config();
-        let max_points = setup.max_points();
-        let mut scans = PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model())?, setup.assembler()?);
-        let mut bev = setup.bev_stage()?;
-        let mut describers = (0..cfg.model.workers).map(|_| setup.describe_stage()).collect::<Result<Vec<_>, _>>()?;
-        let mut locator = setup.locate_stage()?;
-        let descriptor_dim = setup.plan().spec().descriptor_dim;
+        let cfg = &self.config;
+        let max_points = setup.sections().scans.max_points;
+        let mut scans =
+            PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model())?, assembler(&cfg.sensor)?);
+        let Stages { mut bev, track, describe: mut describers, locate: mut locator } =
+            setup.stages(cfg.model.workers)?;
+        let descriptor_dim = setup.spec().descriptor_dim;
         let side = bev.params().side();
         let depth = cfg.pipeline.queue_depth;
         let (q_bev, q_model, q_match) = (LatestQueue::new(depth), LatestQueue::new(depth), LatestQueue::new(depth));
@@ -152,7 +153,7 @@ impl Localizer {
         let mut received = Received::default();
         let interval = Duration::from_secs_f64(cfg.pipeline.report_interval_s);
         let mut emitter = Emitter::new(sinks, interval);
-        let mut tracking = if cfg.track.enabled { Some((setup.tracker()?, TrackState::default())) } else { None };
+        let mut tracking = track.map(|t| (t, TrackState::default()));
         // Registered global fixes on their way back to the tracker (a few: one comes every inference).
         let q_global = LatestQueue::new(4);
         let (mut track_emitter, mut match_emitter) =
@@ -166,8 +167,8 @@ impl Localizer {
             scope.spawn(|| {
                 enter(Stage::Bev);
                 match (tracking.as_mut(), track_emitter.take()) {
-                    (Some((tracker, state)), Some(emitter)) => {
-                        let track = TrackStage { tracker, state, global: &q_global, emitter };
+                    (Some((track, state)), Some(emitter)) => {
+                        let track = Tracking { track, state, global: &q_global, emitter };
                         bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model, Some(track));
                     }
                     _ => bev_stage(&mut bev, &q_bev, &pool, &frames, &q_model, None),
@@ -324,10 +325,12 @@ struct Frame {
     descriptor: Descriptor,
 }
 
-/// A registered global fix on its way to the tracker.
+/// The global path's result for a scan, on its way back to the tracker.
 struct GlobalResult {
-    fix: GlobalFix,
-    located: Fix,
+    scan: u64,
+    /// The scan's time by the source's clock.
+    time: Duration,
+    fix: Result<Fix, NoFixReason>,
     done_at: Instant,
 }
 
@@ -335,37 +338,31 @@ struct GlobalResult {
 struct TrackState {
     counts: GlobalCounts,
     latencies: LatencyLog,
-    /// The global fix last applied and when its scan ended.
-    last_global: Option<(Fix, Instant)>,
 }
 
 impl Default for TrackState {
     fn default() -> Self {
-        TrackState {
-            counts: GlobalCounts::default(),
-            latencies: LatencyLog::with_capacity(LATENCY_WINDOW),
-            last_global: None,
-        }
+        TrackState { counts: GlobalCounts::default(), latencies: LatencyLog::with_capacity(LATENCY_WINDOW) }
     }
 }
 
-/// The tracking part of the BEV stage: the tracker, the corrections coming back, the sinks.
-struct TrackStage<'a, 'e> {
-    tracker: &'a mut Tracker,
+/// The tracking part of the BEV stage: the localizer's track stage, the corrections coming back, the
+/// sinks.
+struct Tracking<'a, 'e> {
+    track: &'a mut TrackStage,
     state: &'a mut TrackState,
     global: &'a LatestQueue<GlobalResult>,
     emitter: &'a mut Emitter<'e>,
 }
 
-impl TrackStage<'_, '_> {
+impl Tracking<'_, '_> {
     /// Apply the global fixes that came back since the last scan.
     fn corrections(&mut self) {
         while let Ok(Some(g)) = self.global.pop_timeout(Duration::ZERO) {
-            let outcome = self.tracker.global(&g.fix);
+            let Some(outcome) = self.track.correct(g.scan, g.time.as_secs_f64(), &g.fix) else { continue };
             self.state.counts.record(outcome);
-            if matches!(outcome, GlobalOutcome::Initialised | GlobalOutcome::Applied | GlobalOutcome::Relocalised) {
+            if outcome.corrected() {
                 self.state.latencies.push(g.done_at.elapsed().as_secs_f64() * 1e3);
-                self.state.last_global = Some((g.located, g.done_at));
             }
         }
     }
@@ -373,44 +370,9 @@ impl TrackStage<'_, '_> {
     /// Track one projected scan and write its fix (or no-fix) to the sinks.
     fn track(&mut self, scan: u64, time: Duration, done_at: Instant, wall_us: u64, image: &BevImage) {
         self.corrections();
-        let tracked = self.tracker.scan(scan, time.as_secs_f64(), image);
-        let fix = match (tracked.map, tracked.odom, &self.state.last_global) {
-            (Some(m), Some(o), Some((base, corrected_at))) => {
-                let fix = Fix {
-                    position: [m.pose.x, m.pose.y],
-                    covariance: m.covariance,
-                    yaw_rad: Some(m.pose.yaw),
-                    yaw_variance: Some(m.yaw_variance),
-                    quality: FixQuality::Tracked,
-                    clamped: 0,
-                    ..base.clone()
-                };
-                let track = TrackInfo {
-                    velocity_body: [o.velocity[0], o.velocity[1]],
-                    velocity_variance: o.velocity_variance,
-                    yaw_rate: o.velocity[2],
-                    resets: m.resets,
-                    correction_scan: m.correction_scan,
-                    correction_age_s: done_at.saturating_duration_since(*corrected_at).as_secs_f64(),
-                    since_correction_m: m.since_correction_m,
-                };
-                Some((fix, track))
-            }
-            _ => None,
-        };
-        let latency_ms = Some(done_at.elapsed().as_secs_f64() * 1e3);
-        let out = match fix {
-            Some((fix, track)) => {
-                LiveFix { scan: Some(scan), time_unix_us: wall_us, fix: Ok(fix), latency_ms, track: Some(track) }
-            }
-            None => LiveFix {
-                scan: Some(scan),
-                time_unix_us: wall_us,
-                fix: Err(NoFixReason::NotLocalised),
-                latency_ms: None,
-                track: None,
-            },
-        };
+        let fix = self.track.track(scan, time.as_secs_f64(), image).fix;
+        let latency_ms = fix.is_ok().then(|| done_at.elapsed().as_secs_f64() * 1e3);
+        let out = LiveFix { scan: Some(scan), time_unix_us: wall_us, fix, latency_ms };
         let timed = out.is_fix().then_some(done_at);
         self.emitter.emit(&out, timed);
     }
@@ -420,10 +382,9 @@ impl TrackStage<'_, '_> {
     fn no_fix(&mut self, scan: Option<u64>, reason: NoFixReason, wall_us: u64) {
         self.corrections();
         if reason == NoFixReason::SensorSilence {
-            self.tracker.reset_odometry();
+            self.track.break_track();
         }
-        self.emitter
-            .emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }, None);
+        self.emitter.emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }, None);
     }
 }
 
@@ -435,7 +396,7 @@ fn bev_stage(
     clouds: &LatestQueue<PointCloud>,
     frames: &LatestQueue<Frame>,
     out: &LatestQueue<Item<Frame>>,
-    mut track: Option<TrackStage>,
+    mut track: Option<Tracking>,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
@@ -512,11 +473,11 @@ fn estimate_stage(
     mut output: MatchOutput,
     report: &mut RunReport,
 ) {
-    let mut times = StageTimes::default();
+    let mut times = LocateTimes::default();
     let mut newest = None;
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
-        let mut done_at = None;
+        let mut done = None;
         let out = match item {
             Item::Work(job) if newest.is_some_and(|n| job.scan < n) => {
                 report.out_of_order += 1;
@@ -525,19 +486,19 @@ fn estimate_stage(
             }
             Item::Work(job) => {
                 newest = Some(job.scan);
-                done_at = Some(job.done_at);
-                let fix = locator.locate(&job.payload.image, &job.payload.descriptor, &mut times);
+                done = Some((job.done_at, job.time));
+                let fix = locator.locate(&job.payload.image, job.payload.descriptor.values(), &mut times);
                 frames.push(job.payload);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
-                LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency), track: None }
+                LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
             }
             Item::NoFix { scan, reason, wall_us } => {
                 newest = newest.max(scan);
-                LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None, track: None }
+                LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }
             }
         };
         match &mut output {
-            MatchOutput::Sinks(emitter) => emitter.emit(&out, done_at),
+            MatchOutput::Sinks(emitter) => emitter.emit(&out, done.map(|d| d.0)),
             MatchOutput::Tracker(global) => {
                 match out.quality() {
                     Some(FixQuality::Registered) => report.fixes_registered += 1,
@@ -548,29 +509,19 @@ fn estimate_stage(
                 if let Err(reason) = &out.fix {
                     report.global_failures.record(reason);
                 }
-                let registered = out.fix.as_ref().ok().and_then(|f| {
-                    let (yaw, yaw_variance) = (f.yaw_rad?, f.yaw_variance?);
-                    (f.quality == FixQuality::Registered).then_some((f, yaw, yaw_variance))
-                });
-                if let (Some((f, yaw, yaw_variance)), Some(scan), Some(done_at)) = (registered, out.scan, done_at) {
-                    let fix = GlobalFix {
-                        scan,
-                        pose: Pose2::new(f.position[0], f.position[1], yaw),
-                        covariance: f.covariance,
-                        yaw_variance,
-                    };
-                    global.push(GlobalResult { fix, located: f.clone(), done_at });
+                if let (Some(scan), Some((done_at, time))) = (out.scan, done) {
+                    let registered = out.fix.as_ref().is_ok_and(|f| GlobalFix::registered(scan, f).is_some());
+                    if registered {
+                        global.push(GlobalResult { scan, time, fix: out.fix, done_at });
+                    }
                 }
             }
         }
     }
 }
 
-/// Load the configuration file at `path` with overrides and build the localizer.
-pub fn localizer_from(
-    path: &Path,
-    overrides: &[String],
-) -> Result<Localizer, Box<dyn std::error::Error + Send + Sync>> {
+/// Load the configuration file at `path` with overrides and build the pipeline.
+pub fn pipeline_from(path: &Path, overrides: &[String]) -> Result<Pipeline, Box<dyn std::error::Error + Send + Sync>> {
     let config = Config::load(path, overrides)?;
-    Ok(Localizer::new(config)?)
+    Ok(Pipeline::new(config)?)
 }

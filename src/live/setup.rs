@@ -1,5 +1,5 @@
 //! The packet source a `[source]` section describes (the scan path itself is built in
-//! [`crate::scan_path`]).
+//! [`crate::localizer`]).
 
 use std::time::Duration;
 

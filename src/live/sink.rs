@@ -2,8 +2,8 @@
 
 use std::io::Write;
 
-use crate::locate::{Fix, FixQuality};
-pub use crate::scan_path::NoFixReason;
+use crate::fix::{Fix, FixQuality};
+pub use crate::localizer::NoFixReason;
 
 /// One output of the pipeline.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -16,27 +16,6 @@ pub struct LiveFix {
     pub fix: Result<Fix, NoFixReason>,
     /// From the scan's last packet to this fix leaving the estimator, before the outputs (ms).
     pub latency_ms: Option<f64>,
-    /// For a tracked fix: its motion and the state of the corrections.
-    pub track: Option<TrackInfo>,
-}
-
-/// What the tracker adds to a fix.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct TrackInfo {
-    /// Velocity in the body frame: forward, left (m/s).
-    pub velocity_body: [f64; 2],
-    /// Variance of each velocity component ((m/s)^2).
-    pub velocity_variance: f64,
-    /// Yaw rate, counter-clockwise (rad/s).
-    pub yaw_rate: f64,
-    /// Re-localisations so far (wraps).
-    pub resets: u8,
-    /// Scan of the global fix last applied, and how long before this scan it was taken (s).
-    pub correction_scan: u64,
-    /// Age of that correction (s).
-    pub correction_age_s: f64,
-    /// Distance travelled since it (m).
-    pub since_correction_m: f64,
 }
 
 impl LiveFix {

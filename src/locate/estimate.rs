@@ -1,6 +1,7 @@
 //! The paper's position estimator over a loaded map.
 
 use super::trilaterate::{trilaterate, SolveError};
+use crate::fix::{Fix, FixQuality, Match};
 use crate::map::{Map, MapQuery};
 
 /// Estimator settings.
@@ -18,48 +19,6 @@ impl EstimateParams {
     pub fn for_map(map: &Map) -> Self {
         EstimateParams { accept_feature_distance: f64::INFINITY, match_only_sigma_m: map.reference_radius_m() }
     }
-}
-
-/// How a fix was obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum FixQuality {
-    /// Registered against a map entry's BEV image: position and heading from the entry's pose
-    /// composed with the scan-to-entry transform.
-    Registered,
-    /// Trilaterated from at least three references.
-    Estimated,
-    /// Fewer than three references, or a trilateration that left the references' radius: the top
-    /// match's position, with a larger covariance.
-    MatchOnly,
-    /// Carried by the tracker's odometry from the last registered global fix (src/track/).
-    Tracked,
-}
-
-/// A position fix in the map frame.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Fix {
-    /// Planar position (m).
-    pub position: [f64; 2],
-    /// Position covariance (m^2).
-    pub covariance: [[f64; 2]; 2],
-    /// Heading in the map frame (rad, counter-clockwise from map +x), when registered.
-    pub yaw_rad: Option<f64>,
-    /// Its variance (rad^2).
-    pub yaw_variance: Option<f64>,
-    /// How it was obtained.
-    pub quality: FixQuality,
-    /// Best registration score of the candidates (normalised cross-correlation, see
-    /// [`crate::register`]), when registration ran: below the acceptance score the fix is the
-    /// estimator's, without heading.
-    pub registration_score: Option<f64>,
-    /// Index of the top-1 map entry (after re-ranking by registration, the registered one).
-    pub top_entry: usize,
-    /// Its feature distance.
-    pub top_feature_distance: f64,
-    /// References used.
-    pub references: usize,
-    /// References whose feature distance saturated their mapping (clamped).
-    pub clamped: usize,
 }
 
 /// Why there is no fix.
@@ -181,11 +140,14 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
         yaw_rad: None,
         yaw_variance: None,
         quality: FixQuality::MatchOnly,
-        registration_score: None,
-        top_entry: top,
-        top_feature_distance: top_d,
-        references: observations.len(),
-        clamped,
+        matched: Some(Match {
+            registration_score: None,
+            top_entry: top,
+            top_feature_distance: top_d,
+            references: observations.len(),
+            clamped,
+        }),
+        track: None,
     };
     if observations.len() < 3 {
         return Ok(match_only);
@@ -203,10 +165,13 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
         yaw_rad: None,
         yaw_variance: None,
         quality: FixQuality::Estimated,
-        registration_score: None,
-        top_entry: top,
-        top_feature_distance: top_d,
-        references: observations.len(),
-        clamped,
+        matched: Some(Match {
+            registration_score: None,
+            top_entry: top,
+            top_feature_distance: top_d,
+            references: observations.len(),
+            clamped,
+        }),
+        track: None,
     })
 }

@@ -6,8 +6,9 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use super::estimate::{locate, retrieve, EstimateParams, Fix, FixQuality, NoFix, Scratch};
+use super::estimate::{locate, retrieve, EstimateParams, NoFix, Scratch};
 use crate::bev::{BevImage, BevParams};
+use crate::fix::{Fix, FixQuality, Match};
 use crate::map::Map;
 use crate::register::{Geometry, Pose2, Prepared, RegisterConfig, Registrar, Registration, SearchWindow};
 
@@ -154,7 +155,12 @@ impl Locator {
             _ if self.registering.is_some() && top_d > self.pose.unregistered_feature_distance => {
                 Err(NoFix::Unregistered(top_d))
             }
-            Some((_, reg)) => estimated.clone().map(|fix| Fix { registration_score: Some(reg.score), ..fix }),
+            Some((_, reg)) => estimated.clone().map(|mut fix| {
+                if let Some(m) = fix.matched.as_mut() {
+                    m.registration_score = Some(reg.score);
+                }
+                fix
+            }),
             None => estimated.clone(),
         };
         Located { fix, estimated, registration }
@@ -212,11 +218,14 @@ impl Locator {
             yaw_rad: Some(pose.yaw),
             yaw_variance: Some(cv[2][2]),
             quality: FixQuality::Registered,
-            registration_score: Some(reg.score),
-            top_entry: entry,
-            top_feature_distance: f64::from(self.scratch.distances()[entry]).max(0.0).sqrt(),
-            references: 0,
-            clamped: 0,
+            matched: Some(Match {
+                registration_score: Some(reg.score),
+                top_entry: entry,
+                top_feature_distance: f64::from(self.scratch.distances()[entry]).max(0.0).sqrt(),
+                references: 0,
+                clamped: 0,
+            }),
+            track: None,
         }
     }
 }

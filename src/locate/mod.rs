@@ -5,8 +5,6 @@ mod estimate;
 mod locator;
 mod trilaterate;
 
-pub use estimate::{
-    estimate, locate, references, retrieve, EstimateParams, Fix, FixQuality, NoFix, Reference, Scratch,
-};
+pub use estimate::{estimate, locate, references, retrieve, EstimateParams, NoFix, Reference, Scratch};
 pub use locator::{LocateTimes, Located, Locator, LocatorError, PoseParams};
 pub use trilaterate::{trilaterate, Solution, SolveError};

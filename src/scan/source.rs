@@ -253,7 +253,7 @@ mod tests {
     }
 
     fn scans(items: Vec<Option<Vec<u8>>>) -> PacketScans<Scripted> {
-        let assembler = crate::scan_path::assembler(&SensorConfig::for_model(SensorModel::Vlp16)).unwrap();
+        let assembler = crate::localizer::assembler(&SensorConfig::for_model(SensorModel::Vlp16)).unwrap();
         PacketScans::new(Scripted { items: items.into_iter(), current: Vec::new(), marked: 0 }, assembler)
     }
 

@@ -63,6 +63,19 @@ pub struct GlobalFix {
     pub yaw_variance: f64,
 }
 
+impl GlobalFix {
+    /// The correction a fix of scan `scan` offers: only a registered fix with heading has one.
+    pub fn registered(scan: u64, fix: &crate::fix::Fix) -> Option<GlobalFix> {
+        let (yaw, yaw_variance) = (fix.yaw_rad?, fix.yaw_variance?);
+        (fix.quality == crate::fix::FixQuality::Registered).then_some(GlobalFix {
+            scan,
+            pose: Pose2::new(fix.position[0], fix.position[1], yaw),
+            covariance: fix.covariance,
+            yaw_variance,
+        })
+    }
+}
+
 /// What became of a global fix.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -79,6 +92,13 @@ pub enum GlobalOutcome {
     Stale,
     /// Not finite (pose or covariance) or with a negative variance: refused.
     Invalid,
+}
+
+impl GlobalOutcome {
+    /// The fix corrected the track (set, applied or confirmed a re-localisation).
+    pub fn corrected(self) -> bool {
+        matches!(self, GlobalOutcome::Initialised | GlobalOutcome::Applied | GlobalOutcome::Relocalised)
+    }
 }
 
 /// Global fixes offered to a tracker and what it made of them.

@@ -45,6 +45,11 @@ impl Tracker {
         }
     }
 
+    /// The map pose of a scan's odometry under the corrections applied now.
+    pub fn map_pose(&self, odom: &Odom) -> Option<MapPose> {
+        self.fuser.map_pose(odom)
+    }
+
     /// Offer a global fix (of an earlier scan).
     pub fn global(&mut self, fix: &GlobalFix) -> GlobalOutcome {
         self.fuser.global(fix)
