@@ -30,14 +30,14 @@ const OVERSAMPLE: usize = 16;
 const SEED: u64 = 0x5EED_0B5E_71AC_E000;
 
 /// A fitted projection from `input_dim` to `dims` values: `y = C (x - mean)`, C with orthonormal rows.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Compression {
     /// Mean of the fitted descriptors (`input_dim` values).
-    mean: Vec<f32>,
+    pub(super) mean: Vec<f32>,
     /// Principal axes, row-major, `dims` rows of `input_dim` values, by decreasing variance.
-    axes: Vec<f32>,
+    pub(super) axes: Vec<f32>,
     /// Length of the output.
-    dims: u32,
+    pub(super) dims: u32,
     /// Share of the fitted descriptors' variance the kept axes hold.
     pub retained_variance: f32,
 }

@@ -9,7 +9,7 @@ use super::int8_distance::{self, QuantisedQuery};
 use crate::model::Descriptor;
 
 /// How the map stores its descriptors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Encoding {
     /// Full float32: 4 bytes a value.
     F32,

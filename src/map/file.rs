@@ -1,8 +1,10 @@
 //! The map file: `BEVPMAP\0`, format version (u16), reserved (u16, zero), body length (u64),
 //! SHA-256 of the body, then the body: the length of its metadata (u64), the metadata (postcard:
-//! header, entries, descriptors, the image streams' offsets), and the entries' image streams.
+//! header, entries, descriptors, the image streams' offsets, as the records of `super::wire`), and
+//! the entries' image streams.
 //! Every byte is checked on load; a file's image streams are then read only when registered against.
 
+use std::borrow::Cow;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
@@ -14,6 +16,7 @@ use super::compress::Compression;
 use super::encoding::{EncodedDescriptors, Encoding};
 use super::images::{check_stream, EntryImages};
 use super::mapping::DistanceMapping;
+use super::wire;
 use crate::bev::{describe_projection, BevParams};
 
 /// First bytes of every map file.
@@ -27,7 +30,7 @@ const PREFIX_LEN: usize = 8 + 2 + 2 + 8 + 32;
 const META_LEN: usize = 8;
 
 /// A WGS84 point the map frame is tied to, and the map frame's heading there.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GeodeticOrigin {
     /// Latitude (degrees).
     pub lat_deg: f64,
@@ -40,7 +43,7 @@ pub struct GeodeticOrigin {
 }
 
 /// What a map was built with.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct MapHeader {
     /// SHA-256 of the ONNX model file whose descriptors the map holds.
     pub model_sha256: [u8; 32],
@@ -67,7 +70,7 @@ pub struct MapHeader {
 }
 
 /// One place of the map.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapEntry {
     /// Position in the map frame (m).
     pub x: f64,
@@ -152,19 +155,7 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// The metadata as written.
-#[derive(serde::Serialize)]
-struct MetaOut<'a> {
-    header: &'a MapHeader,
-    entries: &'a [MapEntry],
-    residuals: &'a [f32],
-    scales: &'a [f32],
-    image_side: u32,
-    image_offsets: &'a [u64],
-}
-
-/// The metadata as read.
-#[derive(serde::Deserialize)]
+/// The metadata as read, converted from its wire records.
 struct MetaIn {
     header: MapHeader,
     entries: Vec<MapEntry>,
@@ -172,6 +163,22 @@ struct MetaIn {
     scales: Vec<f32>,
     image_side: u32,
     image_offsets: Vec<u64>,
+}
+
+impl TryFrom<wire::Meta<'_>> for MetaIn {
+    type Error = String;
+
+    fn try_from(meta: wire::Meta<'_>) -> Result<Self, String> {
+        let wire::Meta { header, entries, residuals, scales, image_side, image_offsets } = meta;
+        Ok(MetaIn {
+            header: header.try_into()?,
+            entries: entries.into_iter().map(MapEntry::from).collect(),
+            residuals: residuals.into_owned(),
+            scales: scales.into_owned(),
+            image_side,
+            image_offsets: image_offsets.into_owned(),
+        })
+    }
 }
 
 /// Longest string (and other borrowed run of bytes) the metadata may hold.
@@ -263,8 +270,9 @@ fn parse_body(
         .ok_or_else(|| invalid(format!("metadata length {meta_len} exceeds the body")))?;
     let mut scratch = vec![0u8; META_SCRATCH];
     let mut meta_reader = (&mut r).take(meta_len);
-    let decoded = postcard::from_io::<MetaIn, _>((&mut meta_reader, &mut scratch[..]))
-        .map(|(meta, _)| meta)
+    let decoded = postcard::from_io::<wire::Meta, _>((&mut meta_reader, &mut scratch[..]))
+        .map_err(|e| e.to_string())
+        .and_then(|(meta, _)| MetaIn::try_from(meta))
         .map_err(|e| format!("cannot decode the metadata: {e}"));
     let trailing = std::io::copy(&mut meta_reader, &mut std::io::sink()).map_err(io)?;
     let mut fault = match (&decoded, trailing) {
@@ -331,13 +339,13 @@ impl MapBody {
     fn write_to(&self, out: &mut impl Write) -> Result<(), MapError> {
         let fail = |reason: String| MapError::Invalid { path: "(map being written)".into(), reason };
         let (values, scales) = self.descriptors.raw();
-        let meta = postcard::to_allocvec(&MetaOut {
-            header: &self.header,
-            entries: &self.entries,
-            residuals: &self.residuals,
-            scales,
+        let meta = postcard::to_allocvec(&wire::Meta {
+            header: (&self.header).into(),
+            entries: self.entries.iter().map(wire::Entry::from).collect(),
+            residuals: Cow::Borrowed(&self.residuals),
+            scales: Cow::Borrowed(scales),
             image_side: self.images.side() as u32,
-            image_offsets: self.images.offsets(),
+            image_offsets: Cow::Borrowed(self.images.offsets()),
         })
         .map_err(|e| fail(e.to_string()))?;
         let streams = self.images.stream_bytes().map_err(|e| fail(format!("reading the entry images: {e}")))?;

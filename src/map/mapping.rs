@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 /// Parameters of one distance mapping (all positive).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DistanceMapping {
     /// Saturation feature distance.
     pub alpha: f64,

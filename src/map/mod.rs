@@ -8,6 +8,7 @@ mod images;
 mod int8_distance;
 mod mapping;
 pub mod synthetic;
+mod wire;
 
 pub use build::{build_map, BuildInput, BuildReport};
 pub use compress::{CompressError, Compression, DEFAULT_DIMS};
