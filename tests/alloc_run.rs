@@ -16,6 +16,7 @@ use bevplace_edge::live::{
 };
 use bevplace_edge::output::dronecan::CanTransport;
 
+#[path = "it/common/mod.rs"]
 mod common;
 use common::open_pty;
 

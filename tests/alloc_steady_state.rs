@@ -9,6 +9,7 @@ use bevplace_edge::sensor::{
     AssemblerConfig, Calibration, Capture, Decoder, DecoderConfig, PayloadSource, ScanAssembler, SensorModel,
 };
 
+#[path = "it/common/mod.rs"]
 mod common;
 use common::ALLOCATIONS;
 

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{FixSink, NoFixReason, Pipeline};
 
+#[path = "it/common/mod.rs"]
 mod common;
 use common::live::{demo_payloads, Collect, Heard};
 use common::root;
@@ -115,7 +116,7 @@ fn junk_datagrams_are_silence_and_real_payloads_give_fixes() {
     let source = format!("source={{kind=\"udp\", bind=\"{to}\", silence_timeout_ms={SILENCE_MS}}}");
     // The global path's own fixes: each phase sends only 2 s of data, and with tracking the first
     // fix of a phase would wait for a global fix that may come after its last scan on a slow machine
-    // (tests/track_live.rs covers silence with tracking).
+    // (tests/it/track_live.rs covers silence with tracking).
     let config =
         Config::load(&root().join("config/replay-demo.toml"), &[source, "track.enabled=false".into()]).unwrap();
     let localizer = Pipeline::new(config).unwrap();

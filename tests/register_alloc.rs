@@ -5,6 +5,7 @@ use std::sync::atomic::Ordering;
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::register::{rotate_image, Geometry, Pose2, RegisterConfig, Registrar, SearchWindow};
 
+#[path = "it/common/mod.rs"]
 mod common;
 use common::ALLOCATIONS;
 

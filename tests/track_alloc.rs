@@ -7,6 +7,7 @@ use bevplace_edge::config::TrackConfig;
 use bevplace_edge::register::{Geometry, Pose2};
 use bevplace_edge::track::{GlobalFix, Tracker};
 
+#[path = "it/common/mod.rs"]
 mod common;
 use common::ALLOCATIONS;
 

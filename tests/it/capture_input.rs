@@ -6,8 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-mod common;
-use common::root;
+use crate::common::root;
 
 fn demo_capture() -> Vec<u8> {
     std::fs::read(root().join("models/demo/sim-vlp16.pcap")).expect("the shipped demo capture")

@@ -16,7 +16,7 @@
 //! - x = d cos(w) cos(a - r), y = -d cos(w) sin(a - r), z = d sin(w) (ROS frame), w the
 //!   laser's elevation, r its azimuth correction.
 
-mod common;
+use crate::common;
 
 use bevplace_edge::sensor::calibration::{Calibration, LaserCorrection};
 use bevplace_edge::sensor::decode::{Decoder, DecoderConfig, DualSelection, PacketPoints, ReturnKind};

@@ -45,7 +45,7 @@ fn build_small(
         frame: "test".into(),
         origin: Some(GeodeticOrigin { lat_deg: 48.1, lon_deg: 11.5, alt_m: 520.0, heading_deg: 0.0 }),
         reference_radius_m: 5.0,
-        built_by: "tests/map_file.rs".into(),
+        built_by: "tests/it/map_file.rs".into(),
     };
     build_map(&input).map(|(body, _)| body)
 }

@@ -5,7 +5,7 @@
 //! absent each test that needs it prints `SKIP <test>: <reason>` and passes, so a fresh clone
 //! still builds and tests green. Run with `--nocapture` to see the per-capture figures.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

@@ -16,9 +16,8 @@ use bevplace_edge::fix::FixQuality;
 use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix, NoFixReason, Pipeline};
 use serde_json::Value;
 
-mod common;
-use common::live::{demo_payloads, drain, Collect, Heard};
-use common::{open_pty, python_has, root, run_serial_peer, Pty};
+use crate::common::live::{demo_payloads, drain, Collect, Heard};
+use crate::common::{open_pty, python_has, root, run_serial_peer, Pty};
 
 /// MAVLink 2 frames in a byte stream, by their framing.
 fn frames(bytes: &[u8]) -> usize {

@@ -14,9 +14,8 @@ use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix};
 use bevplace_edge::map::GeodeticOrigin;
 use serde_json::Value;
 
-mod common;
-use common::live::drain;
-use common::{open_pty, python_has, run_serial_peer, Pty};
+use crate::common::live::drain;
+use crate::common::{open_pty, python_has, run_serial_peer, Pty};
 
 const ORIGIN: GeodeticOrigin =
     GeodeticOrigin { lat_deg: 47.397_742, lon_deg: 8.545_594, alt_m: 488.0, heading_deg: 30.0 };
@@ -55,7 +54,7 @@ fn replay(mavlink: &Pty, nmea: &Pty) -> Vec<LiveFix> {
     let overrides: Vec<String> = [
         "source.speed=1000.0".to_string(),
         "pipeline.queue_depth=64".into(),
-        // The global path's fixes, one per scan (tracked fixes: tests/track_live.rs).
+        // The global path's fixes, one per scan (tracked fixes: tests/it/track_live.rs).
         "track.enabled=false".into(),
         format!(
             "geodetic={{lat_deg={}, lon_deg={}, alt_m={}, heading_deg={}}}",

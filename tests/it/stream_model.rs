@@ -3,7 +3,7 @@
 //! whose packet spacing and product byte are chosen per test. The captures in
 //! `../shared/datasets/velodyne`, when present, are checked too (else `SKIP`).
 
-mod common;
+use crate::common;
 
 use bevplace_edge::config::SensorConfig;
 use bevplace_edge::localizer::assembler;

@@ -43,7 +43,7 @@ fn demo_config(overrides: &[&str]) -> Config {
 #[test]
 fn replay_demo_fixes_follow_the_ground_truth() {
     // The global path's own fixes, one per scan: at 1000x the tracker would see every scan before
-    // the first global fix came back (tests/track_live.rs replays at the recorded pace with it).
+    // the first global fix came back (tests/it/track_live.rs replays at the recorded pace with it).
     let overrides = ["source.speed=1000.0", "pipeline.queue_depth=64", "track.enabled=false"];
     let localizer = Pipeline::new(demo_config(&overrides)).unwrap();
     bevplace_edge::memory::steady();

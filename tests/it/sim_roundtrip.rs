@@ -3,7 +3,7 @@
 //! with [`PcapReplay`] and assembles into one scan per frame; the same seed gives the same bytes;
 //! the drive revisits places. Run with `--nocapture` to see the figures.
 
-mod common;
+use crate::common;
 
 use std::path::PathBuf;
 

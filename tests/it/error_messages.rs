@@ -4,8 +4,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-mod common;
-use common::root;
+use crate::common::root;
 
 fn scratch(test: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("bev-{test}-{}", std::process::id()));

@@ -8,8 +8,7 @@ use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::{Descriptor, DescriptorModel, ModelSpec};
 use bevplace_edge::npy;
 
-mod common;
-use common::{root, skip};
+use crate::common::{self, root, skip};
 
 /// (min cosine, max abs difference) of tract's descriptors against expected ones.
 fn compare(model: &mut DescriptorModel, images: &[PathBuf], expected: &npy::NpyF32) -> (f64, f32, Vec<f64>) {

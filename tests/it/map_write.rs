@@ -7,8 +7,7 @@ use std::process::{Command, Output};
 
 use bevplace_edge::map::MapBody;
 
-mod common;
-use common::root;
+use crate::common::root;
 
 fn scratch(test: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("bev-{test}-{}", std::process::id()));

@@ -10,8 +10,7 @@ use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::{model_sha256, Descriptor, DescriptorModel, ModelSpec};
 use bevplace_edge::npy;
 
-mod common;
-use common::{root, skip};
+use crate::common::{self, root, skip};
 
 static EXPORT: Mutex<()> = Mutex::new(());
 

@@ -10,8 +10,7 @@ use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
 use bevplace_edge::output::{Geodetic, OutputFix, OutputQuality};
 use serde_json::Value;
 
-mod common;
-use common::{peers_dir, python_has, run_serial_peer};
+use crate::common::{peers_dir, python_has, run_serial_peer};
 use std::io::{self, Write};
 use std::process::{Command, Stdio};
 

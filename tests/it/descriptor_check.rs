@@ -14,8 +14,7 @@ use bevplace_edge::map::MapBody;
 use bevplace_edge::model::{DescriptorModel, ModelError, ModelSpec};
 use sha2::{Digest, Sha256};
 
-mod common;
-use common::{python_has, root};
+use crate::common::{python_has, root};
 
 /// image [1, 1, 151, 151] -> the first `dim` pixels times `factor` -> [1, dim].
 const MAKE_MODEL: &str = r#"

@@ -1,0 +1,25 @@
+//! The integration tests, one module per area, in one binary (one link of tract instead of one per
+//! file). Its tests run in parallel threads of one process, so none may change process-wide state
+//! other tests can see: the working directory is only ever set to the repository root (where cargo
+//! starts the binary), and tests that install a global allocator or measure the process's memory have
+//! binaries of their own.
+
+mod common;
+
+mod bev_projection;
+mod capture_input;
+mod config_examples;
+mod descriptor_check;
+mod error_messages;
+mod live_localizer;
+mod live_serial_peers;
+mod map_file;
+mod map_write;
+mod onnx_roundtrip;
+mod output_peers;
+mod sensor_decode;
+mod sim_roundtrip;
+mod split_model;
+mod stream_model;
+mod track_live;
+mod vls128_packets;
