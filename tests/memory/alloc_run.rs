@@ -4,61 +4,17 @@
 //! frames to a CAN transport), and the inference call's allocations per scan stay bounded (tract's
 //! state is reused, so they do not grow).
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::io::Read;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{
-    configured_sinks, current_stage, dronecan_sink, FixSink, JsonLines, LiveFix, Pipeline, Stage,
-};
+use bevplace_edge::live::{configured_sinks, dronecan_sink, FixSink, JsonLines, LiveFix, Pipeline};
 use bevplace_edge::output::dronecan::CanTransport;
 
-#[path = "it/common/mod.rs"]
-mod common;
-use common::open_pty;
-
-struct Counting;
-
-static INFERENCE: AtomicU64 = AtomicU64::new(0);
-static PIPELINE: AtomicU64 = AtomicU64::new(0);
-static BYTES_IN_INFERENCE: AtomicU64 = AtomicU64::new(0);
-/// Allocations per stage (index: `Stage as usize`).
-static BY_STAGE: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
-
-fn count(size: usize) {
-    let stage = current_stage();
-    BY_STAGE[stage as usize].fetch_add(1, Ordering::Relaxed);
-    match stage {
-        Stage::Inference => {
-            INFERENCE.fetch_add(1, Ordering::Relaxed);
-            BYTES_IN_INFERENCE.fetch_add(size as u64, Ordering::Relaxed);
-        }
-        Stage::None => {}
-        _ => {
-            PIPELINE.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count(layout.size());
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count(new_size);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use crate::common::open_pty;
+use crate::{alone, BYTES_IN_INFERENCE, BY_STAGE, INFERENCE, PIPELINE};
 
 /// Records the counters at every fix, into room reserved up front.
 struct Snapshots(Arc<Mutex<Vec<(u64, u64, u64)>>>);
@@ -117,11 +73,8 @@ fn tracking_every_scan_allocates_nothing_outside_inference() {
     check(true);
 }
 
-/// The two runs share the allocation counters: one at a time.
-static SERIAL: Mutex<()> = Mutex::new(());
-
 fn check(tracking: bool) {
-    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _alone = alone();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     std::env::set_current_dir(&root).unwrap();
     let (mavlink, nmea) = (open_pty().unwrap(), open_pty().unwrap());

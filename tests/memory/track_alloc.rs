@@ -1,18 +1,11 @@
 //! Tracking a scan and applying a late global fix allocate nothing once the tracker exists.
 
-use std::sync::atomic::Ordering;
-
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::config::TrackConfig;
 use bevplace_edge::register::{Geometry, Pose2};
 use bevplace_edge::track::{GlobalFix, Tracker};
 
-#[path = "it/common/mod.rs"]
-mod common;
-use common::ALLOCATIONS;
-
-#[global_allocator]
-static GLOBAL: common::Counting = common::Counting;
+use crate::{allocations, alone};
 
 /// A street seen from `offset_cells` further along it: two walls with posts (a shift of whole cells).
 fn street(offset_cells: usize) -> BevImage {
@@ -32,6 +25,7 @@ fn street(offset_cells: usize) -> BevImage {
 
 #[test]
 fn tracking_and_corrections_do_not_allocate() {
+    let _alone = alone();
     let track = TrackConfig::default();
     let mut tracker = Tracker::new(Geometry::kitti_published(), track.odometry(), track.fuse()).unwrap();
     let scans: Vec<BevImage> = (0..40).map(street).collect();
@@ -47,7 +41,7 @@ fn tracking_and_corrections_do_not_allocate() {
     }
     tracker.global(&fix(2));
     let empty = BevImage::zeros(151, 151);
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     for (k, image) in scans.iter().enumerate().skip(5) {
         let tracked = tracker.scan(k as u64, k as f64 * 0.1, image);
         assert!(tracked.odom.is_some());
@@ -58,5 +52,5 @@ fn tracking_and_corrections_do_not_allocate() {
     // An empty scan and a gap break the track without allocating either.
     tracker.scan(100, 10.0, &empty);
     tracker.scan(101, 20.0, &scans[0]);
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0, "the steady state allocated");
+    assert_eq!(allocations() - before, 0, "the steady state allocated");
 }

@@ -1,7 +1,6 @@
 //! Packet -> points -> BEV makes no heap allocation per packet or per completed scan once warm.
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 
 use bevplace_edge::bev::{BevParams, BevProjector};
 use bevplace_edge::scan::{fill_from_sensor, PointCloud};
@@ -9,15 +8,11 @@ use bevplace_edge::sensor::{
     AssemblerConfig, Calibration, Capture, Decoder, DecoderConfig, PayloadSource, ScanAssembler, SensorModel,
 };
 
-#[path = "it/common/mod.rs"]
-mod common;
-use common::ALLOCATIONS;
-
-#[global_allocator]
-static GLOBAL: common::Counting = common::Counting;
+use crate::{allocations, alone};
 
 #[test]
 fn steady_state_packet_to_bev_does_not_allocate() {
+    let _alone = alone();
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/demo/sim-vlp16.pcap");
     let mut capture = Capture::open(&path, bevplace_edge::sensor::DATA_PORT).expect("the shipped demo capture");
     let mut payloads = Vec::new();
@@ -33,14 +28,14 @@ fn steady_state_packet_to_bev_does_not_allocate() {
     let (mut scans, mut packets_after_warmup, mut allocations_after_warmup) = (0usize, 0usize, 0usize);
     let mut nonzero = 0usize;
     for payload in &payloads {
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let before = allocations();
         if let Some(scan) = assembler.push(payload) {
             fill_from_sensor(scan.points, &mut cloud);
             projector.project(cloud.points());
             nonzero = projector.image().pixels().iter().filter(|&&p| p > 0).count();
             scans += 1;
         }
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        let after = allocations();
         if scans >= 2 {
             packets_after_warmup += 1;
             allocations_after_warmup += after - before;

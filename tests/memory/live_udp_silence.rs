@@ -11,10 +11,9 @@ use std::time::{Duration, Instant};
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{FixSink, NoFixReason, Pipeline};
 
-#[path = "it/common/mod.rs"]
-mod common;
-use common::live::{demo_payloads, Collect, Heard};
-use common::root;
+use crate::alone;
+use crate::common::live::{demo_payloads, Collect, Heard};
+use crate::common::root;
 
 /// The localizer's silence timeout in this test (ms).
 const SILENCE_MS: u64 = 400;
@@ -110,6 +109,7 @@ fn wait_until(limit: Duration, mut done: impl FnMut() -> bool) -> bool {
 
 #[test]
 fn junk_datagrams_are_silence_and_real_payloads_give_fixes() {
+    let _alone = alone();
     std::env::set_current_dir(root()).unwrap();
     let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let to = format!("127.0.0.1:{port}");

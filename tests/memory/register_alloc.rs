@@ -1,16 +1,9 @@
 //! Preparing and registering BEV images allocates nothing once the engine and its buffers exist.
 
-use std::sync::atomic::Ordering;
-
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::register::{rotate_image, Geometry, Pose2, RegisterConfig, Registrar, SearchWindow};
 
-#[path = "it/common/mod.rs"]
-mod common;
-use common::ALLOCATIONS;
-
-#[global_allocator]
-static GLOBAL: common::Counting = common::Counting;
+use crate::{allocations, alone};
 
 /// A street-like test image: two walls, a cross street and a few posts.
 fn scene() -> BevImage {
@@ -32,6 +25,7 @@ fn scene() -> BevImage {
 
 #[test]
 fn prepare_and_register_do_not_allocate() {
+    let _alone = alone();
     let geometry = Geometry::kitti_published();
     let mut engine = Registrar::new(geometry, RegisterConfig::default()).unwrap();
     let reference = scene();
@@ -45,17 +39,17 @@ fn prepare_and_register_do_not_allocate() {
     let narrow = SearchWindow::around(Pose2::new(0.0, 0.0, -0.7), 1.0, 0.1);
     // Buffers from `prepared()` have their full size from the start: preparing the densest image
     // possible into them allocates nothing, with no warm-up.
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     engine.prepare(&full, &mut q).unwrap();
     engine.prepare(&full, &mut r).unwrap();
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0, "preparing into fresh buffers allocated");
+    assert_eq!(allocations() - before, 0, "preparing into fresh buffers allocated");
     // Warm-up: every path once.
     engine.prepare(&query, &mut q).unwrap();
     engine.prepare(&reference, &mut r).unwrap();
     engine.register(&q, &r, &wide).unwrap();
     engine.register_images(&query, &reference, &narrow).unwrap();
 
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     let mut yaw = 0.0;
     for _ in 0..5 {
         engine.prepare(&query, &mut q).unwrap();
@@ -66,7 +60,7 @@ fn prepare_and_register_do_not_allocate() {
         rotate_image(&reference, &geometry, 0.7, &mut query);
         assert!(engine.register_images(&empty, &reference, &wide).is_err());
     }
-    let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    let allocated = allocations() - before;
     assert!((yaw / 15.0 + 0.7).abs() < 0.01, "registrations found yaw {}", yaw / 15.0);
-    assert_eq!(allocations, 0, "allocations in steady state");
+    assert_eq!(allocated, 0, "allocations in steady state");
 }
