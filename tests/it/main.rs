@@ -2,7 +2,7 @@
 //! file). Its tests run in parallel threads of one process, so none may change process-wide state
 //! other tests can see: the working directory is only ever set to the repository root (where cargo
 //! starts the binary), and tests that install a global allocator or measure the process's memory have
-//! binaries of their own.
+//! binaries of their own (`tests/memory`, `tests/allocator.rs`).
 
 mod common;
 
