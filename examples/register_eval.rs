@@ -12,7 +12,7 @@ use bevplace_edge::register::{
     rotate_image, wrap_angle, Geometry, NoRegistration, Pose2, Prepared, RegisterConfig, Registrar, Registration,
     SearchWindow,
 };
-use bevplace_edge::sim::rng::Rng;
+use bevplace_edge::rng::Rng;
 
 type Pose3 = [[f64; 4]; 3];
 

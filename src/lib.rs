@@ -19,7 +19,9 @@ pub mod model;
 pub mod npy;
 pub mod output;
 pub mod register;
+pub mod rng;
 pub mod scan;
 pub mod sensor;
+#[cfg(feature = "lab")]
 pub mod sim;
 pub mod track;

@@ -8,10 +8,10 @@ use clap::Args;
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::dataset::{read_poses, FrameRange, Pose};
-use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall, write_plots};
+use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall};
 use bevplace_edge::localizer::Inference;
 use bevplace_edge::register::{rotate_image, Geometry};
-use bevplace_edge::sim::rng::Rng;
+use bevplace_edge::rng::Rng;
 
 use super::eval_bev::open_cache;
 use super::input::{Frames, InputArgs};
@@ -256,12 +256,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             let frac = |v: &[f64]| v.iter().filter(|&&e| e <= x).count() as f64 / v.len().max(1) as f64;
             writeln!(cdf, "{x:.1},{},{},{}", frac(&top1), frac(&est), frac(&pose_errors))?;
         }
-        match write_plots(dir, &outcomes, &curve) {
-            Ok(files) => {
-                log::info!("plots: {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "))
-            }
-            Err(e) => log::warn!("CSV written, PNG plots not: {e}"),
-        }
+        super::plots::evaluation(dir, &outcomes, &curve);
     }
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);

@@ -10,8 +10,10 @@ mod eval_bev;
 mod input;
 mod map;
 mod map_bench;
+mod plots;
 mod points;
 mod run;
+#[cfg(feature = "lab")]
 mod simulate;
 mod track_eval;
 
@@ -50,6 +52,7 @@ enum Command {
     /// The live localizer: scans from the configured source, fixes to the configured outputs.
     Run(run::RunArgs),
     /// Write a deterministic simulated Velodyne capture (pcap) and its KITTI poses.
+    #[cfg(feature = "lab")]
     Simulate(simulate::SimulateArgs),
     /// Localisation quality of a map on a query set.
     Eval(eval::EvalArgs),
@@ -149,6 +152,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::TrackEval(args) => track_eval::run(&args),
         Command::Bev(args) => bev::run(&args),
         Command::Points(args) => points::run(&args),
+        #[cfg(feature = "lab")]
         Command::Simulate(args) => simulate::run(&args),
         Command::Run(args) => run::run(&args),
     }

@@ -16,7 +16,7 @@ use anyhow::Context;
 use clap::Args;
 
 use bevplace_edge::dataset::{read_poses, FrameRange};
-use bevplace_edge::eval::{quantile, relative_drift, write_trajectory};
+use bevplace_edge::eval::{quantile, relative_drift};
 use bevplace_edge::fix::Fix;
 use bevplace_edge::localizer::{Inference, NoFixReason, StageTimes};
 use bevplace_edge::register::{wrap_angle, Pose2};
@@ -390,9 +390,6 @@ fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> anyhow::Result<()> {
     }
     let truth: Vec<(f64, f64)> = rows.iter().map(|r| (r.truth.x, r.truth.y)).collect();
     let ours: Vec<(f64, f64, f64)> = rows.iter().filter_map(|r| r.fix.map(|(p, e)| (p.x, p.y, e))).collect();
-    match write_trajectory(&dir.join("trajectory.png"), &truth, &ours, 1.5) {
-        Ok(()) => log::info!("plot: {}", dir.join("trajectory.png").display()),
-        Err(e) => log::warn!("track.csv written, trajectory.png not: {e}"),
-    }
+    super::plots::trajectory(&dir.join("trajectory.png"), &truth, &ours, 1.5);
     Ok(())
 }

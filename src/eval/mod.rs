@@ -6,6 +6,7 @@ mod batch;
 mod cache;
 mod drive;
 mod localization;
+#[cfg(feature = "lab")]
 mod plots;
 mod retrieval;
 
@@ -14,5 +15,6 @@ pub use batch::{describe_images, describe_paths, BatchError, Described};
 pub use cache::{content_key, CacheError, DescriptorCache};
 pub use drive::{quantile, relative_drift, DRIFT_LENGTHS_M};
 pub use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
+#[cfg(feature = "lab")]
 pub use plots::{write_plots, write_trajectory, PlotError};
 pub use retrieval::{recall, RecallReport};

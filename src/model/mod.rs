@@ -5,11 +5,13 @@ mod descriptor;
 mod onnx;
 #[cfg(feature = "onnx")]
 mod optimize;
+mod spec;
 #[cfg(feature = "onnx")]
 mod split;
 
 pub use descriptor::{Descriptor, DescriptorFault, NORM_TOLERANCE};
 #[cfg(feature = "onnx")]
-pub use onnx::{model_sha256, run_options, DescriptorModel, ModelError, ModelPlan, ModelSpec};
+pub use onnx::{model_sha256, run_options, DescriptorModel, ModelError, ModelPlan};
 #[cfg(feature = "onnx")]
 pub use optimize::{optimize, share_packed_weights};
+pub use spec::ModelSpec;

@@ -9,7 +9,7 @@ use tract_hir::infer::Factoid;
 use tract_onnx::prelude::*;
 
 use super::split::{self, SplitPlan, SplitRunner};
-use super::{Descriptor, DescriptorFault};
+use super::{Descriptor, DescriptorFault, ModelSpec};
 use crate::bev::BevImage;
 
 /// Errors of the descriptor model.
@@ -54,25 +54,6 @@ pub enum ModelError {
         /// What is wrong with the output.
         fault: DescriptorFault,
     },
-}
-
-/// What the configuration expects of a model.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ModelSpec {
-    /// BEV image rows.
-    pub input_height: usize,
-    /// BEV image columns.
-    pub input_width: usize,
-    /// Descriptor length.
-    pub descriptor_dim: usize,
-    /// Inference threads (1 = single-threaded); a split model uses at most one a lane.
-    pub threads: usize,
-}
-
-impl Default for ModelSpec {
-    fn default() -> Self {
-        ModelSpec { input_height: 151, input_width: 151, descriptor_dim: 8192, threads: 1 }
-    }
 }
 
 /// A loaded, checked and optimised descriptor model: loaded once, shared by every worker, each of

@@ -4,7 +4,7 @@ use std::f64::consts::PI;
 
 use super::{Geometry, Pose2};
 use crate::bev::BevImage;
-use crate::sim::rng::Rng;
+use crate::rng::Rng;
 
 /// World points (x, y, weight) of a synthetic town: building outlines, poles and scattered clutter.
 pub(crate) fn town(seed: u64) -> Vec<[f64; 3]> {

@@ -2,7 +2,7 @@
 
 use super::scene::{render, town};
 use super::*;
-use crate::sim::rng::Rng;
+use crate::rng::Rng;
 
 fn engine() -> Registrar {
     Registrar::new(Geometry::kitti_published(), RegisterConfig::default()).unwrap()

@@ -22,9 +22,9 @@ use crate::sensor::model::SensorModel;
 use crate::sensor::packet::{RawReturn, BLOCKS_PER_PACKET, RETURNS_PER_BLOCK};
 
 use super::encode::{block_bank, quantize_azimuth, quantize_distance, PacketContent};
-use super::rng::Rng;
 use super::route::{Pose, Route};
 use super::world::{Material, Vec3, World};
+use crate::rng::Rng;
 
 /// Time between the six upper/lower block pairs of an HDL-64E packet (288 us / 6), microseconds;
 /// [`SensorModel::firing`] models no HDL-64E timing, so the simulator uses this.

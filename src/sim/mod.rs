@@ -4,7 +4,7 @@
 //! spinning sensor on the car ([`lidar`]) whose returns are laid out as real data packets
 //! ([`encode`]) and written to a pcap with Ethernet/IPv4/UDP headers ([`pcap_out`]), next to the
 //! ground-truth poses in KITTI `pose.txt` form. Same seed and settings: the same bytes.
-//! The randomness is the crate's own ([`rng`]), one stream per packet, so any packet can be
+//! The randomness is the crate's own ([`crate::rng`]), one stream per packet, so any packet can be
 //! made without making the ones before it.
 //!
 //! Time: the drive starts at [`SimConfig::start_unix_us`]; packet `n`'s timestamp is
@@ -20,7 +20,6 @@
 pub mod encode;
 pub mod lidar;
 pub mod pcap_out;
-pub mod rng;
 pub mod route;
 pub mod world;
 
@@ -37,8 +36,8 @@ pub use lidar::{Lidar, LidarConfig, LidarError, SimReturn};
 pub use route::{Pose, Route, RouteConfig};
 pub use world::{TownConfig, World};
 
+use crate::rng::Rng;
 use pcap_out::PcapOut;
-use rng::Rng;
 
 /// 2024-01-01T00:59:30Z: the default start, 30 s before an hour boundary so that the packet
 /// timestamps (microseconds past the hour) wrap during a default drive.

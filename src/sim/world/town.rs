@@ -9,7 +9,7 @@
 //! where a ray lands (asphalt, marking, sidewalk, lot).
 
 use super::shapes::{Cylinder, Ellipsoid, Ground, Shape, Vec3, ZBox};
-use crate::sim::rng::Rng;
+use crate::rng::Rng;
 
 /// Outward width of the sidewalk, from a block edge (m).
 const SIDEWALK_M: f64 = 3.0;
