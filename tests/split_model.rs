@@ -199,3 +199,45 @@ fn sha2_of(bytes: &[u8]) -> [u8; 32] {
     use sha2::Digest;
     sha2::Sha256::digest(bytes).into()
 }
+
+/// `eval` names a model as `map build` and `run` do: a split model folder is its manifest's hash
+/// (the maps and caches record that), and a map built with it evaluates with it.
+#[test]
+fn eval_takes_a_split_model_folder_as_map_build_does() {
+    let test = "eval_takes_a_split_model_folder_as_map_build_does";
+    let Some(split) = split_model(test, "bevplace-ref-split4", 4, &[]) else { return };
+    let dir = std::env::temp_dir().join(format!("bev-eval-split-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (map, cache) = (dir.join("split.map"), dir.join("cache"));
+    let demo = root().join("models/demo");
+    let input = |command: &mut Command| {
+        command
+            .arg("--model")
+            .arg(&split)
+            .arg("--pcap")
+            .arg(demo.join("sim-vlp16.pcap"))
+            .args(["--sensor", "VLP-16", "--preset", "kitti-published", "--poses"])
+            .arg(demo.join("sim-vlp16_poses.txt"))
+            .arg("--cache-dir")
+            .arg(&cache);
+    };
+    let mut build = Command::new(env!("CARGO_BIN_EXE_bevplace-edge"));
+    build.args(["map", "build", "--step", "4", "-o"]).arg(&map);
+    input(&mut build);
+    let built = build.output().unwrap();
+    assert!(built.status.success(), "map build: {}", String::from_utf8_lossy(&built.stderr));
+    let mut eval = Command::new(env!("CARGO_BIN_EXE_bevplace-edge"));
+    eval.args(["eval", "--json", "--map"]).arg(&map);
+    input(&mut eval);
+    let evaluated = eval.output().unwrap();
+    assert!(evaluated.status.success(), "eval: {}", String::from_utf8_lossy(&evaluated.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&evaluated.stdout).unwrap();
+    assert_eq!(summary["queries"], 40, "{summary}");
+    let mut other = Command::new(env!("CARGO_BIN_EXE_bevplace-edge"));
+    other.args(["eval", "--json", "--map"]).arg(demo.join("sim-vlp16.map"));
+    input(&mut other);
+    let other = other.output().unwrap();
+    let error = String::from_utf8_lossy(&other.stderr);
+    assert!(!other.status.success() && error.contains("model"), "a map of another model is refused: {error}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
