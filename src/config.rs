@@ -59,7 +59,7 @@ pub struct Config {
     #[serde(default)]
     pub track: TrackConfig,
     /// Tie of the map frame to WGS84 (overrides the map's own origin).
-    pub geodetic: Option<GeodeticConfig>,
+    pub geodetic: Option<crate::map::GeodeticOrigin>,
     /// Outputs; each is enabled by its presence.
     #[serde(default)]
     pub outputs: OutputsConfig,
@@ -658,20 +658,6 @@ impl TrackConfig {
     }
 }
 
-/// WGS84 tie of the map frame.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GeodeticConfig {
-    /// Latitude of the map origin (degrees).
-    pub lat_deg: f64,
-    /// Longitude of the map origin (degrees).
-    pub lon_deg: f64,
-    /// Ellipsoidal altitude of the map origin (m).
-    pub alt_m: f64,
-    /// Heading of the map x axis, degrees clockwise from north.
-    pub heading_deg: f64,
-}
-
 /// All outputs.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -863,14 +849,7 @@ pub fn offline_sections(
 impl Config {
     /// The WGS84 tie of the map frame: `[geodetic]` when configured, else the map's own origin.
     pub fn origin_or(&self, map_origin: Option<crate::map::GeodeticOrigin>) -> Option<crate::map::GeodeticOrigin> {
-        self.geodetic
-            .map(|g| crate::map::GeodeticOrigin {
-                lat_deg: g.lat_deg,
-                lon_deg: g.lon_deg,
-                alt_m: g.alt_m,
-                heading_deg: g.heading_deg,
-            })
-            .or(map_origin)
+        self.geodetic.or(map_origin)
     }
 
     /// Read `path`, apply the overrides, check every value. Relative file paths written in the
@@ -949,10 +928,8 @@ impl Config {
             return bad("pipeline.report_interval_s must be 0.1 to 86400".into());
         }
         self.track.validate()?;
-        if let Some(g) = self.geodetic {
-            if g.lat_deg.abs() > 90.0 || g.lon_deg.abs() > 180.0 || !g.alt_m.is_finite() || !g.heading_deg.is_finite() {
-                return bad("geodetic origin out of range".into());
-            }
+        if self.geodetic.is_some_and(|g| !g.is_valid()) {
+            return bad("geodetic origin out of range".into());
         }
         let rates = [
             self.outputs.mavlink.as_ref().map(|o| o.rate_hz),

@@ -29,8 +29,10 @@ const PREFIX_LEN: usize = 8 + 2 + 2 + 8 + 32;
 /// Bytes of the metadata length at the start of the body.
 const META_LEN: usize = 8;
 
-/// A WGS84 point the map frame is tied to, and the map frame's heading there.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A WGS84 point the map frame is tied to, and the map frame's heading there: the `[geodetic]`
+/// section of the configuration and the origin a map file records.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GeodeticOrigin {
     /// Latitude (degrees).
     pub lat_deg: f64,
@@ -40,6 +42,16 @@ pub struct GeodeticOrigin {
     pub alt_m: f64,
     /// Heading of the map frame's x axis, degrees clockwise from true north.
     pub heading_deg: f64,
+}
+
+impl GeodeticOrigin {
+    /// Latitude and longitude on the globe, altitude and heading finite.
+    pub fn is_valid(&self) -> bool {
+        self.lat_deg.abs() <= 90.0
+            && self.lon_deg.abs() <= 180.0
+            && self.alt_m.is_finite()
+            && self.heading_deg.is_finite()
+    }
 }
 
 /// What a map was built with.
