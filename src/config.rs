@@ -546,28 +546,32 @@ pub struct TrackConfig {
 }
 
 impl Default for TrackConfig {
+    /// The domain's defaults ([`crate::track::OdometryParams`], [`crate::track::FuseParams`]) in the
+    /// section's units.
     fn default() -> Self {
+        let o = crate::track::OdometryParams::default();
+        let f = crate::track::FuseParams::default();
         TrackConfig {
             enabled: true,
-            window_m: 1.5,
-            window_yaw_deg: 10.0,
-            accept_score: 0.6,
-            keyframe_distance_m: 6.0,
-            keyframe_yaw_deg: 10.0,
-            max_gap_s: 0.5,
-            gate_m: 1.0,
-            gate_yaw_deg: 3.0,
-            confirm_m: 1.0,
-            confirm_yaw_deg: 3.0,
-            confirm_within_s: 10.0,
-            drift_fraction: 0.03,
-            yaw_drift_deg_per_m: 0.05,
-            max_uncorrected_m: 500.0,
-            history: 100,
-            sweep_s: 0.1,
-            sweep_start_deg: 180.0,
-            sweep_clockwise: true,
-            fine_sigma_cells: 0.7,
+            window_m: o.window_m,
+            window_yaw_deg: o.window_yaw_rad.to_degrees(),
+            accept_score: o.accept_score,
+            keyframe_distance_m: o.keyframe_distance_m,
+            keyframe_yaw_deg: o.keyframe_yaw_rad.to_degrees(),
+            max_gap_s: o.max_gap_s,
+            gate_m: f.gate_m,
+            gate_yaw_deg: f.gate_yaw_rad.to_degrees(),
+            confirm_m: f.confirm_m,
+            confirm_yaw_deg: f.confirm_yaw_rad.to_degrees(),
+            confirm_within_s: f.confirm_within_s,
+            drift_fraction: f.drift_fraction,
+            yaw_drift_deg_per_m: f.yaw_drift_rad_per_m.to_degrees(),
+            max_uncorrected_m: f.max_uncorrected_m,
+            history: f.history,
+            sweep_s: o.sweep.period_s,
+            sweep_start_deg: o.sweep.start_rad.to_degrees(),
+            sweep_clockwise: o.sweep.clockwise,
+            fine_sigma_cells: o.fine_sigma,
         }
     }
 }

@@ -50,6 +50,23 @@ pub struct FuseParams {
     pub history: usize,
 }
 
+impl Default for FuseParams {
+    /// The settings measured on KITTI (docs/track.md: the odometry's drift there).
+    fn default() -> Self {
+        FuseParams {
+            gate_m: 1.0,
+            gate_yaw_rad: 3f64.to_radians(),
+            confirm_m: 1.0,
+            confirm_yaw_rad: 3f64.to_radians(),
+            confirm_within_s: 10.0,
+            drift_fraction: 0.03,
+            yaw_drift_rad_per_m: 0.05f64.to_radians(),
+            max_uncorrected_m: 500.0,
+            history: 100,
+        }
+    }
+}
+
 /// A global fix offered to the fuser.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GlobalFix {

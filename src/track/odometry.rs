@@ -37,6 +37,23 @@ pub struct OdometryParams {
     pub fine_sigma: f64,
 }
 
+impl Default for OdometryParams {
+    /// The settings measured on KITTI (docs/track.md): windows for 10 Hz scans of a car, deskewing as
+    /// KITTI's HDL-64E sweeps.
+    fn default() -> Self {
+        OdometryParams {
+            window_m: 1.5,
+            window_yaw_rad: 10f64.to_radians(),
+            accept_score: 0.6,
+            keyframe_distance_m: 6.0,
+            keyframe_yaw_rad: 10f64.to_radians(),
+            max_gap_s: 0.5,
+            sweep: crate::register::Sweep::kitti(),
+            fine_sigma: 0.7,
+        }
+    }
+}
+
 /// The odometry of one scan.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Odom {
