@@ -134,19 +134,20 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
     }
     let observations = &scratch.observations;
     let v = params.match_only_sigma_m.powi(2);
+    let matched = Some(Match {
+        registration_score: None,
+        top_entry: top,
+        top_feature_distance: top_d,
+        references: observations.len(),
+        clamped,
+    });
     let match_only = Fix {
         position: start,
         covariance: [[v, 0.0], [0.0, v]],
         yaw_rad: None,
         yaw_variance: None,
         quality: FixQuality::MatchOnly,
-        matched: Some(Match {
-            registration_score: None,
-            top_entry: top,
-            top_feature_distance: top_d,
-            references: observations.len(),
-            clamped,
-        }),
+        matched,
         track: None,
     };
     if observations.len() < 3 {
@@ -165,13 +166,7 @@ pub fn locate(map: &Map, top: usize, top_d: f64, params: &EstimateParams, scratc
         yaw_rad: None,
         yaw_variance: None,
         quality: FixQuality::Estimated,
-        matched: Some(Match {
-            registration_score: None,
-            top_entry: top,
-            top_feature_distance: top_d,
-            references: observations.len(),
-            clamped,
-        }),
+        matched,
         track: None,
     })
 }
