@@ -1,18 +1,27 @@
-//! Per-output rate limiting that never delays a change between fix and no fix.
+//! Per-output rate limiting by period, with a jitter allowance, that never delays a change between
+//! fix and no fix.
 
-/// Lets a message through at most once per `min_interval_us`, except that a change of validity (fix lost
-/// or regained) always goes through at once.
+/// ArduPilot drops external-navigation samples closer than this to the previous one (AP_VisualOdom):
+/// no two messages of the same validity are sent closer.
+pub const MIN_SPACING_US: u64 = 20_000;
+
+/// Lets messages through on a schedule of one per `interval_us`: a message is due a quarter interval
+/// before its slot, so fixes that come at the configured rate with their sensor's jitter all go out,
+/// while the long-run rate stays at most the configured one. A change of validity (fix lost or
+/// regained) always goes through at once and starts the schedule again.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RateLimiter {
-    min_interval_us: u64,
-    last_sent_us: Option<u64>,
-    last_valid: Option<bool>,
+    interval_us: u64,
+    /// The slot of the next message, and the last message's time and validity.
+    next_us: Option<u64>,
+    last: Option<(u64, bool)>,
 }
 
 impl RateLimiter {
-    /// A limiter with the given minimum interval in microseconds (0 lets everything through).
-    pub fn new(min_interval_us: u64) -> Self {
-        RateLimiter { min_interval_us, last_sent_us: None, last_valid: None }
+    /// A limiter with the given interval in microseconds (0: every message, at most one per
+    /// [`MIN_SPACING_US`]).
+    pub fn new(interval_us: u64) -> Self {
+        RateLimiter { interval_us, next_us: None, last: None }
     }
 
     /// A limiter for at most `hz` messages per second.
@@ -22,26 +31,50 @@ impl RateLimiter {
     }
 
     /// Whether to send a message for a fix of validity `valid` at monotonic time `now_us`; records the send.
-    /// A clock that goes backwards lets the message through and restarts the interval.
+    /// A clock that goes backwards lets the message through and restarts the schedule.
     pub fn allow(&mut self, now_us: u64, valid: bool) -> bool {
-        let due = match self.last_sent_us {
-            None => true,
-            Some(last) => now_us < last || now_us - last >= self.min_interval_us,
+        let allowance = self.interval_us / 4;
+        let next = match (self.last, self.next_us) {
+            (Some((last, was_valid)), Some(next)) if now_us >= last && was_valid == valid => {
+                if now_us + allowance < next || now_us - last < MIN_SPACING_US {
+                    return false;
+                }
+                (next + self.interval_us).max(now_us + self.interval_us - allowance)
+            }
+            _ => now_us + self.interval_us,
         };
-        let changed = self.last_valid != Some(valid);
-        if due || changed {
-            self.last_sent_us = Some(now_us);
-            self.last_valid = Some(valid);
-            true
-        } else {
-            false
-        }
+        self.next_us = Some(next);
+        self.last = Some((now_us, valid));
+        true
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A sensor's fixes come 100 ms apart give or take its jitter: at a rate equal to the sensor's
+    /// every one goes out (a strict interval dropped every other one that came 1 ms early).
+    #[test]
+    fn at_the_sensor_rate_every_fix_goes_out() {
+        let mut r = RateLimiter::from_hz(10.0);
+        let times = (0..92u64).map(|k| k * 100_000 + if k % 2 == 1 { 0 } else { 1_000 });
+        let sent = times.filter(|&t| r.allow(t, true)).count();
+        assert_eq!(sent, 92);
+    }
+
+    /// Fixes faster than the rate: at most the rate in the long run, never two closer than 20 ms.
+    #[test]
+    fn faster_fixes_are_thinned_to_the_rate() {
+        let mut r = RateLimiter::from_hz(10.0);
+        let sent: Vec<u64> = (0..130u64).map(|k| k * 76_923).filter(|&t| r.allow(t, true)).collect();
+        assert!(sent.len() <= 101, "{} in 10 s at 10 Hz", sent.len());
+        assert!(sent.len() >= 60, "{} in 10 s at 10 Hz", sent.len());
+        let mut fast = RateLimiter::from_hz(1000.0);
+        let sent: Vec<u64> = (0..200u64).map(|k| k * 5_000).filter(|&t| fast.allow(t, true)).collect();
+        assert!(sent.windows(2).all(|w| w[1] - w[0] >= MIN_SPACING_US), "{sent:?}");
+        assert_eq!(sent.len(), 50);
+    }
 
     #[test]
     fn limits_but_passes_transitions() {
@@ -51,8 +84,8 @@ mod tests {
         assert!(r.allow(60_000, false), "losing the fix is never delayed");
         assert!(!r.allow(70_000, false));
         assert!(r.allow(80_000, true), "regaining it neither");
-        assert!(!r.allow(179_999, true));
-        assert!(r.allow(180_000, true));
+        assert!(!r.allow(150_000, true), "due a quarter interval before its slot at 180 ms");
+        assert!(r.allow(155_000, true));
         assert!(r.allow(10, true), "clock went backwards");
     }
 }
