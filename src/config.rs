@@ -435,6 +435,12 @@ impl MapConfig {
                 "map.accept_feature_distance must be in (0, 2]: unit descriptors are at most 2 apart".into(),
             ));
         }
+        if !(0.0..=2.0).contains(&self.accept_unregistered_feature_distance) {
+            return Err(ConfigError::Invalid(
+                "map.accept_unregistered_feature_distance must be in [0, 2]: unit descriptors are at most 2 apart"
+                    .into(),
+            ));
+        }
         if self.register_top_k > 64 || !(-1.0..=1.0).contains(&self.accept_registration_score) {
             return Err(ConfigError::Invalid(
                 "map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into(),
@@ -1081,6 +1087,9 @@ path = "m.map"
             ("sensor.min_points=100000000".into(), "sensor.min_points"),
             ("sensor.max_range_m=1e30".into(), "max_range_m"),
             ("map.accept_feature_distance=3.0".into(), "map.accept_feature_distance must be in (0, 2]"),
+            ("map.accept_unregistered_feature_distance=nan".into(), "map.accept_unregistered_feature_distance"),
+            ("map.accept_unregistered_feature_distance=1e9".into(), "map.accept_unregistered_feature_distance"),
+            ("map.accept_unregistered_feature_distance=-0.5".into(), "map.accept_unregistered_feature_distance"),
             ("track.sweep_s=-0.1".into(), "track.sweep_s within [0, 1] s"),
             ("track.sweep_start_deg=nan".into(), "track.sweep_s within [0, 1] s, track.sweep_start_deg finite"),
             ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells within [0, 3]"),
