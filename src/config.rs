@@ -59,7 +59,7 @@ pub struct Config {
     #[serde(default)]
     pub track: TrackConfig,
     /// Tie of the map frame to WGS84 (overrides the map's own origin).
-    pub geodetic: Option<GeodeticConfig>,
+    pub geodetic: Option<crate::map::GeodeticOrigin>,
     /// Outputs; each is enabled by its presence.
     #[serde(default)]
     pub outputs: OutputsConfig,
@@ -435,6 +435,12 @@ impl MapConfig {
                 "map.accept_feature_distance must be in (0, 2]: unit descriptors are at most 2 apart".into(),
             ));
         }
+        if !(0.0..=2.0).contains(&self.accept_unregistered_feature_distance) {
+            return Err(ConfigError::Invalid(
+                "map.accept_unregistered_feature_distance must be in [0, 2]: unit descriptors are at most 2 apart"
+                    .into(),
+            ));
+        }
         if self.register_top_k > 64 || !(-1.0..=1.0).contains(&self.accept_registration_score) {
             return Err(ConfigError::Invalid(
                 "map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into(),
@@ -546,28 +552,32 @@ pub struct TrackConfig {
 }
 
 impl Default for TrackConfig {
+    /// The domain's defaults ([`crate::track::OdometryParams`], [`crate::track::FuseParams`]) in the
+    /// section's units.
     fn default() -> Self {
+        let o = crate::track::OdometryParams::default();
+        let f = crate::track::FuseParams::default();
         TrackConfig {
             enabled: true,
-            window_m: 1.5,
-            window_yaw_deg: 10.0,
-            accept_score: 0.6,
-            keyframe_distance_m: 6.0,
-            keyframe_yaw_deg: 10.0,
-            max_gap_s: 0.5,
-            gate_m: 1.0,
-            gate_yaw_deg: 3.0,
-            confirm_m: 1.0,
-            confirm_yaw_deg: 3.0,
-            confirm_within_s: 10.0,
-            drift_fraction: 0.03,
-            yaw_drift_deg_per_m: 0.05,
-            max_uncorrected_m: 500.0,
-            history: 100,
-            sweep_s: 0.1,
-            sweep_start_deg: 180.0,
-            sweep_clockwise: true,
-            fine_sigma_cells: 0.7,
+            window_m: o.window_m,
+            window_yaw_deg: o.window_yaw_rad.to_degrees(),
+            accept_score: o.accept_score,
+            keyframe_distance_m: o.keyframe_distance_m,
+            keyframe_yaw_deg: o.keyframe_yaw_rad.to_degrees(),
+            max_gap_s: o.max_gap_s,
+            gate_m: f.gate_m,
+            gate_yaw_deg: f.gate_yaw_rad.to_degrees(),
+            confirm_m: f.confirm_m,
+            confirm_yaw_deg: f.confirm_yaw_rad.to_degrees(),
+            confirm_within_s: f.confirm_within_s,
+            drift_fraction: f.drift_fraction,
+            yaw_drift_deg_per_m: f.yaw_drift_rad_per_m.to_degrees(),
+            max_uncorrected_m: f.max_uncorrected_m,
+            history: f.history,
+            sweep_s: o.sweep.period_s,
+            sweep_start_deg: o.sweep.start_rad.to_degrees(),
+            sweep_clockwise: o.sweep.clockwise,
+            fine_sigma_cells: o.fine_sigma,
         }
     }
 }
@@ -656,20 +666,6 @@ impl TrackConfig {
         }
         Ok(())
     }
-}
-
-/// WGS84 tie of the map frame.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GeodeticConfig {
-    /// Latitude of the map origin (degrees).
-    pub lat_deg: f64,
-    /// Longitude of the map origin (degrees).
-    pub lon_deg: f64,
-    /// Ellipsoidal altitude of the map origin (m).
-    pub alt_m: f64,
-    /// Heading of the map x axis, degrees clockwise from north.
-    pub heading_deg: f64,
 }
 
 /// All outputs.
@@ -863,14 +859,7 @@ pub fn offline_sections(
 impl Config {
     /// The WGS84 tie of the map frame: `[geodetic]` when configured, else the map's own origin.
     pub fn origin_or(&self, map_origin: Option<crate::map::GeodeticOrigin>) -> Option<crate::map::GeodeticOrigin> {
-        self.geodetic
-            .map(|g| crate::map::GeodeticOrigin {
-                lat_deg: g.lat_deg,
-                lon_deg: g.lon_deg,
-                alt_m: g.alt_m,
-                heading_deg: g.heading_deg,
-            })
-            .or(map_origin)
+        self.geodetic.or(map_origin)
     }
 
     /// Read `path`, apply the overrides, check every value. Relative file paths written in the
@@ -949,10 +938,8 @@ impl Config {
             return bad("pipeline.report_interval_s must be 0.1 to 86400".into());
         }
         self.track.validate()?;
-        if let Some(g) = self.geodetic {
-            if g.lat_deg.abs() > 90.0 || g.lon_deg.abs() > 180.0 || !g.alt_m.is_finite() || !g.heading_deg.is_finite() {
-                return bad("geodetic origin out of range".into());
-            }
+        if self.geodetic.is_some_and(|g| !g.is_valid()) {
+            return bad("geodetic origin out of range".into());
         }
         let rates = [
             self.outputs.mavlink.as_ref().map(|o| o.rate_hz),
@@ -1100,6 +1087,9 @@ path = "m.map"
             ("sensor.min_points=100000000".into(), "sensor.min_points"),
             ("sensor.max_range_m=1e30".into(), "max_range_m"),
             ("map.accept_feature_distance=3.0".into(), "map.accept_feature_distance must be in (0, 2]"),
+            ("map.accept_unregistered_feature_distance=nan".into(), "map.accept_unregistered_feature_distance"),
+            ("map.accept_unregistered_feature_distance=1e9".into(), "map.accept_unregistered_feature_distance"),
+            ("map.accept_unregistered_feature_distance=-0.5".into(), "map.accept_unregistered_feature_distance"),
             ("track.sweep_s=-0.1".into(), "track.sweep_s within [0, 1] s"),
             ("track.sweep_start_deg=nan".into(), "track.sweep_s within [0, 1] s, track.sweep_start_deg finite"),
             ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells within [0, 3]"),
