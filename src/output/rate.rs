@@ -1,10 +1,6 @@
 //! Per-output rate limiting by period, with a jitter allowance, that never delays a change between
 //! fix and no fix.
 
-/// ArduPilot drops external-navigation samples closer than this to the previous one (AP_VisualOdom):
-/// no two messages of the same validity are sent closer.
-pub const MIN_SPACING_US: u64 = 20_000;
-
 /// Lets messages through on a schedule of one per `interval_us`: a message is due a quarter interval
 /// before its slot, so fixes that come at the configured rate with their sensor's jitter all go out,
 /// while the long-run rate stays at most the configured one. A change of validity (fix lost or
@@ -18,8 +14,7 @@ pub struct RateLimiter {
 }
 
 impl RateLimiter {
-    /// A limiter with the given interval in microseconds (0: every message, at most one per
-    /// [`MIN_SPACING_US`]).
+    /// A limiter with the given interval in microseconds (0 lets everything through).
     pub fn new(interval_us: u64) -> Self {
         RateLimiter { interval_us, next_us: None, last: None }
     }
@@ -36,7 +31,7 @@ impl RateLimiter {
         let allowance = self.interval_us / 4;
         let next = match (self.last, self.next_us) {
             (Some((last, was_valid)), Some(next)) if now_us >= last && was_valid == valid => {
-                if now_us + allowance < next || now_us - last < MIN_SPACING_US {
+                if now_us + allowance < next {
                     return false;
                 }
                 (next + self.interval_us).max(now_us + self.interval_us - allowance)
@@ -63,17 +58,14 @@ mod tests {
         assert_eq!(sent, 92);
     }
 
-    /// Fixes faster than the rate: at most the rate in the long run, never two closer than 20 ms.
+    /// Fixes faster than the rate: at most the rate in the long run.
     #[test]
     fn faster_fixes_are_thinned_to_the_rate() {
         let mut r = RateLimiter::from_hz(10.0);
         let sent: Vec<u64> = (0..130u64).map(|k| k * 76_923).filter(|&t| r.allow(t, true)).collect();
         assert!(sent.len() <= 101, "{} in 10 s at 10 Hz", sent.len());
         assert!(sent.len() >= 60, "{} in 10 s at 10 Hz", sent.len());
-        let mut fast = RateLimiter::from_hz(1000.0);
-        let sent: Vec<u64> = (0..200u64).map(|k| k * 5_000).filter(|&t| fast.allow(t, true)).collect();
-        assert!(sent.windows(2).all(|w| w[1] - w[0] >= MIN_SPACING_US), "{sent:?}");
-        assert_eq!(sent.len(), 50);
+        assert!(sent.windows(2).all(|w| w[1] - w[0] >= 75_000), "{sent:?}");
     }
 
     #[test]
