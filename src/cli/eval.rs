@@ -117,7 +117,7 @@ impl EvalArgs {
             ("accept_registration_score", self.accept_registration_score.map(|v| v.to_string())),
         ]
         .into_iter()
-        .filter_map(|(key, value)| value.map(|v| format!("map.{key}={}", if v == "inf" { "inf".into() } else { v })))
+        .filter_map(|(key, value)| value.map(|v| format!("map.{key}={v}")))
         .collect();
         sets.extend(self.set.iter().cloned());
         sets

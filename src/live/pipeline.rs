@@ -118,7 +118,8 @@ pub struct Pipeline {
 impl Pipeline {
     /// Load and check the model and map the configuration names.
     pub fn new(config: Config) -> Result<Self, RunError> {
-        Ok(Pipeline { config: config.clone(), setup: Setup::load(&config)? })
+        let setup = Setup::load(&config)?;
+        Ok(Pipeline { config, setup })
     }
 
     /// The loaded map.
