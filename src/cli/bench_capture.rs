@@ -12,9 +12,10 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixConverter, LiveFix};
+use bevplace_edge::fix::{LiveFix, ResetCounter};
 use bevplace_edge::localizer::{assembler, Scan, ScanData, Setup, StageTimes as PathTimes};
 use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
+use bevplace_edge::output::geodetic::MapFrame;
 use bevplace_edge::output::mavlink::{MavlinkConfig, MavlinkEncoder};
 use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
 use bevplace_edge::scan::{fill_from_sensor, PointCloud};
@@ -63,10 +64,11 @@ pub fn measure(
     let mut localizer = setup.localizer()?;
     let mut cloud = PointCloud::with_capacity(setup.sections().scans.max_points);
     let origin = setup.map().and_then(|m| m.header().origin);
-    let mut converter = FixConverter::new(config.origin_or(origin)).map_err(anyhow::Error::msg)?;
-    let mut mavlink = MavlinkEncoder::new(MavlinkConfig { axes: converter.axes(), ..MavlinkConfig::default() });
-    let nmea = NmeaEncoder::new(NmeaConfig { axes: converter.axes(), ..NmeaConfig::default() });
-    let dronecan = DroneCanConfig { axes: converter.axes(), ..DroneCanConfig::default() };
+    let frame = MapFrame::new(config.origin_or(origin))?;
+    let mut resets = ResetCounter::default();
+    let mut mavlink = MavlinkEncoder::new(MavlinkConfig { frame, ..MavlinkConfig::default() });
+    let nmea = NmeaEncoder::new(NmeaConfig { frame, ..NmeaConfig::default() });
+    let dronecan = DroneCanConfig { frame, ..DroneCanConfig::default() };
 
     let port = match &config.source {
         bevplace_edge::config::SourceConfig::Pcap { port, .. } => *port,
@@ -108,9 +110,9 @@ pub fn measure(
             let scan = Scan { index, time_s: clock_us as f64 * 1e-6, data, descriptor: None };
             index += 1;
             let step = localizer.step(&scan, &mut times);
-            let live = LiveFix { scan: None, time_unix_us: 0, fix: step.fix, latency_ms: None };
+            let mut out = LiveFix::new(None, 0, step.fix, None);
             let t = Instant::now();
-            let out = converter.convert(&live);
+            out.reset_counter = resets.update(&out.fix);
             let mut bytes = mavlink.gps_input(&out).len();
             bytes += mavlink.odometry(&out).map_or(0, <[u8]>::len);
             bytes += mavlink.vision_position_estimate(&out).map_or(0, <[u8]>::len);

@@ -18,7 +18,8 @@ use clap::Args;
 use bevplace_edge::dataset::{read_poses, FrameRange};
 use bevplace_edge::eval::{quantile, relative_drift};
 use bevplace_edge::fix::Fix;
-use bevplace_edge::localizer::{Inference, NoFixReason, StageTimes};
+use bevplace_edge::fix::NoFixReason;
+use bevplace_edge::localizer::{Inference, StageTimes};
 use bevplace_edge::register::{wrap_angle, Pose2};
 use bevplace_edge::track::{GlobalCounts, GlobalOutcome};
 

@@ -3,9 +3,8 @@
 
 use std::time::{Duration, Instant};
 
-use super::sink::{FixSink, LiveFix};
-use crate::fix::FixQuality;
-use crate::localizer::NoFixCounts;
+use super::sink::FixSink;
+use crate::fix::{FixQuality, LiveFix, NoFixCounts, ResetCounter};
 
 /// The outputs of a run as counted by the emitter.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -25,6 +24,7 @@ pub(super) struct Emitter<'a> {
     pub(super) counts: Emitted,
     pub(super) latencies: LatencyLog,
     progress: Progress,
+    resets: ResetCounter,
 }
 
 impl<'a> Emitter<'a> {
@@ -35,11 +35,14 @@ impl<'a> Emitter<'a> {
             counts: Emitted::default(),
             latencies: LatencyLog::with_capacity(LATENCY_WINDOW),
             progress: Progress::new(interval),
+            resets: ResetCounter::default(),
         }
     }
 
-    /// Send `out` to every sink; `done_at` (the scan's last packet) gives its latency.
-    pub(super) fn emit(&mut self, out: &LiveFix, done_at: Option<Instant>) {
+    /// Send `out` to every sink, numbered by the run's reset counter; `done_at` (the scan's last
+    /// packet) gives its latency.
+    pub(super) fn emit(&mut self, mut out: LiveFix, done_at: Option<Instant>) {
+        out.reset_counter = self.resets.update(&out.fix);
         let c = &mut self.counts;
         match out.quality() {
             Some(FixQuality::Registered) => c.registered += 1,
@@ -52,7 +55,7 @@ impl<'a> Emitter<'a> {
             c.no_fix_reasons.record(reason);
         }
         for sink in self.sinks.iter_mut() {
-            if let Err(e) = sink.send(out) {
+            if let Err(e) = sink.send(&out) {
                 c.sink_errors += 1;
                 log::warn!("output {}: {e}", sink.name());
             }

@@ -5,103 +5,16 @@
 use std::io::Write;
 use std::time::{Duration, Instant};
 
-use super::sink::{FixSink, LiveFix};
+use super::sink::FixSink;
 use crate::config::{Config, MavlinkConfig as MavlinkSection, MavlinkMessage, NmeaConfig as NmeaSection};
-use crate::fix::FixQuality;
+use crate::fix::LiveFix;
 use crate::map::GeodeticOrigin;
 use crate::output::dronecan::{CanTransport, DroneCanConfig, DroneCanEncoder, Health, Mode};
-use crate::output::geodetic::{LocalTangentPlane, MapAxes};
+use crate::output::geodetic::MapFrame;
 use crate::output::mavlink::{MavlinkConfig, MavlinkEncoder};
 use crate::output::nmea::{NmeaConfig, NmeaEncoder};
 use crate::output::rate::RateLimiter;
 use crate::output::udp_json::UdpJsonSender;
-use crate::output::{Geodetic, Motion, OutputFix, OutputQuality};
-
-/// A jump larger than this between consecutive fixes increments the reset counter (m).
-const JUMP_M: f64 = 5.0;
-
-/// Turns pipeline fixes into output fixes: geodetic position, reset counter.
-pub struct FixConverter {
-    plane: Option<LocalTangentPlane>,
-    axes: MapAxes,
-    last: Option<[f64; 2]>,
-    /// The tracker's re-localisation count at the last fix, when it was tracked.
-    last_resets: Option<u8>,
-    reset_counter: u8,
-}
-
-impl FixConverter {
-    /// With an optional WGS84 tie of the map frame (heading: map x axis, degrees clockwise from north).
-    pub fn new(origin: Option<GeodeticOrigin>) -> Result<Self, String> {
-        let axes = MapAxes {
-            x_axis_yaw_rad: origin.map(|o| std::f64::consts::FRAC_PI_2 - o.heading_deg.to_radians()).unwrap_or(0.0),
-        };
-        let plane = match origin {
-            Some(o) => Some(
-                LocalTangentPlane::new(
-                    Geodetic { lat_deg: o.lat_deg, lon_deg: o.lon_deg, alt_m: o.alt_m, geoid_separation_m: 0.0 },
-                    axes,
-                )
-                .map_err(|e| e.to_string())?,
-            ),
-            None => None,
-        };
-        Ok(FixConverter { plane, axes, last: None, last_resets: None, reset_counter: 0 })
-    }
-
-    /// The map axes relative to east-north-up.
-    pub fn axes(&self) -> MapAxes {
-        self.axes
-    }
-
-    /// True when geodetic outputs are possible.
-    pub fn has_origin(&self) -> bool {
-        self.plane.is_some()
-    }
-
-    /// The output form of a fix.
-    pub fn convert(&mut self, fix: &LiveFix) -> OutputFix {
-        let Ok(f) = &fix.fix else {
-            self.last = None;
-            return OutputFix::no_fix(fix.time_unix_us);
-        };
-        // A tracked fix jumps when the tracker says so (its re-localisations); any other when it is
-        // far from the last one.
-        let jumped = match (self.last, &f.track, self.last_resets) {
-            (None, _, _) => true,
-            (Some(_), Some(t), Some(r)) => t.resets != r,
-            (Some(p), _, _) => ((p[0] - f.position[0]).powi(2) + (p[1] - f.position[1]).powi(2)).sqrt() > JUMP_M,
-        };
-        if jumped {
-            self.reset_counter = self.reset_counter.wrapping_add(1);
-        }
-        self.last_resets = f.track.map(|t| t.resets);
-        self.last = Some(f.position);
-        let local = [f.position[0], f.position[1], 0.0];
-        OutputFix {
-            time_unix_us: fix.time_unix_us,
-            valid: true,
-            local,
-            yaw_rad: f.yaw_rad,
-            yaw_std_rad: f.yaw_variance.map(|v| v.max(0.0).sqrt()),
-            covariance_xy: f.covariance,
-            quality: match f.quality {
-                FixQuality::Registered => OutputQuality::Registered,
-                FixQuality::Estimated => OutputQuality::Estimated,
-                FixQuality::MatchOnly => OutputQuality::MatchOnly,
-                FixQuality::Tracked => OutputQuality::Tracked,
-            },
-            geodetic: self.plane.as_ref().map(|p| p.to_geodetic(local)),
-            reset_counter: self.reset_counter,
-            motion: f.track.map(|t| Motion {
-                velocity_body: t.velocity_body,
-                velocity_variance: t.velocity_variance,
-                yaw_rate: t.yaw_rate,
-                correction_age_s: t.correction_age_s,
-            }),
-        }
-    }
-}
 
 fn open_serial(device: &std::path::Path, baud: u32) -> std::io::Result<Box<dyn Write + Send>> {
     let port = tokio_serial::new(device.to_string_lossy(), baud)
@@ -114,7 +27,6 @@ fn open_serial(device: &std::path::Path, baud: u32) -> std::io::Result<Box<dyn W
 struct MavlinkSink {
     port: Box<dyn Write + Send>,
     encoder: MavlinkEncoder,
-    converter: FixConverter,
     messages: Vec<MavlinkMessage>,
     rate: RateLimiter,
     last_heartbeat: Option<Instant>,
@@ -130,15 +42,14 @@ impl FixSink for MavlinkSink {
             self.port.write_all(self.encoder.heartbeat())?;
             self.last_heartbeat = Some(Instant::now());
         }
-        let out = self.converter.convert(fix);
-        if !self.rate.allow(out.time_unix_us, out.valid) {
+        if !self.rate.allow(fix.time_unix_us, fix.is_fix()) {
             return Ok(());
         }
         for message in &self.messages {
             let frame = match message {
-                MavlinkMessage::Odometry => self.encoder.odometry(&out),
-                MavlinkMessage::VisionPositionEstimate => self.encoder.vision_position_estimate(&out),
-                MavlinkMessage::GpsInput => Some(self.encoder.gps_input(&out)),
+                MavlinkMessage::Odometry => self.encoder.odometry(fix),
+                MavlinkMessage::VisionPositionEstimate => self.encoder.vision_position_estimate(fix),
+                MavlinkMessage::GpsInput => Some(self.encoder.gps_input(fix)),
             };
             if let Some(bytes) = frame {
                 self.port.write_all(bytes)?;
@@ -151,7 +62,6 @@ impl FixSink for MavlinkSink {
 struct NmeaSink {
     port: Box<dyn Write + Send>,
     encoder: NmeaEncoder,
-    converter: FixConverter,
     rate: RateLimiter,
 }
 
@@ -161,14 +71,13 @@ impl FixSink for NmeaSink {
     }
 
     fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
-        let out = self.converter.convert(fix);
-        if !self.rate.allow(out.time_unix_us, out.valid) {
+        if !self.rate.allow(fix.time_unix_us, fix.is_fix()) {
             return Ok(());
         }
-        for sentence in [self.encoder.gga(&out), self.encoder.rmc(&out), self.encoder.gst(&out)] {
+        for sentence in [self.encoder.gga(fix), self.encoder.rmc(fix), self.encoder.gst(fix)] {
             self.port.write_all(sentence.as_bytes())?;
         }
-        if let Some(hdt) = self.encoder.hdt(&out) {
+        if let Some(hdt) = self.encoder.hdt(fix) {
             self.port.write_all(hdt.as_bytes())?;
         }
         self.port.flush()
@@ -177,7 +86,6 @@ impl FixSink for NmeaSink {
 
 struct UdpSink {
     sender: UdpJsonSender,
-    converter: FixConverter,
     rate: RateLimiter,
 }
 
@@ -187,9 +95,8 @@ impl FixSink for UdpSink {
     }
 
     fn send(&mut self, fix: &LiveFix) -> std::io::Result<()> {
-        let out = self.converter.convert(fix);
-        if self.rate.allow(out.time_unix_us, out.valid) {
-            self.sender.send(&out)?;
+        if self.rate.allow(fix.time_unix_us, fix.is_fix()) {
+            self.sender.send(fix)?;
         }
         Ok(())
     }
@@ -199,7 +106,7 @@ impl FixSink for UdpSink {
 /// it; outputs that carry WGS84 positions (GPS_INPUT, NMEA, DroneCAN) need one.
 pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> Result<Vec<Box<dyn FixSink>>, String> {
     let origin = config.origin_or(map_origin);
-    let converter = || FixConverter::new(origin);
+    let frame = MapFrame::new(origin).map_err(|e| e.to_string())?;
     let needs_origin = |what: &str| -> Result<(), String> {
         if origin.is_none() {
             return Err(format!("{what} sends WGS84 positions: configure [geodetic] or build the map with --origin"));
@@ -218,17 +125,15 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
                  (ODOMETRY goes out for every fix, with a NaN quaternion when the heading is unknown)"
             );
         }
-        let converter = converter()?;
         let encoder = MavlinkEncoder::new(MavlinkConfig {
             system_id: *system_id,
             component_id: *component_id,
-            axes: converter.axes(),
+            frame,
             ..MavlinkConfig::default()
         });
         sinks.push(Box::new(MavlinkSink {
             port: open_serial(device, *baud).map_err(|e| format!("outputs.mavlink: {e}"))?,
             encoder,
-            converter,
             messages: messages.clone(),
             rate: RateLimiter::from_hz(*rate_hz),
             last_heartbeat: None,
@@ -236,12 +141,10 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
     }
     if let Some(NmeaSection { device, baud, rate_hz }) = &outputs.nmea {
         needs_origin("outputs.nmea")?;
-        let converter = converter()?;
-        let encoder = NmeaEncoder::new(NmeaConfig { axes: converter.axes(), ..NmeaConfig::default() });
+        let encoder = NmeaEncoder::new(NmeaConfig { frame, ..NmeaConfig::default() });
         sinks.push(Box::new(NmeaSink {
             port: open_serial(device, *baud).map_err(|e| format!("outputs.nmea: {e}"))?,
             encoder,
-            converter,
             rate: RateLimiter::from_hz(*rate_hz),
         }));
     }
@@ -250,8 +153,8 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
         sinks.push(can_sink(can, origin)?);
     }
     if let Some(udp) = &outputs.udp {
-        let sender = UdpJsonSender::new(("0.0.0.0", 0), udp.address).map_err(|e| format!("outputs.udp: {e}"))?;
-        sinks.push(Box::new(UdpSink { sender, converter: converter()?, rate: RateLimiter::from_hz(udp.rate_hz) }));
+        let sender = UdpJsonSender::new(("0.0.0.0", 0), udp.address, frame).map_err(|e| format!("outputs.udp: {e}"))?;
+        sinks.push(Box::new(UdpSink { sender, rate: RateLimiter::from_hz(udp.rate_hz) }));
     }
     Ok(sinks)
 }
@@ -260,7 +163,6 @@ pub fn configured_sinks(config: &Config, map_origin: Option<GeodeticOrigin>) -> 
 struct CanSink<T: CanTransport> {
     transport: T,
     encoder: DroneCanEncoder,
-    converter: FixConverter,
     rate: RateLimiter,
     started: Instant,
     last_status: Option<Instant>,
@@ -277,9 +179,8 @@ impl<T: CanTransport + Send> FixSink for CanSink<T> {
             self.encoder.send_node_status(uptime, Health::Ok, Mode::Operational, 0, &mut self.transport)?;
             self.last_status = Some(Instant::now());
         }
-        let out = self.converter.convert(fix);
-        if self.rate.allow(out.time_unix_us, out.valid) {
-            self.encoder.send_fix2(&out, &mut self.transport)?;
+        if self.rate.allow(fix.time_unix_us, fix.is_fix()) {
+            self.encoder.send_fix2(fix, &mut self.transport)?;
         }
         Ok(())
     }
@@ -291,18 +192,17 @@ pub fn dronecan_sink<T: CanTransport + Send + 'static>(
     origin: Option<GeodeticOrigin>,
     transport: T,
 ) -> Result<Box<dyn FixSink>, String> {
-    let converter = FixConverter::new(origin)?;
+    let frame = MapFrame::new(origin).map_err(|e| format!("outputs.can: {e}"))?;
     let encoder = DroneCanEncoder::new(DroneCanConfig {
         node_id: can.node_id,
         priority: can.priority,
-        axes: converter.axes(),
+        frame,
         ..Default::default()
     })
     .map_err(|e| format!("outputs.can: {e}"))?;
     Ok(Box::new(CanSink {
         transport,
         encoder,
-        converter,
         rate: RateLimiter::from_hz(can.rate_hz),
         started: Instant::now(),
         last_status: None,

@@ -12,12 +12,12 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use super::emit::{quantile, Emitter, LatencyLog, LATENCY_WINDOW};
 use super::queue::LatestQueue;
 use super::setup::payload_source;
-use super::sink::{FixSink, LiveFix, NoFixReason};
+use super::sink::FixSink;
 use super::stage::{enter, Stage};
 use crate::bev::BevImage;
 use crate::config::{Config, SourceConfig};
-use crate::fix::{Fix, FixQuality};
-use crate::localizer::{assembler, BevStage, DescribeStage, LocateStage, NoFixCounts, Setup, Stages, TrackStage};
+use crate::fix::{Fix, FixQuality, LiveFix, NoFixCounts, NoFixReason};
+use crate::localizer::{assembler, BevStage, DescribeStage, LocateStage, Setup, Stages, TrackStage};
 use crate::locate::LocateTimes;
 use crate::map::Map;
 use crate::model::Descriptor;
@@ -373,9 +373,9 @@ impl Tracking<'_, '_> {
         self.corrections();
         let fix = self.track.track(scan, time.as_secs_f64(), image).fix;
         let latency_ms = fix.is_ok().then(|| done_at.elapsed().as_secs_f64() * 1e3);
-        let out = LiveFix { scan: Some(scan), time_unix_us: wall_us, fix, latency_ms };
+        let out = LiveFix::new(Some(scan), wall_us, fix, latency_ms);
         let timed = out.is_fix().then_some(done_at);
-        self.emitter.emit(&out, timed);
+        self.emitter.emit(out, timed);
     }
 
     /// Write a no-fix (silence, too few points) to the sinks; after a silence the next scan starts a
@@ -385,7 +385,7 @@ impl Tracking<'_, '_> {
         if reason == NoFixReason::SensorSilence {
             self.track.break_track();
         }
-        self.emitter.emit(&LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }, None);
+        self.emitter.emit(LiveFix::new(scan, wall_us, Err(reason), None), None);
     }
 }
 
@@ -491,15 +491,15 @@ fn estimate_stage(
                 let fix = locator.locate(&job.payload.image, job.payload.descriptor.values(), &mut times);
                 frames.push(job.payload);
                 let latency = job.done_at.elapsed().as_secs_f64() * 1e3;
-                LiveFix { scan: Some(job.scan), time_unix_us: job.wall_us, fix, latency_ms: Some(latency) }
+                LiveFix::new(Some(job.scan), job.wall_us, fix, Some(latency))
             }
             Item::NoFix { scan, reason, wall_us } => {
                 newest = newest.max(scan);
-                LiveFix { scan, time_unix_us: wall_us, fix: Err(reason), latency_ms: None }
+                LiveFix::new(scan, wall_us, Err(reason), None)
             }
         };
         match &mut output {
-            MatchOutput::Sinks(emitter) => emitter.emit(&out, done.map(|d| d.0)),
+            MatchOutput::Sinks(emitter) => emitter.emit(out, done.map(|d| d.0)),
             MatchOutput::Tracker(global) => {
                 match out.quality() {
                     Some(FixQuality::Registered) => report.fixes_registered += 1,

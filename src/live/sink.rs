@@ -2,33 +2,7 @@
 
 use std::io::Write;
 
-use crate::fix::{Fix, FixQuality};
-pub use crate::localizer::NoFixReason;
-
-/// One output of the pipeline.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct LiveFix {
-    /// Scan sequence number (None for events without a scan, such as sensor silence).
-    pub scan: Option<u64>,
-    /// Wall-clock time of the scan's last packet (or of the event), microseconds since the Unix epoch.
-    pub time_unix_us: u64,
-    /// The position, or why there is none.
-    pub fix: Result<Fix, NoFixReason>,
-    /// From the scan's last packet to this fix leaving the estimator, before the outputs (ms).
-    pub latency_ms: Option<f64>,
-}
-
-impl LiveFix {
-    /// True for a position a consumer may use.
-    pub fn is_fix(&self) -> bool {
-        self.fix.is_ok()
-    }
-
-    /// The quality of a fix.
-    pub fn quality(&self) -> Option<FixQuality> {
-        self.fix.as_ref().ok().map(|f| f.quality)
-    }
-}
+use crate::fix::LiveFix;
 
 /// A consumer of fixes (an autopilot link, a log).
 pub trait FixSink: Send {

@@ -7,19 +7,17 @@
 //! threads of its own ([`Setup::stages`], src/live/pipeline.rs) and feeds the global fixes back
 //! through the same [`TrackStage::correct`].
 
-mod no_fix;
 mod stages;
 
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-pub use no_fix::{NoFixCounts, NoFixReason};
 pub use stages::{BevStage, DescribeStage, LocateStage, StageTimes, TrackStage, Tracked};
 
 use crate::bev::{BevImage, BevParams, BevProjector};
 use crate::config::{Config, MapConfig, ModelConfig, SensorConfig, TrackConfig};
-use crate::fix::Fix;
+use crate::fix::{Fix, NoFixReason};
 use crate::locate::{EstimateParams, LocateTimes, Located, Locator, LocatorError, PoseParams};
 use crate::map::{Map, MapError};
 use crate::model::{model_sha256, Descriptor, ModelError, ModelPlan, ModelSpec};

@@ -4,8 +4,8 @@
 
 use std::time::Duration;
 
-use super::no_fix::NoFixReason;
 use crate::bev::{BevImage, BevParams, BevProjector};
+use crate::fix::NoFixReason;
 use crate::fix::{Fix, FixQuality, TrackInfo};
 use crate::locate::{LocateTimes, Located, Locator};
 use crate::model::{Descriptor, DescriptorModel};

@@ -13,8 +13,9 @@
 //! (N, E, D, vN, vE, vD variances, m² and (m/s)²) with NaN for the unknown D and velocity terms; pdop is the
 //! DRMS horizontal sigma in metres (a pseudo-DOP over a 1 m range error); no ECEF solution.
 
-use super::fix::{drms_m, OutputFix};
-use super::geodetic::MapAxes;
+use super::geodetic::MapFrame;
+use super::terms::drms_m;
+use crate::fix::LiveFix;
 use std::io;
 
 /// uavcan.equipment.gnss.Fix2 data type id.
@@ -41,13 +42,13 @@ pub struct DroneCanConfig {
     pub priority: u8,
     /// sats_used in Fix2; 0 by default, as no satellites are used.
     pub satellites_reported: u8,
-    /// Orientation of the map axes, for the covariance in north/east.
-    pub axes: MapAxes,
+    /// The map frame: its origin for the positions, its axes for the covariance in north/east.
+    pub frame: MapFrame,
 }
 
 impl Default for DroneCanConfig {
     fn default() -> Self {
-        DroneCanConfig { node_id: 100, priority: 16, satellites_reported: 0, axes: MapAxes::default() }
+        DroneCanConfig { node_id: 100, priority: 16, satellites_reported: 0, frame: MapFrame::default() }
     }
 }
 
@@ -112,7 +113,7 @@ impl DroneCanEncoder {
     }
 
     /// Sends one Fix2 transfer (10 frames for a valid fix).
-    pub fn send_fix2(&mut self, fix: &OutputFix, can: &mut impl CanTransport) -> io::Result<()> {
+    pub fn send_fix2(&mut self, fix: &LiveFix, can: &mut impl CanTransport) -> io::Result<()> {
         let payload = fix2_payload(fix, &self.config);
         let id = message_can_id(self.config.priority, FIX2_DTID, self.config.node_id);
         let transfer_id = self.fix2_transfer_id;
@@ -202,16 +203,16 @@ pub fn send_transfer(
 }
 
 /// The serialised Fix2 payload (62 bytes for a valid fix, 50 for no fix).
-pub fn fix2_payload(fix: &OutputFix, config: &DroneCanConfig) -> heapless::Vec<u8, 128> {
+pub fn fix2_payload(fix: &LiveFix, config: &DroneCanConfig) -> heapless::Vec<u8, 128> {
     let mut w = BitWriter::new();
     w.write(0, 56); // timestamp: no network-synchronised time
     w.write(fix.time_unix_us, 56); // gnss_timestamp
     w.write(2, 3); // GNSS_TIME_STANDARD_UTC
     w.write(0, 13); // void13
     w.write(0, 8); // num_leap_seconds unknown
-    let geodetic = fix.valid_geodetic();
-    let (lon, lat, h_ell, h_msl) = match geodetic {
-        Some(g) => (
+    let located = config.frame.located(fix);
+    let (lon, lat, h_ell, h_msl) = match located {
+        Some((_, g)) => (
             (g.lon_deg * 1e8).round() as i64,
             (g.lat_deg * 1e8).round() as i64,
             (g.alt_m * 1e3).round() as i64,
@@ -226,19 +227,19 @@ pub fn fix2_payload(fix: &OutputFix, config: &DroneCanConfig) -> heapless::Vec<u
     for _ in 0..3 {
         w.write(u64::from(f32::NAN.to_bits()), 32); // ned_velocity unknown
     }
-    let fixed = geodetic.is_some();
+    let fixed = located.is_some();
     w.write(if fixed { u64::from(config.satellites_reported.min(63)) } else { 0 }, 6);
     w.write(if fixed { 3 } else { 0 }, 2); // STATUS_3D_FIX / STATUS_NO_FIX
     w.write(0, 4); // MODE_SINGLE
     w.write(0, 6); // sub_mode
-    if fixed {
-        let ne = config.axes.cov_map_to_ne(&fix.covariance_xy);
+    if let Some((f, _)) = located {
+        let ne = config.frame.axes.cov_map_to_ne(&f.covariance);
         let diagonal = [ne[0][0], ne[1][1], f64::NAN, f64::NAN, f64::NAN, f64::NAN];
         w.write(diagonal.len() as u64, 6); // covariance length (not the last field: no TAO)
         for v in diagonal {
             w.write(u64::from(half::f16::from_f64(v).to_bits()), 16);
         }
-        let pdop = half::f16::from_f64(drms_m(&fix.covariance_xy));
+        let pdop = half::f16::from_f64(drms_m(&f.covariance));
         w.write(u64::from(pdop.to_bits()), 16);
     } else {
         w.write(0, 6);
@@ -322,7 +323,8 @@ impl CanTransport for SocketCanTransport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::output::fix::{Geodetic, OutputQuality};
+    use crate::fix::testing::{self, live};
+    use crate::fix::FixQuality;
 
     #[derive(Default)]
     struct Recorder(Vec<(u32, Vec<u8>)>);
@@ -350,20 +352,13 @@ mod tests {
 
     #[test]
     fn fix2_frames() {
-        let fix = OutputFix {
-            time_unix_us: 1_700_000_000_000_000,
-            valid: true,
-            local: [0.0; 3],
-            yaw_rad: None,
-            yaw_std_rad: None,
-            covariance_xy: [[0.25, 0.0], [0.0, 1.0]],
-            quality: OutputQuality::Estimated,
-            geodetic: Some(Geodetic { lat_deg: 1.0, lon_deg: 2.0, alt_m: 3.0, geoid_separation_m: 0.0 }),
-            reset_counter: 0,
-            motion: None,
-        };
-        let mut enc = DroneCanEncoder::new(DroneCanConfig::default()).unwrap();
+        let at = testing::fix([0.0, 0.0], [[0.25, 0.0], [0.0, 1.0]], None, FixQuality::Estimated);
+        let fix = live(1_700_000_000_000_000, at, 0);
+        let origin = crate::map::GeodeticOrigin { lat_deg: 1.0, lon_deg: 2.0, alt_m: 3.0, heading_deg: 90.0 };
+        let frame = MapFrame::new(Some(origin)).unwrap();
+        let mut enc = DroneCanEncoder::new(DroneCanConfig { frame, ..Default::default() }).unwrap();
         assert_eq!(fix2_payload(&fix, enc.config()).len(), 62);
+        assert_eq!(fix2_payload(&testing::no_fix(0), enc.config()).len(), 50);
         let mut rec = Recorder::default();
         enc.send_fix2(&fix, &mut rec).unwrap();
         assert_eq!(rec.0.len(), 10);

@@ -6,7 +6,9 @@
 //! converted to latitude, longitude and ellipsoidal height by fixed-point iteration on the latitude
 //! (sub-millimetre after a few steps away from the poles). The inverse runs the same steps backwards.
 
-use super::fix::{wrap_pi, Geodetic};
+use super::terms::wrap_pi;
+use crate::fix::{Fix, LiveFix};
+use crate::map::GeodeticOrigin;
 use std::f64::consts::FRAC_PI_2;
 
 /// WGS84 semi-major axis, m.
@@ -14,6 +16,73 @@ pub const WGS84_A: f64 = 6_378_137.0;
 /// WGS84 flattening.
 pub const WGS84_F: f64 = 1.0 / 298.257_223_563;
 const E2: f64 = WGS84_F * (2.0 - WGS84_F);
+
+/// A WGS84 position.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Geodetic {
+    /// Latitude in degrees, north positive.
+    pub lat_deg: f64,
+    /// Longitude in degrees, east positive.
+    pub lon_deg: f64,
+    /// Height above the WGS84 ellipsoid in metres.
+    pub alt_m: f64,
+    /// Geoid separation N in metres (ellipsoid height minus mean-sea-level height); 0 if unknown,
+    /// which makes "MSL" outputs carry the ellipsoid height.
+    pub geoid_separation_m: f64,
+}
+
+impl Geodetic {
+    /// Height above mean sea level in metres (`alt_m - geoid_separation_m`).
+    pub fn msl_alt_m(&self) -> f64 {
+        self.alt_m - self.geoid_separation_m
+    }
+}
+
+/// The map frame as the outputs see it: the orientation of its axes, and its tie to WGS84 when the
+/// map (or `[geodetic]`) has an origin. Fixes are planar: a map position has z = 0.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MapFrame {
+    /// Orientation of the map axes, for the conversions to north-east-down.
+    pub axes: MapAxes,
+    /// The tangent plane at the origin, when there is one.
+    pub plane: Option<LocalTangentPlane>,
+}
+
+impl MapFrame {
+    /// The frame of a map with an optional WGS84 origin (heading: map x axis, degrees clockwise
+    /// from north).
+    pub fn new(origin: Option<GeodeticOrigin>) -> Result<Self, GeodeticError> {
+        let axes = MapAxes { x_axis_yaw_rad: origin.map_or(0.0, |o| FRAC_PI_2 - o.heading_deg.to_radians()) };
+        let plane = origin
+            .map(|o| {
+                let at = Geodetic { lat_deg: o.lat_deg, lon_deg: o.lon_deg, alt_m: o.alt_m, geoid_separation_m: 0.0 };
+                LocalTangentPlane::new(at, axes)
+            })
+            .transpose()?;
+        Ok(MapFrame { axes, plane })
+    }
+
+    /// The frame of a tangent plane.
+    pub fn on(plane: LocalTangentPlane) -> Self {
+        MapFrame { axes: plane.axes(), plane: Some(plane) }
+    }
+
+    /// The position of `fix` in WGS84, when the frame has an origin.
+    pub fn geodetic(&self, fix: &Fix) -> Option<Geodetic> {
+        self.plane.as_ref().map(|p| p.to_geodetic([fix.position[0], fix.position[1], 0.0]))
+    }
+
+    /// The fix of `fix` and its WGS84 position; None for a no-fix or a frame without an origin.
+    pub fn located<'a>(&self, fix: &'a LiveFix) -> Option<(&'a Fix, Geodetic)> {
+        let f = fix.fix.as_ref().ok()?;
+        Some((f, self.geodetic(f)?))
+    }
+
+    /// The position of `fix` in north-east-down (m).
+    pub fn ned(&self, fix: &Fix) -> [f64; 3] {
+        self.axes.map_to_ned([fix.position[0], fix.position[1], 0.0])
+    }
+}
 
 /// Orientation of the map axes relative to true east-north-up.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

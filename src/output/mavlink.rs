@@ -6,11 +6,17 @@
 //! Local messages (ODOMETRY, VISION_POSITION_ESTIMATE) are in NED axes: map x, y, z (ENU-like) are rotated by
 //! [`MapAxes`] into north, east, down. ODOMETRY says MAV_FRAME_LOCAL_FRD / MAV_FRAME_BODY_FRD, as ArduPilot
 //! and PX4 take for external vision; with the map yaw configured the FRD frame is north-aligned. Both are
-//! sent only for a valid fix with a known yaw: roll and pitch are not estimated and go out as 0, and
-//! every unknown covariance entry (z, roll, pitch, yaw, and all of the velocity) is NaN.
+//! sent only for a valid fix with a known yaw: roll and pitch are not estimated and go out as 0.
+//!
+//! The pose covariance is finite in every entry: ArduPilot derives its position and angle errors
+//! from the diagonal ([0], [6], [11] and [15], [18], [20]) and a NaN there becomes an internal error
+//! and a 50 m error, and PX4 ignores variances that are not all finite. The axes the localizer
+//! does not estimate get their estimated siblings' variance (z the mean of north and east, roll and
+//! pitch the yaw's), and a fix without heading states its yaw as unknown with a variance of pi^2.
 
-use super::fix::{drms_m, OutputFix, OutputQuality};
-use super::geodetic::MapAxes;
+use super::geodetic::MapFrame;
+use super::terms::drms_m;
+use crate::fix::{Fix, FixQuality, LiveFix};
 use mavlink::dialects::common::{
     GpsFixType, GpsInputIgnoreFlags, MavAutopilot, MavEstimatorType, MavFrame, MavModeFlag, MavState, MavType,
     GPS_INPUT_DATA, HEARTBEAT_DATA, ODOMETRY_DATA, VISION_POSITION_ESTIMATE_DATA,
@@ -27,8 +33,8 @@ pub struct MavlinkConfig {
     pub system_id: u8,
     /// Our component id (e.g. 197, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY, or 191 onboard computer).
     pub component_id: u8,
-    /// Orientation of the map axes, for the NED conversion.
-    pub axes: MapAxes,
+    /// The map frame: its axes for the NED conversion, its origin for GPS_INPUT.
+    pub frame: MapFrame,
     /// GPS_INPUT gps_id (instance).
     pub gps_id: u8,
     /// satellites_visible in GPS_INPUT. 0 by default: no satellites are used. ArduPilot's EKF GPS checks
@@ -43,7 +49,7 @@ impl Default for MavlinkConfig {
         MavlinkConfig {
             system_id: 1,
             component_id: 197,
-            axes: MapAxes::default(),
+            frame: MapFrame::default(),
             gps_id: 0,
             satellites_reported: 0,
             gps_leap_seconds: 18,
@@ -97,10 +103,11 @@ impl MavlinkEncoder {
     /// heading the quaternion is NaN, which ArduPilot's EKF3 reads as "no yaw": position only.
     /// A tracked fix also carries its body-frame velocity (FRD: forward, right; vz 0, the localizer
     /// is planar) and yaw rate (FRD: clockwise), with their variances; otherwise they are NaN.
-    pub fn odometry(&mut self, fix: &OutputFix) -> Option<&[u8]> {
-        let pose = LocalPose::of(fix, &self.config.axes)?;
+    pub fn odometry(&mut self, fix: &LiveFix) -> Option<&[u8]> {
+        let (f, pose) = LocalPose::of(fix, &self.config.frame)?;
+        let pose_covariance = pose.covariance(f.yaw_variance);
         let mut velocity_covariance = [f32::NAN; 21];
-        let (vx, vy, vz, yawspeed) = match fix.motion {
+        let (vx, vy, vz, yawspeed) = match f.track {
             Some(m) => {
                 let v = m.velocity_variance as f32;
                 // Upper triangle of the 6x6 (vx, vy, vz, roll, pitch, yaw rate) matrix, row by row.
@@ -128,22 +135,23 @@ impl MavlinkEncoder {
             rollspeed: f32::NAN,
             pitchspeed: f32::NAN,
             yawspeed,
-            pose_covariance: pose.covariance(),
+            pose_covariance,
             velocity_covariance,
             frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
             child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
             reset_counter: fix.reset_counter,
             estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
-            quality: quality_percent(fix),
+            quality: quality_percent(f),
         };
         Some(self.frame(&data))
     }
 
     /// VISION_POSITION_ESTIMATE (102) in NED; None for no fix or unknown yaw (its yaw field has no
     /// "unknown").
-    pub fn vision_position_estimate(&mut self, fix: &OutputFix) -> Option<&[u8]> {
-        let pose = LocalPose::of(fix, &self.config.axes)?;
+    pub fn vision_position_estimate(&mut self, fix: &LiveFix) -> Option<&[u8]> {
+        let (f, pose) = LocalPose::of(fix, &self.config.frame)?;
         let yaw_ned = pose.yaw_ned?;
+        let covariance = pose.covariance(f.yaw_variance);
         let data = VISION_POSITION_ESTIMATE_DATA {
             usec: fix.time_unix_us,
             x: pose.ned[0] as f32,
@@ -152,7 +160,7 @@ impl MavlinkEncoder {
             roll: 0.0,
             pitch: 0.0,
             yaw: yaw_ned as f32,
-            covariance: pose.covariance(),
+            covariance,
             reset_counter: fix.reset_counter,
         };
         Some(self.frame(&data))
@@ -164,7 +172,7 @@ impl MavlinkEncoder {
     /// A valid fix is a 3D fix; hdop is a pseudo-DOP, the DRMS horizontal sigma in metres over a 1 m range
     /// error; horiz_accuracy is the DRMS; velocities, speed accuracy, vdop and vertical accuracy are flagged
     /// as ignored. yaw (cdeg, 36000 = north) is filled when the fix has one.
-    pub fn gps_input(&mut self, fix: &OutputFix) -> &[u8] {
+    pub fn gps_input(&mut self, fix: &LiveFix) -> &[u8] {
         let leap = u64::from(self.config.gps_leap_seconds);
         let gps_us = (fix.time_unix_us + leap * 1_000_000).saturating_sub(GPS_EPOCH_UNIX_S * 1_000_000);
         let gps_ms = gps_us / 1000;
@@ -199,8 +207,8 @@ impl MavlinkEncoder {
             satellites_visible: 0,
             yaw: 0,
         };
-        if let Some(g) = fix.valid_geodetic() {
-            let drms = drms_m(&fix.covariance_xy);
+        if let Some((f, g)) = self.config.frame.located(fix) {
+            let drms = drms_m(&f.covariance);
             data.lat = (g.lat_deg * 1e7).round() as i32;
             data.lon = (g.lon_deg * 1e7).round() as i32;
             data.alt = g.msl_alt_m() as f32;
@@ -209,8 +217,8 @@ impl MavlinkEncoder {
             data.ignore_flags = unused;
             data.fix_type = GpsFixType::GPS_FIX_TYPE_3D_FIX;
             data.satellites_visible = self.config.satellites_reported;
-            if let Some(yaw) = fix.yaw_rad {
-                let deg = self.config.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
+            if let Some(yaw) = f.yaw_rad {
+                let deg = self.config.frame.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
                 let cdeg = (deg * 100.0).round() as u16;
                 data.yaw = if cdeg == 0 || cdeg > 36_000 { 36_000 } else { cdeg };
             }
@@ -221,11 +229,11 @@ impl MavlinkEncoder {
 
 /// ODOMETRY quality in percent: 100 - 10 per metre of DRMS sigma, at least 1; a match-only fix is capped at
 /// 50. (-1, odometry failed, is never sent: a no-fix sends no ODOMETRY.)
-pub fn quality_percent(fix: &OutputFix) -> i8 {
-    let from_sigma = (100.0 - 10.0 * drms_m(&fix.covariance_xy)).clamp(1.0, 100.0);
+pub fn quality_percent(fix: &Fix) -> i8 {
+    let from_sigma = (100.0 - 10.0 * drms_m(&fix.covariance)).clamp(1.0, 100.0);
     let cap = match fix.quality {
-        OutputQuality::Registered | OutputQuality::Estimated | OutputQuality::Tracked => 100.0,
-        OutputQuality::MatchOnly => 50.0,
+        FixQuality::Registered | FixQuality::Estimated | FixQuality::Tracked => 100.0,
+        FixQuality::MatchOnly => 50.0,
     };
     from_sigma.min(cap).round() as i8
 }
@@ -238,15 +246,15 @@ struct LocalPose {
 }
 
 impl LocalPose {
-    fn of(fix: &OutputFix, axes: &MapAxes) -> Option<Self> {
-        if !fix.valid {
-            return None;
-        }
-        Some(LocalPose {
-            ned: axes.map_to_ned(fix.local),
-            yaw_ned: fix.yaw_rad.map(|yaw| axes.yaw_map_to_ned(yaw)),
-            cov_ne: axes.cov_map_to_ne(&fix.covariance_xy),
-        })
+    /// The fix of `fix` and its pose in NED; None for a no-fix.
+    fn of<'a>(fix: &'a LiveFix, frame: &MapFrame) -> Option<(&'a Fix, Self)> {
+        let f = fix.fix.as_ref().ok()?;
+        let pose = LocalPose {
+            ned: frame.ned(f),
+            yaw_ned: f.yaw_rad.map(|yaw| frame.axes.yaw_map_to_ned(yaw)),
+            cov_ne: frame.axes.cov_map_to_ne(&f.covariance),
+        };
+        Some((f, pose))
     }
 
     /// Yaw-only rotation body FRD -> local FRD, (w, x, y, z); NaN without a heading.
@@ -256,13 +264,21 @@ impl LocalPose {
         [c as f32, 0.0, 0.0, s as f32]
     }
 
-    /// The 6x6 upper triangle (x, y, z, roll, pitch, yaw), row-major: x-x [0], x-y [1], y-y [6] known, the
-    /// rest NaN.
-    fn covariance(&self) -> [f32; 21] {
-        let mut cov = [f32::NAN; 21];
-        cov[0] = self.cov_ne[0][0] as f32;
-        cov[1] = self.cov_ne[0][1] as f32;
-        cov[6] = self.cov_ne[1][1] as f32;
+    /// The 6x6 upper triangle (x, y, z, roll, pitch, yaw), row-major, all finite: north-north [0],
+    /// north-east [1] and east-east [6] from the fix, z [11] the mean of north and east, roll [15],
+    /// pitch [18] and yaw [20] the yaw variance (pi^2 without a heading); no other correlation.
+    fn covariance(&self, yaw_variance: Option<f64>) -> [f32; 21] {
+        let mut cov = [0.0; 21];
+        let [[nn, ne], [_, ee]] = self.cov_ne;
+        cov[0] = nn as f32;
+        cov[1] = ne as f32;
+        cov[6] = ee as f32;
+        cov[11] = (0.5 * (nn + ee)) as f32;
+        let unknown = std::f64::consts::PI * std::f64::consts::PI;
+        let yaw = yaw_variance.filter(|v| self.yaw_ned.is_some() && v.is_finite() && *v >= 0.0).unwrap_or(unknown);
+        for i in [15, 18, 20] {
+            cov[i] = yaw as f32;
+        }
         cov
     }
 }
@@ -270,34 +286,29 @@ impl LocalPose {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::output::fix::Geodetic;
+    use crate::fix::testing::{self, live};
 
-    fn fix() -> OutputFix {
-        OutputFix {
-            time_unix_us: 1_700_000_000_123_456,
-            valid: true,
-            local: [10.0, 20.0, 1.5],
-            yaw_rad: Some(0.3),
-            yaw_std_rad: None,
-            covariance_xy: [[0.04, 0.01], [0.01, 0.09]],
-            quality: OutputQuality::Estimated,
-            geodetic: Some(Geodetic { lat_deg: 47.1, lon_deg: 8.2, alt_m: 500.0, geoid_separation_m: 48.0 }),
-            reset_counter: 2,
-            motion: None,
-        }
+    fn fix() -> Fix {
+        testing::fix([10.0, 20.0], [[0.04, 0.01], [0.01, 0.09]], Some(0.3), FixQuality::Estimated)
+    }
+
+    fn origin() -> Option<crate::map::GeodeticOrigin> {
+        Some(crate::map::GeodeticOrigin { lat_deg: 47.1, lon_deg: 8.2, alt_m: 500.0, heading_deg: 90.0 })
     }
 
     #[test]
     fn frames_are_mavlink2_with_incrementing_sequence() {
-        let mut enc = MavlinkEncoder::new(MavlinkConfig { system_id: 7, component_id: 42, ..Default::default() });
+        let frame = MapFrame::new(origin()).unwrap();
+        let mut enc =
+            MavlinkEncoder::new(MavlinkConfig { system_id: 7, component_id: 42, frame, ..Default::default() });
         let hb = enc.heartbeat().to_vec();
         assert_eq!((hb[0], hb[2], hb[4], hb[5], hb[6]), (0xFD, 0, 0, 7, 42));
         assert_eq!(&hb[7..10], &[0, 0, 0]);
-        let odo = enc.odometry(&fix()).unwrap().to_vec();
+        let odo = enc.odometry(&live(1_700_000_000_123_456, fix(), 2)).unwrap().to_vec();
         assert_eq!(odo[4], 1);
         assert_eq!(u32::from_le_bytes([odo[7], odo[8], odo[9], 0]), 331);
         assert_eq!(odo.len(), 10 + usize::from(odo[1]) + 2);
-        let gps = enc.gps_input(&fix()).to_vec();
+        let gps = enc.gps_input(&live(1_700_000_000_123_456, fix(), 2)).to_vec();
         assert_eq!(gps[4], 2);
         assert_eq!(u32::from_le_bytes([gps[7], gps[8], gps[9], 0]), 232);
     }
@@ -305,17 +316,17 @@ mod tests {
     #[test]
     fn no_fix_sends_no_local_pose() {
         let mut enc = MavlinkEncoder::new(MavlinkConfig::default());
-        assert!(enc.odometry(&OutputFix::no_fix(5)).is_none());
-        assert!(enc.vision_position_estimate(&OutputFix { yaw_rad: None, ..fix() }).is_none());
+        assert!(enc.odometry(&testing::no_fix(5)).is_none());
+        assert!(enc.vision_position_estimate(&live(5, Fix { yaw_rad: None, ..fix() }, 0)).is_none());
         assert_eq!(enc.heartbeat()[4], 0, "a skipped message takes no sequence number");
     }
 
     #[test]
     fn quality_mapping() {
-        assert_eq!(quality_percent(&OutputFix { covariance_xy: [[0.0; 2]; 2], ..fix() }), 100);
-        assert_eq!(quality_percent(&OutputFix { covariance_xy: [[9.0, 0.0], [0.0, 16.0]], ..fix() }), 50);
-        assert_eq!(quality_percent(&OutputFix { covariance_xy: [[900.0, 0.0], [0.0, 0.0]], ..fix() }), 1);
-        let match_only = OutputFix { quality: OutputQuality::MatchOnly, covariance_xy: [[0.0; 2]; 2], ..fix() };
+        assert_eq!(quality_percent(&Fix { covariance: [[0.0; 2]; 2], ..fix() }), 100);
+        assert_eq!(quality_percent(&Fix { covariance: [[9.0, 0.0], [0.0, 16.0]], ..fix() }), 50);
+        assert_eq!(quality_percent(&Fix { covariance: [[900.0, 0.0], [0.0, 0.0]], ..fix() }), 1);
+        let match_only = Fix { quality: FixQuality::MatchOnly, covariance: [[0.0; 2]; 2], ..fix() };
         assert_eq!(quality_percent(&match_only), 50);
     }
 }

@@ -1,15 +1,16 @@
 //! NMEA 0183 GGA, RMC, GST and HDT sentences, for autopilots and tools that take a serial GPS.
 //!
 //! Fix quality tells the truth: GGA quality 0 / RMC status V / mode N for no fix (or no geodetic position);
-//! GGA quality 1 (autonomous fix) with RMC mode A for an [`OutputQuality::Registered`] or
-//! [`OutputQuality::Estimated`] fix, and GGA quality 6
-//! (estimated) with RMC mode E for an [`OutputQuality::MatchOnly`] fix. RTK or DGPS is never claimed. HDOP is
+//! GGA quality 1 (autonomous fix) with RMC mode A for an [`FixQuality::Registered`],
+//! [`FixQuality::Estimated`] or [`FixQuality::Tracked`] fix, and GGA quality 6
+//! (estimated) with RMC mode E for an [`FixQuality::MatchOnly`] fix. RTK or DGPS is never claimed. HDOP is
 //! a pseudo-DOP, the DRMS horizontal sigma in metres over a 1 m range error. Speed and course are unknown and
 //! left empty. GST carries the 1-sigma error ellipse and the latitude and longitude sigmas from the
 //! covariance; its RMS and altitude sigma are empty. Times are UTC from `time_unix_us`.
 
-use super::fix::{drms_m, error_ellipse, OutputFix, OutputQuality, UtcTime};
-use super::geodetic::MapAxes;
+use super::geodetic::MapFrame;
+use super::terms::{drms_m, error_ellipse, UtcTime};
+use crate::fix::{FixQuality, LiveFix};
 use core::fmt::Write;
 
 /// One sentence, `$...*hh\r\n`; NMEA caps them at 82 characters, the buffer leaves room.
@@ -22,13 +23,13 @@ pub struct NmeaConfig {
     pub talker: [u8; 2],
     /// Satellites-in-use field of GGA. 0 by default (none are used); receivers that gate on it need it set.
     pub satellites_reported: u8,
-    /// Orientation of the map axes, for the covariance in north/east.
-    pub axes: MapAxes,
+    /// The map frame: its origin for the positions, its axes for the covariance in north/east.
+    pub frame: MapFrame,
 }
 
 impl Default for NmeaConfig {
     fn default() -> Self {
-        NmeaConfig { talker: *b"GP", satellites_reported: 0, axes: MapAxes::default() }
+        NmeaConfig { talker: *b"GP", satellites_reported: 0, frame: MapFrame::default() }
     }
 }
 
@@ -44,17 +45,17 @@ impl NmeaEncoder {
     }
 
     /// GGA: time, position, fix quality, satellites, pseudo-HDOP, MSL altitude and geoid separation.
-    pub fn gga(&self, fix: &OutputFix) -> Sentence {
+    pub fn gga(&self, fix: &LiveFix) -> Sentence {
         let t = UtcTime::from_unix_us(fix.time_unix_us);
         let mut body = Sentence::new();
         push(&mut body, format_args!("{}GGA,", self.talker()));
         push_time(&mut body, &t);
-        match fix.valid_geodetic() {
-            Some(g) => {
+        match self.config.frame.located(fix) {
+            Some((f, g)) => {
                 push_lat_lon(&mut body, g.lat_deg, g.lon_deg);
-                let quality = match fix.quality {
-                    OutputQuality::Registered | OutputQuality::Estimated | OutputQuality::Tracked => 1,
-                    OutputQuality::MatchOnly => 6,
+                let quality = match f.quality {
+                    FixQuality::Registered | FixQuality::Estimated | FixQuality::Tracked => 1,
+                    FixQuality::MatchOnly => 6,
                 };
                 push(
                     &mut body,
@@ -62,7 +63,7 @@ impl NmeaEncoder {
                         ",{},{:02},{:.1},{:.2},M,{:.2},M,,",
                         quality,
                         self.config.satellites_reported.min(99),
-                        drms_m(&fix.covariance_xy),
+                        drms_m(&f.covariance),
                         g.msl_alt_m(),
                         g.geoid_separation_m
                     ),
@@ -74,19 +75,19 @@ impl NmeaEncoder {
     }
 
     /// RMC: time, status A/V, position, empty speed and course, date and mode indicator.
-    pub fn rmc(&self, fix: &OutputFix) -> Sentence {
+    pub fn rmc(&self, fix: &LiveFix) -> Sentence {
         let t = UtcTime::from_unix_us(fix.time_unix_us);
         let mut body = Sentence::new();
         push(&mut body, format_args!("{}RMC,", self.talker()));
         push_time(&mut body, &t);
         let date = format_args!("{:02}{:02}{:02}", t.day, t.month, t.year.rem_euclid(100));
-        match fix.valid_geodetic() {
-            Some(g) => {
+        match self.config.frame.located(fix) {
+            Some((f, g)) => {
                 push(&mut body, format_args!(",A"));
                 push_lat_lon(&mut body, g.lat_deg, g.lon_deg);
-                let mode = match fix.quality {
-                    OutputQuality::Registered | OutputQuality::Estimated | OutputQuality::Tracked => 'A',
-                    OutputQuality::MatchOnly => 'E',
+                let mode = match f.quality {
+                    FixQuality::Registered | FixQuality::Estimated | FixQuality::Tracked => 'A',
+                    FixQuality::MatchOnly => 'E',
                 };
                 push(&mut body, format_args!(",,,{date},,,{mode}"));
             }
@@ -97,13 +98,13 @@ impl NmeaEncoder {
 
     /// GST: error ellipse (σ major, σ minor, major-axis bearing in degrees from true north) and σ lat,
     /// σ lon in metres; all empty for no fix.
-    pub fn gst(&self, fix: &OutputFix) -> Sentence {
+    pub fn gst(&self, fix: &LiveFix) -> Sentence {
         let t = UtcTime::from_unix_us(fix.time_unix_us);
         let mut body = Sentence::new();
         push(&mut body, format_args!("{}GST,", self.talker()));
         push_time(&mut body, &t);
-        if fix.valid_geodetic().is_some() {
-            let ne = self.config.axes.cov_map_to_ne(&fix.covariance_xy);
+        if let Some((f, _)) = self.config.frame.located(fix) {
+            let ne = self.config.frame.axes.cov_map_to_ne(&f.covariance);
             // The ellipse angle from north towards east is a bearing.
             let (major, minor, angle) = error_ellipse(&ne);
             let bearing = angle.to_degrees().rem_euclid(180.0);
@@ -126,9 +127,9 @@ impl NmeaEncoder {
 
     /// HDT: true heading in degrees, only for a valid fix with a heading (None otherwise: HDT has no
     /// "unknown" form).
-    pub fn hdt(&self, fix: &OutputFix) -> Option<Sentence> {
-        let yaw = fix.yaw_rad.filter(|_| fix.valid_geodetic().is_some())?;
-        let heading = self.config.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
+    pub fn hdt(&self, fix: &LiveFix) -> Option<Sentence> {
+        let yaw = self.config.frame.located(fix)?.0.yaw_rad?;
+        let heading = self.config.frame.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
         let mut body = Sentence::new();
         push(&mut body, format_args!("{}HDT,{heading:.2},T", self.talker()));
         Some(finish(&body))
@@ -178,26 +179,28 @@ fn finish(body: &Sentence) -> Sentence {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::output::fix::Geodetic;
+    use crate::fix::testing::{self, live};
+    use crate::fix::Fix;
+    use crate::output::geodetic::{Geodetic, LocalTangentPlane, MapAxes};
 
-    fn fix() -> OutputFix {
-        OutputFix {
-            time_unix_us: 1_709_251_198_250_000,
-            valid: true,
-            local: [0.0; 3],
-            yaw_rad: None,
-            yaw_std_rad: None,
-            covariance_xy: [[0.04, 0.0], [0.0, 0.09]],
-            quality: OutputQuality::Estimated,
-            geodetic: Some(Geodetic { lat_deg: -33.5, lon_deg: -70.25, alt_m: 600.0, geoid_separation_m: 30.0 }),
-            reset_counter: 0,
-            motion: None,
+    const TIME_US: u64 = 1_709_251_198_250_000;
+
+    fn config() -> NmeaConfig {
+        let origin = Geodetic { lat_deg: -33.5, lon_deg: -70.25, alt_m: 600.0, geoid_separation_m: 30.0 };
+        NmeaConfig {
+            frame: MapFrame::on(LocalTangentPlane::new(origin, MapAxes::default()).unwrap()),
+            ..Default::default()
         }
+    }
+
+    /// A fix at the origin.
+    fn fix() -> Fix {
+        testing::fix([0.0, 0.0], [[0.04, 0.0], [0.0, 0.09]], None, FixQuality::Estimated)
     }
 
     #[test]
     fn gga_fields_and_checksum() {
-        let s = NmeaEncoder::new(NmeaConfig::default()).gga(&fix());
+        let s = NmeaEncoder::new(config()).gga(&live(TIME_US, fix(), 0));
         assert!(s.starts_with("$GPGGA,235958.25,3330.00000,S,07015.00000,W,1,00,0.4,570.00,M,30.00,M,,*"), "{s}");
         let star = s.find('*').unwrap();
         assert_eq!(u8::from_str_radix(&s[star + 1..star + 3], 16).unwrap(), checksum(&s[1..star]));
@@ -206,22 +209,23 @@ mod tests {
 
     #[test]
     fn no_fix_is_quality_zero() {
-        let enc = NmeaEncoder::new(NmeaConfig::default());
-        let no = OutputFix::no_fix(1_709_251_198_250_000);
+        let enc = NmeaEncoder::new(config());
+        let no = testing::no_fix(TIME_US);
         assert!(enc.gga(&no).starts_with("$GPGGA,235958.25,,,,,0,00,,,M,,M,,*"));
         assert!(enc.rmc(&no).starts_with("$GPRMC,235958.25,V,,,,,,,290224,,,N*"));
         assert!(enc.gst(&no).starts_with("$GPGST,235958.25,,,,,,,*"));
         // Valid but without a geodetic position is no fix too.
-        assert!(enc.gga(&OutputFix { geodetic: None, ..fix() }).contains(",0,00,"));
+        let without_origin = NmeaEncoder::new(NmeaConfig::default());
+        assert!(without_origin.gga(&live(TIME_US, fix(), 0)).contains(",0,00,"));
     }
 
     #[test]
     fn rmc_and_gst() {
-        let enc = NmeaEncoder::new(NmeaConfig::default());
-        let rmc = enc.rmc(&OutputFix { quality: OutputQuality::MatchOnly, ..fix() });
+        let enc = NmeaEncoder::new(config());
+        let rmc = enc.rmc(&live(TIME_US, Fix { quality: FixQuality::MatchOnly, ..fix() }, 0));
         assert!(rmc.starts_with("$GPRMC,235958.25,A,3330.00000,S,07015.00000,W,,,290224,,,E*"), "{rmc}");
         // Map y (north) sigma 0.3 is the major axis, bearing 0.
-        let gst = enc.gst(&fix());
+        let gst = enc.gst(&live(TIME_US, fix(), 0));
         assert!(gst.starts_with("$GPGST,235958.25,,0.300,0.200,0.0,0.300,0.200,*"), "{gst}");
     }
 

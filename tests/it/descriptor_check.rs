@@ -9,7 +9,8 @@ use std::sync::{Arc, Mutex};
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixSink, LiveFix, NoFixReason, Pipeline};
+use bevplace_edge::fix::{LiveFix, NoFixReason};
+use bevplace_edge::live::{FixSink, Pipeline};
 use bevplace_edge::map::MapBody;
 use bevplace_edge::model::{DescriptorModel, ModelError, ModelSpec};
 use sha2::{Digest, Sha256};

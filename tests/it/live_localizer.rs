@@ -7,7 +7,8 @@ use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
 use bevplace_edge::dataset::{read_poses, read_positions};
-use bevplace_edge::live::{FixSink, LiveFix, NoFixReason, Pipeline};
+use bevplace_edge::fix::{LiveFix, NoFixReason};
+use bevplace_edge::live::{FixSink, Pipeline};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -9,9 +9,11 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
+use bevplace_edge::fix::LiveFix;
 use bevplace_edge::live::Pipeline;
-use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix};
+use bevplace_edge::live::{configured_sinks, FixSink};
 use bevplace_edge::map::GeodeticOrigin;
+use bevplace_edge::output::geodetic::MapFrame;
 use serde_json::Value;
 
 use crate::common::live::drain;
@@ -107,13 +109,14 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
     drop((s1, s2, m1, m2));
     let (mav_bytes, nmea_bytes) = (mavlink_reader.join().unwrap(), nmea_reader.join().unwrap());
 
-    let mut converter = FixConverter::new(Some(ORIGIN)).unwrap();
-    let expected: Vec<_> = fixes.iter().map(|f| converter.convert(f)).collect();
-    let valid = expected.iter().filter(|f| f.valid).count();
+    let frame = MapFrame::new(Some(ORIGIN)).unwrap();
+    let expected = &fixes;
+    let valid_fixes: Vec<_> = expected.iter().filter_map(|f| f.fix.as_ref().ok()).collect();
+    let valid = valid_fixes.len();
     assert!(valid * 2 >= expected.len(), "{valid} valid fixes of {}", expected.len());
-    let with_yaw: Vec<_> = expected.iter().filter(|f| f.valid && f.yaw_rad.is_some()).collect();
+    let with_yaw: Vec<_> = valid_fixes.iter().filter(|f| f.yaw_rad.is_some()).collect();
     assert!(with_yaw.len() * 2 >= expected.len(), "{} registered fixes of {}", with_yaw.len(), expected.len());
-    let axes = converter.axes();
+    let axes = frame.axes;
 
     let ids = mavlink_ids(&mav_bytes);
     let lines = run_serial_peer("mavlink_peer.py", &mav_bytes, ids.len());
@@ -122,8 +125,8 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
     let gps: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 232).collect();
     assert!(messages.iter().any(|m| m["_msgid"] == 0), "no HEARTBEAT");
     assert_eq!(gps.len(), expected.len(), "one GPS_INPUT per fix and no-fix");
-    for (m, want) in gps.iter().zip(&expected) {
-        match want.geodetic.filter(|_| want.valid) {
+    for (m, want) in gps.iter().zip(expected) {
+        match want.fix.as_ref().ok().and_then(|f| frame.geodetic(f)) {
             Some(g) => {
                 assert_eq!(int(&m["fix_type"]), 3);
                 assert_eq!(int(&m["lat"]), (g.lat_deg * 1e7).round() as i64);
@@ -133,11 +136,12 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
         }
     }
 
+    let (checked, low, high) = crate::autopilot_intake::check_stream(&mav_bytes, &valid_fixes);
+    println!("ArduPilot/PX4 intake: {checked} ODOMETRY (global), posErr/sigma {low:.2}..{high:.2}");
     let odometry: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 331).collect();
     let vision: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 102).collect();
     assert_eq!(odometry.len(), valid, "one ODOMETRY per valid fix");
     assert_eq!(vision.len(), with_yaw.len(), "one VISION_POSITION_ESTIMATE per fix with a heading");
-    let valid_fixes: Vec<_> = expected.iter().filter(|f| f.valid).collect();
     let mut worst_yaw = 0f64;
     for (m, want) in odometry.iter().zip(&valid_fixes) {
         let q: Vec<f64> = m["q"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect();
@@ -156,8 +160,8 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
         assert!(err < 1e-5, "VISION_POSITION_ESTIMATE yaw {m} vs {want:?}");
         worst_yaw = worst_yaw.max(err);
     }
-    for (m, want) in gps.iter().zip(&expected) {
-        if let Some(yaw) = want.yaw_rad.filter(|_| want.valid) {
+    for (m, want) in gps.iter().zip(expected) {
+        if let Some(yaw) = want.fix.as_ref().ok().and_then(|f| f.yaw_rad) {
             let cdeg = int(&m["yaw"]) as f64;
             let deg = axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
             assert!(
@@ -182,8 +186,8 @@ fn run_sends_one_gps_input_and_one_nmea_triple_per_fix() {
         assert!(angle_diff(heading.to_radians(), deg.to_radians()) < 0.0051f64.to_radians(), "{s} vs {deg}");
     }
     let tol = 1e-5 / 60.0 * 0.51;
-    for (s, want) in gga.iter().zip(&expected) {
-        match want.geodetic.filter(|_| want.valid) {
+    for (s, want) in gga.iter().zip(expected) {
+        match want.fix.as_ref().ok().and_then(|f| frame.geodetic(f)) {
             Some(g) => {
                 let (lat, lon) = (s["latitude"].as_f64().unwrap(), s["longitude"].as_f64().unwrap());
                 assert!((lat - g.lat_deg).abs() <= tol && (lon - g.lon_deg).abs() <= tol, "{s} vs {g:?}");

@@ -6,6 +6,7 @@
 
 mod common;
 
+mod autopilot_intake;
 mod bev_projection;
 mod capture_input;
 mod config_examples;

@@ -3,11 +3,11 @@
 //! are recorded from the `CanTransport` and reassembled by the dronecan package. A missing python3 or
 //! package prints SKIP and the test returns (see tools/peers/requirements.txt).
 
+use bevplace_edge::fix::{Fix, FixQuality, LiveFix, NoFixReason};
 use bevplace_edge::output::dronecan::{CanTransport, DroneCanConfig, DroneCanEncoder, Health, Mode};
-use bevplace_edge::output::geodetic::{LocalTangentPlane, MapAxes};
+use bevplace_edge::output::geodetic::{Geodetic, LocalTangentPlane, MapAxes, MapFrame};
 use bevplace_edge::output::mavlink::{quality_percent, MavlinkConfig, MavlinkEncoder};
 use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
-use bevplace_edge::output::{Geodetic, OutputFix, OutputQuality};
 use serde_json::Value;
 
 use crate::common::{peers_dir, python_has, run_serial_peer};
@@ -16,32 +16,35 @@ use std::process::{Command, Stdio};
 
 const YAW_AXES: f64 = 0.4;
 
-fn plane() -> LocalTangentPlane {
+/// The map frame: tied to WGS84 near Zurich, x axis 0.4 rad north of east.
+fn frame() -> MapFrame {
     let origin = Geodetic { lat_deg: 47.397_742, lon_deg: 8.545_594, alt_m: 488.0, geoid_separation_m: 48.3 };
-    LocalTangentPlane::new(origin, MapAxes { x_axis_yaw_rad: YAW_AXES }).unwrap()
+    MapFrame::on(LocalTangentPlane::new(origin, MapAxes { x_axis_yaw_rad: YAW_AXES }).unwrap())
 }
 
 /// Three valid fixes (one match-only, one without yaw) and a no-fix.
-fn fixes() -> Vec<OutputFix> {
-    let ltp = plane();
-    let make = |i: u64, local: [f64; 3], yaw: Option<f64>, quality, cov: [[f64; 2]; 2]| OutputFix {
-        time_unix_us: 1_714_000_000_000_000 + i * 100_000 + 12_345,
-        valid: true,
-        local,
-        yaw_rad: yaw,
-        yaw_std_rad: None,
-        covariance_xy: cov,
-        quality,
-        geodetic: Some(ltp.to_geodetic(local)),
-        reset_counter: i as u8,
-        motion: None,
+fn fixes() -> Vec<LiveFix> {
+    let make = |i: u64, position: [f64; 2], yaw_rad: Option<f64>, quality, covariance: [[f64; 2]; 2]| {
+        let fix = Fix { position, covariance, yaw_rad, yaw_variance: None, quality, matched: None, track: None };
+        let time = 1_714_000_000_000_000 + i * 100_000 + 12_345;
+        LiveFix { reset_counter: i as u8, ..LiveFix::new(Some(i), time, Ok(fix), None) }
     };
     vec![
-        make(0, [12.5, -340.25, 3.0], Some(0.75), OutputQuality::Estimated, [[0.04, 0.012], [0.012, 0.09]]),
-        make(1, [-8012.0, 5120.5, -12.0], Some(-2.9), OutputQuality::MatchOnly, [[2.25, -0.3], [-0.3, 1.0]]),
-        make(2, [9000.0, 9000.0, 40.0], None, OutputQuality::Estimated, [[0.25, 0.0], [0.0, 0.25]]),
-        OutputFix::no_fix(1_714_000_000_300_000),
+        make(0, [12.5, -340.25], Some(0.75), FixQuality::Estimated, [[0.04, 0.012], [0.012, 0.09]]),
+        make(1, [-8012.0, 5120.5], Some(-2.9), FixQuality::MatchOnly, [[2.25, -0.3], [-0.3, 1.0]]),
+        make(2, [9000.0, 9000.0], None, FixQuality::Estimated, [[0.25, 0.0], [0.0, 0.25]]),
+        LiveFix::new(None, 1_714_000_000_300_000, Err(NoFixReason::SensorSilence), None),
     ]
+}
+
+/// The fix of a valid record.
+fn fix_of(fix: &LiveFix) -> &Fix {
+    fix.fix.as_ref().expect("a valid fix")
+}
+
+/// The WGS84 position of a valid record.
+fn geodetic(fix: &LiveFix) -> Option<Geodetic> {
+    fix.fix.as_ref().ok().and_then(|f| frame().geodetic(f))
 }
 
 fn num(v: &Value) -> f64 {
@@ -64,13 +67,13 @@ impl MaxErr {
     }
 }
 
-fn ned(fix: &OutputFix) -> ([f64; 3], f64) {
-    // Independent of MapAxes: map -> ENU by the axis yaw, then ENU -> NED.
+fn ned(fix: &Fix) -> ([f64; 3], f64) {
+    // Independent of MapAxes: map -> ENU by the axis yaw, then ENU -> NED (a fix is planar: z 0).
     let (s, c) = YAW_AXES.sin_cos();
-    let [x, y, z] = fix.local;
+    let [x, y] = fix.position;
     let (e, n) = (c * x - s * y, s * x + c * y);
     let yaw = fix.yaw_rad.map(|yaw| std::f64::consts::FRAC_PI_2 - yaw - YAW_AXES).unwrap_or(f64::NAN);
-    ([n, e, -z], yaw.sin().atan2(yaw.cos()))
+    ([n, e, 0.0], yaw.sin().atan2(yaw.cos()))
 }
 
 #[test]
@@ -79,8 +82,8 @@ fn pymavlink_parses_our_stream_over_a_pty() {
         return;
     }
     let fixes = fixes();
-    let axes = MapAxes { x_axis_yaw_rad: YAW_AXES };
-    let mut enc = MavlinkEncoder::new(MavlinkConfig { system_id: 3, component_id: 197, axes, ..Default::default() });
+    let frame = frame();
+    let mut enc = MavlinkEncoder::new(MavlinkConfig { system_id: 3, component_id: 197, frame, ..Default::default() });
     let mut bytes = Vec::new();
     let mut sent = Vec::new(); // (msgid, fix index)
     bytes.extend_from_slice(enc.heartbeat());
@@ -116,10 +119,17 @@ fn pymavlink_parses_our_stream_over_a_pty() {
             );
             continue;
         }
-        let fix = &fixes[i];
-        let (p, yaw) = ned(fix);
+        let live = &fixes[i];
         let (s, c) = YAW_AXES.sin_cos();
-        let cv = fix.covariance_xy;
+        if msgid == 232 && !live.is_fix() {
+            assert_eq!(m["time_usec"], live.time_unix_us);
+            assert_eq!((m["fix_type"].as_u64(), m["lat"].as_i64(), m["lon"].as_i64()), (Some(1), Some(0), Some(0)));
+            assert_eq!(m["ignore_flags"], 255);
+            continue;
+        }
+        let fix = fix_of(live);
+        let (p, yaw) = ned(fix);
+        let cv = fix.covariance;
         // Σ_ne from Σ_map with R = [[s, c], [c, -s]] (north, east rows).
         let r = [[s, c], [c, -s]];
         let ne = |a: usize, b: usize| -> f64 {
@@ -142,13 +152,19 @@ fn pymavlink_parses_our_stream_over_a_pty() {
                 cov.check("cov nn", pc[0], ne(0, 0), 1e-6);
                 cov.check("cov ne", pc[1], ne(0, 1), 1e-6);
                 cov.check("cov ee", pc[6], ne(1, 1), 1e-6);
-                assert!(pc.iter().enumerate().all(|(k, v)| [0, 1, 6].contains(&k) || v.is_nan()));
+                // Every entry finite: z the mean horizontal variance, roll, pitch and yaw the yaw's
+                // (unknown here: pi^2), no other correlation.
+                cov.check("cov zz", pc[11], 0.5 * (ne(0, 0) + ne(1, 1)), 1e-6);
+                for k in [15, 18, 20] {
+                    cov.check("cov yaw", pc[k], std::f64::consts::PI.powi(2), 1e-5);
+                }
+                assert!(pc.iter().enumerate().all(|(k, v)| [0, 1, 6, 11, 15, 18, 20].contains(&k) || *v == 0.0));
                 assert!(num(&m["velocity_covariance"][0]).is_nan() && num(&m["vx"]).is_nan());
                 assert_eq!((m["frame_id"].as_u64(), m["child_frame_id"].as_u64()), (Some(20), Some(12)));
-                assert_eq!(m["reset_counter"], u64::from(fix.reset_counter));
+                assert_eq!(m["reset_counter"], u64::from(live.reset_counter));
                 assert_eq!(m["estimator_type"], 2);
                 assert_eq!(m["quality"], i64::from(quality_percent(fix)));
-                assert_eq!(m["time_usec"], fix.time_unix_us);
+                assert_eq!(m["time_usec"], live.time_unix_us);
             }
             102 => {
                 for (k, key) in ["x", "y", "z"].iter().enumerate() {
@@ -157,31 +173,23 @@ fn pymavlink_parses_our_stream_over_a_pty() {
                 ang.check("yaw", num(&m["yaw"]), yaw, 1e-6);
                 assert_eq!((num(&m["roll"]), num(&m["pitch"])), (0.0, 0.0));
                 cov.check("cov nn", num(&m["covariance"][0]), ne(0, 0), 1e-6);
-                assert_eq!(m["reset_counter"], u64::from(fix.reset_counter));
+                assert_eq!(m["reset_counter"], u64::from(live.reset_counter));
             }
             232 => {
-                let gps_s = fix.time_unix_us / 1_000_000 + 18 - 315_964_800;
+                let gps_s = live.time_unix_us / 1_000_000 + 18 - 315_964_800;
                 assert_eq!(m["time_week"], gps_s / 604_800);
-                assert_eq!(m["time_week_ms"], (fix.time_unix_us / 1000 + 18_000 - 315_964_800_000) % 604_800_000);
-                if fix.valid {
-                    let g = fix.geodetic.unwrap();
-                    assert_eq!(m["fix_type"], 3);
-                    assert_eq!(m["lat"].as_i64(), Some((g.lat_deg * 1e7).round() as i64));
-                    assert_eq!(m["lon"].as_i64(), Some((g.lon_deg * 1e7).round() as i64));
-                    pos.check("alt", num(&m["alt"]), g.alt_m - 48.3, 1e-3);
-                    let drms = (cv[0][0] + cv[1][1]).sqrt();
-                    cov.check("horiz_accuracy", num(&m["horiz_accuracy"]), drms, 1e-6);
-                    cov.check("hdop", num(&m["hdop"]), drms, 1e-6);
-                    assert_eq!(m["ignore_flags"], 8 | 16 | 32 | 4 | 128);
-                    let want_yaw = fix.yaw_rad.map(|_| (yaw.to_degrees().rem_euclid(360.0) * 100.0).round() as u64);
-                    assert_eq!(m["yaw"].as_u64(), Some(want_yaw.unwrap_or(0)));
-                } else {
-                    assert_eq!(
-                        (m["fix_type"].as_u64(), m["lat"].as_i64(), m["lon"].as_i64()),
-                        (Some(1), Some(0), Some(0))
-                    );
-                    assert_eq!(m["ignore_flags"], 255);
-                }
+                assert_eq!(m["time_week_ms"], (live.time_unix_us / 1000 + 18_000 - 315_964_800_000) % 604_800_000);
+                let g = geodetic(live).unwrap();
+                assert_eq!(m["fix_type"], 3);
+                assert_eq!(m["lat"].as_i64(), Some((g.lat_deg * 1e7).round() as i64));
+                assert_eq!(m["lon"].as_i64(), Some((g.lon_deg * 1e7).round() as i64));
+                pos.check("alt", num(&m["alt"]), g.alt_m - 48.3, 1e-3);
+                let drms = (cv[0][0] + cv[1][1]).sqrt();
+                cov.check("horiz_accuracy", num(&m["horiz_accuracy"]), drms, 1e-6);
+                cov.check("hdop", num(&m["hdop"]), drms, 1e-6);
+                assert_eq!(m["ignore_flags"], 8 | 16 | 32 | 4 | 128);
+                let want_yaw = fix.yaw_rad.map(|_| (yaw.to_degrees().rem_euclid(360.0) * 100.0).round() as u64);
+                assert_eq!(m["yaw"].as_u64(), Some(want_yaw.unwrap_or(0)));
             }
             _ => unreachable!(),
         }
@@ -205,11 +213,7 @@ fn pynmea2_parses_our_sentences_over_a_pty() {
         return;
     }
     let fixes = fixes();
-    let enc = NmeaEncoder::new(NmeaConfig {
-        satellites_reported: 0,
-        axes: MapAxes { x_axis_yaw_rad: YAW_AXES },
-        ..Default::default()
-    });
+    let enc = NmeaEncoder::new(NmeaConfig { satellites_reported: 0, frame: frame(), ..Default::default() });
     let mut bytes = Vec::new();
     for fix in &fixes {
         for s in [enc.gga(fix), enc.rmc(fix), enc.gst(fix)] {
@@ -223,37 +227,39 @@ fn pynmea2_parses_our_sentences_over_a_pty() {
     let mut deg = MaxErr::default();
     let mut other = MaxErr::default();
     for (k, s) in sentences.iter().enumerate() {
-        let fix = &fixes[k / 3];
+        let live = &fixes[k / 3];
         assert_eq!(s["crlf"], true);
         assert_eq!(s["talker"], "GP");
-        let t = fix.time_unix_us;
+        let t = live.time_unix_us;
         let secs = t / 1_000_000 % 86_400;
         let hhmmss = format!("{:02}:{:02}:{:02}", secs / 3600, secs / 60 % 60, secs % 60);
         assert!(s["time"].as_str().unwrap().starts_with(&hhmmss), "{s}");
-        let g = fix.geodetic;
+        let g = geodetic(live);
         match (s["type"].as_str().unwrap(), g) {
             ("GGA", Some(g)) => {
+                let fix = fix_of(live);
                 deg.check("lat", num(&s["latitude"]), g.lat_deg, 1e-5 / 60.0 * 0.51);
                 deg.check("lon", num(&s["longitude"]), g.lon_deg, 1e-5 / 60.0 * 0.51);
-                let want = if fix.quality == OutputQuality::Estimated { 1 } else { 6 };
+                let want = if fix.quality == FixQuality::Estimated { 1 } else { 6 };
                 assert_eq!(s["gps_qual"], want);
                 other.check("alt", num(&s["altitude"]), g.alt_m - 48.3, 0.005);
                 other.check("geo_sep", s["geo_sep"].as_str().unwrap().parse().unwrap(), 48.3, 0.005);
-                let drms = (fix.covariance_xy[0][0] + fix.covariance_xy[1][1]).sqrt();
+                let drms = (fix.covariance[0][0] + fix.covariance[1][1]).sqrt();
                 other.check("hdop", s["horizontal_dil"].as_str().unwrap().parse().unwrap(), drms, 0.05);
             }
             ("GGA", None) => assert_eq!((s["gps_qual"].as_u64(), s["lat"].as_str()), (Some(0), Some(""))),
             ("RMC", Some(g)) => {
+                let fix = fix_of(live);
                 assert_eq!(s["status"], "A");
                 deg.check("lat", num(&s["latitude"]), g.lat_deg, 1e-5 / 60.0 * 0.51);
                 deg.check("lon", num(&s["longitude"]), g.lon_deg, 1e-5 / 60.0 * 0.51);
                 assert_eq!(s["date"], "2024-04-24");
-                let want = if fix.quality == OutputQuality::Estimated { "A" } else { "E" };
+                let want = if fix.quality == FixQuality::Estimated { "A" } else { "E" };
                 assert_eq!(s["mode_indicator"], want);
             }
             ("RMC", None) => assert_eq!((s["status"].as_str(), s["mode_indicator"].as_str()), (Some("V"), Some("N"))),
             ("GST", Some(_)) => {
-                let ne = MapAxes { x_axis_yaw_rad: YAW_AXES }.cov_map_to_ne(&fix.covariance_xy);
+                let ne = MapAxes { x_axis_yaw_rad: YAW_AXES }.cov_map_to_ne(&fix_of(live).covariance);
                 let f = |key: &str| -> f64 { num(&s[key]) };
                 other.check("σlat", f("std_dev_latitude"), ne[0][0].sqrt(), 5e-4);
                 other.check("σlon", f("std_dev_longitude"), ne[1][1].sqrt(), 5e-4);
@@ -299,13 +305,9 @@ fn dronecan_package_decodes_fix2_and_node_status() {
         return;
     }
     let fixes = fixes();
-    let mut enc = DroneCanEncoder::new(DroneCanConfig {
-        node_id: 42,
-        priority: 20,
-        satellites_reported: 0,
-        axes: MapAxes { x_axis_yaw_rad: YAW_AXES },
-    })
-    .unwrap();
+    let mut enc =
+        DroneCanEncoder::new(DroneCanConfig { node_id: 42, priority: 20, satellites_reported: 0, frame: frame() })
+            .unwrap();
     let mut can = Recorder::default();
     enc.send_node_status(17, Health::Ok, Mode::Operational, 0x1234, &mut can).unwrap();
     for fix in &fixes {
@@ -338,16 +340,17 @@ fn dronecan_package_decodes_fix2_and_node_status() {
     assert_eq!(status["fields"]["uptime_sec"], 17);
     assert_eq!(status["fields"]["vendor_specific_status_code"], 0x1234);
     assert_eq!(transfers.last().unwrap()["fields"]["health"], 1);
-    for (k, (t, fix)) in transfers[1..].iter().zip(&fixes).enumerate() {
+    for (k, (t, live)) in transfers[1..].iter().zip(&fixes).enumerate() {
         assert_eq!(t["type"], "uavcan.equipment.gnss.Fix2");
         assert_eq!((t["data_type_id"].as_u64(), t["priority"].as_u64()), (Some(1063), Some(20)));
         assert_eq!(t["transfer_id"], k as u64);
         let f = &t["fields"];
-        assert_eq!(f["gnss_timestamp"]["usec"], fix.time_unix_us);
+        assert_eq!(f["gnss_timestamp"]["usec"], live.time_unix_us);
         assert_eq!(f["gnss_time_standard"], 2);
         assert!(f["ned_velocity"].as_array().unwrap().iter().all(|v| num(v).is_nan()));
-        match fix.geodetic {
+        match geodetic(live) {
             Some(g) => {
+                let fix = fix_of(live);
                 assert_eq!(t["frames"], 10);
                 assert_eq!(f["status"], 3);
                 assert_eq!(f["latitude_deg_1e8"].as_i64(), Some((g.lat_deg * 1e8).round() as i64));
@@ -355,13 +358,13 @@ fn dronecan_package_decodes_fix2_and_node_status() {
                 assert_eq!(f["height_ellipsoid_mm"].as_i64(), Some((g.alt_m * 1e3).round() as i64));
                 assert_eq!(f["height_msl_mm"].as_i64(), Some(((g.alt_m - 48.3) * 1e3).round() as i64));
                 let cov: Vec<f64> = f["covariance"].as_array().unwrap().iter().map(num).collect();
-                let ne = MapAxes { x_axis_yaw_rad: YAW_AXES }.cov_map_to_ne(&fix.covariance_xy);
+                let ne = MapAxes { x_axis_yaw_rad: YAW_AXES }.cov_map_to_ne(&fix.covariance);
                 assert_eq!(cov.len(), 6);
                 // float16: 11 significant bits.
                 err.check("var n", cov[0], ne[0][0], ne[0][0] * 1e-3);
                 err.check("var e", cov[1], ne[1][1], ne[1][1] * 1e-3);
                 assert!(cov[2..].iter().all(|v| v.is_nan()));
-                let drms = (fix.covariance_xy[0][0] + fix.covariance_xy[1][1]).sqrt();
+                let drms = (fix.covariance[0][0] + fix.covariance[1][1]).sqrt();
                 err.check("pdop", num(&f["pdop"]), drms, drms * 1e-3);
             }
             None => {

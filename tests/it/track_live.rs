@@ -13,9 +13,12 @@ use std::time::{Duration, Instant};
 use bevplace_edge::config::Config;
 use bevplace_edge::dataset::read_poses;
 use bevplace_edge::fix::FixQuality;
-use bevplace_edge::live::{configured_sinks, FixConverter, FixSink, LiveFix, NoFixReason, Pipeline};
+use bevplace_edge::fix::{LiveFix, NoFixReason};
+use bevplace_edge::live::{configured_sinks, FixSink, Pipeline};
+use bevplace_edge::output::geodetic::MapFrame;
 use serde_json::Value;
 
+use crate::autopilot_intake::ardupilot_timing;
 use crate::common::live::{demo_payloads, drain, Collect, Heard};
 use crate::common::{open_pty, python_has, root, run_serial_peer, Pty};
 
@@ -73,16 +76,16 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     }
     assert!(report.global.initialised == 1 && report.global.applied >= 2, "{:?}", report.global);
 
-    let mut converter = FixConverter::new(localizer.map().header().origin).unwrap();
-    let expected: Vec<_> = fixes.iter().map(|f| converter.convert(f)).filter(|f| f.valid).collect();
-    let axes = converter.axes();
+    let axes = MapFrame::new(localizer.map().header().origin).unwrap().axes;
+    let expected: Vec<_> = fixes.iter().filter(|f| f.is_fix()).collect();
     let lines = run_serial_peer("mavlink_peer.py", &bytes, frames(&bytes));
     let (summary, messages) = lines.split_last().unwrap();
     assert_eq!(summary["errors"].as_i64(), Some(0), "{summary}");
     let odometry: Vec<&Value> = messages.iter().filter(|m| m["_msgid"] == 331).collect();
     assert_eq!(odometry.len(), expected.len(), "one ODOMETRY per fix");
     for (m, want) in odometry.iter().zip(&expected) {
-        let motion = want.motion.expect("a tracked fix has motion");
+        let fix = want.fix.as_ref().unwrap();
+        let motion = fix.track.expect("a tracked fix has motion");
         // Body FRD: forward, right; yaw rate clockwise.
         assert!((num(&m["vx"]) - motion.velocity_body[0]).abs() < 1e-4, "{m} vs {motion:?}");
         assert!((num(&m["vy"]) + motion.velocity_body[1]).abs() < 1e-4, "{m} vs {motion:?}");
@@ -90,16 +93,22 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
         assert!(num(&m["velocity_covariance"][0]) > 0.0);
         let q: Vec<f64> = m["q"].as_array().unwrap().iter().map(num).collect();
         let yaw = 2.0 * q[3].atan2(q[0]);
-        let d = (yaw - axes.yaw_map_to_ned(want.yaw_rad.unwrap())).rem_euclid(std::f64::consts::TAU);
-        assert!(d.min(std::f64::consts::TAU - d) < 1e-5, "yaw {yaw} vs {:?}", want.yaw_rad);
+        let d = (yaw - axes.yaw_map_to_ned(fix.yaw_rad.unwrap())).rem_euclid(std::f64::consts::TAU);
+        assert!(d.min(std::f64::consts::TAU - d) < 1e-5, "yaw {yaw} vs {:?}", fix.yaw_rad);
         assert_eq!(m["reset_counter"].as_u64(), Some(want.reset_counter as u64));
     }
     // The demo drives at about 8 m/s straight ahead: the tracked velocity says so.
-    let speeds: Vec<f64> = expected.iter().map(|f| f.motion.unwrap().velocity_body[0]).collect();
+    let speeds: Vec<f64> = expected.iter().map(|f| f.fix.as_ref().unwrap().track.unwrap().velocity_body[0]).collect();
     let mean = speeds.iter().sum::<f64>() / speeds.len() as f64;
     assert!((mean - 8.0).abs() < 1.0, "mean forward speed {mean}");
     // Localised once, never reset: the counter stays at its first value.
     assert!(expected.iter().all(|f| f.reset_counter == expected[0].reset_counter));
+    // What ArduPilot and PX4 make of each message: finite errors near the fix's own.
+    let tracked: Vec<_> = expected.iter().map(|f| f.fix.as_ref().unwrap()).collect();
+    let (checked, low, high) = crate::autopilot_intake::check_stream(&bytes, &tracked);
+    let (dropped, unhealthy) = ardupilot_timing(&crate::autopilot_intake::odometry_messages(&bytes));
+    assert_eq!((dropped, unhealthy), (0, 0), "ArduPilot drops {dropped} samples, {unhealthy} gaps over 300 ms");
+    println!("ArduPilot/PX4 intake: {checked} ODOMETRY (tracked), posErr/sigma {low:.2}..{high:.2}, none dropped");
 }
 
 /// The payloads at half the recorded rate (3016 packets in 8 s: scans 0.2 s apart by the receive

@@ -10,7 +10,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{configured_sinks, dronecan_sink, FixSink, JsonLines, LiveFix, Pipeline};
+use bevplace_edge::fix::LiveFix;
+use bevplace_edge::live::{configured_sinks, dronecan_sink, FixSink, JsonLines, Pipeline};
 use bevplace_edge::output::dronecan::CanTransport;
 
 use crate::common::open_pty;

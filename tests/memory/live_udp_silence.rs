@@ -9,7 +9,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
-use bevplace_edge::live::{FixSink, NoFixReason, Pipeline};
+use bevplace_edge::fix::NoFixReason;
+use bevplace_edge::live::{FixSink, Pipeline};
 
 use crate::alone;
 use crate::common::live::{demo_payloads, Collect, Heard};

@@ -6,7 +6,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use bevplace_edge::live::{FixSink, LiveFix};
+use bevplace_edge::fix::LiveFix;
+use bevplace_edge::live::FixSink;
 use bevplace_edge::sensor::pcap::{PcapReplay, DATA_PORT};
 
 /// Every output heard, with when it arrived.
