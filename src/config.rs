@@ -44,22 +44,22 @@ pub struct Config {
     /// The LiDAR.
     pub sensor: SensorConfig,
     /// Where packets come from.
-    pub source: SourceConfig,
+    pub(crate) source: SourceConfig,
     /// BEV projection.
     #[serde(default)]
-    pub bev: BevConfig,
+    pub(crate) bev: BevConfig,
     /// Descriptor model.
-    pub model: ModelConfig,
+    pub(crate) model: ModelConfig,
     /// Map and estimator.
-    pub map: MapConfig,
+    pub(crate) map: MapConfig,
     /// Stage queues.
     #[serde(default)]
-    pub pipeline: PipelineConfig,
+    pub(crate) pipeline: PipelineConfig,
     /// Tracking between global fixes.
     #[serde(default)]
-    pub track: TrackConfig,
+    pub(crate) track: TrackConfig,
     /// Tie of the map frame to WGS84 (overrides the map's own origin).
-    pub geodetic: Option<crate::map::GeodeticOrigin>,
+    pub(crate) geodetic: Option<crate::map::GeodeticOrigin>,
     /// Outputs; each is enabled by its presence.
     #[serde(default)]
     pub outputs: OutputsConfig,
@@ -125,13 +125,13 @@ impl SensorConfig {
 
     /// The configured model, or the VLP-16 when the stream names it: for what must be known
     /// before the first packet (the pace of a raw payload file).
-    pub fn nominal_model(&self) -> SensorModel {
+    pub(crate) fn nominal_model(&self) -> SensorModel {
         self.model.unwrap_or(SensorModel::Vlp16)
     }
 
     /// Most points of one scan of the named sensor (of any sensor when the model comes from the
     /// stream): the capacity of every cloud buffer.
-    pub fn max_points(&self) -> usize {
+    pub(crate) fn max_points(&self) -> usize {
         match self.model {
             Some(model) => crate::sensor::AssemblerConfig::for_model(model).max_points,
             None => crate::sensor::AssemblerConfig::for_any_model().max_points,
@@ -139,7 +139,7 @@ impl SensorConfig {
     }
 
     /// Range checks.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
         let s = self;
         let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m && s.max_range_m <= 1000.0;
@@ -163,7 +163,7 @@ impl SensorConfig {
     }
 
     /// The azimuth window in the decoder's units.
-    pub fn azimuth_window(&self) -> Option<AzimuthWindow> {
+    pub(crate) fn azimuth_window(&self) -> Option<AzimuthWindow> {
         let cdeg = |d: f32| ((d * 100.0).round() as u16) % 36_000;
         self.azimuth_window_deg.map(|[a, b]| AzimuthWindow { start_cdeg: cdeg(a), end_cdeg: cdeg(b) })
     }
@@ -198,7 +198,7 @@ pub enum ReturnMode {
 
 impl ReturnMode {
     /// The decoder's selection.
-    pub fn selection(self) -> DualSelection {
+    pub(crate) fn selection(self) -> DualSelection {
         match self {
             ReturnMode::Strongest => DualSelection::Strongest,
             ReturnMode::Last => DualSelection::Last,
@@ -235,7 +235,7 @@ fn default_min_points() -> usize {
 /// Packet source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
-pub enum SourceConfig {
+pub(crate) enum SourceConfig {
     /// Live UDP from the sensor.
     Udp {
         /// Local bind address.
@@ -269,9 +269,9 @@ impl SourceConfig {
     /// Accepted `silence_timeout_ms`: from 10 ms (a healthy sensor's packets are at most about
     /// 1.3 ms apart; 0 would report every wait as silence and flood the outputs with no-fix) to
     /// 60 s (longer, an autopilot would go on trusting a position long after the sensor is gone).
-    pub const SILENCE_TIMEOUT_MS: std::ops::RangeInclusive<u64> = 10..=60_000;
+    pub(crate) const SILENCE_TIMEOUT_MS: std::ops::RangeInclusive<u64> = 10..=60_000;
     /// Accepted `receive_buffer` (bytes): 64 KiB (about 50 packets) to 1 GiB.
-    pub const RECEIVE_BUFFER: std::ops::RangeInclusive<usize> = 64 << 10..=1 << 30;
+    pub(crate) const RECEIVE_BUFFER: std::ops::RangeInclusive<usize> = 64 << 10..=1 << 30;
 }
 
 fn default_rcvbuf() -> usize {
@@ -290,17 +290,17 @@ fn default_port() -> u16 {
 /// BEV projection: a preset, or every parameter.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct BevConfig {
+pub(crate) struct BevConfig {
     /// `default` (the published facts) or `kitti-published` (reproduces the published KITTI images).
     #[serde(default)]
-    pub preset: Preset,
+    pub(crate) preset: Preset,
     /// Explicit parameters; replace the preset when given.
-    pub params: Option<BevParams>,
+    pub(crate) params: Option<BevParams>,
 }
 
 impl BevConfig {
     /// The projection parameters this section selects (the one place a preset is resolved).
-    pub fn resolve(&self) -> Result<BevParams, ConfigError> {
+    pub(crate) fn resolve(&self) -> Result<BevParams, ConfigError> {
         let params = self.params.clone().unwrap_or_else(|| self.preset.params());
         params.validate().map_err(|e| ConfigError::Invalid(format!("bev: {e}")))?;
         Ok(params)
@@ -310,30 +310,30 @@ impl BevConfig {
 /// Descriptor model.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ModelConfig {
+pub(crate) struct ModelConfig {
     /// ONNX file, or a split model's folder (`export.py --split`, docs/model.md).
-    pub path: PathBuf,
+    pub(crate) path: PathBuf,
     /// Input rows.
     #[serde(default = "default_side")]
-    pub input_height: usize,
+    pub(crate) input_height: usize,
     /// Input columns.
     #[serde(default = "default_side")]
-    pub input_width: usize,
+    pub(crate) input_width: usize,
     /// Descriptor length.
     #[serde(default = "default_dim")]
-    pub descriptor_dim: usize,
+    pub(crate) descriptor_dim: usize,
     /// Threads of one inference call (a split model uses at most one a lane).
     #[serde(default = "default_threads")]
-    pub threads: usize,
+    pub(crate) threads: usize,
     /// Inference workers, each with its own copy of the model, describing scans side by side
     /// (throughput; the latency of one scan stays that of one call).
     #[serde(default = "default_workers")]
-    pub workers: usize,
+    pub(crate) workers: usize,
 }
 
 impl ModelConfig {
     /// What the loaded model must take and give, and how many threads one inference uses.
-    pub fn spec(&self) -> crate::model::ModelSpec {
+    pub(crate) fn spec(&self) -> crate::model::ModelSpec {
         crate::model::ModelSpec {
             input_height: self.input_height,
             input_width: self.input_width,
@@ -343,7 +343,7 @@ impl ModelConfig {
     }
 
     /// Range checks.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let sides = 1..=ModelConfig::MAX_INPUT_SIDE;
         if !(1..=ModelConfig::MAX_THREADS).contains(&self.threads)
             || !(1..=ModelConfig::MAX_DESCRIPTOR_DIM).contains(&self.descriptor_dim)
@@ -365,11 +365,11 @@ impl ModelConfig {
 
     /// Most `threads` of one inference call (far above any edge computer's cores; each is a thread
     /// the executor starts).
-    pub const MAX_THREADS: usize = 256;
+    pub(crate) const MAX_THREADS: usize = 256;
     /// Most rows or columns of the model's input.
-    pub const MAX_INPUT_SIDE: usize = 4096;
+    pub(crate) const MAX_INPUT_SIDE: usize = 4096;
     /// Longest `descriptor_dim` (BEVPlace's is 8192; each pipeline slot holds one).
-    pub const MAX_DESCRIPTOR_DIM: usize = 1 << 20;
+    pub(crate) const MAX_DESCRIPTOR_DIM: usize = 1 << 20;
 }
 
 fn default_workers() -> usize {
@@ -389,44 +389,44 @@ fn default_threads() -> usize {
 /// Map and estimator.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct MapConfig {
+pub(crate) struct MapConfig {
     /// Map file.
-    pub path: PathBuf,
+    pub(crate) path: PathBuf,
     /// Largest accepted top-1 feature distance; above it the place is not recognised (no fix).
     /// (The estimator's reference radius is the map's own, chosen at `map build`.)
     #[serde(default = "default_accept")]
-    pub accept_feature_distance: f64,
+    pub(crate) accept_feature_distance: f64,
     /// Entries (best by descriptor distance) registered against each scan for its pose; 0 turns
     /// registration off (fixes then have no heading). The window searched around each is the map's
     /// reference radius.
     #[serde(default = "default_top_k")]
-    pub register_top_k: usize,
+    pub(crate) register_top_k: usize,
     /// Lowest registration score (normalised cross-correlation, docs/map.md) accepted as a pose;
     /// below it the fix is the estimator's, without heading.
     #[serde(default = "default_accept_score")]
-    pub accept_registration_score: f64,
+    pub(crate) accept_registration_score: f64,
     /// With registration on: a scan that does not register gets the estimator's position (no
     /// heading) only when its top-1 feature distance is at most this; above it, no fix.
     #[serde(default = "default_accept_unregistered")]
-    pub accept_unregistered_feature_distance: f64,
+    pub(crate) accept_unregistered_feature_distance: f64,
 }
 
 impl MapConfig {
     /// Default of `accept_unregistered_feature_distance` (docs/map.md: on KITTI 00 the estimator's
     /// fallback gave 19% of the queries without a map entry within 5 m a position at 1.0).
-    pub const DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE: f64 = 0.8;
+    pub(crate) const DEFAULT_ACCEPT_UNREGISTERED_FEATURE_DISTANCE: f64 = 0.8;
     /// Default of `accept_feature_distance`.
-    pub const DEFAULT_ACCEPT_FEATURE_DISTANCE: f64 = 1.0;
+    pub(crate) const DEFAULT_ACCEPT_FEATURE_DISTANCE: f64 = 1.0;
     /// Default of `register_top_k` (docs/register.md: 3 candidates cost about 5 ms a scan).
-    pub const DEFAULT_REGISTER_TOP_K: usize = 3;
+    pub(crate) const DEFAULT_REGISTER_TOP_K: usize = 3;
     /// Default of `accept_registration_score` (docs/register.md: every wrong registration measured
     /// scored at most 0.57; 99% of true pairs score above 0.70).
-    pub const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
+    pub(crate) const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
 }
 
 impl MapConfig {
     /// Range checks.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         // `inf` accepts every match (the evaluation commands' `--set map.accept_feature_distance=inf`).
         if !(self.accept_feature_distance > 0.0 && self.accept_feature_distance <= 2.0
             || self.accept_feature_distance == f64::INFINITY)
@@ -467,23 +467,23 @@ fn default_accept() -> f64 {
 /// Stage queues.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PipelineConfig {
+pub(crate) struct PipelineConfig {
     /// Scans waiting between two stages at most (1 to [`PipelineConfig::MAX_QUEUE_DEPTH`]); under
     /// overload the oldest is dropped.
     #[serde(default = "default_depth")]
-    pub queue_depth: usize,
+    pub(crate) queue_depth: usize,
     /// Seconds between health/latency log lines.
     #[serde(default = "default_report")]
-    pub report_interval_s: f64,
+    pub(crate) report_interval_s: f64,
 }
 
 impl PipelineConfig {
     /// Deepest `queue_depth`. Every slot is a scan buffer reserved at start (depth + workers + 3
     /// of them, about 2.8 MB each for a VLP-16 and 23 MB for a VLS-128, dual return), and a scan
     /// that waited behind 64 others is over 6 s old at 10 Hz, of no use to an autopilot.
-    pub const MAX_QUEUE_DEPTH: usize = 64;
+    pub(crate) const MAX_QUEUE_DEPTH: usize = 64;
     /// Accepted `report_interval_s`: 0.1 s to a day.
-    pub const REPORT_INTERVAL_S: std::ops::RangeInclusive<f64> = 0.1..=86_400.0;
+    pub(crate) const REPORT_INTERVAL_S: std::ops::RangeInclusive<f64> = 0.1..=86_400.0;
 }
 
 fn default_depth() -> usize {
@@ -505,50 +505,50 @@ impl Default for PipelineConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct TrackConfig {
     /// Track every scan; false: fixes only from the global path, at its rate.
-    pub enabled: bool,
+    pub(crate) enabled: bool,
     /// Half side of the translation window searched around the constant-velocity prediction (m).
-    pub window_m: f64,
+    pub(crate) window_m: f64,
     /// Half width of the yaw window around the prediction (degrees).
-    pub window_yaw_deg: f64,
+    pub(crate) window_yaw_deg: f64,
     /// Lowest scan-to-keyframe registration score that continues the track.
-    pub accept_score: f64,
+    pub(crate) accept_score: f64,
     /// A scan this far from its keyframe (m) becomes the next keyframe...
-    pub keyframe_distance_m: f64,
+    pub(crate) keyframe_distance_m: f64,
     /// ... or this far in heading (degrees).
-    pub keyframe_yaw_deg: f64,
+    pub(crate) keyframe_yaw_deg: f64,
     /// Scans further apart than this (s) break the track (the prediction is void).
-    pub max_gap_s: f64,
+    pub(crate) max_gap_s: f64,
     /// A global fix off the tracked pose by more than its uncertainty plus this (m) waits for
     /// confirmation.
-    pub gate_m: f64,
+    pub(crate) gate_m: f64,
     /// The same in heading (degrees).
-    pub gate_yaw_deg: f64,
+    pub(crate) gate_yaw_deg: f64,
     /// Two held fixes agreeing within this (m) re-localise...
-    pub confirm_m: f64,
+    pub(crate) confirm_m: f64,
     /// ... and this (degrees) ...
-    pub confirm_yaw_deg: f64,
+    pub(crate) confirm_yaw_deg: f64,
     /// ... when their scans are at most this far apart in time (s).
-    pub confirm_within_s: f64,
+    pub(crate) confirm_within_s: f64,
     /// Position standard deviation the tracked pose gains per metre travelled since a correction
     /// (docs/track.md: measured odometry drift on KITTI).
-    pub drift_fraction: f64,
+    pub(crate) drift_fraction: f64,
     /// Heading standard deviation gained per metre travelled (degrees/m); its integral adds to the
     /// position's.
-    pub yaw_drift_deg_per_m: f64,
+    pub(crate) yaw_drift_deg_per_m: f64,
     /// Beyond this distance since the last correction (m), no fix is given out.
-    pub max_uncorrected_m: f64,
+    pub(crate) max_uncorrected_m: f64,
     /// Scans of odometry kept to meet late global fixes (covers the global path's latency).
-    pub history: usize,
+    pub(crate) history: usize,
     /// Duration of one sweep of the scans (s): the tracker deskews each image with its predicted velocity
     /// (docs/track.md); 0 turns that off (scans already deskewed). Default: KITTI's 10 Hz HDL-64E.
-    pub sweep_s: f64,
+    pub(crate) sweep_s: f64,
     /// Azimuth where a sweep starts and ends (degrees, sensor frame, counter-clockwise from forward;
     /// KITTI: 180, the rear). `run` takes it from `sensor.cut_deg` instead (its scans are cut there).
-    pub sweep_start_deg: f64,
+    pub(crate) sweep_start_deg: f64,
     /// The sensor turns clockwise seen from above (Velodynes do).
-    pub sweep_clockwise: bool,
+    pub(crate) sweep_clockwise: bool,
     /// Blur of the images for the odometry's fine alignment (cells; docs/track.md).
-    pub fine_sigma_cells: f64,
+    pub(crate) fine_sigma_cells: f64,
 }
 
 impl Default for TrackConfig {
@@ -603,7 +603,7 @@ impl TrackConfig {
 
     /// The odometry settings for scans cut at the encoder azimuth `cut_deg` (clockwise from forward, as
     /// `sensor.cut_deg`): the sweep starts there.
-    pub fn odometry_for_cut(&self, cut_deg: f32) -> crate::track::OdometryParams {
+    pub(crate) fn odometry_for_cut(&self, cut_deg: f32) -> crate::track::OdometryParams {
         let mut params = self.odometry();
         params.sweep.start_rad = -(cut_deg as f64).to_radians();
         params
@@ -625,7 +625,7 @@ impl TrackConfig {
     }
 
     /// Range checks.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let t = self;
         let positive_all = [
             t.window_m,
@@ -673,23 +673,23 @@ impl TrackConfig {
 #[serde(deny_unknown_fields)]
 pub struct OutputsConfig {
     /// MAVLink 2 over serial.
-    pub mavlink: Option<MavlinkConfig>,
+    pub(crate) mavlink: Option<MavlinkConfig>,
     /// NMEA 0183 over serial.
-    pub nmea: Option<NmeaConfig>,
+    pub(crate) nmea: Option<NmeaConfig>,
     /// DroneCAN over SocketCAN.
     pub can: Option<CanConfig>,
     /// JSON lines over UDP.
-    pub udp: Option<UdpOutputConfig>,
+    pub(crate) udp: Option<UdpOutputConfig>,
 }
 
 /// MAVLink output.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct MavlinkConfig {
+pub(crate) struct MavlinkConfig {
     /// Serial device.
-    pub device: PathBuf,
+    pub(crate) device: PathBuf,
     /// Baud rate.
-    pub baud: u32,
+    pub(crate) baud: u32,
     /// Our system id.
     #[serde(default = "default_sysid")]
     pub system_id: u8,
@@ -700,10 +700,10 @@ pub struct MavlinkConfig {
     /// when the heading is unknown), VISION_POSITION_ESTIMATE only with a heading, GPS_INPUT for
     /// every fix (needs a geodetic origin).
     #[serde(default = "default_messages")]
-    pub messages: Vec<MavlinkMessage>,
+    pub(crate) messages: Vec<MavlinkMessage>,
     /// Most fixes per second.
     #[serde(default = "default_rate")]
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
 }
 
 fn default_sysid() -> u8 {
@@ -719,7 +719,7 @@ fn default_messages() -> Vec<MavlinkMessage> {
 /// A MAVLink message the output can send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum MavlinkMessage {
+pub(crate) enum MavlinkMessage {
     /// ODOMETRY (ArduPilot/PX4 external navigation).
     Odometry,
     /// VISION_POSITION_ESTIMATE (needs a heading).
@@ -734,14 +734,14 @@ fn default_rate() -> f64 {
 /// NMEA output.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct NmeaConfig {
+pub(crate) struct NmeaConfig {
     /// Serial device.
-    pub device: PathBuf,
+    pub(crate) device: PathBuf,
     /// Baud rate.
-    pub baud: u32,
+    pub(crate) baud: u32,
     /// Most fixes per second.
     #[serde(default = "default_rate")]
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
 }
 
 /// DroneCAN output.
@@ -749,15 +749,15 @@ pub struct NmeaConfig {
 #[serde(deny_unknown_fields)]
 pub struct CanConfig {
     /// SocketCAN interface (can0).
-    pub interface: String,
+    pub(crate) interface: String,
     /// Our node id (1..=127).
-    pub node_id: u8,
+    pub(crate) node_id: u8,
     /// Transfer priority (0 highest ..= 31).
     #[serde(default = "default_priority")]
-    pub priority: u8,
+    pub(crate) priority: u8,
     /// Most fixes per second.
     #[serde(default = "default_rate")]
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
 }
 
 fn default_priority() -> u8 {
@@ -767,12 +767,12 @@ fn default_priority() -> u8 {
 /// UDP JSON-lines output.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct UdpOutputConfig {
+pub(crate) struct UdpOutputConfig {
     /// Destination (port 0 is refused).
-    pub address: SocketAddr,
+    pub(crate) address: SocketAddr,
     /// Most fixes per second.
     #[serde(default = "default_rate")]
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
 }
 
 /// The `(table, key)` pairs that name files; relative ones in a config file are taken from its folder.
@@ -798,7 +798,7 @@ fn resolve_file_paths(tree: &mut toml::Table, folder: &Path) -> Result<(), Confi
 
 /// Apply `section.key=value` to a TOML tree; the value is read as TOML (number, bool, string,
 /// array) and as a plain string when it is not valid TOML.
-pub fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
+pub(crate) fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
     let (path, raw) = spec.split_once('=').ok_or_else(|| ConfigError::Override(spec.into()))?;
     let keys: Vec<&str> = path.trim().split('.').collect();
     if keys.iter().any(|k| k.is_empty()) {
@@ -821,7 +821,7 @@ pub fn apply_override(tree: &mut toml::Table, spec: &str) -> Result<(), ConfigEr
 /// The `[model]`, `[map]` and `[track]` sections of a command that has no configuration file (the
 /// evaluation commands): the model and map paths, then `--set section.key=value` overrides, read
 /// through the same sections, defaults and checks as a configuration file's.
-pub fn offline_sections(
+pub(crate) fn offline_sections(
     model: &Path,
     map: Option<&Path>,
     overrides: &[String],
@@ -893,7 +893,7 @@ impl Config {
     }
 
     /// Range and consistency checks.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
         self.sensor.validate()?;
         match self.source {

@@ -1,7 +1,5 @@
 //! The `bevplace-edge` command line.
 
-mod cli;
-
 /// The allocator of the memory policy (bevplace_edge::memory).
 #[global_allocator]
 static GLOBAL: bevplace_edge::memory::Allocator = bevplace_edge::memory::ALLOCATOR;
@@ -21,10 +19,10 @@ fn main() -> std::process::ExitCode {
     if let Err(e) = signal_hook::flag::register(signal_hook::consts::SIGXFSZ, flag) {
         log::warn!("cannot handle SIGXFSZ: {e}");
     }
-    match cli::run() {
+    match bevplace_edge::cli::run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", cli::error_line(&e));
+            eprintln!("error: {}", bevplace_edge::cli::error_line(&e));
             std::process::ExitCode::FAILURE
         }
     }

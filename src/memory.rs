@@ -104,16 +104,16 @@ mod policy {
         }
     }
 
-    pub fn loading() {
+    pub(crate) fn loading() {
         large::release_freed();
         set(libc::M_ARENA_MAX, "MALLOC_ARENA_MAX", 1);
     }
 
-    pub fn large_range() -> Option<super::LargeRange> {
+    pub(crate) fn large_range() -> Option<super::LargeRange> {
         Some(large::usage())
     }
 
-    pub fn steady() {
+    pub(crate) fn steady() {
         large::keep_freed();
         // SAFETY: malloc_trim only returns free memory to the system; valid at any time.
         unsafe { libc::malloc_trim(0) };
@@ -140,15 +140,15 @@ mod policy {
         }
     }
 
-    pub fn loading() {
+    pub(crate) fn loading() {
         set_purge_delay(0);
     }
 
-    pub fn large_range() -> Option<super::LargeRange> {
+    pub(crate) fn large_range() -> Option<super::LargeRange> {
         None
     }
 
-    pub fn steady() {
+    pub(crate) fn steady() {
         // SAFETY: a plain call into mimalloc's API, valid at any time on any thread.
         unsafe { libmimalloc_sys::mi_collect(true) };
         set_purge_delay(-1);

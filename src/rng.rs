@@ -8,7 +8,7 @@ pub struct Rng {
 }
 
 /// The SplitMix64 output function: a good 64-bit mixer, also used to derive stream seeds.
-pub fn mix64(mut z: u64) -> u64 {
+pub(crate) fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -24,7 +24,7 @@ impl Rng {
 
     /// An independent stream for `(seed, stream)`, e.g. one per packet, so any part of a
     /// simulation can be generated without generating what comes before it.
-    pub fn stream(seed: u64, stream: u64) -> Rng {
+    pub(crate) fn stream(seed: u64, stream: u64) -> Rng {
         Rng::new(mix64(seed ^ mix64(stream.wrapping_add(Self::GAMMA))))
     }
 
@@ -35,7 +35,7 @@ impl Rng {
     }
 
     /// Uniform in [0, 1), 53 bits.
-    pub fn uniform(&mut self) -> f64 {
+    pub(crate) fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
@@ -45,7 +45,7 @@ impl Rng {
     }
 
     /// True with probability `p`.
-    pub fn chance(&mut self, p: f64) -> bool {
+    pub(crate) fn chance(&mut self, p: f64) -> bool {
         self.uniform() < p
     }
 

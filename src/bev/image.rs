@@ -56,7 +56,7 @@ impl BevImage {
     }
 
     /// Become a copy of `other`, reusing this image's buffer (no allocation when it is large enough).
-    pub fn copy_from(&mut self, other: &BevImage) {
+    pub(crate) fn copy_from(&mut self, other: &BevImage) {
         self.height = other.height;
         self.width = other.width;
         self.pixels.clear();
@@ -132,7 +132,7 @@ impl BevImage {
     }
 
     /// Write as an 8-bit grayscale PNG.
-    pub fn write_png(&self, path: &Path) -> Result<(), ImageError> {
+    pub(crate) fn write_png(&self, path: &Path) -> Result<(), ImageError> {
         let name = path.display().to_string();
         let file = File::create(path).map_err(|source| ImageError::Io { path: name.clone(), source })?;
         let mut encoder = png::Encoder::new(BufWriter::new(file), self.width as u32, self.height as u32);

@@ -2,10 +2,10 @@
 
 mod image;
 mod preset;
-pub mod projection;
-pub mod voxel;
+pub(crate) mod projection;
+pub(crate) mod voxel;
 
 pub use image::{BevImage, ImageError};
-pub use preset::{describe as describe_projection, Preset};
+pub(crate) use preset::{describe as describe_projection, Preset};
 pub use projection::{BevParamError, BevParams, BevProjector, CellIndex, Ground, ProjectionStats};
-pub use voxel::{VoxelDownsampler, VoxelOrigin};
+pub(crate) use voxel::VoxelOrigin;

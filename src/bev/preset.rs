@@ -7,7 +7,7 @@ use super::BevParams;
 /// A named projection.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum Preset {
+pub(crate) enum Preset {
     /// The published facts (open3d voxel downsample at 0.4 m, no ground removal).
     #[default]
     Default,
@@ -17,10 +17,10 @@ pub enum Preset {
 
 impl Preset {
     /// Every preset, for messages.
-    pub const ALL: [Preset; 2] = [Preset::Default, Preset::KittiPublished];
+    pub(crate) const ALL: [Preset; 2] = [Preset::Default, Preset::KittiPublished];
 
     /// Its name in configs and on the command line.
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Preset::Default => "default",
             Preset::KittiPublished => "kitti-published",
@@ -28,7 +28,7 @@ impl Preset {
     }
 
     /// Its parameters.
-    pub fn params(self) -> BevParams {
+    pub(crate) fn params(self) -> BevParams {
         match self {
             Preset::Default => BevParams::default(),
             Preset::KittiPublished => BevParams::kitti_published_images(),
@@ -36,7 +36,7 @@ impl Preset {
     }
 
     /// The preset whose parameters are exactly `params`, if any.
-    pub fn of(params: &BevParams) -> Option<Preset> {
+    pub(crate) fn of(params: &BevParams) -> Option<Preset> {
         Preset::ALL.into_iter().find(|p| &p.params() == params)
     }
 }
@@ -53,7 +53,7 @@ impl std::str::FromStr for Preset {
 }
 
 /// A projection for messages: its preset name, or its parameters as JSON.
-pub fn describe(params: &BevParams) -> String {
+pub(crate) fn describe(params: &BevParams) -> String {
     match Preset::of(params) {
         Some(p) => format!("preset {}", p.name()),
         None => format!("params {}", serde_json::to_string(params).unwrap_or_else(|e| e.to_string())),

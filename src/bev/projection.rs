@@ -95,12 +95,12 @@ impl BevParams {
     }
 
     /// Image side in cells.
-    pub fn side(&self) -> usize {
+    pub(crate) fn side(&self) -> usize {
         2 * self.half_cells + 1
     }
 
     /// Check that every number is usable.
-    pub fn validate(&self) -> Result<(), BevParamError> {
+    pub(crate) fn validate(&self) -> Result<(), BevParamError> {
         let positive = |name: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
@@ -139,9 +139,9 @@ impl BevParams {
 #[error("BEV parameter {name}: {reason}")]
 pub struct BevParamError {
     /// The parameter.
-    pub name: &'static str,
+    pub(crate) name: &'static str,
     /// What is wrong.
-    pub reason: String,
+    pub(crate) reason: String,
 }
 
 /// What one projection kept and dropped.
@@ -150,7 +150,7 @@ pub struct ProjectionStats {
     /// Points given.
     pub input: usize,
     /// Dropped for a NaN or infinite coordinate.
-    pub non_finite: usize,
+    pub(crate) non_finite: usize,
     /// Dropped by the crop.
     pub cropped: usize,
     /// Dropped as ground.
@@ -158,9 +158,9 @@ pub struct ProjectionStats {
     /// Points after downsampling (occupied voxels).
     pub voxels: usize,
     /// Downsampled points that fell outside the image.
-    pub outside: usize,
+    pub(crate) outside: usize,
     /// The largest capped count of a cell (0 for an empty image).
-    pub max_count: u8,
+    pub(crate) max_count: u8,
 }
 
 /// Projects clouds into BEV images, reusing its buffers: sized at construction, they grow only when a larger
@@ -189,7 +189,7 @@ impl BevProjector {
     }
 
     /// The parameters.
-    pub fn params(&self) -> &BevParams {
+    pub(crate) fn params(&self) -> &BevParams {
         &self.params
     }
 
@@ -266,6 +266,7 @@ fn cell(p: &BevParams, v: f64, offset: f64) -> Option<usize> {
 }
 
 /// Project `points` with `params` (a one-off convenience; reuse a [`BevProjector`] for a stream of scans).
+#[cfg(test)]
 pub fn project(params: &BevParams, points: &[Point]) -> Result<(BevImage, ProjectionStats), BevParamError> {
     let mut projector = BevProjector::new(params.clone(), points.len())?;
     let stats = projector.project(points);

@@ -19,7 +19,7 @@ pub enum VoxelOrigin {
 /// Reusable voxel downsampler: sorts voxel keys in a preallocated buffer (no hash map), so after the buffers
 /// have grown to the largest cloud seen a call allocates nothing.
 #[derive(Debug, Clone, Default)]
-pub struct VoxelDownsampler {
+pub(crate) struct VoxelDownsampler {
     /// (voxel index, point index); sorted, so points of a voxel are summed in input order, as open3d does.
     keys: Vec<([i32; 3], u32)>,
     centroids: Vec<[f64; 3]>,
@@ -27,13 +27,13 @@ pub struct VoxelDownsampler {
 
 impl VoxelDownsampler {
     /// A downsampler whose buffers hold `points` points without growing.
-    pub fn with_capacity(points: usize) -> Self {
+    pub(crate) fn with_capacity(points: usize) -> Self {
         VoxelDownsampler { keys: Vec::with_capacity(points), centroids: Vec::with_capacity(points) }
     }
 
     /// The mean of the points of each occupied voxel of edge `size` (> 0), in ascending voxel-index order.
     /// Non-finite points must be removed beforehand (they would poison the minimum bound).
-    pub fn downsample(&mut self, points: &[[f64; 3]], size: f64, origin: VoxelOrigin) -> &[[f64; 3]] {
+    pub(crate) fn downsample(&mut self, points: &[[f64; 3]], size: f64, origin: VoxelOrigin) -> &[[f64; 3]] {
         self.keys.clear();
         self.centroids.clear();
         if points.is_empty() {
@@ -82,6 +82,7 @@ impl VoxelDownsampler {
     }
 
     /// The buffers' capacity in points (grows only when a larger cloud comes).
+    #[cfg(test)]
     pub fn capacity(&self) -> usize {
         self.keys.capacity().min(self.centroids.capacity())
     }

@@ -6,13 +6,13 @@ use std::time::Instant;
 
 use clap::Args;
 
-use bevplace_edge::bev::BevImage;
+use crate::bev::BevImage;
 
 use super::{bench_capture, median, ModelArgs};
 
 /// Arguments of `bench`.
 #[derive(Args)]
-pub struct BenchArgs {
+pub(crate) struct BenchArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// BEV images to cycle through (default: the shipped fixture scenes).
@@ -120,7 +120,7 @@ struct Report {
 }
 
 /// Run `bench`.
-pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &BenchArgs) -> anyhow::Result<()> {
     if let Some(capture) = &args.capture {
         return run_capture(args, capture);
     }

@@ -1,5 +1,5 @@
 //! `bench --capture`: per-stage time of the whole scan path over a replayed capture, one stage after
-//! the other on this thread (no queues): the localizer's [`bevplace_edge::localizer::Localizer::step`] with the sensor, BEV,
+//! the other on this thread (no queues): the localizer's [`crate::localizer::Localizer::step`] with the sensor, BEV,
 //! tracking, map and model of a run configuration.
 //!
 //! Stages per scan: decode (the scan's packets decoded by a standalone decoder), assemble (the
@@ -11,26 +11,26 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use bevplace_edge::config::Config;
-use bevplace_edge::fix::{LiveFix, ResetCounter};
-use bevplace_edge::localizer::{assembler, Scan, ScanData, Setup, StageTimes as PathTimes};
-use bevplace_edge::output::dronecan::{fix2_payload, DroneCanConfig};
-use bevplace_edge::output::geodetic::MapFrame;
-use bevplace_edge::output::mavlink::{MavlinkConfig, MavlinkEncoder};
-use bevplace_edge::output::nmea::{NmeaConfig, NmeaEncoder};
-use bevplace_edge::scan::{fill_from_sensor, PointCloud};
-use bevplace_edge::sensor::{Capture, PacketPoints, PayloadSource};
+use crate::config::Config;
+use crate::fix::{LiveFix, ResetCounter};
+use crate::localizer::{assembler, Scan, ScanData, Setup, StageTimes as PathTimes};
+use crate::output::dronecan::{fix2_payload, DroneCanConfig};
+use crate::output::geodetic::MapFrame;
+use crate::output::mavlink::{MavlinkConfig, MavlinkEncoder};
+use crate::output::nmea::{NmeaConfig, NmeaEncoder};
+use crate::scan::{fill_from_sensor, PointCloud};
+use crate::sensor::{Capture, PacketPoints, PayloadSource};
 
 use super::ModelArgs;
 
 /// Stage names, in pipeline order.
-pub const STAGES: [&str; 9] =
+pub(crate) const STAGES: [&str; 9] =
     ["decode", "assemble", "bev", "track", "inference", "match", "estimate", "register", "encode"];
 
 /// Per-scan stage times (ms), one row per scan.
-pub struct StageTimes {
+pub(crate) struct StageTimes {
     /// Rows of `STAGES.len()` values.
-    pub rows: Vec<[f64; 9]>,
+    pub(crate) rows: Vec<[f64; 9]>,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -48,7 +48,7 @@ fn read_payloads(path: &Path, port: u16) -> anyhow::Result<Vec<Vec<u8>>> {
 
 /// Replay `capture` `passes` times through the scan path of the configuration at `config_path`
 /// (with the model of `model_args`).
-pub fn measure(
+pub(crate) fn measure(
     model_args: &ModelArgs,
     config_path: &Path,
     capture: &Path,
@@ -60,7 +60,7 @@ pub fn measure(
         config.model.threads = threads;
     }
     let setup = Setup::load(&config)?;
-    bevplace_edge::memory::steady();
+    crate::memory::steady();
     let mut localizer = setup.localizer()?;
     let mut cloud = PointCloud::with_capacity(setup.sections().scans.max_points);
     let origin = setup.map().and_then(|m| m.header().origin);
@@ -71,8 +71,8 @@ pub fn measure(
     let dronecan = DroneCanConfig { frame, ..DroneCanConfig::default() };
 
     let port = match &config.source {
-        bevplace_edge::config::SourceConfig::Pcap { port, .. } => *port,
-        _ => bevplace_edge::sensor::DATA_PORT,
+        crate::config::SourceConfig::Pcap { port, .. } => *port,
+        _ => crate::sensor::DATA_PORT,
     };
     let payloads = read_payloads(capture, port)?;
     let mut asm = assembler(&config.sensor)?;

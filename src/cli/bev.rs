@@ -5,16 +5,16 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::bev::{BevParams, BevProjector, Preset};
-use bevplace_edge::config::BevConfig;
-use bevplace_edge::scan::{fill_from_sensor, kitti_bin, pcd, PointCloud};
-use bevplace_edge::sensor::{Capture, PayloadSource};
+use crate::bev::{BevParams, BevProjector, Preset};
+use crate::config::BevConfig;
+use crate::scan::{fill_from_sensor, kitti_bin, pcd, PointCloud};
+use crate::sensor::{Capture, PayloadSource};
 
 use super::capture::CaptureArgs;
 
 /// Arguments of `bev`.
 #[derive(Args)]
-pub struct BevArgs {
+pub(crate) struct BevArgs {
     /// .bin (KITTI), .pcd, or a capture (pcap, pcapng, raw payloads).
     input: PathBuf,
     /// Output PNG.
@@ -28,7 +28,7 @@ pub struct BevArgs {
 
 /// How point clouds become BEV images (the config's `[bev]` section on the command line).
 #[derive(Args, Clone)]
-pub struct ProjectionArgs {
+pub(crate) struct ProjectionArgs {
     /// Projection preset: default or kitti-published (default: default). With --bev-dir it states
     /// the projection the images were made with.
     #[arg(long)]
@@ -40,13 +40,13 @@ pub struct ProjectionArgs {
 
 impl ProjectionArgs {
     /// The parameters these options select.
-    pub fn resolve(&self) -> anyhow::Result<BevParams> {
+    pub(crate) fn resolve(&self) -> anyhow::Result<BevParams> {
         let params = self.params.as_deref().map(read_params).transpose()?;
         Ok(BevConfig { preset: self.preset.unwrap_or_default(), params }.resolve()?)
     }
 
     /// The parameters, when any option was given.
-    pub fn stated(&self) -> anyhow::Result<Option<BevParams>> {
+    pub(crate) fn stated(&self) -> anyhow::Result<Option<BevParams>> {
         if self.preset.is_none() && self.params.is_none() {
             return Ok(None);
         }
@@ -55,7 +55,7 @@ impl ProjectionArgs {
 }
 
 /// Most points of one cloud file.
-pub const MAX_POINTS: usize = 4_000_000;
+pub(crate) const MAX_POINTS: usize = 4_000_000;
 
 fn load_cloud(args: &BevArgs, cloud: &mut PointCloud) -> anyhow::Result<()> {
     let ext = args.input.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
@@ -89,7 +89,7 @@ fn read_params(path: &Path) -> anyhow::Result<BevParams> {
 }
 
 /// Run `bev`.
-pub fn run(args: &BevArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &BevArgs) -> anyhow::Result<()> {
     let params = args.projection.resolve()?;
     let mut cloud = PointCloud::with_capacity(MAX_POINTS);
     load_cloud(args, &mut cloud)?;

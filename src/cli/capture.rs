@@ -5,44 +5,44 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::config::{ReturnMode, SensorConfig};
-use bevplace_edge::localizer::assembler;
-use bevplace_edge::sensor::{ScanAssembler, SensorModel};
+use crate::config::{ReturnMode, SensorConfig};
+use crate::localizer::assembler;
+use crate::sensor::{ScanAssembler, SensorModel};
 
 /// Decoding options (the fields of the config's `[sensor]` section).
 #[derive(Args, Clone)]
-pub struct CaptureArgs {
+pub(crate) struct CaptureArgs {
     /// Sensor model (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128);
     /// default: taken from the stream (product byte, bank layout, packet spacing).
     #[arg(long, value_parser = parse_model)]
-    pub sensor: Option<SensorModel>,
+    pub(crate) sensor: Option<SensorModel>,
     /// Decode a stream that contradicts --sensor anyway (it is still reported).
     #[arg(long)]
-    pub accept_model_mismatch: bool,
+    pub(crate) accept_model_mismatch: bool,
     /// Calibration file (ROS YAML or db.xml); default: the model's built-in angles.
     #[arg(long)]
-    pub calib: Option<PathBuf>,
+    pub(crate) calib: Option<PathBuf>,
     /// Echo selection: strongest, last or dual (default: `sensor.return_mode`'s).
     #[arg(long = "return")]
-    pub return_mode: Option<ReturnMode>,
+    pub(crate) return_mode: Option<ReturnMode>,
     /// Azimuth (degrees) where revolutions are cut (default: `sensor.cut_deg`'s).
     #[arg(long)]
-    pub cut_deg: Option<f32>,
+    pub(crate) cut_deg: Option<f32>,
     /// Shortest range kept (m; default: `sensor.min_range_m`'s).
     #[arg(long)]
-    pub min_range: Option<f32>,
+    pub(crate) min_range: Option<f32>,
     /// Longest range kept (m; default: `sensor.max_range_m`'s).
     #[arg(long)]
-    pub max_range: Option<f32>,
+    pub(crate) max_range: Option<f32>,
     /// Keep only this azimuth sector, degrees A..B (wraps through 0 when A > B).
     #[arg(long, value_parser = parse_window)]
-    pub azimuth_window: Option<[f32; 2]>,
+    pub(crate) azimuth_window: Option<[f32; 2]>,
     /// Share of a turn a revolution must cover to be used (0..1; default: `sensor.min_coverage`'s).
     #[arg(long)]
-    pub min_coverage: Option<f32>,
+    pub(crate) min_coverage: Option<f32>,
     /// UDP destination port of data packets in pcap captures.
-    #[arg(long, default_value_t = bevplace_edge::sensor::DATA_PORT)]
-    pub port: u16,
+    #[arg(long, default_value_t = crate::sensor::DATA_PORT)]
+    pub(crate) port: u16,
 }
 
 fn parse_model(s: &str) -> Result<SensorModel, String> {
@@ -61,7 +61,7 @@ fn parse_window(s: &str) -> anyhow::Result<[f32; 2]> {
 
 impl CaptureArgs {
     /// These options as a `[sensor]` section.
-    pub fn sensor_config(&self) -> anyhow::Result<SensorConfig> {
+    pub(crate) fn sensor_config(&self) -> anyhow::Result<SensorConfig> {
         let base = SensorConfig::new(self.sensor);
         let sensor = SensorConfig {
             refuse_model_mismatch: !self.accept_model_mismatch,
@@ -79,7 +79,7 @@ impl CaptureArgs {
     }
 
     /// A scan assembler from these options.
-    pub fn assembler(&self) -> anyhow::Result<ScanAssembler> {
+    pub(crate) fn assembler(&self) -> anyhow::Result<ScanAssembler> {
         Ok(assembler(&self.sensor_config()?)?)
     }
 }

@@ -5,14 +5,14 @@ use std::time::Instant;
 
 use clap::Args;
 
-use bevplace_edge::bev::BevImage;
-use bevplace_edge::npy;
+use crate::bev::BevImage;
+use crate::npy;
 
 use super::ModelArgs;
 
 /// Arguments of `describe`.
 #[derive(Args)]
-pub struct DescribeArgs {
+pub(crate) struct DescribeArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// BEV image (8-bit PNG).
@@ -23,7 +23,7 @@ pub struct DescribeArgs {
 }
 
 /// Run `describe`.
-pub fn run(args: &DescribeArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &DescribeArgs) -> anyhow::Result<()> {
     let mut model = args.model.load()?;
     let image = BevImage::read_png(&args.image)?;
     let start = Instant::now();

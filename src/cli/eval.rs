@@ -6,12 +6,12 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::bev::BevImage;
-use bevplace_edge::dataset::{read_poses, FrameRange, Pose};
-use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall};
-use bevplace_edge::localizer::Inference;
-use bevplace_edge::register::{rotate_image, Geometry};
-use bevplace_edge::rng::Rng;
+use crate::bev::BevImage;
+use crate::dataset::{read_poses, FrameRange, Pose};
+use crate::eval::{describe_images, error_stats, evaluate_queries, precision_recall, POSE_SUCCESS};
+use crate::localizer::Inference;
+use crate::register::{rotate_image, Geometry};
+use crate::rng::Rng;
 
 use super::eval_bev::open_cache;
 use super::input::{Frames, InputArgs};
@@ -19,7 +19,7 @@ use super::ModelArgs;
 
 /// Arguments of `eval`.
 #[derive(Args)]
-pub struct EvalArgs {
+pub(crate) struct EvalArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Map file.
@@ -35,10 +35,10 @@ pub struct EvalArgs {
     frames: Option<FrameRange>,
     /// Evaluation radius (m): a query is answerable when a map entry lies within it, and its
     /// top-1 is correct within it (the paper's protocol: 5 m).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = crate::eval::POSITIVE_M)]
     positive_m: f64,
     /// Descriptor cache folder.
-    #[arg(long, default_value = "target/descriptor-cache")]
+    #[arg(long, default_value = crate::eval::DEFAULT_CACHE_DIR)]
     cache_dir: PathBuf,
     /// Largest accepted top-1 feature distance (`map.accept_feature_distance`; `inf`: accept every
     /// match); default: the configuration's.
@@ -125,7 +125,7 @@ impl EvalArgs {
 }
 
 /// Run `eval`.
-pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let setup = super::offline_setup(&args.model, Some(&args.map), &args.input, &args.overrides(), Inference::Cached)?;
     let map = setup.map().context("a map")?.clone();
     let projection = setup.bev().context("the projection")?.clone();
@@ -154,7 +154,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let locator = localizer.locator().context("a map")?;
     let outcomes = evaluate_queries(locator, &images, &described.descriptors, &truth, positive_m);
     let answerable: Vec<_> = outcomes.iter().filter(|o| o.has_positive).collect();
-    let share = |f: &dyn Fn(&&bevplace_edge::eval::QueryOutcome) -> bool| {
+    let share = |f: &dyn Fn(&&crate::eval::QueryOutcome) -> bool| {
         answerable.iter().filter(|o| f(o)).count() as f64 / answerable.len().max(1) as f64
     };
     let top1: Vec<f64> = answerable.iter().map(|o| o.top1_error_m).collect();
@@ -172,7 +172,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let mut locate_ms: Vec<f64> = outcomes.iter().map(|o| o.locate_time.as_secs_f64() * 1e3).collect();
     let locate_ms_median = super::median(&mut locate_ms);
     let without: Vec<_> = outcomes.iter().filter(|o| !o.has_positive).collect();
-    let rate = |f: &dyn Fn(&bevplace_edge::eval::QueryOutcome) -> bool| {
+    let rate = |f: &dyn Fn(&crate::eval::QueryOutcome) -> bool| {
         without.iter().filter(|o| f(o)).count() as f64 / without.len().max(1) as f64
     };
     let mut recovery: Vec<f64> =
@@ -194,7 +194,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         estimate_error_p90_m: e_p90,
         trilaterated: answerable.iter().filter(|o| o.trilaterated).count(),
         registered: answerable.iter().filter(|o| o.registered).count(),
-        pose_success_rate: share(&|o| o.pose_error.is_some_and(|(t, y)| t < 2.0 && y < 5.0)),
+        pose_success_rate: share(&|o| o.pose_error.is_some_and(|(t, y)| t < POSE_SUCCESS.0 && y < POSE_SUCCESS.1)),
         pose_error_median_m: pose_med,
         pose_error_p90_m: pose_p90,
         yaw_error_median_deg: yaw_med,
@@ -206,8 +206,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         without_positive: without.len(),
         false_fix_rate: rate(&|o| o.registered),
         false_position_rate: rate(&|o| o.fixed),
-        wrong_pose_rate: outcomes.iter().filter(|o| o.pose_error.is_some_and(|(t, y)| t >= 2.0 || y >= 5.0)).count()
-            as f64
+        wrong_pose_rate: outcomes
+            .iter()
+            .filter(|o| o.pose_error.is_some_and(|(t, y)| t >= POSE_SUCCESS.0 || y >= POSE_SUCCESS.1))
+            .count() as f64
             / outcomes.len().max(1) as f64,
         reference_distance_error_p10_m: quantile(0.1),
         reference_distance_error_median_m: quantile(0.5),

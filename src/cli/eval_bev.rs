@@ -5,15 +5,15 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::dataset::{BevSequence, FrameRange};
-use bevplace_edge::eval::{describe_paths, recall, DescriptorCache};
-use bevplace_edge::model::model_sha256;
+use crate::dataset::{BevSequence, FrameRange};
+use crate::eval::{describe_paths, recall, DescriptorCache};
+use crate::model::model_sha256;
 
 use super::{median, ModelArgs};
 
 /// Arguments of `eval-bev`.
 #[derive(Args)]
-pub struct EvalBevArgs {
+pub(crate) struct EvalBevArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Sequence folder with imgs/ and pose.txt.
@@ -26,10 +26,10 @@ pub struct EvalBevArgs {
     #[arg(long)]
     query: FrameRange,
     /// A database entry within this distance of the query is a true match.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = crate::eval::POSITIVE_M)]
     positive_m: f64,
     /// Where descriptors are cached between runs.
-    #[arg(long, default_value = "target/descriptor-cache")]
+    #[arg(long, default_value = crate::eval::DEFAULT_CACHE_DIR)]
     cache_dir: PathBuf,
     /// Compute every descriptor again (still updates the cache).
     #[arg(long)]
@@ -52,7 +52,7 @@ struct Summary {
 }
 
 /// Run `eval-bev`.
-pub fn run(args: &EvalBevArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &EvalBevArgs) -> anyhow::Result<()> {
     let seq = BevSequence::open(&args.seq)?;
     seq.check_range(args.db)?;
     seq.check_range(args.query)?;
@@ -108,7 +108,7 @@ pub fn run(args: &EvalBevArgs) -> anyhow::Result<()> {
 
 /// The descriptor cache of a model (keyed by its [`model_sha256`]'s first 16 bytes: the file's
 /// content, or a split model's manifest).
-pub fn open_cache(dir: &Path, model: &Path, dim: usize) -> anyhow::Result<DescriptorCache> {
+pub(crate) fn open_cache(dir: &Path, model: &Path, dim: usize) -> anyhow::Result<DescriptorCache> {
     let digest = model_sha256(model).with_context(|| format!("reading {}", model.display()))?;
     let mut key = [0u8; 16];
     key.copy_from_slice(&digest[..16]);

@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::bev::{BevImage, BevParams};
-use bevplace_edge::dataset::FrameRange;
-use bevplace_edge::eval::{describe_images, describe_paths, Described};
-use bevplace_edge::localizer::{Localizer, ScanData, ScanShape, Setup};
-use bevplace_edge::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
-use bevplace_edge::sensor::Capture;
+use crate::bev::{BevImage, BevParams};
+use crate::dataset::FrameRange;
+use crate::eval::{describe_images, describe_paths, Described};
+use crate::localizer::{Localizer, ScanData, ScanShape, Setup};
+use crate::scan::{KittiBinFolder, PacketScans, PointCloud, ScanSource};
+use crate::sensor::Capture;
 
 use super::bev::{ProjectionArgs, MAX_POINTS};
 use super::capture::CaptureArgs;
@@ -20,7 +20,7 @@ use super::eval_bev::open_cache;
 /// One of the three inputs and how to turn point clouds into BEV images.
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("input").required(true).args(["bev_dir", "bin_dir", "pcap"])))]
-pub struct InputArgs {
+pub(crate) struct InputArgs {
     /// Folder of BEV PNGs (sorted by name = frame order).
     #[arg(long)]
     bev_dir: Option<PathBuf>,
@@ -37,21 +37,21 @@ pub struct InputArgs {
 }
 
 /// Described frames of an input.
-pub struct Frames {
+pub(crate) struct Frames {
     /// The frames used (indices into the input and its poses).
-    pub indices: Vec<usize>,
+    pub(crate) indices: Vec<usize>,
     /// Their descriptors.
-    pub described: Described,
+    pub(crate) described: Described,
     /// Their BEV images, in the same order.
-    pub images: Vec<BevImage>,
+    pub(crate) images: Vec<BevImage>,
     /// The projection of the BEV images (`None`: images of unstated projection).
-    pub projection: Option<BevParams>,
+    pub(crate) projection: Option<BevParams>,
     /// The input, as a command-line fragment.
-    pub source: String,
+    pub(crate) source: String,
 }
 
 /// PNG files of a folder, sorted by name.
-pub fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+pub(crate) fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -82,7 +82,7 @@ fn project_all(
 impl InputArgs {
     /// The projection of the input's BEV images: the one given (default: the default preset) for
     /// point clouds; for `--bev-dir` the one stated with `--preset`/`--params`, else `None`.
-    pub fn projection(&self) -> anyhow::Result<Option<BevParams>> {
+    pub(crate) fn projection(&self) -> anyhow::Result<Option<BevParams>> {
         if self.bev_dir.is_some() {
             self.projection.stated()
         } else {
@@ -92,7 +92,7 @@ impl InputArgs {
 
     /// The shape of the input's scans: recorded frames, every one used; a capture's revolutions
     /// are cut at the sensor's `cut_deg`.
-    pub fn scan_shape(&self) -> anyhow::Result<ScanShape> {
+    pub(crate) fn scan_shape(&self) -> anyhow::Result<ScanShape> {
         if self.pcap.is_some() {
             let sensor = self.decode.sensor_config()?;
             return Ok(ScanShape { min_points: 0, ..ScanShape::of_sensor(&sensor) });
@@ -103,7 +103,7 @@ impl InputArgs {
     /// The BEV images of every `step`-th frame of `frames` (default all) of the input, which must
     /// have `poses` frames: their indices, the images (point clouds projected by `localizer`), their
     /// paths for a folder of PNGs, and the input as a command-line fragment.
-    pub fn images(
+    pub(crate) fn images(
         &self,
         localizer: &mut Localizer,
         frames: Option<FrameRange>,
@@ -141,7 +141,7 @@ impl InputArgs {
 
     /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
     /// `poses` frames, with the setup's model through the descriptor cache.
-    pub fn describe(
+    pub(crate) fn describe(
         &self,
         setup: &Setup,
         cache_dir: &Path,
@@ -164,13 +164,13 @@ impl InputArgs {
 }
 
 /// The BEV images of an input's frames.
-pub struct Images {
+pub(crate) struct Images {
     /// The frames used (indices into the input and its poses).
-    pub indices: Vec<usize>,
+    pub(crate) indices: Vec<usize>,
     /// Their BEV images.
-    pub images: Vec<BevImage>,
+    pub(crate) images: Vec<BevImage>,
     /// Their files, for a folder of PNGs.
-    pub paths: Option<Vec<PathBuf>>,
+    pub(crate) paths: Option<Vec<PathBuf>>,
     /// The input, as a command-line fragment.
-    pub source: String,
+    pub(crate) source: String,
 }

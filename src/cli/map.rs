@@ -6,17 +6,17 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use bevplace_edge::bev::describe_projection;
-use bevplace_edge::dataset::{read_poses, FrameRange};
-use bevplace_edge::localizer::Inference;
-use bevplace_edge::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap, DEFAULT_DIMS};
+use crate::bev::describe_projection;
+use crate::dataset::{read_poses, FrameRange};
+use crate::localizer::Inference;
+use crate::map::{build_map, hex, BuildInput, Encoding, GeodeticOrigin, Map, PendingMap, DEFAULT_DIMS};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
 
 /// `map` subcommands.
 #[derive(Subcommand)]
-pub enum MapCommand {
+pub(crate) enum MapCommand {
     /// Build a map from BEV images and their poses.
     Build(Box<BuildArgs>),
     /// Print a map's header and sizes; fails on any invalid file.
@@ -30,7 +30,7 @@ pub enum MapCommand {
 
 /// Arguments of `map build`.
 #[derive(Args)]
-pub struct BuildArgs {
+pub(crate) struct BuildArgs {
     #[command(flatten)]
     model: ModelArgs,
     #[command(flatten)]
@@ -63,7 +63,7 @@ pub struct BuildArgs {
     #[arg(long, value_parser = parse_origin)]
     origin: Option<GeodeticOrigin>,
     /// Descriptor cache folder.
-    #[arg(long, default_value = "target/descriptor-cache")]
+    #[arg(long, default_value = crate::eval::DEFAULT_CACHE_DIR)]
     cache_dir: PathBuf,
     /// Output map file.
     #[arg(short, long)]
@@ -72,7 +72,7 @@ pub struct BuildArgs {
 
 /// The `--dims` choice.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Dims {
+pub(crate) enum Dims {
     /// [`DEFAULT_DIMS`] when the projection costs less than it saves.
     Auto,
     /// The whole descriptor.
@@ -124,7 +124,7 @@ fn parse_origin(s: &str) -> Result<GeodeticOrigin, String> {
 }
 
 /// Run a `map` subcommand.
-pub fn run(command: &MapCommand) -> anyhow::Result<()> {
+pub(crate) fn run(command: &MapCommand) -> anyhow::Result<()> {
     match command {
         MapCommand::Build(args) => build(args),
         MapCommand::Info { map } => info(map),
@@ -193,7 +193,7 @@ fn info(path: &Path) -> anyhow::Result<()> {
     let h = map.header();
     let entries = map.entries().len();
     println!("map: {}", path.display());
-    println!("format version {}, {} bytes, {} entries", bevplace_edge::map::FORMAT_VERSION, map.file_bytes(), entries);
+    println!("format version {}, {} bytes, {} entries", crate::map::FORMAT_VERSION, map.file_bytes(), entries);
     println!("model sha256 {}", hex(&h.model_sha256));
     println!(
         "descriptors: {} x {} {}, {} bytes ({:.0} bytes per entry)",

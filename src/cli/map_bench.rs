@@ -1,5 +1,5 @@
 //! `map bench`: query time, size, load time and memory of synthetic route-shaped maps
-//! (`bevplace_edge::map::synthetic`). Each map is written to a file, then loaded and queried in a
+//! (`crate::map::synthetic`). Each map is written to a file, then loaded and queried in a
 //! child process of this binary, so that its load time and peak resident set are its own.
 
 use std::path::{Path, PathBuf};
@@ -9,18 +9,18 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use clap::Args;
 
-use bevplace_edge::config::offline_sections;
-use bevplace_edge::localizer::{Inference, ScanShape, Sections, Setup};
-use bevplace_edge::locate::LocateTimes;
-use bevplace_edge::map::synthetic::{self, Spec};
-use bevplace_edge::map::MapBody;
+use crate::config::offline_sections;
+use crate::localizer::{Inference, ScanShape, Sections, Setup};
+use crate::locate::LocateTimes;
+use crate::map::synthetic::{self, Spec};
+use crate::map::MapBody;
 
 use super::bench::{peak_rss_kb, status_kb};
 use super::median;
 
 /// Arguments of `map bench`.
 #[derive(Args)]
-pub struct MapBenchArgs {
+pub(crate) struct MapBenchArgs {
     /// Entries of each map (several give a side-by-side table).
     #[arg(long, required = true, num_args = 1..)]
     entries: Vec<usize>,
@@ -82,7 +82,7 @@ struct Report {
 }
 
 /// `map bench`.
-pub fn run(args: &MapBenchArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &MapBenchArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.measure {
         let measured = measure(path, args)?;
         println!("{}", serde_json::to_string(&measured)?);

@@ -21,9 +21,9 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand};
 
-use bevplace_edge::config::{offline_sections, MapConfig, ModelConfig, TrackConfig};
-use bevplace_edge::localizer::{Inference, Sections, Setup};
-use bevplace_edge::model::{DescriptorModel, ModelSpec};
+use crate::config::{offline_sections, MapConfig, ModelConfig, TrackConfig};
+use crate::localizer::{Inference, Sections, Setup};
+use crate::model::{DescriptorModel, ModelSpec};
 
 use input::InputArgs;
 
@@ -66,7 +66,7 @@ enum Command {
 /// Model options shared by the subcommands that run the network: the `[model]` section on the
 /// command line (its defaults are the section's, except threads: all cores).
 #[derive(Args, Clone)]
-pub struct ModelArgs {
+pub(crate) struct ModelArgs {
     /// ONNX model file, or split model folder (exported by tools/export).
     #[arg(long, default_value = "models/bevplace-ref-fast.onnx")]
     model: PathBuf,
@@ -113,7 +113,7 @@ impl ModelArgs {
 
     pub(crate) fn load(&self) -> anyhow::Result<DescriptorModel> {
         let model = DescriptorModel::load(&self.model, &self.spec()?)?;
-        bevplace_edge::memory::steady();
+        crate::memory::steady();
         Ok(model)
     }
 }
@@ -137,7 +137,7 @@ pub(crate) fn offline_setup(
     if map_stated.is_some_and(|m| !(m && stated)) {
         log::warn!("the projection of the map or of the queries is not recorded: they are assumed to match");
     }
-    bevplace_edge::memory::steady();
+    crate::memory::steady();
     Ok(setup)
 }
 
@@ -173,7 +173,7 @@ pub fn error_line(error: &anyhow::Error) -> String {
 }
 
 /// Median of a list of values (0 for an empty list).
-pub fn median(values: &mut [f64]) -> f64 {
+pub(crate) fn median(values: &mut [f64]) -> f64 {
     if values.is_empty() {
         return 0.0;
     }

@@ -3,12 +3,12 @@
 
 use std::path::Path;
 
-use bevplace_edge::eval::{PrPoint, QueryOutcome};
+use crate::eval::{PrPoint, QueryOutcome};
 
 /// `eval --plots`: the CDF, precision-recall and distance plots into `dir`.
-pub fn evaluation(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) {
+pub(crate) fn evaluation(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) {
     #[cfg(feature = "lab")]
-    match bevplace_edge::eval::write_plots(dir, outcomes, curve) {
+    match crate::eval::write_plots(dir, outcomes, curve) {
         Ok(files) => {
             log::info!("plots: {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "))
         }
@@ -22,9 +22,9 @@ pub fn evaluation(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) {
 }
 
 /// `track-eval --plots`: the trajectory (truth, and ours coloured by error up to `red_m`) into `path`.
-pub fn trajectory(path: &Path, truth: &[(f64, f64)], ours: &[(f64, f64, f64)], red_m: f64) {
+pub(crate) fn trajectory(path: &Path, truth: &[(f64, f64)], ours: &[(f64, f64, f64)], red_m: f64) {
     #[cfg(feature = "lab")]
-    match bevplace_edge::eval::write_trajectory(path, truth, ours, red_m) {
+    match crate::eval::write_trajectory(path, truth, ours, red_m) {
         Ok(()) => log::info!("plot: {}", path.display()),
         Err(e) => log::warn!("track.csv written, {} not: {e}", path.display()),
     }

@@ -4,14 +4,14 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use bevplace_edge::scan::{fill_from_sensor, pcd, PointCloud};
-use bevplace_edge::sensor::{Capture, PayloadSource, ScanAssembler};
+use crate::scan::{fill_from_sensor, pcd, PointCloud};
+use crate::sensor::{Capture, PayloadSource, ScanAssembler};
 
 use super::capture::CaptureArgs;
 
 /// Arguments of `points`.
 #[derive(Args)]
-pub struct PointsArgs {
+pub(crate) struct PointsArgs {
     /// pcap, pcapng or raw file of back-to-back 1206-byte payloads.
     capture: PathBuf,
     #[command(flatten)]
@@ -22,7 +22,7 @@ pub struct PointsArgs {
 }
 
 /// Run `points`.
-pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &PointsArgs) -> anyhow::Result<()> {
     let mut assembler = args.decode.assembler()?;
     let mut capture = Capture::open(&args.capture, args.decode.port)?;
     std::fs::create_dir_all(&args.output)?;
@@ -30,7 +30,7 @@ pub fn run(args: &PointsArgs) -> anyhow::Result<()> {
     let mut written = 0usize;
     let mut spread = Spread::default();
     let mut announced = false;
-    let mut write = |points: &[bevplace_edge::sensor::Point], n: usize| -> anyhow::Result<()> {
+    let mut write = |points: &[crate::sensor::Point], n: usize| -> anyhow::Result<()> {
         points.iter().for_each(|p| spread.add(p));
         let dropped = fill_from_sensor(points, &mut cloud);
         anyhow::ensure!(dropped == 0, "revolution {n} has more points than the buffer holds");
@@ -99,7 +99,7 @@ impl Default for Spread {
 }
 
 impl Spread {
-    fn add(&mut self, p: &bevplace_edge::sensor::Point) {
+    fn add(&mut self, p: &crate::sensor::Point) {
         let r = (p.x * p.x + p.y * p.y + p.z * p.z).sqrt();
         let e = p.z.atan2((p.x * p.x + p.y * p.y).sqrt()).to_degrees();
         self.range = (self.range.0.min(r), self.range.1.max(r));

@@ -7,12 +7,12 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::config::Config;
-use bevplace_edge::live::{configured_sinks, JsonLines, Pipeline};
+use crate::config::Config;
+use crate::live::{configured_sinks, JsonLines, Pipeline};
 
 /// Arguments of `run`.
 #[derive(Args)]
-pub struct RunArgs {
+pub(crate) struct RunArgs {
     /// Configuration file (see config/).
     #[arg(long)]
     config: PathBuf,
@@ -28,7 +28,7 @@ pub struct RunArgs {
 }
 
 /// Run `run`.
-pub fn run(args: &RunArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &RunArgs) -> anyhow::Result<()> {
     let config = Config::load(&args.config, &args.overrides)?;
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -36,7 +36,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     }
     let outputs = config.clone();
     let localizer = Pipeline::new(config)?;
-    bevplace_edge::memory::steady();
+    crate::memory::steady();
     let mut sinks = configured_sinks(&outputs, localizer.map().header().origin).map_err(anyhow::Error::msg)?;
     if let Some(path) = &args.fix_log {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -6,13 +6,13 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::sensor::calibration::Calibration;
-use bevplace_edge::sensor::model::SensorModel;
-use bevplace_edge::sim::{SimConfig, Simulation};
+use crate::sensor::calibration::Calibration;
+use crate::sensor::model::SensorModel;
+use crate::sim::{SimConfig, Simulation};
 
 /// Arguments of `simulate`.
 #[derive(Args)]
-pub struct SimulateArgs {
+pub(crate) struct SimulateArgs {
     /// Sensor model: VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E (HDL-64E-S2/S3, VLS-128 need --calibration).
     #[arg(long, default_value = "VLP-16")]
     sensor: String,
@@ -37,7 +37,7 @@ pub struct SimulateArgs {
 }
 
 /// Run `simulate`.
-pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let model = SensorModel::from_name(&args.sensor).with_context(|| format!("unknown sensor `{}`", args.sensor))?;
     let mut config = SimConfig::new(model, args.seed, &args.output);
     config.frames = args.frames;

@@ -15,13 +15,13 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 
-use bevplace_edge::dataset::{read_poses, FrameRange};
-use bevplace_edge::eval::{quantile, relative_drift};
-use bevplace_edge::fix::Fix;
-use bevplace_edge::fix::NoFixReason;
-use bevplace_edge::localizer::{Inference, StageTimes};
-use bevplace_edge::register::{wrap_angle, Pose2};
-use bevplace_edge::track::{GlobalCounts, GlobalOutcome};
+use crate::dataset::{read_poses, FrameRange};
+use crate::eval::{quantile, relative_drift};
+use crate::fix::Fix;
+use crate::fix::NoFixReason;
+use crate::localizer::{Inference, StageTimes};
+use crate::register::{wrap_angle, Pose2};
+use crate::track::{GlobalCounts, GlobalOutcome};
 
 use super::input::{Frames, InputArgs};
 use super::ModelArgs;
@@ -31,7 +31,7 @@ const FRAME_S: f64 = 0.1;
 
 /// Arguments of `track-eval`.
 #[derive(Args)]
-pub struct TrackEvalArgs {
+pub(crate) struct TrackEvalArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Map file (the database part of the sequence).
@@ -56,7 +56,7 @@ pub struct TrackEvalArgs {
     #[arg(long = "set")]
     set: Vec<String>,
     /// Descriptor cache folder.
-    #[arg(long, default_value = "target/descriptor-cache")]
+    #[arg(long, default_value = crate::eval::DEFAULT_CACHE_DIR)]
     cache_dir: PathBuf,
     /// Write track.csv and trajectory.png into this folder.
     #[arg(long)]
@@ -143,7 +143,7 @@ struct Row {
 }
 
 /// Run `track-eval`.
-pub fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
+pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     if args.odometry_only {
         return odometry_only(args);
     }
@@ -344,11 +344,7 @@ fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
 }
 
 /// Median inference time (ms): of the descriptors computed in this run, or measured on a few frames.
-fn inference_ms(
-    model: &ModelArgs,
-    computed_ms: &[f64],
-    images: &[bevplace_edge::bev::BevImage],
-) -> anyhow::Result<f64> {
+fn inference_ms(model: &ModelArgs, computed_ms: &[f64], images: &[crate::bev::BevImage]) -> anyhow::Result<f64> {
     let mut times = computed_ms.to_vec();
     if times.len() < 5 {
         let mut m = model.load()?;

@@ -29,19 +29,19 @@ pub enum DatasetError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameRange {
     /// First frame.
-    pub start: usize,
+    pub(crate) start: usize,
     /// One past the last frame.
-    pub end: usize,
+    pub(crate) end: usize,
 }
 
 impl FrameRange {
     /// The frame indices.
-    pub fn iter(&self) -> std::ops::Range<usize> {
+    pub(crate) fn iter(&self) -> std::ops::Range<usize> {
         self.start..self.end
     }
 
     /// Number of frames.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.end.saturating_sub(self.start)
     }
 
@@ -75,7 +75,7 @@ pub struct BevSequence {
 
 impl BevSequence {
     /// Open `dir` (containing `imgs/` and `pose.txt`); the image and pose counts must agree.
-    pub fn open(dir: &Path) -> Result<Self, DatasetError> {
+    pub(crate) fn open(dir: &Path) -> Result<Self, DatasetError> {
         let img_dir = dir.join("imgs");
         let entries =
             std::fs::read_dir(&img_dir).map_err(|source| DatasetError::Io { path: img_dir.clone(), source })?;
@@ -99,12 +99,12 @@ impl BevSequence {
     }
 
     /// The folder.
-    pub fn dir(&self) -> &Path {
+    pub(crate) fn dir(&self) -> &Path {
         &self.dir
     }
 
     /// Number of frames.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.images.len()
     }
 
@@ -114,17 +114,17 @@ impl BevSequence {
     }
 
     /// Image file of a frame.
-    pub fn image(&self, frame: usize) -> &Path {
+    pub(crate) fn image(&self, frame: usize) -> &Path {
         &self.images[frame]
     }
 
     /// Planar position (x, y) of a frame.
-    pub fn position(&self, frame: usize) -> [f64; 2] {
+    pub(crate) fn position(&self, frame: usize) -> [f64; 2] {
         self.positions[frame]
     }
 
     /// Check that a range lies inside the sequence.
-    pub fn check_range(&self, range: FrameRange) -> Result<(), DatasetError> {
+    pub(crate) fn check_range(&self, range: FrameRange) -> Result<(), DatasetError> {
         if range.end > self.len() {
             return Err(DatasetError::Format {
                 path: self.dir.clone(),
@@ -141,7 +141,7 @@ pub struct Pose {
     /// Planar position (m): columns 3 and 7.
     pub position: [f64; 2],
     /// Height (m): column 11.
-    pub z: f64,
+    pub(crate) z: f64,
     /// Heading (rad, counter-clockwise from the x axis): atan2 of the rotation's first column.
     pub yaw: f64,
 }

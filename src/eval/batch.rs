@@ -11,7 +11,7 @@ use crate::model::{Descriptor, DescriptorModel, ModelError, ModelPlan, ModelSpec
 
 /// Errors describing a batch of images.
 #[derive(Debug, thiserror::Error)]
-pub enum BatchError {
+pub(crate) enum BatchError {
     /// An image file could not be read.
     #[error("{path}: {source}")]
     Io {
@@ -32,19 +32,19 @@ pub enum BatchError {
 }
 
 /// Descriptors of a batch and how they were obtained.
-pub struct Described {
+pub(crate) struct Described {
     /// One descriptor per input path, in order.
-    pub descriptors: Vec<Descriptor>,
+    pub(crate) descriptors: Vec<Descriptor>,
     /// Inference time of every image computed in this call (ms).
-    pub times_ms: Vec<f64>,
+    pub(crate) times_ms: Vec<f64>,
     /// Descriptors taken from the cache.
-    pub cached: usize,
+    pub(crate) cached: usize,
 }
 
 /// Describe `paths` with the model at `model_path` on `spec.threads` workers; `progress(done, todo)`
 /// is called as images finish. With `recompute`, cached descriptors are computed again. Cache keys
 /// are the PNG files' content hashes.
-pub fn describe_paths(
+pub(crate) fn describe_paths(
     model_path: &Path,
     spec: &ModelSpec,
     paths: &[PathBuf],
@@ -62,7 +62,7 @@ pub fn describe_paths(
 }
 
 /// Describe in-memory images; cache keys hash their size and pixels.
-pub fn describe_images(
+pub(crate) fn describe_images(
     model_path: &Path,
     spec: &ModelSpec,
     images: &[BevImage],

@@ -19,7 +19,7 @@ const MAGIC: &[u8; 6] = b"BEVDC1";
 
 /// Errors of the descriptor cache.
 #[derive(Debug, thiserror::Error)]
-pub enum CacheError {
+pub(crate) enum CacheError {
     /// Reading or writing the cache failed.
     #[error("descriptor cache {path}: {source}")]
     Io {
@@ -39,7 +39,7 @@ pub enum CacheError {
 }
 
 /// Descriptors already computed with one model.
-pub struct DescriptorCache {
+pub(crate) struct DescriptorCache {
     path: PathBuf,
     dim: usize,
     entries: HashMap<[u8; 16], Descriptor>,
@@ -47,7 +47,7 @@ pub struct DescriptorCache {
 }
 
 /// The first 16 bytes of the SHA-256 of some bytes.
-pub fn content_key(bytes: &[u8]) -> [u8; 16] {
+pub(crate) fn content_key(bytes: &[u8]) -> [u8; 16] {
     let digest = Sha256::digest(bytes);
     let mut key = [0u8; 16];
     key.copy_from_slice(&digest[..16]);
@@ -56,7 +56,7 @@ pub fn content_key(bytes: &[u8]) -> [u8; 16] {
 
 impl DescriptorCache {
     /// Open (or create) the cache of the model with content hash `model_key` under `dir`.
-    pub fn open(dir: &Path, model_key: &[u8; 16], dim: usize) -> Result<Self, CacheError> {
+    pub(crate) fn open(dir: &Path, model_key: &[u8; 16], dim: usize) -> Result<Self, CacheError> {
         let hex: String = model_key.iter().map(|b| format!("{b:02x}")).collect();
         let path = dir.join(format!("{hex}.bin"));
         let io = |source| CacheError::Io { path: path.clone(), source };
@@ -96,27 +96,23 @@ impl DescriptorCache {
     }
 
     /// The cache file.
-    pub fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.path
     }
 
     /// Number of cached descriptors.
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.entries.len()
     }
 
-    /// True when nothing is cached.
-    pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
-    }
-
     /// The cached descriptor of an image key.
-    pub fn get(&self, key: &[u8; 16]) -> Option<&Descriptor> {
+    pub(crate) fn get(&self, key: &[u8; 16]) -> Option<&Descriptor> {
         self.entries.get(key)
     }
 
     /// Store a descriptor (appended to the file).
-    pub fn insert(&mut self, key: [u8; 16], descriptor: Descriptor) -> Result<(), CacheError> {
+    pub(crate) fn insert(&mut self, key: [u8; 16], descriptor: Descriptor) -> Result<(), CacheError> {
         if descriptor.values().len() != self.dim {
             return Err(CacheError::Format { path: self.path.clone(), reason: "descriptor length differs".into() });
         }
@@ -135,7 +131,7 @@ impl DescriptorCache {
     }
 
     /// Kept for callers that batch: every record is already written at [`DescriptorCache::insert`].
-    pub fn flush(&mut self) -> Result<(), CacheError> {
+    pub(crate) fn flush(&mut self) -> Result<(), CacheError> {
         Ok(())
     }
 }

@@ -3,7 +3,7 @@
 use crate::register::{wrap_angle, Pose2};
 
 /// Segment lengths of KITTI's odometry benchmark (m).
-pub const DRIFT_LENGTHS_M: [f64; 8] = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0];
+pub(crate) const DRIFT_LENGTHS_M: [f64; 8] = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0];
 
 /// KITTI's relative error of odometry over path segments of [`DRIFT_LENGTHS_M`], in the plane: for
 /// start frames every 10 frames and each length, the pose error of the odometry's relative motion
@@ -11,7 +11,7 @@ pub const DRIFT_LENGTHS_M: [f64; 8] = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0,
 /// and yaw per metre, averaged over every pair. `odom[i]` is `None` where there is no odometry; a
 /// pair counts only when both ends lie in one segment (`odom[i].0`, the segment number).
 /// Returns (translation %, yaw degrees per 100 m, pairs).
-pub fn relative_drift(truth: &[Pose2], odom: &[Option<(u32, Pose2)>]) -> (f64, f64, usize) {
+pub(crate) fn relative_drift(truth: &[Pose2], odom: &[Option<(u32, Pose2)>]) -> (f64, f64, usize) {
     let mut path = Vec::with_capacity(truth.len());
     let mut d = 0.0;
     for (i, p) in truth.iter().enumerate() {
@@ -44,7 +44,7 @@ pub fn relative_drift(truth: &[Pose2], odom: &[Option<(u32, Pose2)>]) -> (f64, f
 }
 
 /// The `p` quantile (nearest rank) of `values`; NaN when empty.
-pub fn quantile(values: &[f64], p: f64) -> f64 {
+pub(crate) fn quantile(values: &[f64], p: f64) -> f64 {
     if values.is_empty() {
         return f64::NAN;
     }

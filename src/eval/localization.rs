@@ -12,42 +12,42 @@ use crate::model::Descriptor;
 
 /// Outcome of one query.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct QueryOutcome {
+pub(crate) struct QueryOutcome {
     /// Top-1 feature distance.
-    pub top_feature_distance: f64,
+    pub(crate) top_feature_distance: f64,
     /// True when the top-1 entry lies within the positive radius of the ground truth.
-    pub top1_correct: bool,
+    pub(crate) top1_correct: bool,
     /// True when some entry lies within the positive radius (the query is answerable).
-    pub has_positive: bool,
+    pub(crate) has_positive: bool,
     /// True when a positive is among the top 1% entries.
-    pub in_top_1pct: bool,
+    pub(crate) in_top_1pct: bool,
     /// Distance from the top-1 entry's position to the ground truth (m).
-    pub top1_error_m: f64,
+    pub(crate) top1_error_m: f64,
     /// Distance from the estimated position to the ground truth (m); None when there was no fix.
-    pub estimate_error_m: Option<f64>,
+    pub(crate) estimate_error_m: Option<f64>,
     /// True when the estimate was trilaterated (not a match-only fix).
-    pub trilaterated: bool,
+    pub(crate) trilaterated: bool,
     /// Per reference of the top match: (true distance to the query, recovered distance), metres.
-    pub reference_distances: Vec<(f64, f64)>,
+    pub(crate) reference_distances: Vec<(f64, f64)>,
     /// True when the localizer's fix is a registered pose.
-    pub registered: bool,
+    pub(crate) registered: bool,
     /// True when the localizer gives any fix (registered or estimated).
-    pub fixed: bool,
+    pub(crate) fixed: bool,
     /// Distance from the localizer's fix (registered or estimated) to the ground truth (m).
-    pub fix_error_m: Option<f64>,
+    pub(crate) fix_error_m: Option<f64>,
     /// Position and yaw errors of the registered pose (m, degrees).
-    pub pose_error: Option<(f64, f64)>,
+    pub(crate) pose_error: Option<(f64, f64)>,
     /// Best registration score of the top-k entries.
-    pub registration_score: Option<f64>,
+    pub(crate) registration_score: Option<f64>,
     /// True when the top entry after re-ranking (the registered entry when accepted, else the top-1)
     /// lies within the positive radius.
-    pub reranked_correct: bool,
+    pub(crate) reranked_correct: bool,
     /// Time the registration of the top-k entries took.
     #[serde(skip)]
-    pub register_time: Duration,
+    pub(crate) register_time: Duration,
     /// Time of the whole locate stage: retrieval, estimation and registration.
     #[serde(skip)]
-    pub locate_time: Duration,
+    pub(crate) locate_time: Duration,
 }
 
 fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -61,7 +61,7 @@ fn yaw_error_deg(a: f64, b: f64) -> f64 {
 }
 
 /// Evaluate every query (image, descriptor, ground-truth pose in the map frame) with `locator`.
-pub fn evaluate_queries(
+pub(crate) fn evaluate_queries(
     locator: &mut Locator,
     images: &[BevImage],
     queries: &[Descriptor],
@@ -114,17 +114,17 @@ pub fn evaluate_queries(
 
 /// A point of the precision-recall curve.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct PrPoint {
+pub(crate) struct PrPoint {
     /// Acceptance threshold on the top-1 feature distance.
-    pub threshold: f64,
+    pub(crate) threshold: f64,
     /// Correct accepted / accepted.
-    pub precision: f64,
+    pub(crate) precision: f64,
     /// Correct accepted / answerable queries.
-    pub recall: f64,
+    pub(crate) recall: f64,
 }
 
 /// Precision-recall over every distinct acceptance threshold, and the best F1 on it.
-pub fn precision_recall(outcomes: &[QueryOutcome]) -> (Vec<PrPoint>, f64) {
+pub(crate) fn precision_recall(outcomes: &[QueryOutcome]) -> (Vec<PrPoint>, f64) {
     let answerable = outcomes.iter().filter(|o| o.has_positive).count().max(1) as f64;
     let mut sorted: Vec<&QueryOutcome> = outcomes.iter().collect();
     sorted.sort_by(|a, b| a.top_feature_distance.total_cmp(&b.top_feature_distance));
@@ -144,7 +144,7 @@ pub fn precision_recall(outcomes: &[QueryOutcome]) -> (Vec<PrPoint>, f64) {
 }
 
 /// Mean, median and 90th percentile of a list (NaN for an empty one).
-pub fn error_stats(values: &[f64]) -> (f64, f64, f64) {
+pub(crate) fn error_stats(values: &[f64]) -> (f64, f64, f64) {
     if values.is_empty() {
         return (f64::NAN, f64::NAN, f64::NAN);
     }

@@ -21,7 +21,7 @@ const SIZE: (u32, u32) = (800, 600);
 
 /// Why the plots could not be drawn.
 #[derive(Debug, thiserror::Error)]
-pub enum PlotError {
+pub(crate) enum PlotError {
     /// No usable font file.
     #[error("no TrueType font for plot text: set BEVPLACE_FONT or install fonts-dejavu-core")]
     NoFont,
@@ -96,7 +96,7 @@ fn cdf(values: &[f64], xs: &[f64]) -> Vec<(f64, f64)> {
 }
 
 /// Write cdf.png, pr.png and distances.png into `dir`; returns the files written.
-pub fn write_plots(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) -> Result<Vec<PathBuf>, PlotError> {
+pub(crate) fn write_plots(dir: &Path, outcomes: &[QueryOutcome], curve: &[PrPoint]) -> Result<Vec<PathBuf>, PlotError> {
     ensure_font()?;
     let answerable: Vec<&QueryOutcome> = outcomes.iter().filter(|o| o.has_positive).collect();
     let top1: Vec<f64> = answerable.iter().map(|o| o.top1_error_m).collect();
@@ -152,7 +152,7 @@ fn distance_scatter(path: &Path, answerable: &[&QueryOutcome]) -> Result<(), Plo
 
 /// A drive seen from above: the true trajectory in grey, ours as dots coloured by position error
 /// (green 0 m, through yellow, to red at `red_at_m` and beyond). `ours`: (x, y, error m).
-pub fn write_trajectory(
+pub(crate) fn write_trajectory(
     path: &Path,
     truth: &[(f64, f64)],
     ours: &[(f64, f64, f64)],

@@ -4,15 +4,15 @@ use crate::model::Descriptor;
 
 /// Retrieval quality over the queries that have a true match.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct RecallReport {
+pub(crate) struct RecallReport {
     /// Queries with at least one database entry within the positive threshold.
-    pub queries: usize,
+    pub(crate) queries: usize,
     /// Share of those whose nearest descriptor is a positive.
-    pub recall_at_1: f64,
+    pub(crate) recall_at_1: f64,
     /// Share of those with a positive among the nearest 1% (at least 1) of the database.
-    pub recall_at_1pct: f64,
+    pub(crate) recall_at_1pct: f64,
     /// How many entries "1%" is.
-    pub one_percent: usize,
+    pub(crate) one_percent: usize,
 }
 
 fn distance2(a: &[f64; 2], b: &[f64; 2]) -> f64 {
@@ -21,7 +21,7 @@ fn distance2(a: &[f64; 2], b: &[f64; 2]) -> f64 {
 
 /// Recall of database retrieval by Euclidean descriptor distance; positives lie within
 /// `positive_m` metres of the query position.
-pub fn recall(
+pub(crate) fn recall(
     db: &[Descriptor],
     db_positions: &[[f64; 2]],
     queries: &[Descriptor],

@@ -7,7 +7,7 @@ mod no_fix;
 mod resets;
 
 pub use no_fix::{NoFixCounts, NoFixReason};
-pub use resets::ResetCounter;
+pub(crate) use resets::ResetCounter;
 
 use serde::Serialize;
 
@@ -52,15 +52,15 @@ pub struct Match {
     /// Best registration score of the candidates (normalised cross-correlation, see
     /// [`crate::register`]), when registration ran: below the acceptance score the fix is the
     /// estimator's, without heading.
-    pub registration_score: Option<f64>,
+    pub(crate) registration_score: Option<f64>,
     /// Index of the top-1 map entry (after re-ranking by registration, the registered one).
-    pub top_entry: usize,
+    pub(crate) top_entry: usize,
     /// Its feature distance.
-    pub top_feature_distance: f64,
+    pub(crate) top_feature_distance: f64,
     /// References used.
-    pub references: usize,
+    pub(crate) references: usize,
     /// References whose feature distance saturated their mapping (clamped).
-    pub clamped: usize,
+    pub(crate) clamped: usize,
 }
 
 /// What the tracker adds to a fix.

@@ -28,24 +28,24 @@ pub enum NoFixReason {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct NoFixCounts {
     /// [`NoFixReason::SensorSilence`].
-    pub sensor_silence: u64,
+    pub(crate) sensor_silence: u64,
     /// [`NoFixReason::TooFewPoints`].
-    pub too_few_points: u64,
+    pub(crate) too_few_points: u64,
     /// [`NoFixReason::NotRecognised`].
-    pub not_recognised: u64,
+    pub(crate) not_recognised: u64,
     /// [`NoFixReason::Unregistered`].
-    pub unregistered: u64,
+    pub(crate) unregistered: u64,
     /// [`NoFixReason::NotLocalised`].
     pub not_localised: u64,
     /// [`NoFixReason::Solver`].
-    pub solver: u64,
+    pub(crate) solver: u64,
     /// [`NoFixReason::Model`]: inference failed or gave no valid descriptor (or the localizer was not set up for the step).
     pub model_error: u64,
 }
 
 impl NoFixCounts {
     /// Count one no-fix.
-    pub fn record(&mut self, reason: &NoFixReason) {
+    pub(crate) fn record(&mut self, reason: &NoFixReason) {
         let count = match reason {
             NoFixReason::SensorSilence => &mut self.sensor_silence,
             NoFixReason::TooFewPoints(_) => &mut self.too_few_points,

@@ -10,7 +10,7 @@ const JUMP_M: f64 = 5.0;
 /// `resets` changed); any other fix when it is more than 5 m from the last fix. The first fix after
 /// none is a jump too.
 #[derive(Debug, Clone, Default)]
-pub struct ResetCounter {
+pub(crate) struct ResetCounter {
     last: Option<[f64; 2]>,
     last_resets: Option<u8>,
     count: u8,
@@ -18,7 +18,7 @@ pub struct ResetCounter {
 
 impl ResetCounter {
     /// The counter after `fix` (a no-fix ends the current estimate).
-    pub fn update<E>(&mut self, fix: &Result<Fix, E>) -> u8 {
+    pub(crate) fn update<E>(&mut self, fix: &Result<Fix, E>) -> u8 {
         let Ok(f) = fix else {
             self.last = None;
             return self.count;

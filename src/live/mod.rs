@@ -11,7 +11,5 @@ mod stage;
 
 pub use outputs::{configured_sinks, dronecan_sink};
 pub use pipeline::{pipeline_from, Pipeline, RunError, RunReport};
-pub use queue::LatestQueue;
-pub use setup::{payload_source, SourceSetupError};
 pub use sink::{FixSink, JsonLines};
 pub use stage::{current_stage, Stage};

@@ -48,7 +48,7 @@ pub struct RunReport {
     /// Match-only fixes.
     pub fixes_match_only: u64,
     /// Tracking was on (`[track] enabled`).
-    pub tracking: bool,
+    pub(crate) tracking: bool,
     /// Fixes carried by the tracker (one per scan once localised).
     pub fixes_tracked: u64,
     /// What became of the global fixes offered to the tracker.
@@ -57,9 +57,9 @@ pub struct RunReport {
     /// the outputs meanwhile say `NotLocalised` or carry the tracked pose.
     pub global_failures: NoFixCounts,
     /// Median latency from a global fix's scan (its last packet) to its correction taking effect (ms).
-    pub global_latency_ms_median: f64,
+    pub(crate) global_latency_ms_median: f64,
     /// 99th percentile of that latency (ms).
-    pub global_latency_ms_p99: f64,
+    pub(crate) global_latency_ms_p99: f64,
     /// Re-localisations of the tracker (the reset counter's increments).
     pub relocalisations: u8,
     /// No-fix outputs.
@@ -69,23 +69,23 @@ pub struct RunReport {
     /// Scans dropped in front of the BEV, inference and estimate stages.
     pub dropped: [u64; 3],
     /// Median latency from a scan's last packet to its fix written by the last output (ms).
-    pub latency_ms_median: f64,
+    pub(crate) latency_ms_median: f64,
     /// 99th percentile of that latency (ms).
-    pub latency_ms_p99: f64,
+    pub(crate) latency_ms_p99: f64,
     /// Median latency of the first and of the last third of the fixes (ms): equal under steady load.
-    pub latency_ms_median_thirds: [f64; 2],
+    pub(crate) latency_ms_median_thirds: [f64; 2],
     /// Wall time of the run (s).
-    pub duration_s: f64,
+    pub(crate) duration_s: f64,
     /// Sink send failures.
     pub sink_errors: u64,
     /// Scans described after a newer one had gone out (parallel workers), dropped as stale.
-    pub out_of_order: u64,
+    pub(crate) out_of_order: u64,
     /// Silence periods of a live source (each one no-fix).
-    pub silences: u64,
+    pub(crate) silences: u64,
     /// Why the input failed (a capture that could not be read or held nothing usable, a socket
     /// error); `None` when it ended normally or the run was stopped. A run with an input error
     /// is a failed run.
-    pub input_error: Option<String>,
+    pub(crate) input_error: Option<String>,
 }
 
 struct Job<T> {

@@ -12,7 +12,7 @@ struct State<T> {
 }
 
 /// Drop-oldest queue with a fixed capacity.
-pub struct LatestQueue<T> {
+pub(crate) struct LatestQueue<T> {
     state: Mutex<State<T>>,
     ready: Condvar,
     capacity: usize,
@@ -20,7 +20,7 @@ pub struct LatestQueue<T> {
 
 impl<T> LatestQueue<T> {
     /// A queue holding at most `capacity` (>= 1) items.
-    pub fn new(capacity: usize) -> Self {
+    pub(crate) fn new(capacity: usize) -> Self {
         let capacity = capacity.max(1);
         LatestQueue {
             state: Mutex::new(State { items: VecDeque::with_capacity(capacity + 1), closed: false, dropped: 0 }),
@@ -34,7 +34,7 @@ impl<T> LatestQueue<T> {
     }
 
     /// Add an item; returns the item dropped to make room, if any.
-    pub fn push(&self, item: T) -> Option<T> {
+    pub(crate) fn push(&self, item: T) -> Option<T> {
         let mut s = self.lock();
         s.items.push_back(item);
         let dropped = if s.items.len() > self.capacity {
@@ -50,7 +50,7 @@ impl<T> LatestQueue<T> {
 
     /// Wait up to `timeout` for an item; `Err(())` once the queue is closed and empty.
     #[allow(clippy::result_unit_err)]
-    pub fn pop_timeout(&self, timeout: Duration) -> Result<Option<T>, ()> {
+    pub(crate) fn pop_timeout(&self, timeout: Duration) -> Result<Option<T>, ()> {
         let mut s = self.lock();
         loop {
             if let Some(item) = s.items.pop_front() {
@@ -68,13 +68,13 @@ impl<T> LatestQueue<T> {
     }
 
     /// No more items will come; consumers drain what is left, then see the end.
-    pub fn close(&self) {
+    pub(crate) fn close(&self) {
         self.lock().closed = true;
         self.ready.notify_all();
     }
 
     /// Items dropped so far.
-    pub fn dropped(&self) -> u64 {
+    pub(crate) fn dropped(&self) -> u64 {
         self.lock().dropped
     }
 }

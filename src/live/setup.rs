@@ -18,7 +18,7 @@ impl From<SourceError> for SourceSetupError {
 }
 
 /// The payload source a source section describes (live UDP, or a capture at its recorded pace).
-pub fn payload_source(
+pub(crate) fn payload_source(
     source: &SourceConfig,
     model: SensorModel,
 ) -> Result<Box<dyn PayloadSource + Send>, SourceSetupError> {

@@ -13,12 +13,12 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-pub use stages::{BevStage, DescribeStage, LocateStage, StageTimes, TrackStage, Tracked};
+pub(crate) use stages::{BevStage, DescribeStage, LocateStage, StageTimes, TrackStage, Tracked};
 
 use crate::bev::{BevImage, BevParams, BevProjector};
 use crate::config::{Config, MapConfig, ModelConfig, SensorConfig, TrackConfig};
 use crate::fix::{Fix, NoFixReason};
-use crate::locate::{EstimateParams, LocateTimes, Located, Locator, LocatorError, PoseParams};
+use crate::locate::{EstimateParams, Locator, LocatorError, PoseParams};
 use crate::map::{Map, MapError};
 use crate::model::{model_sha256, Descriptor, ModelError, ModelPlan, ModelSpec};
 use crate::register::Geometry;
@@ -54,7 +54,7 @@ pub enum SetupError {
 
 /// The identity of a model (ONNX file or split model folder) that maps and caches record: the one
 /// function every command uses.
-pub fn model_identity(path: &Path) -> Result<[u8; 32], SetupError> {
+pub(crate) fn model_identity(path: &Path) -> Result<[u8; 32], SetupError> {
     model_sha256(path).map_err(|e| {
         SetupError::Model(ModelError::Load { path: path.to_path_buf(), reason: format!("cannot read: {e}") })
     })
@@ -99,48 +99,48 @@ pub fn assembler(sensor: &SensorConfig) -> Result<ScanAssembler, SetupError> {
 
 /// What the localizer is made of: the configuration's sections it reads.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Sections {
+pub(crate) struct Sections {
     /// The projection (resolved from `[bev]` or stated with the input); `None`: the map's (images of
     /// unstated projection), or none at all for a localizer without a map that is given images.
-    pub bev: Option<BevParams>,
+    pub(crate) bev: Option<BevParams>,
     /// `[model]`.
-    pub model: ModelConfig,
+    pub(crate) model: ModelConfig,
     /// `[map]`; `None` for a localizer without a map (`map build`: projection and description).
-    pub map: Option<MapConfig>,
+    pub(crate) map: Option<MapConfig>,
     /// `[track]`.
-    pub track: TrackConfig,
+    pub(crate) track: TrackConfig,
     /// Where scans come from and how many points they hold at most.
-    pub scans: ScanShape,
+    pub(crate) scans: ScanShape,
 }
 
 /// The shape of the scans: how many points a buffer holds, how few a scan may have, and where a
 /// sweep starts.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ScanShape {
+pub(crate) struct ScanShape {
     /// Capacity of every point buffer.
-    pub max_points: usize,
+    pub(crate) max_points: usize,
     /// Fewest points a scan must have to be localised.
-    pub min_points: usize,
+    pub(crate) min_points: usize,
     /// Scans cut by the assembler at this encoder azimuth (degrees, `sensor.cut_deg`): the sweep
     /// starts there. `None`: recorded frames, whose sweep start is `track.sweep_start_deg`.
-    pub cut_deg: Option<f32>,
+    pub(crate) cut_deg: Option<f32>,
 }
 
 impl ScanShape {
     /// Scans assembled from the configured sensor.
-    pub fn of_sensor(sensor: &SensorConfig) -> Self {
+    pub(crate) fn of_sensor(sensor: &SensorConfig) -> Self {
         ScanShape { max_points: sensor.max_points(), min_points: sensor.min_points, cut_deg: Some(sensor.cut_deg) }
     }
 
     /// Recorded frames of at most `max_points` points (every frame is used).
-    pub fn recorded(max_points: usize) -> Self {
+    pub(crate) fn recorded(max_points: usize) -> Self {
         ScanShape { max_points, min_points: 0, cut_deg: None }
     }
 }
 
 impl Sections {
     /// The sections of a whole configuration.
-    pub fn of(config: &Config) -> Result<Self, SetupError> {
+    pub(crate) fn of(config: &Config) -> Result<Self, SetupError> {
         Ok(Sections {
             bev: Some(config.bev.resolve().map_err(|e| SetupError::Bev(e.to_string()))?),
             model: config.model.clone(),
@@ -153,7 +153,7 @@ impl Sections {
 
 /// Whether a setup loads the model for inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Inference {
+pub(crate) enum Inference {
     /// Load the plan: the localizer describes its scans.
     Load,
     /// Only the model's identity: descriptors come with the scans (the evaluation commands' cache).
@@ -164,7 +164,7 @@ pub enum Inference {
 
 /// The loaded model and map the sections name, checked against each other and the projection: the
 /// one place the localizer's stages are built.
-pub struct Setup {
+pub(crate) struct Setup {
     sections: Sections,
     bev: Option<BevParams>,
     plan: Option<ModelPlan>,
@@ -174,14 +174,14 @@ pub struct Setup {
 
 impl Setup {
     /// Everything a configuration names, the model loaded for inference.
-    pub fn load(config: &Config) -> Result<Self, SetupError> {
+    pub(crate) fn load(config: &Config) -> Result<Self, SetupError> {
         Setup::new(Sections::of(config)?, Inference::Load)
     }
 
     /// Load the model (once, optimised, unless `inference` is [`Inference::Cached`]), then the map,
     /// refusing a map made with another model or projection, or a projection whose image size the
     /// model does not take.
-    pub fn new(sections: Sections, inference: Inference) -> Result<Self, SetupError> {
+    pub(crate) fn new(sections: Sections, inference: Inference) -> Result<Self, SetupError> {
         let spec = sections.model.spec();
         let plan = match inference {
             Inference::Load => Some(ModelPlan::load(&sections.model.path, &spec)?),
@@ -226,12 +226,12 @@ impl Setup {
     }
 
     /// The sections it was built from.
-    pub fn sections(&self) -> &Sections {
+    pub(crate) fn sections(&self) -> &Sections {
         &self.sections
     }
 
     /// The loaded map.
-    pub fn map(&self) -> Option<&Arc<Map>> {
+    pub(crate) fn map(&self) -> Option<&Arc<Map>> {
         self.map.as_ref()
     }
 
@@ -241,7 +241,7 @@ impl Setup {
     }
 
     /// The projection of the scans' images (`None`: images of unstated projection, no map).
-    pub fn bev(&self) -> Option<&BevParams> {
+    pub(crate) fn bev(&self) -> Option<&BevParams> {
         self.bev.as_ref()
     }
 
@@ -250,12 +250,12 @@ impl Setup {
     }
 
     /// The model's settings.
-    pub fn spec(&self) -> ModelSpec {
+    pub(crate) fn spec(&self) -> ModelSpec {
         self.sections.model.spec()
     }
 
     /// A projection stage.
-    pub fn bev_stage(&self) -> Result<BevStage, SetupError> {
+    pub(crate) fn bev_stage(&self) -> Result<BevStage, SetupError> {
         let s = &self.sections;
         let projector = BevProjector::new(self.projection()?.clone(), s.scans.max_points)
             .map_err(|e| SetupError::Bev(e.to_string()))?;
@@ -263,13 +263,13 @@ impl Setup {
     }
 
     /// An inference stage with its own run state on the shared plan.
-    pub fn describe_stage(&self) -> Result<DescribeStage, SetupError> {
+    pub(crate) fn describe_stage(&self) -> Result<DescribeStage, SetupError> {
         let plan = self.plan.as_ref().ok_or(SetupError::Missing("the model was not loaded for inference"))?;
         Ok(DescribeStage { model: plan.instance()? })
     }
 
     /// A matching, estimation and registration stage with its scratch sized for the map.
-    pub fn locate_stage(&self) -> Result<LocateStage, SetupError> {
+    pub(crate) fn locate_stage(&self) -> Result<LocateStage, SetupError> {
         let (Some(map), Some(settings)) = (&self.map, &self.sections.map) else {
             return Err(SetupError::Missing("no map"));
         };
@@ -287,7 +287,7 @@ impl Setup {
     }
 
     /// The tracking stage of `[track]` (whether or not `track.enabled`).
-    pub fn track_stage(&self) -> Result<TrackStage, SetupError> {
+    pub(crate) fn track_stage(&self) -> Result<TrackStage, SetupError> {
         let s = &self.sections;
         let odometry = match s.scans.cut_deg {
             Some(cut) => s.track.odometry_for_cut(cut),
@@ -299,7 +299,7 @@ impl Setup {
 
     /// The stages for `run`'s threads: projection (and tracking, when enabled) on one, `workers`
     /// describers, and the locate stage.
-    pub fn stages(&self, workers: usize) -> Result<Stages, SetupError> {
+    pub(crate) fn stages(&self, workers: usize) -> Result<Stages, SetupError> {
         Ok(Stages {
             bev: self.bev_stage()?,
             track: self.tracking()?,
@@ -310,7 +310,7 @@ impl Setup {
 
     /// The localizer on one thread: the stages this setup can build (inference only when loaded, the
     /// global path only with a map, tracking when enabled).
-    pub fn localizer(&self) -> Result<Localizer, SetupError> {
+    pub(crate) fn localizer(&self) -> Result<Localizer, SetupError> {
         Ok(Localizer {
             bev: if self.bev.is_some() { Some(self.bev_stage()?) } else { None },
             track: self.tracking()?,
@@ -326,15 +326,15 @@ impl Setup {
 }
 
 /// The stages of [`Setup::stages`], for a caller that runs them on threads of its own.
-pub struct Stages {
+pub(crate) struct Stages {
     /// Projection.
-    pub bev: BevStage,
+    pub(crate) bev: BevStage,
     /// Tracking, when enabled.
-    pub track: Option<TrackStage>,
+    pub(crate) track: Option<TrackStage>,
     /// One describer per inference worker.
-    pub describe: Vec<DescribeStage>,
+    pub(crate) describe: Vec<DescribeStage>,
     /// Retrieval, estimation and registration.
-    pub locate: LocateStage,
+    pub(crate) locate: LocateStage,
 }
 
 /// A scan's data: its points, or (image-only sequences) its BEV image.
@@ -350,30 +350,30 @@ pub enum ScanData<'a> {
 #[derive(Clone, Copy)]
 pub struct Scan<'a> {
     /// Its sequence number.
-    pub index: u64,
+    pub(crate) index: u64,
     /// Its time by the source's clock (s).
-    pub time_s: f64,
+    pub(crate) time_s: f64,
     /// Its points or image.
-    pub data: ScanData<'a>,
+    pub(crate) data: ScanData<'a>,
     /// Its descriptor when the caller has it already (a cache); else the model computes it.
-    pub descriptor: Option<&'a Descriptor>,
+    pub(crate) descriptor: Option<&'a Descriptor>,
 }
 
 /// What one [`Localizer::step`] gave.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Step {
+pub(crate) struct Step {
     /// The fix the outputs get: tracked when tracking is on, else the global fix.
-    pub fix: Result<Fix, NoFixReason>,
+    pub(crate) fix: Result<Fix, NoFixReason>,
     /// The global path's result for this scan, when it ran.
-    pub global: Option<Result<Fix, NoFixReason>>,
+    pub(crate) global: Option<Result<Fix, NoFixReason>>,
     /// What the tracker made of that result (`None`: no tracking, or no registered pose).
-    pub outcome: Option<GlobalOutcome>,
+    pub(crate) outcome: Option<GlobalOutcome>,
     /// The tracker's view of the scan (odometry, breaks), when tracking is on.
-    pub tracked: Option<Tracked>,
+    pub(crate) tracked: Option<Tracked>,
 }
 
 /// The localizer's stages on one thread, with their buffers.
-pub struct Localizer {
+pub(crate) struct Localizer {
     bev: Option<BevStage>,
     track: Option<TrackStage>,
     describe: Option<DescribeStage>,
@@ -384,7 +384,7 @@ pub struct Localizer {
 impl Localizer {
     /// One scan through every stage, the global path included: projection, tracking, description,
     /// location, correction; each stage timed into `times`.
-    pub fn step(&mut self, scan: &Scan, times: &mut StageTimes) -> Step {
+    pub(crate) fn step(&mut self, scan: &Scan, times: &mut StageTimes) -> Step {
         *times = StageTimes::default();
         let t = Instant::now();
         let image = image(&mut self.bev, scan.data);
@@ -406,17 +406,17 @@ impl Localizer {
     }
 
     /// The BEV image of a scan: projected from its points (kept in the projection stage), or its own.
-    pub fn image<'a>(&'a mut self, data: ScanData<'a>) -> Result<&'a BevImage, NoFixReason> {
+    pub(crate) fn image<'a>(&'a mut self, data: ScanData<'a>) -> Result<&'a BevImage, NoFixReason> {
         image(&mut self.bev, data)
     }
 
     /// Track a scan's image without running the global path (which runs later, or elsewhere).
-    pub fn track(&mut self, scan: u64, time_s: f64, image: &BevImage) -> Option<Tracked> {
+    pub(crate) fn track(&mut self, scan: u64, time_s: f64, image: &BevImage) -> Option<Tracked> {
         self.track.as_mut().map(|track| track.track(scan, time_s, image))
     }
 
     /// The global path for one image: its descriptor (given, or from the model), then the map.
-    pub fn global(
+    pub(crate) fn global(
         &mut self,
         image: &BevImage,
         descriptor: Option<&Descriptor>,
@@ -425,23 +425,23 @@ impl Localizer {
         global(&mut self.describe, &mut self.locate, &mut self.descriptor, image, descriptor, times)
     }
 
-    /// Everything the locate stage found for an image and its descriptor (the evaluation commands).
-    pub fn locate_all(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Option<Located> {
-        self.locate.as_mut().map(|locate| locate.locate_all(image, descriptor, times))
-    }
-
     /// The locate stage's locator, for the evaluation commands that read its distances.
-    pub fn locator(&mut self) -> Option<&mut Locator> {
+    pub(crate) fn locator(&mut self) -> Option<&mut Locator> {
         self.locate.as_mut().map(|locate| &mut locate.locator)
     }
 
     /// Feed the global path's result for scan `scan` (taken at `time_s`) back to the tracker.
-    pub fn correct(&mut self, scan: u64, time_s: f64, global: &Result<Fix, NoFixReason>) -> Option<GlobalOutcome> {
+    pub(crate) fn correct(
+        &mut self,
+        scan: u64,
+        time_s: f64,
+        global: &Result<Fix, NoFixReason>,
+    ) -> Option<GlobalOutcome> {
         self.track.as_mut().and_then(|track| track.correct(scan, time_s, global))
     }
 
     /// The tracking stage, when tracking is on.
-    pub fn tracking(&self) -> Option<&TrackStage> {
+    pub(crate) fn tracking(&self) -> Option<&TrackStage> {
         self.track.as_ref()
     }
 }

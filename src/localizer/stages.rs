@@ -7,25 +7,25 @@ use std::time::Duration;
 use crate::bev::{BevImage, BevParams, BevProjector};
 use crate::fix::NoFixReason;
 use crate::fix::{Fix, FixQuality, TrackInfo};
-use crate::locate::{LocateTimes, Located, Locator};
+use crate::locate::{LocateTimes, Locator};
 use crate::model::{Descriptor, DescriptorModel};
 use crate::scan::Point;
 use crate::track::{GlobalFix, GlobalOutcome, Odom, TrackLost, Tracker};
 
 /// Points -> BEV image.
-pub struct BevStage {
+pub(crate) struct BevStage {
     pub(super) projector: BevProjector,
     pub(super) min_points: usize,
 }
 
 impl BevStage {
     /// The projection parameters.
-    pub fn params(&self) -> &BevParams {
+    pub(crate) fn params(&self) -> &BevParams {
         self.projector.params()
     }
 
     /// Project `points`; the image stays in the stage ([`BevStage::image`]).
-    pub fn project(&mut self, points: &[Point]) -> Result<&BevImage, NoFixReason> {
+    pub(crate) fn project(&mut self, points: &[Point]) -> Result<&BevImage, NoFixReason> {
         if points.len() < self.min_points {
             return Err(NoFixReason::TooFewPoints(points.len()));
         }
@@ -34,26 +34,26 @@ impl BevStage {
     }
 
     /// The last projected image.
-    pub fn image(&self) -> &BevImage {
+    pub(crate) fn image(&self) -> &BevImage {
         self.projector.image()
     }
 }
 
 /// BEV image -> descriptor (one per inference worker, all on one plan).
-pub struct DescribeStage {
+pub(crate) struct DescribeStage {
     pub(super) model: DescriptorModel,
 }
 
 impl DescribeStage {
     /// The descriptor of `image` into `out`; a failed inference or an output that is not a finite
     /// unit-norm descriptor is [`NoFixReason::Model`].
-    pub fn describe(&mut self, image: &BevImage, out: &mut Descriptor) -> Result<(), NoFixReason> {
+    pub(crate) fn describe(&mut self, image: &BevImage, out: &mut Descriptor) -> Result<(), NoFixReason> {
         self.model.describe_into(image, out).map_err(|e| NoFixReason::Model(e.to_string()))
     }
 }
 
 /// Image and descriptor -> global fix, against the map (retrieval, estimation, registration).
-pub struct LocateStage {
+pub(crate) struct LocateStage {
     pub(super) locator: Locator,
 }
 
@@ -67,28 +67,22 @@ impl LocateStage {
     ) -> Result<Fix, NoFixReason> {
         self.locator.locate(image, descriptor, times).map_err(NoFixReason::from)
     }
-
-    /// Everything the locator found for a scan (the estimator's fix and the best registration too),
-    /// for the evaluation commands.
-    pub fn locate_all(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Located {
-        self.locator.locate_all(image, descriptor, times)
-    }
 }
 
 /// What tracking one scan gave.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tracked {
     /// The tracked fix, or why there is none.
-    pub fix: Result<Fix, NoFixReason>,
+    pub(crate) fix: Result<Fix, NoFixReason>,
     /// The scan's odometry (None when the image was unusable).
     pub odom: Option<Odom>,
     /// Why tracking broke at this scan.
-    pub lost: Option<TrackLost>,
+    pub(crate) lost: Option<TrackLost>,
 }
 
 /// Every scan through the odometry; global fixes correct it ([`TrackStage::correct`], the one
 /// function the global path's results come back through).
-pub struct TrackStage {
+pub(crate) struct TrackStage {
     pub(super) tracker: Tracker,
     /// The scan and time of the global fix last applied.
     pub(super) corrected: Option<(u64, f64)>,
@@ -99,14 +93,14 @@ pub struct TrackStage {
 impl TrackStage {
     /// Track scan number `scan`, taken at `time_s` (the scans' own clock): its fix from the
     /// corrections applied so far.
-    pub fn track(&mut self, scan: u64, time_s: f64, image: &BevImage) -> Tracked {
+    pub(crate) fn track(&mut self, scan: u64, time_s: f64, image: &BevImage) -> Tracked {
         let tracked = self.tracker.scan(scan, time_s, image);
         self.last = tracked.odom.map(|o| (o, time_s));
         Tracked { fix: self.fix(), odom: tracked.odom, lost: tracked.lost }
     }
 
     /// The fix of the last tracked scan under the corrections applied now.
-    pub fn fix(&self) -> Result<Fix, NoFixReason> {
+    pub(crate) fn fix(&self) -> Result<Fix, NoFixReason> {
         let (odom, time_s) = self.last.as_ref().ok_or(NoFixReason::NotLocalised)?;
         let m = self.tracker.map_pose(odom).ok_or(NoFixReason::NotLocalised)?;
         let corrected_at = self.corrected.map_or(*time_s, |(_, t)| t);
@@ -131,7 +125,12 @@ impl TrackStage {
 
     /// Offer the global path's result for scan `scan`, taken at `time_s`: `None` when it holds no
     /// registered pose (nothing to correct with), else what the tracker made of it.
-    pub fn correct(&mut self, scan: u64, time_s: f64, global: &Result<Fix, NoFixReason>) -> Option<GlobalOutcome> {
+    pub(crate) fn correct(
+        &mut self,
+        scan: u64,
+        time_s: f64,
+        global: &Result<Fix, NoFixReason>,
+    ) -> Option<GlobalOutcome> {
         let fix = GlobalFix::registered(scan, global.as_ref().ok()?)?;
         let outcome = self.tracker.global(&fix);
         if outcome.corrected() {
@@ -141,26 +140,26 @@ impl TrackStage {
     }
 
     /// The next scan starts a new track whatever its timestamp says (the caller knows of a gap).
-    pub fn break_track(&mut self) {
+    pub(crate) fn break_track(&mut self) {
         self.tracker.reset_odometry();
         self.last = None;
     }
 
     /// Re-localisations so far.
-    pub fn resets(&self) -> u8 {
+    pub(crate) fn resets(&self) -> u8 {
         self.tracker.resets()
     }
 }
 
 /// Time spent in each stage of one [`super::Localizer::step`].
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct StageTimes {
+pub(crate) struct StageTimes {
     /// Projection.
-    pub bev: Duration,
+    pub(crate) bev: Duration,
     /// Tracking.
-    pub track: Duration,
+    pub(crate) track: Duration,
     /// Inference.
-    pub inference: Duration,
+    pub(crate) inference: Duration,
     /// Retrieval, estimation and registration.
-    pub locate: LocateTimes,
+    pub(crate) locate: LocateTimes,
 }

@@ -8,9 +8,9 @@ use crate::map::{Map, MapQuery};
 #[derive(Debug, Clone, PartialEq)]
 pub struct EstimateParams {
     /// Largest accepted top-1 feature distance (the loop-closure acceptance threshold).
-    pub accept_feature_distance: f64,
+    pub(crate) accept_feature_distance: f64,
     /// Standard deviation reported for a match-only fix (m).
-    pub match_only_sigma_m: f64,
+    pub(crate) match_only_sigma_m: f64,
 }
 
 impl EstimateParams {
@@ -49,13 +49,13 @@ pub enum NoFix {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reference {
     /// Map entry index.
-    pub entry: usize,
+    pub(crate) entry: usize,
     /// Its planar position.
-    pub position: [f64; 2],
+    pub(crate) position: [f64; 2],
     /// Recovered geometric distance to the query (m).
-    pub distance_m: f64,
+    pub(crate) distance_m: f64,
     /// True when the feature distance saturated the entry's mapping.
-    pub clamped: bool,
+    pub(crate) clamped: bool,
 }
 
 /// Work buffers of the estimator, sized for a map once so that estimating allocates nothing.
@@ -77,7 +77,7 @@ impl Scratch {
     }
 
     /// Squared feature distances of the last query to every entry.
-    pub fn distances(&self) -> &[f32] {
+    pub(crate) fn distances(&self) -> &[f32] {
         &self.distances
     }
 }

@@ -14,43 +14,43 @@ use crate::register::{Geometry, Pose2, Prepared, RegisterConfig, Registrar, Regi
 
 /// Registration settings of the locate stage.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PoseParams {
+pub(crate) struct PoseParams {
     /// Entries (best by descriptor distance) registered per scan; 0 turns registration off.
-    pub top_k: usize,
+    pub(crate) top_k: usize,
     /// Lowest registration score accepted as a pose.
-    pub accept_score: f64,
+    pub(crate) accept_score: f64,
     /// With registration on, the estimator's position (no heading) stands in for a failed
     /// registration only when the top-1 feature distance is at most this.
-    pub unregistered_feature_distance: f64,
+    pub(crate) unregistered_feature_distance: f64,
     /// Half side of the translation window searched around each entry, and the radius around an
     /// entry within which a registration is taken (m): the map's reference radius.
-    pub window_m: f64,
+    pub(crate) window_m: f64,
 }
 
 /// Time spent per part of one [`Locator::locate`].
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct LocateTimes {
+pub(crate) struct LocateTimes {
     /// Distances to every entry and the top-1.
-    pub retrieve: Duration,
+    pub(crate) retrieve: Duration,
     /// References and trilateration.
-    pub estimate: Duration,
+    pub(crate) estimate: Duration,
     /// Registration of the top-k entries.
-    pub register: Duration,
+    pub(crate) register: Duration,
 }
 
 /// What [`Locator::locate_all`] found.
 #[derive(Debug, Clone)]
-pub struct Located {
+pub(crate) struct Located {
     /// The fix: registered when the best registration is accepted, else the estimator's.
-    pub fix: Result<Fix, NoFix>,
+    pub(crate) fix: Result<Fix, NoFix>,
     /// The paper estimator's fix.
-    pub estimated: Result<Fix, NoFix>,
+    pub(crate) estimated: Result<Fix, NoFix>,
     /// The best registration of the top-k entries and its entry, accepted or not.
-    pub registration: Option<(usize, Registration)>,
+    pub(crate) registration: Option<(usize, Registration)>,
 }
 
 /// Retrieval, estimation and registration against one map, with every buffer made at start.
-pub struct Locator {
+pub(crate) struct Locator {
     map: Arc<Map>,
     params: EstimateParams,
     pose: PoseParams,
@@ -77,7 +77,7 @@ pub struct LocatorError(String);
 
 impl Locator {
     /// A locator for `map` whose images were made with `projection`.
-    pub fn new(
+    pub(crate) fn new(
         map: Arc<Map>,
         projection: &BevParams,
         params: EstimateParams,
@@ -116,7 +116,7 @@ impl Locator {
     }
 
     /// The map.
-    pub fn map(&self) -> &Map {
+    pub(crate) fn map(&self) -> &Map {
         &self.map
     }
 
@@ -126,13 +126,13 @@ impl Locator {
     }
 
     /// Squared feature distances of the last query to every entry.
-    pub fn distances(&self) -> &[f32] {
+    pub(crate) fn distances(&self) -> &[f32] {
         self.scratch.distances()
     }
 
     /// As [`Locator::locate`], with the estimator's fix and the best registration beside the fix
     /// (for evaluation).
-    pub fn locate_all(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Located {
+    pub(crate) fn locate_all(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Located {
         *times = LocateTimes::default();
         let t = Instant::now();
         let retrieved = retrieve(&self.map, descriptor, &mut self.scratch);

@@ -6,5 +6,5 @@ mod locator;
 mod trilaterate;
 
 pub use estimate::{estimate, locate, references, retrieve, EstimateParams, NoFix, Reference, Scratch};
-pub use locator::{LocateTimes, Located, Locator, LocatorError, PoseParams};
-pub use trilaterate::{trilaterate, Solution, SolveError};
+pub(crate) use locator::{LocateTimes, Locator, LocatorError, PoseParams};
+pub use trilaterate::SolveError;

@@ -9,15 +9,15 @@ use nalgebra::{Matrix2, Vector2};
 
 /// A solved position with its covariance.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Solution {
+pub(crate) struct Solution {
     /// Estimated planar position.
-    pub position: [f64; 2],
+    pub(crate) position: [f64; 2],
     /// Covariance of the position (m^2), from the residual variance and the normal matrix.
-    pub covariance: [[f64; 2]; 2],
+    pub(crate) covariance: [[f64; 2]; 2],
     /// Root mean square of the distance residuals (m).
-    pub rms_m: f64,
+    pub(crate) rms_m: f64,
     /// Gauss-Newton iterations used.
-    pub iterations: usize,
+    pub(crate) iterations: usize,
 }
 
 /// Why trilateration gave no solution.
@@ -39,7 +39,7 @@ const STEP_TOLERANCE_M: f64 = 1e-4;
 /// Floor of the per-axis standard deviation reported (m).
 const MIN_SIGMA_M: f64 = 0.05;
 /// Weight of the pull towards the start point, relative to one distance residual.
-pub const PRIOR_WEIGHT: f64 = 1e-4;
+pub(crate) const PRIOR_WEIGHT: f64 = 1e-4;
 
 fn cost(t: &Vector2<f64>, start: &Vector2<f64>, refs: &[([f64; 2], f64)]) -> f64 {
     let data: f64 = refs.iter().map(|(p, d)| ((t - Vector2::from(*p)).norm() - d).powi(2)).sum();
@@ -47,7 +47,7 @@ fn cost(t: &Vector2<f64>, start: &Vector2<f64>, refs: &[([f64; 2], f64)]) -> f64
 }
 
 /// Solve from `start` for references (position, recovered distance).
-pub fn trilaterate(refs: &[([f64; 2], f64)], start: [f64; 2]) -> Result<Solution, SolveError> {
+pub(crate) fn trilaterate(refs: &[([f64; 2], f64)], start: [f64; 2]) -> Result<Solution, SolveError> {
     if refs.len() < 3 {
         return Err(SolveError::TooFewReferences(refs.len()));
     }

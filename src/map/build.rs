@@ -12,7 +12,7 @@ use crate::bev::{BevImage, BevParams};
 use crate::model::Descriptor;
 
 /// Neighbours (in space) of an entry whose distances feed its mapping fit.
-pub const FIT_RADIUS_M: f64 = 50.0;
+pub(crate) const FIT_RADIUS_M: f64 = 50.0;
 /// Most pairs of the pooled global fit.
 const GLOBAL_PAIRS: usize = 20_000;
 
@@ -48,11 +48,11 @@ pub struct BuildInput<'a> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct BuildReport {
     /// Entries whose own fit failed and that use the global mapping.
-    pub fallbacks: usize,
+    pub(crate) fallbacks: usize,
     /// The global mapping.
-    pub global: DistanceMapping,
+    pub(crate) global: DistanceMapping,
     /// Share of the descriptors' variance the projection keeps (with `dims`).
-    pub retained_variance: Option<f32>,
+    pub(crate) retained_variance: Option<f32>,
 }
 
 fn planar(a: &[f64; 2], b: &[f64; 2]) -> f64 {

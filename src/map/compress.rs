@@ -23,7 +23,7 @@ use crate::model::Descriptor;
 /// KITTIRot 00, 06 (docs/map.md).
 pub const DEFAULT_DIMS: usize = 64;
 /// Passes of the subspace iteration.
-pub const POWER_ITERATIONS: usize = 4;
+pub(crate) const POWER_ITERATIONS: usize = 4;
 /// Extra axes carried through the iteration beyond the ones kept (sharpens the leading ones).
 const OVERSAMPLE: usize = 16;
 /// Seed of the random start: a map build is reproducible.
@@ -39,7 +39,7 @@ pub struct Compression {
     /// Length of the output.
     pub(super) dims: u32,
     /// Share of the fitted descriptors' variance the kept axes hold.
-    pub retained_variance: f32,
+    pub(crate) retained_variance: f32,
 }
 
 /// Why a projection could not be fitted.
@@ -67,7 +67,7 @@ pub enum CompressError {
 
 impl Compression {
     /// Fit `dims` principal axes to `descriptors` (all of one length).
-    pub fn fit(descriptors: &[Descriptor], dims: usize) -> Result<Self, CompressError> {
+    pub(crate) fn fit(descriptors: &[Descriptor], dims: usize) -> Result<Self, CompressError> {
         let n = descriptors.len();
         let f = descriptors.first().map_or(0, |d| d.values().len());
         if dims == 0 || f == 0 {
@@ -133,22 +133,22 @@ impl Compression {
     }
 
     /// Length of the input (the model's descriptor).
-    pub fn input_dim(&self) -> usize {
+    pub(crate) fn input_dim(&self) -> usize {
         self.mean.len()
     }
 
     /// Length of the output.
-    pub fn dims(&self) -> usize {
+    pub(crate) fn dims(&self) -> usize {
         self.dims as usize
     }
 
     /// Bytes the projection takes (it is stored once per map).
-    pub fn bytes(&self) -> usize {
+    pub(crate) fn bytes(&self) -> usize {
         4 * (self.mean.len() + self.axes.len())
     }
 
     /// True when the sizes agree and every value is finite.
-    pub fn is_consistent(&self) -> bool {
+    pub(crate) fn is_consistent(&self) -> bool {
         let (d, f) = (self.dims(), self.input_dim());
         d > 0
             && f > 0
@@ -162,7 +162,7 @@ impl Compression {
     /// sized) and return its residual (the squared length outside the axes, at least 0). The sums run
     /// in a fixed order, so the result is the same on every CPU. An input of another length gives an
     /// empty `out`.
-    pub fn project(&self, input: &[f32], out: &mut Vec<f32>) -> f32 {
+    pub(crate) fn project(&self, input: &[f32], out: &mut Vec<f32>) -> f32 {
         let f = self.input_dim();
         out.clear();
         if input.len() != f {

@@ -21,7 +21,7 @@ pub enum Encoding {
 
 impl Encoding {
     /// Parse `f32`, `f16` or `int8`.
-    pub fn parse(s: &str) -> Option<Self> {
+    pub(crate) fn parse(s: &str) -> Option<Self> {
         match s {
             "f32" => Some(Encoding::F32),
             "f16" => Some(Encoding::F16),
@@ -31,7 +31,7 @@ impl Encoding {
     }
 
     /// The name `parse` accepts.
-    pub fn name(&self) -> &'static str {
+    pub(crate) fn name(&self) -> &'static str {
         match self {
             Encoding::F32 => "f32",
             Encoding::F16 => "f16",
@@ -58,7 +58,7 @@ pub enum EncodedDescriptors {
 
 impl EncodedDescriptors {
     /// Encode descriptors of equal length `dim`.
-    pub fn encode(descriptors: &[Descriptor], encoding: Encoding) -> Self {
+    pub(crate) fn encode(descriptors: &[Descriptor], encoding: Encoding) -> Self {
         let flat = descriptors.iter().flat_map(|d| d.values().iter().copied());
         match encoding {
             Encoding::F32 => EncodedDescriptors::F32(flat.collect()),
@@ -78,7 +78,7 @@ impl EncodedDescriptors {
     }
 
     /// The encoding.
-    pub fn encoding(&self) -> Encoding {
+    pub(crate) fn encoding(&self) -> Encoding {
         match self {
             EncodedDescriptors::F32(_) => Encoding::F32,
             EncodedDescriptors::F16(_) => Encoding::F16,
@@ -87,7 +87,7 @@ impl EncodedDescriptors {
     }
 
     /// Number of stored values.
-    pub fn values(&self) -> usize {
+    pub(crate) fn values(&self) -> usize {
         match self {
             EncodedDescriptors::F32(v) => v.len(),
             EncodedDescriptors::F16(v) => v.len() / 2,
@@ -96,7 +96,7 @@ impl EncodedDescriptors {
     }
 
     /// Bytes the descriptors take in memory (and about as many in the file).
-    pub fn bytes(&self) -> usize {
+    pub(crate) fn bytes(&self) -> usize {
         match self {
             EncodedDescriptors::F32(v) => v.len() * 4,
             EncodedDescriptors::F16(v) => v.len(),
@@ -105,7 +105,7 @@ impl EncodedDescriptors {
     }
 
     /// True when the layout holds `entries` descriptors of `dim` values and every value is finite.
-    pub fn is_consistent(&self, entries: usize, dim: usize) -> bool {
+    pub(crate) fn is_consistent(&self, entries: usize, dim: usize) -> bool {
         let sized = self.values() == entries * dim;
         match self {
             EncodedDescriptors::F32(v) => sized && v.iter().all(|x| x.is_finite()),
@@ -118,7 +118,7 @@ impl EncodedDescriptors {
 
     /// Squared Euclidean distance from `query` to every entry, written into `out` (resized once);
     /// `quantised` is the int8 kernel's reusable copy of the query.
-    pub fn distances_squared(&self, query: &[f32], quantised: &mut QuantisedQuery, out: &mut Vec<f32>) {
+    pub(crate) fn distances_squared(&self, query: &[f32], quantised: &mut QuantisedQuery, out: &mut Vec<f32>) {
         let dim = query.len();
         let entries = self.values().checked_div(dim).unwrap_or(0);
         out.resize(entries, 0.0);
@@ -141,7 +141,7 @@ impl EncodedDescriptors {
     }
 
     /// Bytes a value takes in the file.
-    pub fn value_bytes(encoding: Encoding) -> usize {
+    pub(crate) fn value_bytes(encoding: Encoding) -> usize {
         match encoding {
             Encoding::F32 => 4,
             Encoding::F16 => 2,

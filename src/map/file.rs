@@ -46,7 +46,7 @@ pub struct GeodeticOrigin {
 
 impl GeodeticOrigin {
     /// Latitude and longitude on the globe, altitude and heading finite.
-    pub fn is_valid(&self) -> bool {
+    pub(crate) fn is_valid(&self) -> bool {
         self.lat_deg.abs() <= 90.0
             && self.lon_deg.abs() <= 180.0
             && self.alt_m.is_finite()
@@ -62,40 +62,40 @@ pub struct MapHeader {
     /// Length of the model's descriptor (a query's).
     pub descriptor_dim: u32,
     /// Descriptor encoding.
-    pub encoding: Encoding,
+    pub(crate) encoding: Encoding,
     /// The projection the stored descriptors went through (`None`: stored as the model gives them).
     pub compression: Option<Compression>,
     /// The projection the entries' BEV images were made with; `None` for BEV images whose
     /// projection was not stated at build time.
     pub projection: Option<BevParams>,
     /// Name of the map frame.
-    pub frame: String,
+    pub(crate) frame: String,
     /// Optional tie of the map frame to WGS84.
     pub origin: Option<GeodeticOrigin>,
     /// The estimator's reference radius (m): the entries within it of the top match are its
     /// references (their neighbourhoods are computed once at load).
-    pub reference_radius_m: f64,
+    pub(crate) reference_radius_m: f64,
     /// Mapping used for entries whose own fit failed.
-    pub fallback_mapping: DistanceMapping,
+    pub(crate) fallback_mapping: DistanceMapping,
     /// Free text: the tool and inputs that built the map.
-    pub built_by: String,
+    pub(crate) built_by: String,
 }
 
 /// One place of the map.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapEntry {
     /// Position in the map frame (m).
-    pub x: f64,
+    pub(crate) x: f64,
     /// Position in the map frame (m).
-    pub y: f64,
+    pub(crate) y: f64,
     /// Height, when known (m).
-    pub z: Option<f64>,
+    pub(crate) z: Option<f64>,
     /// Heading, when known (rad).
-    pub yaw: Option<f64>,
+    pub(crate) yaw: Option<f64>,
     /// This entry's feature-to-geometric distance mapping.
     pub mapping: DistanceMapping,
     /// True when `mapping` is the global fallback.
-    pub fallback: bool,
+    pub(crate) fallback: bool,
 }
 
 impl MapHeader {
@@ -411,7 +411,7 @@ impl MapBody {
     }
 
     /// Check the content is self-consistent (sizes, finite values, valid mappings).
-    pub fn validate(&self) -> Result<(), String> {
+    pub(crate) fn validate(&self) -> Result<(), String> {
         let dim = self.header.stored_dim();
         if dim == 0 || self.header.descriptor_dim == 0 {
             return Err("descriptor length is zero".into());
@@ -481,7 +481,7 @@ pub struct PendingMap {
 impl PendingMap {
     /// Create the temporary file: fails at once when `path` cannot be written (no such folder, no
     /// permission, a folder of that name), before any work is done for it.
-    pub fn create(path: &Path) -> Result<Self, MapError> {
+    pub(crate) fn create(path: &Path) -> Result<Self, MapError> {
         let io = |source| MapError::Io { path: path.display().to_string(), source };
         if path.is_dir() {
             return Err(io(std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a folder")));
@@ -496,7 +496,7 @@ impl PendingMap {
     }
 
     /// Write `body`, sync it and rename it over the target.
-    pub fn commit(mut self, body: &MapBody) -> Result<(), MapError> {
+    pub(crate) fn commit(mut self, body: &MapBody) -> Result<(), MapError> {
         let name = self.path.display().to_string();
         let named = |e: MapError| match e {
             MapError::Io { source, .. } => MapError::Io { path: name.clone(), source },

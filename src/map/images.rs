@@ -99,7 +99,7 @@ fn decode(bytes: &[u8], side: usize, out: &mut [u8]) -> Result<(), ImageStreamEr
 
 /// Encodes images one at a time ([`EntryImages::builder`]).
 #[derive(Debug)]
-pub struct ImagesBuilder {
+pub(crate) struct ImagesBuilder {
     side: usize,
     offsets: Vec<u64>,
     bytes: Vec<u8>,
@@ -107,7 +107,7 @@ pub struct ImagesBuilder {
 
 impl ImagesBuilder {
     /// Append one image; false (and nothing appended) when it is not `side` x `side`.
-    pub fn push(&mut self, image: &BevImage) -> bool {
+    pub(crate) fn push(&mut self, image: &BevImage) -> bool {
         if image.height() != self.side || image.width() != self.side {
             return false;
         }
@@ -126,19 +126,19 @@ impl ImagesBuilder {
     }
 
     /// The encoded images.
-    pub fn finish(self) -> EntryImages {
+    pub(crate) fn finish(self) -> EntryImages {
         EntryImages { side: self.side as u32, offsets: self.offsets, store: Store::Memory(self.bytes) }
     }
 }
 
 impl EntryImages {
     /// An empty set of `side` x `side` images to append to.
-    pub fn builder(side: usize) -> ImagesBuilder {
+    pub(crate) fn builder(side: usize) -> ImagesBuilder {
         ImagesBuilder { side, offsets: vec![0], bytes: Vec::new() }
     }
 
     /// Encode square images of one size (`None` when they differ in size or there are none).
-    pub fn encode<'a>(images: impl IntoIterator<Item = &'a BevImage>) -> Option<Self> {
+    pub(crate) fn encode<'a>(images: impl IntoIterator<Item = &'a BevImage>) -> Option<Self> {
         let mut images = images.into_iter().peekable();
         let side = images.peek()?.height();
         let mut builder = EntryImages::builder(side);
@@ -187,7 +187,7 @@ impl EntryImages {
     }
 
     /// Number of images.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.offsets.len().saturating_sub(1)
     }
 
@@ -197,7 +197,7 @@ impl EntryImages {
     }
 
     /// Stored bytes of all images (with their offsets).
-    pub fn bytes(&self) -> usize {
+    pub(crate) fn bytes(&self) -> usize {
         self.stream_len() as usize + 8 * self.offsets.len()
     }
 
@@ -258,7 +258,7 @@ impl EntryImages {
 
     /// Check that there are `entries` streams and that each decodes within its image (images in
     /// memory; a file's are checked as it is read).
-    pub fn validate(&self, entries: usize) -> Result<(), String> {
+    pub(crate) fn validate(&self, entries: usize) -> Result<(), String> {
         self.validate_layout(entries)?;
         let Store::Memory(bytes) = &self.store else { return Ok(()) };
         let mut scratch = vec![0u8; self.side() * self.side()];
@@ -271,7 +271,7 @@ impl EntryImages {
 }
 
 /// Check that one stream decodes within a `side` x `side` image (`scratch`: that many cells).
-pub fn check_stream(bytes: &[u8], side: usize, scratch: &mut [u8]) -> Result<(), ImageStreamError> {
+pub(crate) fn check_stream(bytes: &[u8], side: usize, scratch: &mut [u8]) -> Result<(), ImageStreamError> {
     decode(bytes, side, scratch)
 }
 

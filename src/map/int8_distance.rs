@@ -11,11 +11,11 @@
 const BLOCK: usize = 256;
 /// From this many stored values on, the rows are split over rayon's threads (all cores); each row's
 /// distance is computed the same way wherever it runs.
-pub const PARALLEL_MIN_VALUES: usize = 1 << 21;
+pub(crate) const PARALLEL_MIN_VALUES: usize = 1 << 21;
 
 /// A query descriptor quantised for the kernel; reuse it between queries (no allocation once sized).
 #[derive(Debug, Default, Clone)]
-pub struct QuantisedQuery {
+pub(crate) struct QuantisedQuery {
     codes: Vec<i16>,
     scale: f64,
     norm_squared: f64,
@@ -23,12 +23,12 @@ pub struct QuantisedQuery {
 
 impl QuantisedQuery {
     /// Buffers for queries of `dim` values.
-    pub fn with_dim(dim: usize) -> Self {
+    pub(crate) fn with_dim(dim: usize) -> Self {
         QuantisedQuery { codes: Vec::with_capacity(dim), scale: 1.0, norm_squared: 0.0 }
     }
 
     /// Quantise `query` into the buffers of `self`.
-    pub fn set(&mut self, query: &[f32]) {
+    pub(crate) fn set(&mut self, query: &[f32]) {
         let peak = query.iter().fold(0f32, |m, v| m.max(v.abs()));
         self.scale = if peak > 0.0 { peak as f64 / 32767.0 } else { 1.0 };
         self.norm_squared = query.iter().map(|&v| (v as f64) * (v as f64)).sum();
@@ -40,7 +40,7 @@ impl QuantisedQuery {
 
 /// Squared distances from `query` to every row of `codes` (rows of `query`'s length, one scale each);
 /// a large map's rows are split over all cores.
-pub fn distances_squared(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
+pub(crate) fn distances_squared(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
     use rayon::prelude::*;
     let dim = query.codes.len().max(1);
     let threads = rayon::current_num_threads();
@@ -55,7 +55,7 @@ pub fn distances_squared(query: &QuantisedQuery, codes: &[i8], scales: &[f32], o
 }
 
 /// [`distances_squared`] on the calling thread.
-pub fn distances_one_thread(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
+pub(crate) fn distances_one_thread(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -76,7 +76,7 @@ unsafe fn distances_avx2(query: &QuantisedQuery, codes: &[i8], scales: &[f32], o
 }
 
 /// The kernel for the build's baseline instruction set.
-pub fn distances_portable(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
+pub(crate) fn distances_portable(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
     rows(query, codes, scales, out, sums);
 }
 

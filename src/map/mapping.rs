@@ -18,9 +18,9 @@ pub struct DistanceMapping {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Recovered {
     /// Geometric distance in metres.
-    pub distance_m: f64,
+    pub(crate) distance_m: f64,
     /// True when the feature distance was at or above alpha and had to be clamped.
-    pub clamped: bool,
+    pub(crate) clamped: bool,
 }
 
 /// Why a fit was refused.
@@ -35,7 +35,7 @@ pub enum FitError {
 }
 
 /// Fewest (geometric, feature) pairs a fit accepts.
-pub const MIN_PAIRS: usize = 8;
+pub(crate) const MIN_PAIRS: usize = 8;
 /// Feature distances within this fraction below alpha count as saturated when inverting.
 const CLAMP_FRACTION: f64 = 1e-3;
 
@@ -46,7 +46,7 @@ impl DistanceMapping {
     }
 
     /// Invert: the geometric distance of a feature distance, clamped below alpha.
-    pub fn geometric_distance(&self, feature: f64) -> Recovered {
+    pub(crate) fn geometric_distance(&self, feature: f64) -> Recovered {
         let ceiling = self.alpha * (1.0 - CLAMP_FRACTION);
         let clamped = feature >= ceiling;
         let y = feature.clamp(0.0, ceiling);
@@ -55,13 +55,13 @@ impl DistanceMapping {
     }
 
     /// True when all parameters are finite and positive.
-    pub fn is_valid(&self) -> bool {
+    pub(crate) fn is_valid(&self) -> bool {
         [self.alpha, self.beta, self.gamma].iter().all(|v| v.is_finite() && *v > 0.0)
     }
 
     /// Robust Levenberg-Marquardt fit (Cauchy weights, iteratively re-weighted) to
     /// (geometric, feature) distance pairs. Parameters are fitted in log space, so they stay positive.
-    pub fn fit(pairs: &[(f64, f64)]) -> Result<Self, FitError> {
+    pub(crate) fn fit(pairs: &[(f64, f64)]) -> Result<Self, FitError> {
         let usable: Vec<(f64, f64)> =
             pairs.iter().copied().filter(|(g, f)| g.is_finite() && f.is_finite() && *g >= 0.0 && *f >= 0.0).collect();
         if usable.len() < MIN_PAIRS {

@@ -14,8 +14,8 @@ pub use build::{build_map, BuildInput, BuildReport};
 pub use compress::{CompressError, Compression, DEFAULT_DIMS};
 pub use encoding::{EncodedDescriptors, Encoding};
 pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, PendingMap, FORMAT_VERSION, MAGIC};
-pub use images::{EntryImages, ImageStreamError, ImagesBuilder};
-pub use int8_distance::QuantisedQuery;
+pub(crate) use images::EntryImages;
+pub(crate) use int8_distance::QuantisedQuery;
 pub use mapping::{DistanceMapping, FitError, Recovered};
 
 use std::path::Path;
@@ -82,7 +82,7 @@ impl Map {
     }
 
     /// The estimator's reference radius (m), the one setting of it: chosen at `map build`.
-    pub fn reference_radius_m(&self) -> f64 {
+    pub(crate) fn reference_radius_m(&self) -> f64 {
         self.body.header.reference_radius_m
     }
 
@@ -100,13 +100,13 @@ impl Map {
     }
 
     /// Entries within the reference radius of entry `i` (itself included).
-    pub fn neighbours(&self, i: usize) -> &[u32] {
+    pub(crate) fn neighbours(&self, i: usize) -> &[u32] {
         let n = &self.neighbourhoods;
         &n.items[n.offsets[i] as usize..n.offsets[i + 1] as usize]
     }
 
     /// The largest neighbourhood.
-    pub fn max_neighbours(&self) -> usize {
+    pub(crate) fn max_neighbours(&self) -> usize {
         self.neighbourhoods.offsets.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0)
     }
 
@@ -121,7 +121,7 @@ impl Map {
     }
 
     /// Encoded descriptors.
-    pub fn descriptors(&self) -> &EncodedDescriptors {
+    pub(crate) fn descriptors(&self) -> &EncodedDescriptors {
         &self.body.descriptors
     }
 
@@ -136,7 +136,7 @@ impl Map {
     }
 
     /// Indices of the entries within `radius_m` of `position`.
-    pub fn within(&self, position: [f64; 2], radius_m: f64) -> Vec<usize> {
+    pub(crate) fn within(&self, position: [f64; 2], radius_m: f64) -> Vec<usize> {
         self.tree
             .query(&position)
             .within::<SquaredEuclidean<f64>>(radius_m * radius_m)

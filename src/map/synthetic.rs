@@ -21,16 +21,16 @@ use crate::bev::{BevImage, BevParams};
 use crate::model::Descriptor;
 
 /// Distance between consecutive entries (m).
-pub const SPACING_M: f64 = 2.0;
+pub(crate) const SPACING_M: f64 = 2.0;
 /// Length of one street (m) and the distance between streets.
 const STREET_M: f64 = 2000.0;
 const BLOCK_M: f64 = 40.0;
 /// How far east of a real map's entries the synthetic ones begin (m).
-pub const OFFSET_M: f64 = 10_000.0;
+pub(crate) const OFFSET_M: f64 = 10_000.0;
 /// Descriptor length of the synthetic descriptors.
-pub const DIM: usize = 8192;
+pub(crate) const DIM: usize = 8192;
 /// Descriptors the projection is fitted on (all of a smaller map).
-pub const FIT_SAMPLE: usize = 2048;
+pub(crate) const FIT_SAMPLE: usize = 2048;
 /// Shared directions of the descriptors.
 const RANK: usize = 48;
 /// Amplitude of the per-visit noise: about 15 % of a descriptor's variance, so two visits of a
@@ -62,11 +62,11 @@ pub struct Spec<'a> {
 #[derive(Debug, Clone)]
 pub struct Query {
     /// Entry index.
-    pub entry: usize,
+    pub(crate) entry: usize,
     /// Model descriptor (8192-d).
     pub descriptor: Descriptor,
     /// BEV image.
-    pub image: BevImage,
+    pub(crate) image: BevImage,
 }
 
 fn xorshift(state: &mut u64) -> u64 {

@@ -53,7 +53,7 @@ pub(crate) struct Entry {
 
 /// [`file::GeodeticOrigin`].
 #[derive(Serialize, Deserialize)]
-pub(crate) struct GeodeticOrigin {
+pub struct GeodeticOrigin {
     lat_deg: f64,
     lon_deg: f64,
     alt_m: f64,
@@ -62,7 +62,7 @@ pub(crate) struct GeodeticOrigin {
 
 /// [`mapping::DistanceMapping`].
 #[derive(Clone, Copy, Serialize, Deserialize)]
-pub(crate) struct DistanceMapping {
+pub struct DistanceMapping {
     alpha: f64,
     beta: f64,
     gamma: f64,
@@ -70,7 +70,7 @@ pub(crate) struct DistanceMapping {
 
 /// [`encoding::Encoding`]; postcard stores a variant's index, so the order is part of the format.
 #[derive(Serialize, Deserialize)]
-pub(crate) enum Encoding {
+pub enum Encoding {
     F32,
     F16,
     Int8,
@@ -78,7 +78,7 @@ pub(crate) enum Encoding {
 
 /// [`compress::Compression`].
 #[derive(Serialize, Deserialize)]
-pub(crate) struct Compression<'a> {
+pub struct Compression<'a> {
     mean: Cow<'a, [f32]>,
     axes: Cow<'a, [f32]>,
     dims: u32,
@@ -87,7 +87,7 @@ pub(crate) struct Compression<'a> {
 
 /// [`bev::BevParams`].
 #[derive(Serialize, Deserialize)]
-pub(crate) struct BevParams {
+pub struct BevParams {
     crop: [f64; 3],
     ground: Ground,
     voxel_size: Option<f64>,
@@ -102,21 +102,21 @@ pub(crate) struct BevParams {
 
 /// [`bev::Ground`] (variant order is part of the format).
 #[derive(Serialize, Deserialize)]
-pub(crate) enum Ground {
+pub enum Ground {
     None,
     HeightCut { z_min: f64 },
 }
 
 /// [`bev::VoxelOrigin`] (variant order is part of the format).
 #[derive(Serialize, Deserialize)]
-pub(crate) enum VoxelOrigin {
+pub enum VoxelOrigin {
     MinBound,
     World,
 }
 
 /// [`bev::CellIndex`] (variant order is part of the format).
 #[derive(Serialize, Deserialize)]
-pub(crate) enum CellIndex {
+pub enum CellIndex {
     Floor,
     Truncate,
 }

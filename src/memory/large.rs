@@ -15,7 +15,7 @@ use std::sync::Mutex;
 /// Smallest block served here. Measured on `run` with a 3000-entry map (docs/model.md, "Memory"):
 /// 32 KiB left the lowest resident set; 128 KiB (glibc's default for mapping a block) 3 MB more,
 /// 512 KiB 13 MB more, 8 and 16 KiB no lower.
-pub const MIN_BLOCK: usize = 32 << 10;
+pub(crate) const MIN_BLOCK: usize = 32 << 10;
 /// Blocks are whole pages.
 const PAGE: usize = 4096;
 /// Address range reserved for large blocks (no memory is committed until a page is written). Where
@@ -113,14 +113,14 @@ fn pages(size: usize) -> usize {
 }
 
 /// Whether `ptr` was allocated here.
-pub fn owns(ptr: *mut u8) -> bool {
+pub(crate) fn owns(ptr: *mut u8) -> bool {
     let base = BASE.load(Ordering::Relaxed);
     base != 0 && (ptr as usize).wrapping_sub(base) < RESERVE
 }
 
 /// A block of `size` bytes (at least [`MIN_BLOCK`]) aligned to `align`, or None where the caller
 /// must ask the system allocator (smaller block, alignment above a page, range full or unavailable).
-pub fn alloc(size: usize, align: usize) -> Option<*mut u8> {
+pub(crate) fn alloc(size: usize, align: usize) -> Option<*mut u8> {
     if size < MIN_BLOCK || align > PAGE {
         return None;
     }
@@ -143,7 +143,7 @@ pub fn alloc(size: usize, align: usize) -> Option<*mut u8> {
 }
 
 /// Return a block of `size` bytes that [`alloc`] gave.
-pub fn dealloc(ptr: *mut u8, size: usize) {
+pub(crate) fn dealloc(ptr: *mut u8, size: usize) {
     let (start, len) = (ptr as usize, pages(size));
     LIVE.fetch_sub(len, Ordering::Relaxed);
     if RELEASE_ON_FREE.load(Ordering::Relaxed) {
@@ -155,24 +155,24 @@ pub fn dealloc(ptr: *mut u8, size: usize) {
 }
 
 /// Whether a block of `old` bytes from here can stay where it is at `new` bytes.
-pub fn fits_in_place(old: usize, new: usize) -> bool {
+pub(crate) fn fits_in_place(old: usize, new: usize) -> bool {
     new >= MIN_BLOCK && pages(new) == pages(old)
 }
 
 /// From now on freed pages go back to the system at once (the state at start).
-pub fn release_freed() {
+pub(crate) fn release_freed() {
     RELEASE_ON_FREE.store(true, Ordering::Relaxed);
 }
 
 /// From now on keep freed pages for reuse; first hand back those freed so far (what loading used).
-pub fn keep_freed() {
+pub(crate) fn keep_freed() {
     RELEASE_ON_FREE.store(false, Ordering::Relaxed);
     PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
     region().list.touched_free().for_each(release);
 }
 
 /// What the range holds now.
-pub fn usage() -> super::LargeRange {
+pub(crate) fn usage() -> super::LargeRange {
     let high = region().list.high;
     super::LargeRange {
         live: LIVE.load(Ordering::Relaxed),

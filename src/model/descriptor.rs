@@ -54,13 +54,13 @@ impl Descriptor {
     }
 
     /// Euclidean norm (accumulated in f64).
-    pub fn norm(&self) -> f64 {
+    pub(crate) fn norm(&self) -> f64 {
         dot(&self.values, &self.values).sqrt()
     }
 
     /// `Ok` when every value is finite and the norm is 1 within [`NORM_TOLERANCE`]: what matching
     /// against a map assumes of every descriptor.
-    pub fn check_unit(&self) -> Result<(), DescriptorFault> {
+    pub(crate) fn check_unit(&self) -> Result<(), DescriptorFault> {
         let len = self.values.len();
         if let Some(first) = self.values.iter().position(|v| !v.is_finite()) {
             let count = self.values.iter().filter(|v| !v.is_finite()).count();

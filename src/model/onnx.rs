@@ -181,7 +181,7 @@ impl ModelPlan {
     }
 
     /// The model's [`model_sha256`] (what a map records of its model).
-    pub fn sha256(&self) -> &[u8; 32] {
+    pub(crate) fn sha256(&self) -> &[u8; 32] {
         &self.sha256
     }
 }
@@ -271,7 +271,7 @@ pub fn model_sha256(path: &Path) -> std::io::Result<[u8; 32]> {
 }
 
 /// SHA-256 of a file, streamed.
-pub fn file_sha256(path: &Path) -> std::io::Result<[u8; 32]> {
+pub(crate) fn file_sha256(path: &Path) -> std::io::Result<[u8; 32]> {
     let mut hasher = Sha256::new();
     std::io::copy(&mut std::fs::File::open(path)?, &mut hasher)?;
     Ok(hasher.finalize().into())

@@ -14,11 +14,11 @@ use tract_onnx::prelude::*;
 use super::onnx::ModelError;
 
 /// The manifest's file name in a split model's folder.
-pub const MANIFEST: &str = "split.json";
+pub(crate) const MANIFEST: &str = "split.json";
 const FORMAT: &str = "bevplace-split";
 const VERSION: u32 = 1;
 /// Most lanes a manifest may name.
-pub const MAX_LANES: usize = 8;
+pub(crate) const MAX_LANES: usize = 8;
 
 #[derive(serde::Deserialize)]
 struct Manifest {
@@ -41,7 +41,7 @@ struct Part {
 
 /// Where a split model's manifest is, if `path` names one: a folder holding `split.json`, or a
 /// `.json` file.
-pub fn manifest_path(path: &Path) -> Option<PathBuf> {
+pub(crate) fn manifest_path(path: &Path) -> Option<PathBuf> {
     if path.is_dir() {
         Some(path.join(MANIFEST))
     } else {
@@ -50,7 +50,7 @@ pub fn manifest_path(path: &Path) -> Option<PathBuf> {
 }
 
 /// The optimised, single-threaded plans of a split model's parts.
-pub struct SplitPlan {
+pub(crate) struct SplitPlan {
     extract: Vec<Arc<TypedSimplePlan>>,
     sample: Vec<Arc<TypedSimplePlan>>,
     group: Arc<TypedSimplePlan>,
@@ -67,7 +67,7 @@ impl SplitPlan {
     /// Read the manifest at `manifest` and every part it names (checking each part's sha256), give the
     /// parts their inputs ([1, 1, height, width] for the extractors, the upstream outputs for the
     /// others) and optimise them; returns the plans and the descriptor's shape.
-    pub fn load(manifest: &Path, height: usize, width: usize) -> Result<(Self, TVec<usize>), ModelError> {
+    pub(crate) fn load(manifest: &Path, height: usize, width: usize) -> Result<(Self, TVec<usize>), ModelError> {
         let folder = manifest.parent().unwrap_or(Path::new("."));
         let error = |reason: String| ModelError::Load { path: manifest.to_path_buf(), reason };
         let text = std::fs::read_to_string(manifest).map_err(|e| error(format!("cannot read: {e}")))?;
@@ -112,7 +112,7 @@ impl SplitPlan {
     }
 
     /// Lanes of the model.
-    pub fn lanes(&self) -> usize {
+    pub(crate) fn lanes(&self) -> usize {
         self.extract.len()
     }
 }
@@ -277,7 +277,7 @@ impl Drop for Worker {
 
 /// A split model's run states: lane 0's on the caller's thread, the other lanes on `threads - 1`
 /// worker threads (lane k on thread k mod threads), and the head's.
-pub struct SplitRunner {
+pub(crate) struct SplitRunner {
     local: Vec<Lane>,
     workers: Vec<Worker>,
     head: TypedSimpleState,
@@ -285,7 +285,7 @@ pub struct SplitRunner {
 
 impl SplitRunner {
     /// Run states for `plan` on up to `threads` threads (never more than its lanes).
-    pub fn new(plan: &Arc<SplitPlan>, threads: usize) -> Result<Self, String> {
+    pub(crate) fn new(plan: &Arc<SplitPlan>, threads: usize) -> Result<Self, String> {
         let threads = threads.clamp(1, plan.lanes());
         let owned = |t: usize| (t..plan.lanes()).step_by(threads).collect::<Vec<_>>();
         let local = owned(0).into_iter().map(|l| Lane::new(plan, l)).collect::<TractResult<Vec<_>>>();
@@ -298,7 +298,7 @@ impl SplitRunner {
     }
 
     /// The descriptor of the image `bev`: [1, D].
-    pub fn run(&mut self, bev: TValue) -> Result<TValue, String> {
+    pub(crate) fn run(&mut self, bev: TValue) -> Result<TValue, String> {
         let threads = self.workers.len() + 1;
         for w in &self.workers {
             w.send(Job::Front(bev.clone()))?;

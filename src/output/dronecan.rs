@@ -19,13 +19,13 @@ use crate::fix::LiveFix;
 use std::io;
 
 /// uavcan.equipment.gnss.Fix2 data type id.
-pub const FIX2_DTID: u16 = 1063;
+pub(crate) const FIX2_DTID: u16 = 1063;
 /// uavcan.equipment.gnss.Fix2 data type signature.
-pub const FIX2_SIGNATURE: u64 = 0xCA41_E700_0F37_435F;
+pub(crate) const FIX2_SIGNATURE: u64 = 0xCA41_E700_0F37_435F;
 /// uavcan.protocol.NodeStatus data type id.
-pub const NODE_STATUS_DTID: u16 = 341;
+pub(crate) const NODE_STATUS_DTID: u16 = 341;
 /// uavcan.protocol.NodeStatus data type signature.
-pub const NODE_STATUS_SIGNATURE: u64 = 0x0F08_68D0_C1A7_C6F1;
+pub(crate) const NODE_STATUS_SIGNATURE: u64 = 0x0F08_68D0_C1A7_C6F1;
 
 /// Sends one CAN frame with a 29-bit identifier.
 pub trait CanTransport {
@@ -145,12 +145,12 @@ impl DroneCanEncoder {
 
 /// The 29-bit id of a message frame: priority (5 bits) << 24, data type id << 8, message bit 7 clear,
 /// source node id.
-pub fn message_can_id(priority: u8, data_type_id: u16, source_node_id: u8) -> u32 {
+pub(crate) fn message_can_id(priority: u8, data_type_id: u16, source_node_id: u8) -> u32 {
     (u32::from(priority & 0x1F) << 24) | (u32::from(data_type_id) << 8) | u32::from(source_node_id & 0x7F)
 }
 
 /// CRC-16-CCITT-FALSE (poly 0x1021, no reflection) continued from `crc`.
-pub fn crc16_ccitt(mut crc: u16, data: &[u8]) -> u16 {
+pub(crate) fn crc16_ccitt(mut crc: u16, data: &[u8]) -> u16 {
     for &byte in data {
         crc ^= u16::from(byte) << 8;
         for _ in 0..8 {
@@ -161,12 +161,12 @@ pub fn crc16_ccitt(mut crc: u16, data: &[u8]) -> u16 {
 }
 
 /// The transfer CRC of `payload` for a data type with `signature`.
-pub fn transfer_crc(signature: u64, payload: &[u8]) -> u16 {
+pub(crate) fn transfer_crc(signature: u64, payload: &[u8]) -> u16 {
     crc16_ccitt(crc16_ccitt(0xFFFF, &signature.to_le_bytes()), payload)
 }
 
 /// Splits a transfer into CAN frames and sends them in order.
-pub fn send_transfer(
+pub(crate) fn send_transfer(
     can: &mut impl CanTransport,
     can_id: u32,
     signature: u64,
@@ -203,7 +203,7 @@ pub fn send_transfer(
 }
 
 /// The serialised Fix2 payload (62 bytes for a valid fix, 50 for no fix).
-pub fn fix2_payload(fix: &LiveFix, config: &DroneCanConfig) -> heapless::Vec<u8, 128> {
+pub(crate) fn fix2_payload(fix: &LiveFix, config: &DroneCanConfig) -> heapless::Vec<u8, 128> {
     let mut w = BitWriter::new();
     w.write(0, 56); // timestamp: no network-synchronised time
     w.write(fix.time_unix_us, 56); // gnss_timestamp
@@ -296,14 +296,14 @@ impl BitWriter {
 
 /// A [`CanTransport`] over Linux SocketCAN (blocking).
 #[cfg(feature = "socketcan")]
-pub struct SocketCanTransport {
+pub(crate) struct SocketCanTransport {
     socket: socketcan::CanSocket,
 }
 
 #[cfg(feature = "socketcan")]
 impl SocketCanTransport {
     /// Opens interface `name`, e.g. "can0".
-    pub fn open(name: &str) -> io::Result<Self> {
+    pub(crate) fn open(name: &str) -> io::Result<Self> {
         use socketcan::Socket;
         Ok(SocketCanTransport { socket: socketcan::CanSocket::open(name)? })
     }

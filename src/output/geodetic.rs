@@ -12,9 +12,9 @@ use crate::map::GeodeticOrigin;
 use std::f64::consts::FRAC_PI_2;
 
 /// WGS84 semi-major axis, m.
-pub const WGS84_A: f64 = 6_378_137.0;
+pub(crate) const WGS84_A: f64 = 6_378_137.0;
 /// WGS84 flattening.
-pub const WGS84_F: f64 = 1.0 / 298.257_223_563;
+pub(crate) const WGS84_F: f64 = 1.0 / 298.257_223_563;
 const E2: f64 = WGS84_F * (2.0 - WGS84_F);
 
 /// A WGS84 position.
@@ -33,7 +33,7 @@ pub struct Geodetic {
 
 impl Geodetic {
     /// Height above mean sea level in metres (`alt_m - geoid_separation_m`).
-    pub fn msl_alt_m(&self) -> f64 {
+    pub(crate) fn msl_alt_m(&self) -> f64 {
         self.alt_m - self.geoid_separation_m
     }
 }
@@ -45,7 +45,7 @@ pub struct MapFrame {
     /// Orientation of the map axes, for the conversions to north-east-down.
     pub axes: MapAxes,
     /// The tangent plane at the origin, when there is one.
-    pub plane: Option<LocalTangentPlane>,
+    pub(crate) plane: Option<LocalTangentPlane>,
 }
 
 impl MapFrame {
@@ -73,13 +73,13 @@ impl MapFrame {
     }
 
     /// The fix of `fix` and its WGS84 position; None for a no-fix or a frame without an origin.
-    pub fn located<'a>(&self, fix: &'a LiveFix) -> Option<(&'a Fix, Geodetic)> {
+    pub(crate) fn located<'a>(&self, fix: &'a LiveFix) -> Option<(&'a Fix, Geodetic)> {
         let f = fix.fix.as_ref().ok()?;
         Some((f, self.geodetic(f)?))
     }
 
     /// The position of `fix` in north-east-down (m).
-    pub fn ned(&self, fix: &Fix) -> [f64; 3] {
+    pub(crate) fn ned(&self, fix: &Fix) -> [f64; 3] {
         self.axes.map_to_ned([fix.position[0], fix.position[1], 0.0])
     }
 }
@@ -94,7 +94,7 @@ pub struct MapAxes {
 
 impl MapAxes {
     /// Map frame vector to true ENU.
-    pub fn map_to_enu(&self, p: [f64; 3]) -> [f64; 3] {
+    pub(crate) fn map_to_enu(&self, p: [f64; 3]) -> [f64; 3] {
         let (s, c) = self.x_axis_yaw_rad.sin_cos();
         [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]
     }
@@ -106,7 +106,7 @@ impl MapAxes {
     }
 
     /// Map frame vector to NED (x north, y east, z down), as MAVLink local frames want.
-    pub fn map_to_ned(&self, p: [f64; 3]) -> [f64; 3] {
+    pub(crate) fn map_to_ned(&self, p: [f64; 3]) -> [f64; 3] {
         let enu = self.map_to_enu(p);
         [enu[1], enu[0], -enu[2]]
     }
@@ -132,7 +132,7 @@ impl MapAxes {
 }
 
 /// WGS84 latitude, longitude (degrees) and ellipsoidal height (m) to ECEF (m).
-pub fn geodetic_to_ecef(lat_deg: f64, lon_deg: f64, h_m: f64) -> [f64; 3] {
+pub(crate) fn geodetic_to_ecef(lat_deg: f64, lon_deg: f64, h_m: f64) -> [f64; 3] {
     let (slat, clat) = lat_deg.to_radians().sin_cos();
     let (slon, clon) = lon_deg.to_radians().sin_cos();
     let n = WGS84_A / (1.0 - E2 * slat * slat).sqrt();
@@ -140,7 +140,7 @@ pub fn geodetic_to_ecef(lat_deg: f64, lon_deg: f64, h_m: f64) -> [f64; 3] {
 }
 
 /// ECEF (m) to WGS84 (latitude degrees, longitude degrees, ellipsoidal height m).
-pub fn ecef_to_geodetic(p: [f64; 3]) -> (f64, f64, f64) {
+pub(crate) fn ecef_to_geodetic(p: [f64; 3]) -> (f64, f64, f64) {
     let horizontal = p[0].hypot(p[1]);
     let lon = p[1].atan2(p[0]);
     let mut lat = p[2].atan2(horizontal * (1.0 - E2));
@@ -210,7 +210,7 @@ impl LocalTangentPlane {
     }
 
     /// The map axes.
-    pub fn axes(&self) -> MapAxes {
+    pub(crate) fn axes(&self) -> MapAxes {
         self.axes
     }
 

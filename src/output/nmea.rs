@@ -14,7 +14,7 @@ use crate::fix::{FixQuality, LiveFix};
 use core::fmt::Write;
 
 /// One sentence, `$...*hh\r\n`; NMEA caps them at 82 characters, the buffer leaves room.
-pub type Sentence = heapless::String<96>;
+pub(crate) type Sentence = heapless::String<96>;
 
 /// NMEA output settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -127,7 +127,7 @@ impl NmeaEncoder {
 
     /// HDT: true heading in degrees, only for a valid fix with a heading (None otherwise: HDT has no
     /// "unknown" form).
-    pub fn hdt(&self, fix: &LiveFix) -> Option<Sentence> {
+    pub(crate) fn hdt(&self, fix: &LiveFix) -> Option<Sentence> {
         let yaw = self.config.frame.located(fix)?.0.yaw_rad?;
         let heading = self.config.frame.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
         let mut body = Sentence::new();
@@ -141,7 +141,7 @@ impl NmeaEncoder {
 }
 
 /// XOR of the bytes between `$` and `*`.
-pub fn checksum(body: &str) -> u8 {
+pub(crate) fn checksum(body: &str) -> u8 {
     body.bytes().fold(0, |acc, b| acc ^ b)
 }
 

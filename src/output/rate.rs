@@ -6,7 +6,7 @@
 /// while the long-run rate stays at most the configured one. A change of validity (fix lost or
 /// regained) always goes through at once and starts the schedule again.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct RateLimiter {
+pub(crate) struct RateLimiter {
     interval_us: u64,
     /// The slot of the next message, and the last message's time and validity.
     next_us: Option<u64>,
@@ -15,19 +15,19 @@ pub struct RateLimiter {
 
 impl RateLimiter {
     /// A limiter with the given interval in microseconds (0 lets everything through).
-    pub fn new(interval_us: u64) -> Self {
+    pub(crate) fn new(interval_us: u64) -> Self {
         RateLimiter { interval_us, next_us: None, last: None }
     }
 
     /// A limiter for at most `hz` messages per second.
-    pub fn from_hz(hz: f64) -> Self {
+    pub(crate) fn from_hz(hz: f64) -> Self {
         let interval = if hz > 0.0 { (1e6 / hz).round() as u64 } else { 0 };
         RateLimiter::new(interval)
     }
 
     /// Whether to send a message for a fix of validity `valid` at monotonic time `now_us`; records the send.
     /// A clock that goes backwards lets the message through and restarts the schedule.
-    pub fn allow(&mut self, now_us: u64, valid: bool) -> bool {
+    pub(crate) fn allow(&mut self, now_us: u64, valid: bool) -> bool {
         let allowance = self.interval_us / 4;
         let next = match (self.last, self.next_us) {
             (Some((last, was_valid)), Some(next)) if now_us >= last && was_valid == valid => {

@@ -1,13 +1,13 @@
 //! Terms the output protocols share: accuracy measures of a covariance, UTC calendar time, angles.
 
 /// Horizontal accuracy as DRMS, `sqrt(σx² + σy²)` in metres, from a 2x2 covariance (m²).
-pub fn drms_m(cov: &[[f64; 2]; 2]) -> f64 {
+pub(crate) fn drms_m(cov: &[[f64; 2]; 2]) -> f64 {
     (cov[0][0].max(0.0) + cov[1][1].max(0.0)).sqrt()
 }
 
 /// The error ellipse of a 2x2 covariance: (σ major, σ minor, angle of the major axis in radians
 /// counter-clockwise from the first axis).
-pub fn error_ellipse(cov: &[[f64; 2]; 2]) -> (f64, f64, f64) {
+pub(crate) fn error_ellipse(cov: &[[f64; 2]; 2]) -> (f64, f64, f64) {
     let (a, b, c) = (cov[0][0], cov[0][1], cov[1][1]);
     let mean = 0.5 * (a + c);
     let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
@@ -19,26 +19,26 @@ pub fn error_ellipse(cov: &[[f64; 2]; 2]) -> (f64, f64, f64) {
 
 /// UTC calendar time split from Unix microseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct UtcTime {
+pub(crate) struct UtcTime {
     /// Full year, e.g. 2025.
-    pub year: i64,
+    pub(crate) year: i64,
     /// Month 1..=12.
-    pub month: u32,
+    pub(crate) month: u32,
     /// Day of month 1..=31.
-    pub day: u32,
+    pub(crate) day: u32,
     /// Hour 0..=23.
-    pub hour: u32,
+    pub(crate) hour: u32,
     /// Minute 0..=59.
-    pub minute: u32,
+    pub(crate) minute: u32,
     /// Second 0..=59.
-    pub second: u32,
+    pub(crate) second: u32,
     /// Microseconds within the second.
-    pub micros: u32,
+    pub(crate) micros: u32,
 }
 
 impl UtcTime {
     /// Converts Unix microseconds (no leap seconds, as Unix time has none) to the UTC calendar.
-    pub fn from_unix_us(time_unix_us: u64) -> Self {
+    pub(crate) fn from_unix_us(time_unix_us: u64) -> Self {
         let secs = time_unix_us / 1_000_000;
         let micros = (time_unix_us % 1_000_000) as u32;
         let days = (secs / 86_400) as i64;
@@ -66,7 +66,7 @@ impl UtcTime {
 }
 
 /// Wraps an angle to (-π, π].
-pub fn wrap_pi(angle: f64) -> f64 {
+pub(crate) fn wrap_pi(angle: f64) -> f64 {
     let two_pi = std::f64::consts::TAU;
     let mut a = angle.rem_euclid(two_pi);
     if a > std::f64::consts::PI {

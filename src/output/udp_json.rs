@@ -15,54 +15,54 @@ use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 
 /// The serialised view of a fix.
 #[derive(Debug, Serialize)]
-pub struct JsonFix {
+pub(crate) struct JsonFix {
     /// UTC microseconds since the Unix epoch.
-    pub time_unix_us: u64,
+    pub(crate) time_unix_us: u64,
     /// False for no fix.
-    pub valid: bool,
+    pub(crate) valid: bool,
     /// Estimate reset counter.
-    pub reset_counter: u8,
+    pub(crate) reset_counter: u8,
     /// How the fix was produced.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub quality: Option<FixQuality>,
+    pub(crate) quality: Option<FixQuality>,
     /// Map frame position, m.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub local: Option<[f64; 3]>,
+    pub(crate) local: Option<[f64; 3]>,
     /// Map frame (x, y) covariance, m².
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub covariance_xy: Option<[[f64; 2]; 2]>,
+    pub(crate) covariance_xy: Option<[[f64; 2]; 2]>,
     /// Map frame yaw, rad.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub yaw_rad: Option<f64>,
+    pub(crate) yaw_rad: Option<f64>,
     /// Standard deviation of the yaw, rad.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub yaw_std_rad: Option<f64>,
+    pub(crate) yaw_std_rad: Option<f64>,
     /// Body-frame velocity (forward, left), m/s, for a tracked fix.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub velocity_body: Option<[f64; 2]>,
+    pub(crate) velocity_body: Option<[f64; 2]>,
     /// Yaw rate (counter-clockwise), rad/s, for a tracked fix.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub yaw_rate: Option<f64>,
+    pub(crate) yaw_rate: Option<f64>,
     /// Age of the global correction a tracked fix rests on, s.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub correction_age_s: Option<f64>,
+    pub(crate) correction_age_s: Option<f64>,
     /// WGS84 latitude, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub lat_deg: Option<f64>,
+    pub(crate) lat_deg: Option<f64>,
     /// WGS84 longitude, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub lon_deg: Option<f64>,
+    pub(crate) lon_deg: Option<f64>,
     /// Ellipsoidal height, m.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub alt_m: Option<f64>,
+    pub(crate) alt_m: Option<f64>,
     /// Height above mean sea level, m.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub alt_msl_m: Option<f64>,
+    pub(crate) alt_msl_m: Option<f64>,
 }
 
 impl JsonFix {
     /// The view of `fix` in `frame`.
-    pub fn new(fix: &LiveFix, frame: &MapFrame) -> Self {
+    pub(crate) fn new(fix: &LiveFix, frame: &MapFrame) -> Self {
         let f = fix.fix.as_ref().ok();
         let g = f.and_then(|f| frame.geodetic(f));
         let track = f.and_then(|f| f.track);
@@ -88,7 +88,7 @@ impl JsonFix {
 
 /// Writes `fix` (in `frame`) as one JSON line (with the trailing newline) into `out`, replacing its
 /// contents.
-pub fn write_line(fix: &LiveFix, frame: &MapFrame, out: &mut Vec<u8>) -> io::Result<()> {
+pub(crate) fn write_line(fix: &LiveFix, frame: &MapFrame, out: &mut Vec<u8>) -> io::Result<()> {
     out.clear();
     serde_json::to_writer(&mut *out, &JsonFix::new(fix, frame)).map_err(io::Error::other)?;
     out.push(b'\n');
@@ -97,10 +97,10 @@ pub fn write_line(fix: &LiveFix, frame: &MapFrame, out: &mut Vec<u8>) -> io::Res
 
 /// Room for the longest line: 17 numbers of at most 24 characters each (`-2.2250738585072014e-308`),
 /// the keys and the punctuation come to about 780 bytes (`longest_line_fits` checks it).
-pub const MAX_LINE: usize = 1024;
+pub(crate) const MAX_LINE: usize = 1024;
 
 /// Sends fixes as JSON lines to one UDP address; reuses one line buffer (never grown).
-pub struct UdpJsonSender {
+pub(crate) struct UdpJsonSender {
     socket: UdpSocket,
     target: SocketAddr,
     frame: MapFrame,
@@ -110,7 +110,7 @@ pub struct UdpJsonSender {
 impl UdpJsonSender {
     /// Binds `bind` (e.g. "0.0.0.0:0") and sends the fixes, in `frame`, to `target` (port 0 is refused:
     /// nothing listens there).
-    pub fn new(bind: impl ToSocketAddrs, target: SocketAddr, frame: MapFrame) -> io::Result<Self> {
+    pub(crate) fn new(bind: impl ToSocketAddrs, target: SocketAddr, frame: MapFrame) -> io::Result<Self> {
         if target.port() == 0 {
             return Err(io::Error::new(io::ErrorKind::InvalidInput, format!("{target}: port 0 is not a destination")));
         }
@@ -118,7 +118,7 @@ impl UdpJsonSender {
     }
 
     /// Sends one datagram holding one line.
-    pub fn send(&mut self, fix: &LiveFix) -> io::Result<()> {
+    pub(crate) fn send(&mut self, fix: &LiveFix) -> io::Result<()> {
         write_line(fix, &self.frame, &mut self.line)?;
         self.socket.send_to(&self.line, self.target)?;
         Ok(())

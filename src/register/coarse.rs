@@ -7,8 +7,8 @@ use super::Pose2;
 /// A search hypothesis and its correlation.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(super) struct Candidate {
-    pub pose: Pose2,
-    pub score: f32,
+    pub(crate) pose: Pose2,
+    pub(crate) score: f32,
 }
 
 /// Shifts [`best_shift`] returns per yaw.
@@ -17,8 +17,8 @@ pub(super) const SHIFT_PEAKS: usize = 3;
 /// Translations a search may return (metres): `lo[k] <= t[k] <= hi[k]`.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Bounds {
-    pub lo: [f64; 2],
-    pub hi: [f64; 2],
+    pub(crate) lo: [f64; 2],
+    pub(crate) hi: [f64; 2],
 }
 
 impl Bounds {

@@ -10,31 +10,31 @@ use super::geometry::Geometry;
 /// When each azimuth of a scan was measured: one sweep of `period_s`, starting at `start_rad` (sensor
 /// frame, counter-clockwise from forward) and turning clockwise or counter-clockwise.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Sweep {
+pub(crate) struct Sweep {
     /// Duration of one sweep (s).
-    pub period_s: f64,
+    pub(crate) period_s: f64,
     /// Azimuth the sweep starts and ends at (rad, counter-clockwise from x).
-    pub start_rad: f64,
+    pub(crate) start_rad: f64,
     /// The sensor turns clockwise seen from above (azimuth decreasing), as Velodynes do.
-    pub clockwise: bool,
+    pub(crate) clockwise: bool,
 }
 
 impl Sweep {
     /// The KITTI odometry scans (HDL-64E at 10 Hz): each starts and ends at the rear and turns
     /// clockwise, so the front is measured at mid-sweep (the time stamp KISS-ICP gives a KITTI point,
     /// 0.5 (1 - atan2(y, x) / pi) of the sweep).
-    pub fn kitti() -> Self {
+    pub(crate) fn kitti() -> Self {
         Sweep { period_s: 0.1, start_rad: std::f64::consts::PI, clockwise: true }
     }
 
     /// Time (s) after mid-sweep at which azimuth `azimuth` (rad) was measured, in [-period/2, period/2).
-    pub fn time_from_middle(&self, azimuth: f64) -> f64 {
+    pub(crate) fn time_from_middle(&self, azimuth: f64) -> f64 {
         let turned = if self.clockwise { self.start_rad - azimuth } else { azimuth - self.start_rad };
         (turned.rem_euclid(TAU) / TAU - 0.5) * self.period_s
     }
 
     /// True when the numbers can be used (a zero period means no compensation).
-    pub fn is_usable(&self) -> bool {
+    pub(crate) fn is_usable(&self) -> bool {
         self.period_s.is_finite() && self.period_s >= 0.0 && self.start_rad.is_finite()
     }
 }

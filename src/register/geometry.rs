@@ -8,19 +8,19 @@ use crate::bev::{BevParams, CellIndex};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Geometry {
     /// Image rows.
-    pub rows: usize,
+    pub(crate) rows: usize,
     /// Image columns.
-    pub cols: usize,
+    pub(crate) cols: usize,
     /// Cell edge, metres.
-    pub cell_size: f64,
+    pub(crate) cell_size: f64,
     /// The sensor's (row, column) in continuous pixel coordinates.
     pub sensor: [f64; 2],
     /// Data can only exist where `|x| < extent[0]` and `|y| < extent[1]` (the projection's crop), metres.
-    pub extent: [f64; 2],
+    pub(crate) extent: [f64; 2],
     /// With truncated cell indices, the (row, column) whose cells are twice as wide (they hold
     /// `-cell < x < cell`, the sensor at their centre). The engine splits them in two, which gives a linear
     /// layout one cell larger each way ([`Geometry::linear`]).
-    pub split: Option<[usize; 2]>,
+    pub(crate) split: Option<[usize; 2]>,
 }
 
 impl Geometry {
@@ -29,7 +29,7 @@ impl Geometry {
     /// `half_cells` spans x in [0, cell)); with [`CellIndex::Truncate`] it is the centre of cell
     /// (`half_cells`, `half_cells`), which then spans (-cell, cell): the linear layout is off by up to half a
     /// cell near the sensor axes there, the best a linear model does.
-    pub fn from_bev_params(params: &BevParams) -> Self {
+    pub(crate) fn from_bev_params(params: &BevParams) -> Self {
         let half = params.half_cells as f64;
         let cs = params.cell_size;
         let (centre, split) = match params.cell_index {
@@ -51,7 +51,7 @@ impl Geometry {
     /// The linear layout the engine registers in: with [`Geometry::split`], each double-width row and column
     /// split in two, so that every cell is `cell_size` wide and the sensor lies on the corner between the
     /// halves; otherwise the same layout.
-    pub fn linear(&self) -> Geometry {
+    pub(crate) fn linear(&self) -> Geometry {
         match self.split {
             None => *self,
             Some(_) => Geometry {
@@ -65,7 +65,7 @@ impl Geometry {
     }
 
     /// Row (axis 0) or column (axis 1) `i` of the linear layout: the one of this layout it comes from.
-    pub fn source_index(&self, axis: usize, i: usize) -> usize {
+    pub(crate) fn source_index(&self, axis: usize, i: usize) -> usize {
         match self.split {
             Some(s) if i > s[axis] => i - 1,
             _ => i,
@@ -79,12 +79,12 @@ impl Geometry {
     }
 
     /// Sensor-frame (x, y) of a continuous pixel position.
-    pub fn metric(&self, row: f64, col: f64) -> [f64; 2] {
+    pub(crate) fn metric(&self, row: f64, col: f64) -> [f64; 2] {
         [(self.sensor[0] - row) * self.cell_size, (self.sensor[1] - col) * self.cell_size]
     }
 
     /// Continuous pixel position (row, column) of a sensor-frame point.
-    pub fn pixel(&self, x: f64, y: f64) -> [f64; 2] {
+    pub(crate) fn pixel(&self, x: f64, y: f64) -> [f64; 2] {
         [self.sensor[0] - x / self.cell_size, self.sensor[1] - y / self.cell_size]
     }
 

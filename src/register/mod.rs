@@ -42,7 +42,7 @@ mod rotate;
 use std::f64::consts::PI;
 
 use coarse::{best_shift, yaw_peaks, Bounds, Candidate, SHIFT_PEAKS};
-pub use deskew::Sweep;
+pub(crate) use deskew::Sweep;
 pub use geometry::Geometry;
 pub use prepare::Prepared;
 use prepare::{PrepScratch, FACTORS};
@@ -100,11 +100,11 @@ pub fn wrap_angle(a: f64) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchWindow {
     /// Centre of the search.
-    pub prior: Pose2,
+    pub(crate) prior: Pose2,
     /// Half side of the translation square (m); at most [`RegisterConfig::max_translation_m`].
-    pub translation_m: f64,
+    pub(crate) translation_m: f64,
     /// Half width of the yaw interval (rad).
-    pub yaw_rad: f64,
+    pub(crate) yaw_rad: f64,
 }
 
 impl SearchWindow {
@@ -170,7 +170,7 @@ pub struct Registration {
     /// Covariance of (x, y, yaw): m^2, m rad, rad^2.
     pub covariance: [[f64; 3]; 3],
     /// Fraction of the query's data area that lies in the reference's data area at `pose`.
-    pub overlap: f64,
+    pub(crate) overlap: f64,
 }
 
 /// Why there is no registration.
@@ -201,7 +201,7 @@ pub enum NoRegistration {
 
 /// Accept a registration whose score is at least this (KITTI 00 and 06: every true pair and none of the
 /// wrong registrations; docs/register.md).
-pub const DEFAULT_ACCEPT_SCORE: f64 = 0.7;
+pub(crate) const DEFAULT_ACCEPT_SCORE: f64 = 0.7;
 
 /// Fewer occupied cells than this: nothing to register.
 const MIN_OCCUPIED: usize = 20;
@@ -309,7 +309,7 @@ impl Registrar {
 
     /// [`Registrar::prepare`] for a scan taken while moving: deskewed to mid-sweep, from the sweep's timing
     /// and the sensor's velocity (forward, left m/s; yaw rate rad/s; sensor frame).
-    pub fn prepare_moving(
+    pub(crate) fn prepare_moving(
         &mut self,
         image: &BevImage,
         sweep: &Sweep,

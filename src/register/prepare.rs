@@ -14,7 +14,7 @@ pub(super) const FACTORS: [usize; 3] = [2, 4, 8];
 pub(super) struct Point {
     pub x: f32,
     pub y: f32,
-    pub w: f32,
+    pub(crate) w: f32,
 }
 
 /// Extra grid values after the last padded row, so that a shift window can be read [`LANES`] wide.
@@ -23,16 +23,16 @@ pub(super) const LANES: usize = 16;
 /// One coarse level: a blurred grid with `pad` zero cells on every side, and the level's occupied cells.
 #[derive(Debug)]
 pub(super) struct Level {
-    pub rows: usize,
-    pub cols: usize,
-    pub pad: usize,
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) pad: usize,
     /// Metres per cell.
-    pub cell: f64,
+    pub(crate) cell: f64,
     /// Sensor (row, column) in this level's unpadded pixel coordinates.
-    pub sensor: [f64; 2],
+    pub(crate) sensor: [f64; 2],
     /// `(rows + 2 pad) x (cols + 2 pad)`, row-major, then [`LANES`] zeros.
-    pub grid: Vec<f32>,
-    pub points: Vec<Point>,
+    pub(crate) grid: Vec<f32>,
+    pub(crate) points: Vec<Point>,
 }
 
 impl Clone for Level {
@@ -63,7 +63,7 @@ impl Level {
     }
 
     /// Row stride of the padded grid.
-    pub fn stride(&self) -> usize {
+    pub(crate) fn stride(&self) -> usize {
         self.cols + 2 * self.pad
     }
 }
@@ -98,7 +98,7 @@ impl Prepared {
     }
 
     /// Occupied (non-zero) cells of the image last prepared.
-    pub fn occupied(&self) -> usize {
+    pub(crate) fn occupied(&self) -> usize {
         self.occupied
     }
 }
@@ -117,7 +117,7 @@ pub(super) struct PrepScratch {
 }
 
 impl PrepScratch {
-    pub fn new(geometry: &Geometry, fine_sigma: f64, coarse_sigma: f64) -> Self {
+    pub(crate) fn new(geometry: &Geometry, fine_sigma: f64, coarse_sigma: f64) -> Self {
         let n = geometry.rows * geometry.cols;
         let radius = gaussian_kernel(fine_sigma).len().max(gaussian_kernel(coarse_sigma).len()) / 2;
         let pooled = FACTORS.map(|f| vec![0.0; geometry.rows.div_ceil(f) * geometry.cols.div_ceil(f)]);

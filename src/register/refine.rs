@@ -27,27 +27,27 @@ const MIN_SIGNAL_CELLS: usize = 50;
 /// Refinement settings.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct RefineParams {
-    pub max_iterations: usize,
+    pub(crate) max_iterations: usize,
     /// Cells of the residual image per independent sample (residuals of blurred images are correlated).
-    pub correlation_cells: f64,
+    pub(crate) correlation_cells: f64,
     /// Largest step per iteration (m, rad).
-    pub max_step: [f64; 2],
+    pub(crate) max_step: [f64; 2],
     /// Convergence: step below this (m, rad).
-    pub tolerance: [f64; 2],
+    pub(crate) tolerance: [f64; 2],
 }
 
 /// A refined pose with its score and covariance.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Refined {
-    pub pose: Pose2,
-    pub score: f64,
-    pub covariance: [[f64; 3]; 3],
+    pub(crate) pose: Pose2,
+    pub(crate) score: f64,
+    pub(crate) covariance: [[f64; 3]; 3],
     /// Query data-area cells whose transform lands in the reference's data area.
-    pub overlap_cells: usize,
+    pub(crate) overlap_cells: usize,
     /// Stopped early for trailing the leader (pose and score are where it stopped; no covariance).
-    pub abandoned: bool,
+    pub(crate) abandoned: bool,
     /// The last step was below the tolerance.
-    pub converged: bool,
+    pub(crate) converged: bool,
 }
 
 /// Sums over the overlap at one pose.
@@ -89,13 +89,13 @@ impl Sums {
 /// that the blurred crop edge is no structure), and the query rows and columns inside it (start, end).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct DataArea {
-    pub limit: [f64; 2],
-    pub rows: [usize; 2],
-    pub cols: [usize; 2],
+    pub(crate) limit: [f64; 2],
+    pub(crate) rows: [usize; 2],
+    pub(crate) cols: [usize; 2],
 }
 
 impl DataArea {
-    pub fn new(g: &Geometry, margin_m: f64) -> Self {
+    pub(crate) fn new(g: &Geometry, margin_m: f64) -> Self {
         let limit = [(g.extent[0] - margin_m).max(g.cell_size), (g.extent[1] - margin_m).max(g.cell_size)];
         let inside = |n: usize, axis: usize| {
             let ok = |i: usize| ((g.sensor[axis] - i as f64) * g.cell_size).abs() < limit[axis];
@@ -106,7 +106,7 @@ impl DataArea {
         DataArea { limit, rows: inside(g.rows, 0), cols: inside(g.cols, 1) }
     }
 
-    pub fn cells(&self) -> usize {
+    pub(crate) fn cells(&self) -> usize {
         (self.rows[1] - self.rows[0]) * (self.cols[1] - self.cols[0])
     }
 }

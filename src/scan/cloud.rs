@@ -14,17 +14,17 @@ pub struct Point {
     /// Laser ring (0 when the source has none; see [`PointCloud::has_ring`]).
     pub ring: u16,
     /// Time offset within the scan, seconds (0 when the source has none; see [`PointCloud::has_time`]).
-    pub time: f32,
+    pub(crate) time: f32,
 }
 
 impl Point {
     /// A point with position and intensity, no ring or time.
-    pub fn new(x: f32, y: f32, z: f32, intensity: f32) -> Self {
+    pub(crate) fn new(x: f32, y: f32, z: f32, intensity: f32) -> Self {
         Point { x, y, z, intensity, ring: 0, time: 0.0 }
     }
 
     /// Whether x, y and z are all finite.
-    pub fn is_finite(&self) -> bool {
+    pub(crate) fn is_finite(&self) -> bool {
         self.x.is_finite() && self.y.is_finite() && self.z.is_finite()
     }
 }
@@ -34,7 +34,7 @@ impl Point {
 #[error("point cloud full ({capacity} points)")]
 pub struct CloudFull {
     /// The cloud's capacity.
-    pub capacity: usize,
+    pub(crate) capacity: usize,
 }
 
 /// Points of one scan. The capacity is fixed at construction: `push` refuses a point instead of growing, so a
@@ -54,14 +54,14 @@ impl PointCloud {
     }
 
     /// Remove all points (and the ring/time flags); the capacity stays.
-    pub fn clear(&mut self) {
+    pub(crate) fn clear(&mut self) {
         self.points.clear();
         self.has_ring = false;
         self.has_time = false;
     }
 
     /// Append a point, or refuse it when the cloud is full.
-    pub fn push(&mut self, point: Point) -> Result<(), CloudFull> {
+    pub(crate) fn push(&mut self, point: Point) -> Result<(), CloudFull> {
         if self.points.len() >= self.capacity {
             return Err(CloudFull { capacity: self.capacity });
         }
@@ -80,7 +80,7 @@ impl PointCloud {
     }
 
     /// Number of points.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.points.len()
     }
 
@@ -105,7 +105,7 @@ impl PointCloud {
     }
 
     /// Declare which optional fields the points carry.
-    pub fn set_fields(&mut self, has_ring: bool, has_time: bool) {
+    pub(crate) fn set_fields(&mut self, has_ring: bool, has_time: bool) {
         self.has_ring = has_ring;
         self.has_time = has_time;
     }

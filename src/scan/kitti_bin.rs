@@ -6,7 +6,7 @@ use std::path::Path;
 use super::{Point, PointCloud, ScanError};
 
 /// Bytes per point record.
-pub const RECORD_BYTES: usize = 16;
+pub(crate) const RECORD_BYTES: usize = 16;
 
 /// Read a `.bin` scan into `cloud` (cleared first). Returns the number of points read.
 pub fn read(path: &Path, cloud: &mut PointCloud) -> Result<usize, ScanError> {
@@ -17,7 +17,7 @@ pub fn read(path: &Path, cloud: &mut PointCloud) -> Result<usize, ScanError> {
 
 /// Parse the bytes of a `.bin` scan into `cloud` (cleared first); `name` labels errors. A length that is not a
 /// multiple of 16 bytes, or more points than the cloud's capacity, is an error and leaves the cloud empty.
-pub fn parse(bytes: &[u8], name: &str, cloud: &mut PointCloud) -> Result<usize, ScanError> {
+pub(crate) fn parse(bytes: &[u8], name: &str, cloud: &mut PointCloud) -> Result<usize, ScanError> {
     cloud.clear();
     if !bytes.len().is_multiple_of(RECORD_BYTES) {
         return Err(ScanError::format(

@@ -2,11 +2,11 @@
 
 mod cloud;
 pub mod kitti_bin;
-pub mod pcd;
-pub mod source;
+pub(crate) mod pcd;
+pub(crate) mod source;
 
 pub use cloud::{CloudFull, Point, PointCloud};
-pub use source::{KittiBinFolder, PacketScans, ScanInfo, ScanSource, ScanSourceError, SilenceReport};
+pub(crate) use source::{KittiBinFolder, PacketScans, ScanSource, ScanSourceError};
 
 /// Errors reading or writing a point cloud file.
 #[derive(Debug, thiserror::Error)]

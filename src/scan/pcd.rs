@@ -14,14 +14,14 @@ use super::{Point, PointCloud, ScanError};
 const MAX_HEADER_BYTES: usize = 64 * 1024;
 
 /// Read a PCD file into `cloud` (cleared first). Returns the number of points read.
-pub fn read(path: &Path, cloud: &mut PointCloud) -> Result<usize, ScanError> {
+pub(crate) fn read(path: &Path, cloud: &mut PointCloud) -> Result<usize, ScanError> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| ScanError::Io { path: name.clone(), source })?;
     parse(&bytes, &name, cloud)
 }
 
 /// Parse the bytes of a PCD file into `cloud` (cleared first); `name` labels errors. On error the cloud is empty.
-pub fn parse(bytes: &[u8], name: &str, cloud: &mut PointCloud) -> Result<usize, ScanError> {
+pub(crate) fn parse(bytes: &[u8], name: &str, cloud: &mut PointCloud) -> Result<usize, ScanError> {
     cloud.clear();
     let result = parse_into(bytes, name, cloud);
     if result.is_err() {
@@ -32,7 +32,7 @@ pub fn parse(bytes: &[u8], name: &str, cloud: &mut PointCloud) -> Result<usize, 
 
 /// Write `cloud` as a binary PCD with fields x y z intensity (F4) ring (U2) time (F4); ring and time are written
 /// as 0 when the cloud does not carry them.
-pub fn write(path: &Path, cloud: &PointCloud) -> Result<(), ScanError> {
+pub(crate) fn write(path: &Path, cloud: &PointCloud) -> Result<(), ScanError> {
     let name = path.display().to_string();
     let n = cloud.len();
     let mut bytes = Vec::with_capacity(512 + n * 22);

@@ -9,18 +9,18 @@ use crate::sensor::{PayloadSource, ScanAssembler, Silence, SourceError, StreamRe
 
 /// What a source says about the scan it delivered.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ScanInfo {
+pub(crate) struct ScanInfo {
     /// Sequence number of the scan within the source.
-    pub index: u64,
+    pub(crate) index: u64,
     /// Capture or receive time of the scan's last payload (zero for files).
-    pub timestamp: Duration,
+    pub(crate) timestamp: Duration,
     /// Points that did not fit the cloud and were dropped.
-    pub dropped_points: usize,
+    pub(crate) dropped_points: usize,
 }
 
 /// Errors of a scan source.
 #[derive(Debug, thiserror::Error)]
-pub enum ScanSourceError {
+pub(crate) enum ScanSourceError {
     /// The payload source failed.
     #[error("{0}")]
     Payload(SourceError),
@@ -59,11 +59,11 @@ impl From<SourceError> for ScanSourceError {
 
 /// A live source's silence with what the assembler made of the datagrams it did hear.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SilenceReport {
+pub(crate) struct SilenceReport {
     /// What the source heard.
-    pub silence: Silence,
+    pub(crate) silence: Silence,
     /// Valid data packets among the datagrams (which completed no revolution).
-    pub data_packets: u64,
+    pub(crate) data_packets: u64,
 }
 
 impl std::fmt::Display for SilenceReport {
@@ -78,7 +78,7 @@ impl std::fmt::Display for SilenceReport {
 }
 
 /// A source of scans.
-pub trait ScanSource {
+pub(crate) trait ScanSource {
     /// Fill `cloud` with the next scan; `Ok(None)` at the end.
     fn next_scan(&mut self, cloud: &mut PointCloud) -> Result<Option<ScanInfo>, ScanSourceError>;
 }
@@ -86,7 +86,7 @@ pub trait ScanSource {
 /// Revolutions assembled from a payload source. Each delivered revolution marks the source's data
 /// usable ([`PayloadSource::mark_usable`]): a live source is silent while no revolution completes,
 /// whatever datagrams arrive. A recording that ends before its first revolution is an error.
-pub struct PacketScans<S: PayloadSource> {
+pub(crate) struct PacketScans<S: PayloadSource> {
     source: S,
     assembler: ScanAssembler,
     index: u64,
@@ -96,16 +96,17 @@ pub struct PacketScans<S: PayloadSource> {
 
 impl<S: PayloadSource> PacketScans<S> {
     /// Assemble revolutions of `source` with `assembler`.
-    pub fn new(source: S, assembler: ScanAssembler) -> Self {
+    pub(crate) fn new(source: S, assembler: ScanAssembler) -> Self {
         PacketScans { source, assembler, index: 0, finished: false, decoded_at_mark: 0 }
     }
 
     /// The assembler (for its statistics).
-    pub fn assembler(&self) -> &ScanAssembler {
+    pub(crate) fn assembler(&self) -> &ScanAssembler {
         &self.assembler
     }
 
     /// The payload source.
+    #[cfg(test)]
     pub fn source(&self) -> &S {
         &self.source
     }
@@ -168,14 +169,14 @@ impl<S: PayloadSource> ScanSource for PacketScans<S> {
 }
 
 /// The .bin files of a folder, in name order.
-pub struct KittiBinFolder {
+pub(crate) struct KittiBinFolder {
     files: Vec<PathBuf>,
     next: usize,
 }
 
 impl KittiBinFolder {
     /// List `dir`'s .bin files.
-    pub fn open(dir: &Path) -> Result<Self, ScanError> {
+    pub(crate) fn open(dir: &Path) -> Result<Self, ScanError> {
         let entries =
             std::fs::read_dir(dir).map_err(|source| ScanError::Io { path: dir.display().to_string(), source })?;
         let mut files: Vec<PathBuf> = entries
@@ -184,16 +185,6 @@ impl KittiBinFolder {
             .collect();
         files.sort();
         Ok(KittiBinFolder { files, next: 0 })
-    }
-
-    /// Number of files.
-    pub fn len(&self) -> usize {
-        self.files.len()
-    }
-
-    /// True when the folder has no .bin file.
-    pub fn is_empty(&self) -> bool {
-        self.files.is_empty()
     }
 }
 

@@ -56,7 +56,7 @@ impl AssemblerConfig {
     }
 
     /// Defaults for a stream whose model is not known yet: room for any model's turn.
-    pub fn for_any_model() -> AssemblerConfig {
+    pub(crate) fn for_any_model() -> AssemblerConfig {
         let max_points = SensorModel::ALL.into_iter().map(turn_points).max().unwrap_or(0);
         AssemblerConfig { max_points, ..AssemblerConfig::for_model(SensorModel::Vlp16) }
     }
@@ -155,7 +155,7 @@ pub struct Scan<'a> {
     /// Points in firing order.
     pub points: &'a [Point],
     /// Timestamp of the scan's first packet, microseconds past the hour.
-    pub first_timestamp_us: u32,
+    pub(crate) first_timestamp_us: u32,
     /// Data packets that contributed.
     pub packets: u32,
     /// Azimuth swept by those packets, degrees.
@@ -206,7 +206,7 @@ impl ScanAssembler {
     /// An assembler that takes the model from the stream and decodes it with `calibration` (or
     /// the model's built-in angles) and `decoder_config`. The buffers are allocated when the
     /// model is known, for that model's turn (at most `config.max_points`).
-    pub fn from_stream(
+    pub(crate) fn from_stream(
         calibration: Option<Calibration>,
         decoder_config: DecoderConfig,
         config: AssemblerConfig,
@@ -242,7 +242,7 @@ impl ScanAssembler {
     }
 
     /// The decoder in use (`None` until a stream names its model).
-    pub fn decoder(&self) -> Option<&Decoder> {
+    pub(crate) fn decoder(&self) -> Option<&Decoder> {
         self.decoder.as_ref()
     }
 
@@ -252,12 +252,12 @@ impl ScanAssembler {
     }
 
     /// Whether the model is taken from the stream.
-    pub fn model_from_stream(&self) -> bool {
+    pub(crate) fn model_from_stream(&self) -> bool {
         matches!(self.source, ModelSource::FromStream { .. })
     }
 
     /// What the stream's first packets say about its sensor.
-    pub fn evidence(&self) -> &StreamEvidence {
+    pub(crate) fn evidence(&self) -> &StreamEvidence {
         &self.evidence
     }
 
@@ -275,7 +275,7 @@ impl ScanAssembler {
     }
 
     /// Whether the model is settled (checked against, or taken from, the stream).
-    pub fn model_settled(&self) -> bool {
+    pub(crate) fn model_settled(&self) -> bool {
         self.verdict != Verdict::Pending
     }
 

@@ -82,7 +82,7 @@ pub struct AzimuthWindow {
 
 impl AzimuthWindow {
     /// Whether `azimuth` (0.01 degree) is inside.
-    pub fn contains(&self, azimuth: u16) -> bool {
+    pub(crate) fn contains(&self, azimuth: u16) -> bool {
         if self.start_cdeg <= self.end_cdeg {
             (self.start_cdeg..=self.end_cdeg).contains(&azimuth)
         } else {

@@ -13,7 +13,7 @@ use super::model::{BankLayout, SensorModel};
 use super::packet::{Bank, DataPacket, ProductId, ReturnMode, MICROS_PER_HOUR};
 
 /// Packets observed before the verdict (four timestamp spacings).
-pub const IDENTIFY_PACKETS: u32 = 5;
+pub(crate) const IDENTIFY_PACKETS: u32 = 5;
 
 /// Relative tolerance on the packet spacing.
 const SPACING_TOLERANCE: f32 = 0.1;
@@ -42,9 +42,9 @@ pub struct ModelMismatch {
     /// The configured model.
     pub configured: SensorModel,
     /// What contradicts it.
-    pub reason: String,
+    pub(crate) reason: String,
     /// What the stream says, in words.
-    pub evidence: String,
+    pub(crate) evidence: String,
     /// The model the stream fits, if one does.
     pub fits: Option<SensorModel>,
 }
@@ -61,7 +61,7 @@ impl fmt::Display for ModelMismatch {
 
 impl StreamEvidence {
     /// Takes in one valid data packet.
-    pub fn observe(&mut self, packet: &DataPacket<'_>) {
+    pub(crate) fn observe(&mut self, packet: &DataPacket<'_>) {
         self.packets += 1;
         let ts = packet.timestamp_us();
         if let Some(prev) = self.last_timestamp {
@@ -84,12 +84,12 @@ impl StreamEvidence {
     }
 
     /// Packets observed so far.
-    pub fn packets(&self) -> u32 {
+    pub(crate) fn packets(&self) -> u32 {
         self.packets
     }
 
     /// Whether enough packets were seen for a verdict.
-    pub fn ready(&self) -> bool {
+    pub(crate) fn ready(&self) -> bool {
         self.packets >= IDENTIFY_PACKETS
     }
 
@@ -99,7 +99,7 @@ impl StreamEvidence {
     }
 
     /// Whether the packet spacing fits `model` (`None`: not measured, or not a 16/32-laser model).
-    pub fn spacing_fits(&self, model: SensorModel) -> Option<bool> {
+    pub(crate) fn spacing_fits(&self, model: SensorModel) -> Option<bool> {
         if !UPPER_BANK_MODELS.contains(&model) {
             return None;
         }
@@ -109,7 +109,7 @@ impl StreamEvidence {
     }
 
     /// Checks `configured` against the evidence.
-    pub fn check(&self, configured: SensorModel) -> Result<(), ModelMismatch> {
+    pub(crate) fn check(&self, configured: SensorModel) -> Result<(), ModelMismatch> {
         let mismatch = |reason: String| ModelMismatch {
             configured,
             reason,
@@ -150,7 +150,7 @@ impl StreamEvidence {
     }
 
     /// The model the evidence names, if it names one.
-    pub fn identify(&self) -> Option<SensorModel> {
+    pub(crate) fn identify(&self) -> Option<SensorModel> {
         match self.layout? {
             BankLayout::FourBanks => Some(SensorModel::Vls128),
             // S2 and S3 decode alike here; neither sends a product byte.
@@ -174,7 +174,7 @@ impl StreamEvidence {
     }
 
     /// The evidence in words, e.g. "product byte 0x21 (HDL-32E), upper bank only, packets 553 us apart".
-    pub fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         let mut parts = Vec::new();
         if let Some(b) = self.product {
             let named = SensorModel::from_product_id(ProductId::from_byte(b));

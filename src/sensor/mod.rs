@@ -9,12 +9,12 @@
 pub mod assemble;
 pub mod calibration;
 pub mod decode;
-pub mod identify;
+pub(crate) mod identify;
 pub mod model;
 pub mod nmea_rmc;
 pub mod packet;
 pub mod pcap;
-pub mod source;
+pub(crate) mod source;
 
 pub use assemble::{AssemblerConfig, Scan, ScanAssembler, ScanStats, StreamRefusal};
 pub use calibration::{Calibration, CalibrationError, LaserCorrection};
@@ -23,9 +23,8 @@ pub use decode::{
 };
 pub use identify::{ModelMismatch, StreamEvidence};
 pub use model::{BankLayout, SensorModel};
-pub use nmea_rmc::{NmeaError, Rmc};
-pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
-pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats, TornTail};
+pub use packet::{DataPacket, PositionPacket};
+pub use pcap::PcapReplay;
 pub use source::{
     Capture, CaptureError, Pace, PayloadSource, Received, Silence, SourceError, UdpConfig, UdpSource, DATA_PORT,
 };

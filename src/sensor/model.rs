@@ -46,15 +46,15 @@ pub enum SensorModel {
 }
 
 /// VLP-16 and Puck LITE elevation angles in degrees, by laser id (firing order).
-pub const VLP16_VERTICAL_DEG: [f32; 16] =
+pub(crate) const VLP16_VERTICAL_DEG: [f32; 16] =
     [-15.0, 1.0, -13.0, 3.0, -11.0, 5.0, -9.0, 7.0, -7.0, 9.0, -5.0, 11.0, -3.0, 13.0, -1.0, 15.0];
 
 /// Puck Hi-Res elevation angles in degrees, by laser id.
-pub const VLP16_HIRES_VERTICAL_DEG: [f32; 16] =
+pub(crate) const VLP16_HIRES_VERTICAL_DEG: [f32; 16] =
     [-10.0, 0.667, -8.667, 2.0, -7.333, 3.333, -6.0, 4.667, -4.667, 6.0, -3.333, 7.333, -2.0, 8.667, -0.667, 10.0];
 
 /// VLP-32C elevation angles in degrees, by laser id.
-pub const VLP32C_VERTICAL_DEG: [f32; 32] = [
+pub(crate) const VLP32C_VERTICAL_DEG: [f32; 32] = [
     -25.0, -1.0, -1.667, -15.639, -11.31, 0.0, -0.667, -8.843, -7.254, 0.333, -0.333, -6.148, -5.333, 1.333, 0.667,
     -4.0, -4.667, 1.667, 1.0, -3.667, -3.333, 3.333, 2.333, -2.667, -3.0, 7.0, 4.667, -2.333, -2.0, 15.0, 10.333,
     -1.333,
@@ -62,13 +62,13 @@ pub const VLP32C_VERTICAL_DEG: [f32; 32] = [
 
 /// VLP-32C azimuth offsets in degrees, by laser id, in the calibration-file sign convention
 /// (`rot_correction`: the laser's azimuth is the encoder azimuth minus this).
-pub const VLP32C_AZIMUTH_OFFSET_DEG: [f32; 32] = [
+pub(crate) const VLP32C_AZIMUTH_OFFSET_DEG: [f32; 32] = [
     -1.4, 4.2, -1.4, 1.4, -1.4, 1.4, -4.2, 1.4, -1.4, 4.2, -1.4, 1.4, -4.2, 1.4, -4.2, 1.4, -1.4, 4.2, -1.4, 4.2, -4.2,
     1.4, -1.4, 1.4, -1.4, 1.4, -1.4, 4.2, -4.2, 1.4, -1.4, 1.4,
 ];
 
 /// HDL-32E elevation angles in degrees, by laser id.
-pub const HDL32E_VERTICAL_DEG: [f32; 32] = [
+pub(crate) const HDL32E_VERTICAL_DEG: [f32; 32] = [
     -30.67, -9.33, -29.33, -8.0, -28.0, -6.67, -26.67, -5.33, -25.33, -4.0, -24.0, -2.67, -22.67, -1.33, -21.33, 0.0,
     -20.0, 1.33, -18.67, 2.67, -17.33, 4.0, -16.0, 5.33, -14.67, 6.67, -13.33, 8.0, -12.0, 9.33, -10.67, 10.67,
 ];
@@ -86,7 +86,7 @@ pub enum BankLayout {
 
 impl BankLayout {
     /// Name for messages.
-    pub fn describe(self) -> &'static str {
+    pub(crate) fn describe(self) -> &'static str {
         match self {
             BankLayout::Upper => "upper bank only (16/32 lasers)",
             BankLayout::UpperLower => "upper/lower banks (64 lasers)",
@@ -97,20 +97,20 @@ impl BankLayout {
 
 /// Where one return of a packet sits in the sensor's firing schedule.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Firing {
+pub(crate) struct Firing {
     /// Laser id (index into the calibration).
-    pub laser: usize,
+    pub(crate) laser: usize,
     /// Firing sequence index within the packet (the unit the block azimuth belongs to).
-    pub sequence: usize,
+    pub(crate) sequence: usize,
     /// Time of this return after the packet timestamp, microseconds.
-    pub offset_us: f32,
+    pub(crate) offset_us: f32,
     /// Time of the firing sequence's start after the packet timestamp, microseconds.
-    pub sequence_start_us: f32,
+    pub(crate) sequence_start_us: f32,
 }
 
 impl SensorModel {
     /// Every model, for iteration in tests and configuration parsing.
-    pub const ALL: [SensorModel; 7] = [
+    pub(crate) const ALL: [SensorModel; 7] = [
         SensorModel::Vlp16,
         SensorModel::Vlp16HiRes,
         SensorModel::Vlp32c,
@@ -134,7 +134,7 @@ impl SensorModel {
     }
 
     /// Parses [`SensorModel::name`] (case-insensitive, `-` and `_` ignored).
-    pub fn from_name(name: &str) -> Option<SensorModel> {
+    pub(crate) fn from_name(name: &str) -> Option<SensorModel> {
         let norm =
             |s: &str| -> String { s.chars().filter(|c| *c != '-' && *c != '_').flat_map(char::to_lowercase).collect() };
         let want = norm(name);
@@ -142,7 +142,7 @@ impl SensorModel {
     }
 
     /// Number of lasers.
-    pub fn lasers(self) -> usize {
+    pub(crate) fn lasers(self) -> usize {
         match self {
             SensorModel::Vlp16 | SensorModel::Vlp16HiRes => 16,
             SensorModel::Vlp32c | SensorModel::Hdl32e => 32,
@@ -160,7 +160,7 @@ impl SensorModel {
     }
 
     /// The bank ids its packets carry.
-    pub fn bank_layout(self) -> BankLayout {
+    pub(crate) fn bank_layout(self) -> BankLayout {
         match self {
             SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3 => BankLayout::UpperLower,
             SensorModel::Vls128 => BankLayout::FourBanks,
@@ -169,7 +169,7 @@ impl SensorModel {
     }
 
     /// Blocks of a packet that carry returns (a VLS-128 dual-return packet pads the last four).
-    pub fn blocks_in_use(self, dual: bool) -> usize {
+    pub(crate) fn blocks_in_use(self, dual: bool) -> usize {
         if self == SensorModel::Vls128 && dual {
             8
         } else {
@@ -178,7 +178,7 @@ impl SensorModel {
     }
 
     /// Whether bytes 1204..1206 are the return mode and product id (not on the HDL-64E).
-    pub fn has_factory_bytes(self) -> bool {
+    pub(crate) fn has_factory_bytes(self) -> bool {
         !matches!(self, SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3)
     }
 
@@ -197,7 +197,7 @@ impl SensorModel {
 
     /// Built-in elevation angles (degrees, by laser id) where the model's are fixed.
     /// `None` for HDL-64E and VLS-128: use the unit's calibration file.
-    pub fn default_vertical_deg(self) -> Option<&'static [f32]> {
+    pub(crate) fn default_vertical_deg(self) -> Option<&'static [f32]> {
         match self {
             SensorModel::Vlp16 => Some(&VLP16_VERTICAL_DEG),
             SensorModel::Vlp16HiRes => Some(&VLP16_HIRES_VERTICAL_DEG),
@@ -208,7 +208,7 @@ impl SensorModel {
     }
 
     /// Built-in azimuth offsets (degrees, `rot_correction` convention); `None` where all zero.
-    pub fn default_azimuth_offset_deg(self) -> Option<&'static [f32]> {
+    pub(crate) fn default_azimuth_offset_deg(self) -> Option<&'static [f32]> {
         match self {
             SensorModel::Vlp32c => Some(&VLP32C_AZIMUTH_OFFSET_DEG),
             _ => None,
@@ -216,12 +216,12 @@ impl SensorModel {
     }
 
     /// Whether the model's per-laser firing times are modelled (all but the HDL-64E).
-    pub fn has_firing_timing(self) -> bool {
+    pub(crate) fn has_firing_timing(self) -> bool {
         self.has_factory_bytes()
     }
 
     /// Nominal time between data packets in microseconds (single return mode).
-    pub fn packet_period_us(self, dual: bool) -> f32 {
+    pub(crate) fn packet_period_us(self, dual: bool) -> f32 {
         let single = match self {
             SensorModel::Vlp16 | SensorModel::Vlp16HiRes => 24.0 * 55.296,
             SensorModel::Vlp32c => 12.0 * 55.296,
@@ -243,7 +243,7 @@ impl SensorModel {
     /// to its laser, firing sequence and time offset. `dual`: dual return packet layout.
     /// Returns `None` for a channel that carries no laser in this model (e.g. a lower-bank
     /// block on a 32-laser sensor).
-    pub fn firing(self, block: usize, bank_base: usize, channel: usize, dual: bool) -> Option<Firing> {
+    pub(crate) fn firing(self, block: usize, bank_base: usize, channel: usize, dual: bool) -> Option<Firing> {
         if block >= self.blocks_in_use(dual) || channel >= RETURNS_PER_BLOCK {
             return None;
         }

@@ -30,7 +30,7 @@ pub struct Rmc {
     /// UTC second 0..=60.
     pub second: u8,
     /// Fraction of the second, in microseconds.
-    pub micros: u32,
+    pub(crate) micros: u32,
     /// Status `A` (valid fix); `V` gives false.
     pub valid: bool,
     /// Day of month 1..=31.
@@ -49,7 +49,7 @@ impl Rmc {
 }
 
 /// Parses the time, status and date fields of an RMC sentence, checking its checksum if present.
-pub fn parse_rmc(sentence: &str) -> Result<Rmc, NmeaError> {
+pub(crate) fn parse_rmc(sentence: &str) -> Result<Rmc, NmeaError> {
     let s = sentence.trim_end_matches(['\r', '\n', '\0']);
     if s.is_empty() {
         return Err(NmeaError::Empty);

@@ -36,7 +36,7 @@ pub const RETURNS_PER_PACKET: usize = BLOCKS_PER_PACKET * RETURNS_PER_BLOCK;
 /// Azimuth values are below this (0.01 degree units).
 pub const AZIMUTH_UNITS: u16 = 36_000;
 /// Microseconds in one hour: the period of the packet timestamp.
-pub const MICROS_PER_HOUR: u32 = 3_600_000_000;
+pub(crate) const MICROS_PER_HOUR: u32 = 3_600_000_000;
 
 /// Offset of the bank id (u16) within a block.
 pub const BANK_ID_OFFSET: usize = 0;
@@ -118,7 +118,7 @@ impl Bank {
     }
 
     /// The bank id as it appears in the packet (read little endian).
-    pub fn id(self) -> u16 {
+    pub(crate) fn id(self) -> u16 {
         match self {
             Bank::Upper => 0xEEFF,
             Bank::Lower => 0xDDFF,
@@ -128,7 +128,7 @@ impl Bank {
     }
 
     /// Index of the bank's first laser (0, 32, 64 or 96).
-    pub fn laser_base(self) -> usize {
+    pub(crate) fn laser_base(self) -> usize {
         match self {
             Bank::Upper => 0,
             Bank::Lower => 32,
@@ -163,7 +163,7 @@ impl ReturnMode {
     }
 
     /// The factory byte (the inverse of [`ReturnMode::from_byte`]).
-    pub fn byte(self) -> u8 {
+    pub(crate) fn byte(self) -> u8 {
         match self {
             ReturnMode::Strongest => 0x37,
             ReturnMode::Last => 0x38,
@@ -207,7 +207,7 @@ impl ProductId {
     }
 
     /// The factory byte (0xA1 for the VLS-128); [`ProductId::from_byte`] reads it back as `self`.
-    pub fn byte(self) -> u8 {
+    pub(crate) fn byte(self) -> u8 {
         match self {
             ProductId::Hdl32e => 0x21,
             ProductId::Vlp16 => 0x22,
@@ -224,31 +224,31 @@ impl ProductId {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RawReturn {
     /// Distance in sensor units (2 mm or 4 mm by model); 0 means no return.
-    pub distance: u16,
+    pub(crate) distance: u16,
     /// Calibrated reflectivity 0..=255.
     pub intensity: u8,
 }
 
 /// A view of one 100-byte data block.
 #[derive(Clone, Copy)]
-pub struct Block<'a> {
+pub(crate) struct Block<'a> {
     bytes: &'a [u8],
 }
 
 impl<'a> Block<'a> {
     /// The bank this block belongs to.
-    pub fn bank(&self) -> Bank {
+    pub(crate) fn bank(&self) -> Bank {
         // Checked in `DataPacket::new_checked`.
         Bank::from_id(read_u16(self.bytes, BANK_ID_OFFSET)).unwrap_or(Bank::Upper)
     }
 
     /// Azimuth of the block's first firing, 0.01 degree, 0..36000.
-    pub fn azimuth(&self) -> u16 {
+    pub(crate) fn azimuth(&self) -> u16 {
         read_u16(self.bytes, AZIMUTH_OFFSET)
     }
 
     /// Return of channel `c` (0..32); `None` outside that range.
-    pub fn channel(&self, c: usize) -> Option<RawReturn> {
+    pub(crate) fn channel(&self, c: usize) -> Option<RawReturn> {
         if c >= RETURNS_PER_BLOCK {
             return None;
         }
@@ -257,7 +257,7 @@ impl<'a> Block<'a> {
     }
 
     /// All 32 returns in channel order.
-    pub fn returns(&self) -> impl Iterator<Item = RawReturn> + 'a {
+    pub(crate) fn returns(&self) -> impl Iterator<Item = RawReturn> + 'a {
         let bytes = self.bytes;
         (0..RETURNS_PER_BLOCK).map(move |c| {
             let o = RETURNS_OFFSET + RETURN_LEN * c;
@@ -305,7 +305,7 @@ impl<'a> DataPacket<'a> {
     }
 
     /// Block `i` (0..12); `None` outside that range.
-    pub fn block(&self, i: usize) -> Option<Block<'a>> {
+    pub(crate) fn block(&self, i: usize) -> Option<Block<'a>> {
         if i >= BLOCKS_PER_PACKET {
             return None;
         }
@@ -313,7 +313,7 @@ impl<'a> DataPacket<'a> {
     }
 
     /// The 12 blocks in packet order.
-    pub fn blocks(&self) -> impl Iterator<Item = Block<'a>> + 'a {
+    pub(crate) fn blocks(&self) -> impl Iterator<Item = Block<'a>> + 'a {
         let bytes = self.bytes;
         (0..BLOCKS_PER_PACKET).map(move |i| Block { bytes: &bytes[i * BLOCK_LEN..(i + 1) * BLOCK_LEN] })
     }
@@ -334,7 +334,7 @@ impl<'a> DataPacket<'a> {
     }
 
     /// The raw payload.
-    pub fn as_bytes(&self) -> &'a [u8] {
+    pub(crate) fn as_bytes(&self) -> &'a [u8] {
         self.bytes
     }
 }
@@ -354,12 +354,13 @@ impl fmt::Debug for DataPacket<'_> {
 ///
 /// Setters write any value, valid or not (an azimuth of 36000 or more, an unknown bank id), so
 /// that [`DataPacket::new_checked`] is what decides. Block and channel indices out of range panic.
-pub struct DataPacketMut<'a> {
+pub(crate) struct DataPacketMut<'a> {
     bytes: &'a mut [u8],
 }
 
 impl<'a> DataPacketMut<'a> {
     /// A writer over a payload buffer; checks the length only.
+    #[cfg(test)]
     pub fn new_checked(bytes: &'a mut [u8]) -> Result<DataPacketMut<'a>, PacketError> {
         if bytes.len() != DATA_PACKET_LEN {
             return Err(PacketError::WrongLength { got: bytes.len(), expected: DATA_PACKET_LEN });
@@ -368,22 +369,22 @@ impl<'a> DataPacketMut<'a> {
     }
 
     /// A writer over a payload array (always the right length).
-    pub fn from_array(bytes: &'a mut [u8; DATA_PACKET_LEN]) -> DataPacketMut<'a> {
+    pub(crate) fn from_array(bytes: &'a mut [u8; DATA_PACKET_LEN]) -> DataPacketMut<'a> {
         DataPacketMut { bytes }
     }
 
     /// Sets the bank id of block `block` (0..12).
-    pub fn set_bank_id(&mut self, block: usize, id: u16) {
+    pub(crate) fn set_bank_id(&mut self, block: usize, id: u16) {
         write_u16(self.bytes, block_offset(block) + BANK_ID_OFFSET, id);
     }
 
     /// Sets the azimuth of block `block` (0..12), 0.01 degree.
-    pub fn set_azimuth(&mut self, block: usize, azimuth: u16) {
+    pub(crate) fn set_azimuth(&mut self, block: usize, azimuth: u16) {
         write_u16(self.bytes, block_offset(block) + AZIMUTH_OFFSET, azimuth);
     }
 
     /// Sets return `channel` (0..32) of block `block` (0..12).
-    pub fn set_return(&mut self, block: usize, channel: usize, r: RawReturn) {
+    pub(crate) fn set_return(&mut self, block: usize, channel: usize, r: RawReturn) {
         assert!(channel < RETURNS_PER_BLOCK, "channel {channel} out of range");
         let o = block_offset(block) + RETURNS_OFFSET + RETURN_LEN * channel;
         write_u16(self.bytes, o, r.distance);
@@ -391,17 +392,17 @@ impl<'a> DataPacketMut<'a> {
     }
 
     /// Sets the timestamp, microseconds past the hour.
-    pub fn set_timestamp_us(&mut self, us: u32) {
+    pub(crate) fn set_timestamp_us(&mut self, us: u32) {
         write_u32(self.bytes, TIMESTAMP_OFFSET, us);
     }
 
     /// Sets the return mode factory byte.
-    pub fn set_return_mode(&mut self, mode: ReturnMode) {
+    pub(crate) fn set_return_mode(&mut self, mode: ReturnMode) {
         self.bytes[RETURN_MODE_OFFSET] = mode.byte();
     }
 
     /// Sets the product id factory byte.
-    pub fn set_product_id(&mut self, id: ProductId) {
+    pub(crate) fn set_product_id(&mut self, id: ProductId) {
         self.bytes[PRODUCT_ID_OFFSET] = id.byte();
     }
 }
@@ -428,7 +429,7 @@ pub enum PpsStatus {
 
 impl PpsStatus {
     /// Interprets the status byte.
-    pub fn from_byte(b: u8) -> PpsStatus {
+    pub(crate) fn from_byte(b: u8) -> PpsStatus {
         match b {
             0 => PpsStatus::Absent,
             1 => PpsStatus::Synchronizing,
@@ -465,14 +466,14 @@ impl<'a> PositionPacket<'a> {
     }
 
     /// The raw NMEA bytes up to the first NUL (may be empty).
-    pub fn nmea_bytes(&self) -> &'a [u8] {
+    pub(crate) fn nmea_bytes(&self) -> &'a [u8] {
         let field = &self.bytes[POS_NMEA_OFFSET..POS_NMEA_OFFSET + POS_NMEA_LEN];
         let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
         &field[..end]
     }
 
     /// The NMEA sentence as text; `Empty` or `NotAscii` when unusable.
-    pub fn nmea(&self) -> Result<&'a str, NmeaError> {
+    pub(crate) fn nmea(&self) -> Result<&'a str, NmeaError> {
         let raw = self.nmea_bytes();
         if raw.is_empty() {
             return Err(NmeaError::Empty);

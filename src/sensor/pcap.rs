@@ -60,7 +60,7 @@ impl From<io::Error> for ReplayError {
 
 /// Why a frame yielded no UDP payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum FrameError {
+pub(crate) enum FrameError {
     /// Shorter than its headers say.
     #[error("truncated frame")]
     Truncated,
@@ -83,13 +83,13 @@ pub enum FrameError {
 
 /// A UDP header and payload found in a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct UdpFrame<'a> {
+pub(crate) struct UdpFrame<'a> {
     /// UDP source port.
-    pub src_port: u16,
+    pub(crate) src_port: u16,
     /// UDP destination port.
-    pub dst_port: u16,
+    pub(crate) dst_port: u16,
     /// UDP payload.
-    pub payload: &'a [u8],
+    pub(crate) payload: &'a [u8],
 }
 
 /// One UDP datagram of a capture.
@@ -109,9 +109,9 @@ pub struct Datagram<'a> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ReplayStats {
     /// Records read after the file header (pcap packet records, or pcapng blocks of any type).
-    pub records: u64,
+    pub(crate) records: u64,
     /// Frames (packet records) read.
-    pub frames: u64,
+    pub(crate) frames: u64,
     /// UDP datagrams returned.
     pub datagrams: u64,
     /// Truncated or malformed frames.
@@ -125,7 +125,7 @@ pub struct ReplayStats {
     /// Frames of an unsupported link type, or with an invalid record timestamp.
     pub unsupported: u64,
     /// The first unsupported link type met.
-    pub unsupported_link: Option<u32>,
+    pub(crate) unsupported_link: Option<u32>,
     /// The incomplete last record, if the file ends inside one.
     pub torn_tail: Option<TornTail>,
 }
@@ -159,7 +159,7 @@ fn after_cooked_header(frame: &[u8], len: usize, protocol_at: usize) -> Result<&
 }
 
 /// Unwraps one captured frame of link type `link` down to its UDP payload.
-pub fn parse_udp_frame(link: DataLink, frame: &[u8]) -> Result<UdpFrame<'_>, FrameError> {
+pub(crate) fn parse_udp_frame(link: DataLink, frame: &[u8]) -> Result<UdpFrame<'_>, FrameError> {
     let ip = match link {
         DataLink::ETHERNET => {
             if frame.len() < 14 {
@@ -246,7 +246,7 @@ fn parse_ipv4_udp(ip: &[u8]) -> Result<UdpFrame<'_>, FrameError> {
 
 /// The largest record (pcap packet record or pcapng block) a capture may hold; a longer one is
 /// taken as corruption. Also the size of the replay's read buffer.
-pub const MAX_RECORD: usize = 1 << 20;
+pub(crate) const MAX_RECORD: usize = 1 << 20;
 
 /// The last record of a capture when the file ends inside it (what a killed tcpdump leaves).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -674,12 +674,12 @@ impl RawReplay<BufReader<File>> {
 
 impl<R: Read> RawReplay<R> {
     /// Wraps a reader.
-    pub fn new(reader: R) -> Self {
+    pub(crate) fn new(reader: R) -> Self {
         RawReplay { reader, buf: [0; DATA_PACKET_LEN], payloads: 0, trailing_bytes: 0, done: false }
     }
 
     /// Payloads returned so far.
-    pub fn payloads(&self) -> u64 {
+    pub(crate) fn payloads(&self) -> u64 {
         self.payloads
     }
 

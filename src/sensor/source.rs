@@ -72,11 +72,11 @@ pub enum CaptureError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Silence {
     /// The silence timeout.
-    pub after: Duration,
+    pub(crate) after: Duration,
     /// Datagrams from the sensor in that time (none of them usable).
-    pub datagrams: u64,
+    pub(crate) datagrams: u64,
     /// Datagrams from other addresses in that time (dropped).
-    pub foreign: u64,
+    pub(crate) foreign: u64,
 }
 
 impl std::fmt::Display for Silence {
@@ -100,7 +100,7 @@ pub struct Received<'a> {
     /// The UDP payload.
     pub payload: &'a [u8],
     /// Capture or receive time.
-    pub timestamp: Duration,
+    pub(crate) timestamp: Duration,
 }
 
 /// A stream of data payloads.
@@ -128,13 +128,13 @@ impl<S: PayloadSource + ?Sized> PayloadSource for Box<S> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct UdpConfig {
     /// Local address to bind (e.g. 0.0.0.0:2368).
-    pub bind: SocketAddr,
+    pub(crate) bind: SocketAddr,
     /// Accept datagrams only from this sensor address.
-    pub sensor_ip: Option<IpAddr>,
+    pub(crate) sensor_ip: Option<IpAddr>,
     /// Socket receive buffer size in bytes.
-    pub receive_buffer: usize,
+    pub(crate) receive_buffer: usize,
     /// After this long without usable data, report silence.
-    pub silence_timeout: Duration,
+    pub(crate) silence_timeout: Duration,
 }
 
 /// A live UDP source. Silence is "nothing usable", not "no datagram": unless the consumer calls
@@ -149,12 +149,12 @@ pub struct UdpSource {
     heard: u64,
     heard_foreign: u64,
     /// Datagrams dropped because they came from another address.
-    pub foreign: u64,
+    pub(crate) foreign: u64,
 }
 
 impl UdpSource {
     /// Bind the socket with the configured receive buffer.
-    pub fn bind(config: UdpConfig) -> Result<Self, SourceError> {
+    pub(crate) fn bind(config: UdpConfig) -> Result<Self, SourceError> {
         let address = config.bind;
         let bind_error = |error| SourceError::Bind { address, error };
         let socket = Socket::new(Domain::for_address(address), Type::DGRAM, Some(Protocol::UDP)).map_err(bind_error)?;
@@ -267,9 +267,9 @@ pub struct Capture {
     delivered: u64,
     other_ports: (u64, Option<u16>),
     /// Times the capture was restarted from its beginning.
-    pub loops: u64,
+    pub(crate) loops: u64,
     /// Torn tails met (one per pass over a capture with one).
-    pub torn_tails: u64,
+    pub(crate) torn_tails: u64,
 }
 
 fn open_reader(path: &Path) -> Result<Reader, SourceError> {
@@ -325,7 +325,7 @@ impl Capture {
     }
 
     /// Open with a pace and an optional endless loop.
-    pub fn open_with(path: &Path, port: u16, pace: Pace, looping: bool) -> Result<Self, SourceError> {
+    pub(crate) fn open_with(path: &Path, port: u16, pace: Pace, looping: bool) -> Result<Self, SourceError> {
         Ok(Capture {
             path: path.to_path_buf(),
             port,

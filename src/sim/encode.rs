@@ -14,18 +14,18 @@ use crate::sensor::packet::{
 
 /// The fields of one data packet before layout.
 #[derive(Debug, Clone, PartialEq)]
-pub struct PacketContent {
+pub(crate) struct PacketContent {
     /// Microseconds past the hour.
-    pub timestamp_us: u32,
+    pub(crate) timestamp_us: u32,
     /// Azimuth of each block's first firing, 0.01 degree, below 36000.
-    pub azimuth_cdeg: [u16; BLOCKS_PER_PACKET],
+    pub(crate) azimuth_cdeg: [u16; BLOCKS_PER_PACKET],
     /// Returns by block and channel; distance 0 is "no return".
-    pub returns: [[RawReturn; RETURNS_PER_BLOCK]; BLOCKS_PER_PACKET],
+    pub(crate) returns: [[RawReturn; RETURNS_PER_BLOCK]; BLOCKS_PER_PACKET],
 }
 
 impl PacketContent {
     /// A packet with no returns.
-    pub fn empty(timestamp_us: u32) -> PacketContent {
+    pub(crate) fn empty(timestamp_us: u32) -> PacketContent {
         let none = RawReturn { distance: 0, intensity: 0 };
         PacketContent {
             timestamp_us,
@@ -36,7 +36,7 @@ impl PacketContent {
 }
 
 /// The bank (group of 32 lasers) block `block` of a single-return packet carries.
-pub fn block_bank(model: SensorModel, block: usize) -> Bank {
+pub(crate) fn block_bank(model: SensorModel, block: usize) -> Bank {
     match model {
         SensorModel::Hdl64eS2 | SensorModel::Hdl64eS3 => {
             if block.is_multiple_of(2) {
@@ -51,7 +51,7 @@ pub fn block_bank(model: SensorModel, block: usize) -> Bank {
 }
 
 /// The product id the model sends (`None` for the HDL-64E, whose last bytes are status bytes).
-pub fn product_id(model: SensorModel) -> Option<ProductId> {
+pub(crate) fn product_id(model: SensorModel) -> Option<ProductId> {
     match model {
         SensorModel::Vlp16 => Some(ProductId::Vlp16),
         SensorModel::Vlp16HiRes => Some(ProductId::PuckHiRes),
@@ -64,7 +64,7 @@ pub fn product_id(model: SensorModel) -> Option<ProductId> {
 
 /// Raw distance units for a measured distance (`resolution_m` per unit), rounded; 0 (no return)
 /// for distances that round to 0 or do not fit in 16 bits.
-pub fn quantize_distance(distance_m: f64, resolution_m: f64) -> u16 {
+pub(crate) fn quantize_distance(distance_m: f64, resolution_m: f64) -> u16 {
     let units = (distance_m / resolution_m).round();
     if units >= 1.0 && units <= u16::MAX as f64 {
         units as u16
@@ -74,13 +74,13 @@ pub fn quantize_distance(distance_m: f64, resolution_m: f64) -> u16 {
 }
 
 /// An azimuth in degrees (any value) as 0.01 degree units in `0..36000`, rounded.
-pub fn quantize_azimuth(azimuth_deg: f64) -> u16 {
+pub(crate) fn quantize_azimuth(azimuth_deg: f64) -> u16 {
     let units = (azimuth_deg * 100.0).round().rem_euclid(AZIMUTH_UNITS as f64);
     (units as u16) % AZIMUTH_UNITS
 }
 
 /// Lays out the payload of `content` for `model` (single return, strongest).
-pub fn encode_packet(model: SensorModel, content: &PacketContent) -> [u8; DATA_PACKET_LEN] {
+pub(crate) fn encode_packet(model: SensorModel, content: &PacketContent) -> [u8; DATA_PACKET_LEN] {
     let mut p = [0u8; DATA_PACKET_LEN];
     let mut w = DataPacketMut::from_array(&mut p);
     for b in 0..BLOCKS_PER_PACKET {

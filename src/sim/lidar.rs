@@ -34,19 +34,19 @@ const DETECTION_THRESHOLD: f64 = 0.02;
 
 /// Sensor settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LidarConfig {
+pub(crate) struct LidarConfig {
     /// Head rotation rate (Hz); one revolution per frame.
-    pub rotation_hz: f64,
+    pub(crate) rotation_hz: f64,
     /// Standard deviation of the range noise (m).
-    pub range_noise_m: f64,
+    pub(crate) range_noise_m: f64,
     /// Share of firings that return nothing regardless of the target (0..1).
-    pub dropout: f64,
+    pub(crate) dropout: f64,
     /// Maximum range (m); `None`: the model's (see [`max_range_m`]).
-    pub max_range_m: Option<f64>,
+    pub(crate) max_range_m: Option<f64>,
     /// Returns closer than this are not reported (m).
-    pub min_range_m: f64,
+    pub(crate) min_range_m: f64,
     /// Standard deviation of the intensity noise (reflectivity units).
-    pub intensity_noise: f64,
+    pub(crate) intensity_noise: f64,
 }
 
 impl Default for LidarConfig {
@@ -63,7 +63,7 @@ impl Default for LidarConfig {
 }
 
 /// Datasheet range of each model (m), kept within what the 16-bit distance field can carry.
-pub fn max_range_m(model: SensorModel) -> f64 {
+pub(crate) fn max_range_m(model: SensorModel) -> f64 {
     match model {
         SensorModel::Vlp16 | SensorModel::Vlp16HiRes | SensorModel::Hdl32e => 100.0,
         SensorModel::Vlp32c => 200.0,
@@ -74,15 +74,15 @@ pub fn max_range_m(model: SensorModel) -> f64 {
 
 /// Where a return of a packet sits in time.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Slot {
+pub(crate) struct Slot {
     /// Laser id.
-    pub laser: usize,
+    pub(crate) laser: usize,
     /// Firing time after the packet timestamp (us).
-    pub time_us: f64,
+    pub(crate) time_us: f64,
 }
 
 /// Laser and firing time of channel `channel` of block `block` (`None`: no laser there).
-pub fn slot(model: SensorModel, block: usize, channel: usize) -> Option<Slot> {
+pub(crate) fn slot(model: SensorModel, block: usize, channel: usize) -> Option<Slot> {
     let f = model.firing(block, block_bank(model, block).laser_base(), channel, false)?;
     let time_us = if model.has_firing_timing() { f.offset_us as f64 } else { block_time_us(model, block) };
     Some(Slot { laser: f.laser, time_us })
@@ -90,7 +90,7 @@ pub fn slot(model: SensorModel, block: usize, channel: usize) -> Option<Slot> {
 
 /// Time of block `block`'s first firing after the packet timestamp (us): the instant its
 /// azimuth field describes.
-pub fn block_time_us(model: SensorModel, block: usize) -> f64 {
+pub(crate) fn block_time_us(model: SensorModel, block: usize) -> f64 {
     if !model.has_firing_timing() {
         return (block / 2) as f64 * HDL64_PAIR_US;
     }
@@ -118,9 +118,9 @@ pub struct SimReturn {
     /// The measured point in the sensor frame at the firing (ROS: x forward, y left, z up).
     pub local: [f64; 3],
     /// The surface point hit, world frame (no noise).
-    pub world: [f64; 3],
+    pub(crate) world: [f64; 3],
     /// Material hit.
-    pub material: Material,
+    pub(crate) material: Material,
 }
 
 /// Per-laser constants.
@@ -177,7 +177,7 @@ pub struct Lidar {
 
 impl Lidar {
     /// Checks the calibration against the model and the settings.
-    pub fn new(model: SensorModel, calibration: &Calibration, config: LidarConfig) -> Result<Lidar, LidarError> {
+    pub(crate) fn new(model: SensorModel, calibration: &Calibration, config: LidarConfig) -> Result<Lidar, LidarError> {
         if calibration.num_lasers() != model.lasers() {
             return Err(LidarError::LaserCount {
                 model: model.name(),
@@ -223,7 +223,7 @@ impl Lidar {
     }
 
     /// The settings.
-    pub fn config(&self) -> &LidarConfig {
+    pub(crate) fn config(&self) -> &LidarConfig {
         &self.config
     }
 
@@ -243,13 +243,13 @@ impl Lidar {
     }
 
     /// Encoder azimuth (degrees, 0..360) at `t_us` microseconds after the start.
-    pub fn encoder_azimuth_deg(&self, t_us: f64) -> f64 {
+    pub(crate) fn encoder_azimuth_deg(&self, t_us: f64) -> f64 {
         (t_us / self.revolution_us()).rem_euclid(1.0) * 360.0
     }
 
     /// Simulates one packet whose timestamp is `t0_us` microseconds after the start; the
     /// packet's `timestamp_us` field is set to `timestamp_us`. Returns in block and channel order.
-    pub fn packet(
+    pub(crate) fn packet(
         &self,
         world: &World,
         route: &Route,
@@ -281,7 +281,14 @@ impl Lidar {
 
     /// One firing of laser `laser` at encoder azimuth `encoder_deg` from `pose`.
     /// `block`, `channel` and `time_us` of the result are left 0 for the caller to fill.
-    pub fn fire(&self, world: &World, pose: &Pose, laser: usize, encoder_deg: f64, rng: &mut Rng) -> Option<SimReturn> {
+    pub(crate) fn fire(
+        &self,
+        world: &World,
+        pose: &Pose,
+        laser: usize,
+        encoder_deg: f64,
+        rng: &mut Rng,
+    ) -> Option<SimReturn> {
         let beam = self.beams.get(laser)?;
         // Draw every random number up front, so one firing always uses the same amount of the stream.
         let (u_drop, g_range, g_int) = (rng.uniform(), rng.gaussian(), rng.gaussian());

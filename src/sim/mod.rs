@@ -17,11 +17,11 @@
 //! Entry point: [`simulate`] with a [`SimConfig`] (what `bevplace-edge simulate --sensor MODEL
 //! --seed N --frames N --out OUT` runs): writes `OUT.pcap` and `OUT_POSES.txt`.
 
-pub mod encode;
-pub mod lidar;
+pub(crate) mod encode;
+pub(crate) mod lidar;
 pub mod pcap_out;
-pub mod route;
-pub mod world;
+pub(crate) mod route;
+pub(crate) mod world;
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -32,16 +32,16 @@ use crate::sensor::calibration::{Calibration, CalibrationError};
 use crate::sensor::model::SensorModel;
 use crate::sensor::packet::{DATA_PACKET_LEN, MICROS_PER_HOUR};
 
-pub use lidar::{Lidar, LidarConfig, LidarError, SimReturn};
-pub use route::{Pose, Route, RouteConfig};
-pub use world::{TownConfig, World};
+pub(crate) use lidar::{Lidar, LidarConfig, LidarError, SimReturn};
+pub(crate) use route::{Pose, Route, RouteConfig};
+pub(crate) use world::{TownConfig, World};
 
 use crate::rng::Rng;
 use pcap_out::PcapOut;
 
 /// 2024-01-01T00:59:30Z: the default start, 30 s before an hour boundary so that the packet
 /// timestamps (microseconds past the hour) wrap during a default drive.
-pub const DEFAULT_START_UNIX_US: u64 = (1_704_067_200 + 3_570) * 1_000_000;
+pub(crate) const DEFAULT_START_UNIX_US: u64 = (1_704_067_200 + 3_570) * 1_000_000;
 
 /// Why a simulation could not be made or written.
 #[derive(Debug, thiserror::Error)]
@@ -82,24 +82,24 @@ fn write(path: &Path) -> impl Fn(std::io::Error) -> SimError + '_ {
 #[derive(Debug, Clone)]
 pub struct SimConfig {
     /// Sensor model (`--sensor`).
-    pub model: SensorModel,
+    pub(crate) model: SensorModel,
     /// Seed of the town and of all noise (`--seed`).
     pub seed: u64,
     /// Revolutions to simulate (`--frames`); `None`: the whole drive (about 1170 at the defaults).
     pub frames: Option<usize>,
     /// First revolution written (frames before it are skipped; poses stay in the drive's frame).
-    pub start_frame: usize,
+    pub(crate) start_frame: usize,
     /// Output prefix (`--out`): writes `OUT.pcap` and `OUT_POSES.txt`.
     pub out: PathBuf,
     /// Calibration; `None`: the model's built-in angles (VLP-16, Puck Hi-Res, VLP-32C, HDL-32E).
     /// HDL-64E and VLS-128 need the unit's file.
     pub calibration: Option<Calibration>,
     /// Town sizes.
-    pub town: TownConfig,
+    pub(crate) town: TownConfig,
     /// The drive.
-    pub route: RouteConfig,
+    pub(crate) route: RouteConfig,
     /// Sensor noise, range and rotation rate.
-    pub lidar: LidarConfig,
+    pub(crate) lidar: LidarConfig,
     /// Start of the drive, microseconds since the Unix epoch.
     pub start_unix_us: u64,
 }
@@ -136,7 +136,7 @@ pub struct SimPacket {
     /// Sensor time of the packet, microseconds after the start of the drive.
     pub time_us: u64,
     /// Capture time of its pcap record, since the Unix epoch.
-    pub capture_time: Duration,
+    pub(crate) capture_time: Duration,
     /// The 1206-byte payload.
     pub payload: [u8; DATA_PACKET_LEN],
     /// The returns it carries, in block and channel order, with their ground truth.
@@ -151,7 +151,7 @@ pub struct SimSummary {
     /// The poses file.
     pub poses_path: PathBuf,
     /// Revolutions (lines of the poses file).
-    pub frames: usize,
+    pub(crate) frames: usize,
     /// Data packets written.
     pub packets: u64,
     /// Returns (points) in them.
@@ -231,24 +231,24 @@ impl Simulation {
     }
 
     /// Revolutions simulated.
-    pub fn frames(&self) -> usize {
+    pub(crate) fn frames(&self) -> usize {
         self.frames
     }
 
     /// Packets needed for all frames from the start frame: every revolution, then one packet into
     /// the next so a scan assembler sees the last one end.
-    pub fn packet_count(&self) -> u64 {
+    pub(crate) fn packet_count(&self) -> u64 {
         let span_us = self.frames as f64 * self.lidar.revolution_us();
         (span_us / self.lidar.packet_period_us()).ceil() as u64 + 1
     }
 
     /// Index of the first packet written: the one holding the start frame's first firing.
-    pub fn first_packet(&self) -> u64 {
+    pub(crate) fn first_packet(&self) -> u64 {
         (self.start_frame as f64 * self.lidar.revolution_us() / self.lidar.packet_period_us()).floor() as u64
     }
 
     /// Sensor time of packet `n`, microseconds after the start.
-    pub fn packet_time_us(&self, n: u64) -> u64 {
+    pub(crate) fn packet_time_us(&self, n: u64) -> u64 {
         (n as f64 * self.lidar.packet_period_us()).round() as u64
     }
 
@@ -278,7 +278,7 @@ impl Simulation {
     }
 
     /// Writes all packets to `pcap` and the frame poses (KITTI form) to `poses`.
-    pub fn write(&self, pcap: &Path, poses: &Path) -> Result<SimSummary, SimError> {
+    pub(crate) fn write(&self, pcap: &Path, poses: &Path) -> Result<SimSummary, SimError> {
         let create = |path: &Path| File::create(path).map_err(|source| SimError::Create { path: path.into(), source });
         let pcap_write = |e: pcap_file::PcapError| match e {
             pcap_file::PcapError::IoError(error) => write(pcap)(error),

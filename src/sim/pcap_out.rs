@@ -7,7 +7,6 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::Path;
 use std::time::Duration;
 
 use pcap_file::pcap::{PcapHeader, PcapPacket, PcapWriter};
@@ -16,13 +15,13 @@ use pcap_file::{DataLink, Endianness, PcapError, TsResolution};
 use crate::sensor::pcap::DATA_PORT;
 
 /// Source address: the sensor's factory default.
-pub const SENSOR_IP: [u8; 4] = [192, 168, 1, 201];
+pub(crate) const SENSOR_IP: [u8; 4] = [192, 168, 1, 201];
 /// Destination address: the host the manuals configure.
-pub const HOST_IP: [u8; 4] = [192, 168, 1, 100];
+pub(crate) const HOST_IP: [u8; 4] = [192, 168, 1, 100];
 /// Source MAC: Velodyne's OUI (60:76:88) with a made-up device part.
-pub const SENSOR_MAC: [u8; 6] = [0x60, 0x76, 0x88, 0x00, 0x00, 0x01];
+pub(crate) const SENSOR_MAC: [u8; 6] = [0x60, 0x76, 0x88, 0x00, 0x00, 0x01];
 /// Destination MAC: a locally administered made-up address.
-pub const HOST_MAC: [u8; 6] = [0x02, 0x00, 0x00, 0x00, 0x00, 0x64];
+pub(crate) const HOST_MAC: [u8; 6] = [0x02, 0x00, 0x00, 0x00, 0x00, 0x64];
 /// Bytes of Ethernet, IPv4 and UDP headers before the payload.
 pub const HEADERS_LEN: usize = 14 + 20 + 8;
 
@@ -42,7 +41,7 @@ pub fn internet_checksum(bytes: &[u8]) -> u16 {
 }
 
 /// Appends the Ethernet frame carrying `payload` from the sensor to the host to `frame` (cleared first).
-pub fn udp_frame(frame: &mut Vec<u8>, ip_id: u16, payload: &[u8]) {
+pub(crate) fn udp_frame(frame: &mut Vec<u8>, ip_id: u16, payload: &[u8]) {
     frame.clear();
     frame.extend_from_slice(&HOST_MAC);
     frame.extend_from_slice(&SENSOR_MAC);
@@ -66,24 +65,18 @@ pub fn udp_frame(frame: &mut Vec<u8>, ip_id: u16, payload: &[u8]) {
 }
 
 /// A pcap file being written, one UDP datagram per record.
-pub struct PcapOut<W: Write> {
+pub(crate) struct PcapOut<W: Write> {
     writer: PcapWriter<W>,
     ip_id: u16,
     frame: Vec<u8>,
     records: u64,
 }
 
-impl PcapOut<BufWriter<File>> {
-    /// Creates (or truncates) `path`.
-    pub fn create(path: &Path) -> Result<Self, PcapError> {
-        let file = File::create(path).map_err(PcapError::IoError)?;
-        PcapOut::new(BufWriter::new(file))
-    }
-}
+impl PcapOut<BufWriter<File>> {}
 
 impl<W: Write> PcapOut<W> {
     /// Writes the file header to `writer`.
-    pub fn new(writer: W) -> Result<Self, PcapError> {
+    pub(crate) fn new(writer: W) -> Result<Self, PcapError> {
         let header = PcapHeader {
             datalink: DataLink::ETHERNET,
             ts_resolution: TsResolution::MicroSecond,
@@ -94,7 +87,7 @@ impl<W: Write> PcapOut<W> {
     }
 
     /// Appends one datagram captured at `time` (since the Unix epoch; whole microseconds are kept).
-    pub fn write_datagram(&mut self, time: Duration, payload: &[u8]) -> Result<(), PcapError> {
+    pub(crate) fn write_datagram(&mut self, time: Duration, payload: &[u8]) -> Result<(), PcapError> {
         udp_frame(&mut self.frame, self.ip_id, payload);
         self.ip_id = self.ip_id.wrapping_add(1);
         let time = Duration::from_micros(time.as_micros() as u64);
@@ -105,12 +98,13 @@ impl<W: Write> PcapOut<W> {
     }
 
     /// Records written so far.
+    #[cfg(test)]
     pub fn records(&self) -> u64 {
         self.records
     }
 
     /// Flushes and returns the underlying writer.
-    pub fn finish(self) -> Result<W, PcapError> {
+    pub(crate) fn finish(self) -> Result<W, PcapError> {
         let mut w = self.writer.into_writer();
         w.flush().map_err(PcapError::IoError)?;
         Ok(w)

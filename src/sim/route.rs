@@ -27,13 +27,13 @@ const HEADING_STEP_M: f64 = 0.05;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
     /// Time since the start of the drive (s).
-    pub t: f64,
+    pub(crate) t: f64,
     /// East (m).
     pub x: f64,
     /// North (m).
     pub y: f64,
     /// Up (m): ground height plus mounting height.
-    pub z: f64,
+    pub(crate) z: f64,
     /// Heading, counter-clockwise from +x (rad).
     pub yaw: f64,
 }
@@ -41,7 +41,7 @@ pub struct Pose {
 impl Pose {
     /// The KITTI `pose.txt` line of this pose relative to `origin` (`origin^-1 * self`):
     /// 12 values of the row-major 3x4 matrix `[R | t]`; the planar position is values 3 and 7.
-    pub fn kitti_line(&self, origin: &Pose) -> String {
+    pub(crate) fn kitti_line(&self, origin: &Pose) -> String {
         let (s0, c0) = origin.yaw.sin_cos();
         let (dx, dy, dz) = (self.x - origin.x, self.y - origin.y, self.z - origin.z);
         let (x, y) = (c0 * dx + s0 * dy, -s0 * dx + c0 * dy);
@@ -66,17 +66,17 @@ fn kitti_number(v: f64) -> String {
 
 /// Route settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RouteConfig {
+pub(crate) struct RouteConfig {
     /// Driving speed (m/s).
-    pub speed_mps: f64,
+    pub(crate) speed_mps: f64,
     /// Sensor height above the ground (m).
-    pub mount_height_m: f64,
+    pub(crate) mount_height_m: f64,
     /// Corner radius of the loop (m).
-    pub corner_radius_m: f64,
+    pub(crate) corner_radius_m: f64,
     /// Lateral offset of lap 2 after its first quarter (m, left positive).
-    pub lateral_offset_m: f64,
+    pub(crate) lateral_offset_m: f64,
     /// Lateral offset of the return leg driven in the opposite direction (m, left of the loop's direction).
-    pub reverse_offset_m: f64,
+    pub(crate) reverse_offset_m: f64,
 }
 
 impl Default for RouteConfig {
@@ -155,7 +155,7 @@ pub struct Route {
 impl Route {
     /// The drive around the blocks between street lines 1 and `blocks - 1` of the town
     /// (the whole town's interior: at least 3 x 2 blocks are needed for a ring of blocks around it).
-    pub fn new(town: &TownConfig, ground: Ground, config: RouteConfig) -> Route {
+    pub(crate) fn new(town: &TownConfig, ground: Ground, config: RouteConfig) -> Route {
         let p = town.pitch();
         let (xa, xb) = (p, (town.blocks_x.max(2) - 1) as f64 * p);
         let (ya, yb) = (p, (town.blocks_y.max(2) - 1) as f64 * p);
@@ -205,23 +205,13 @@ impl Route {
         Route { config, ground, pieces, loop_len, legs, total_len }
     }
 
-    /// The settings.
-    pub fn config(&self) -> &RouteConfig {
-        &self.config
-    }
-
     /// Length of the loop (m).
     pub fn loop_len(&self) -> f64 {
         self.loop_len
     }
 
-    /// Length of the whole drive (m).
-    pub fn total_len(&self) -> f64 {
-        self.total_len
-    }
-
     /// Duration of the whole drive (s).
-    pub fn duration_s(&self) -> f64 {
+    pub(crate) fn duration_s(&self) -> f64 {
         self.total_len / self.config.speed_mps
     }
 
@@ -267,7 +257,7 @@ impl Route {
     }
 
     /// The pose at time `t` seconds after the start (held at the end after the drive).
-    pub fn pose_at(&self, t: f64) -> Pose {
+    pub(crate) fn pose_at(&self, t: f64) -> Pose {
         let u = t * self.config.speed_mps;
         let p = self.position(u);
         let (a, b) = (self.position(u - HEADING_STEP_M), self.position(u + HEADING_STEP_M));
@@ -282,7 +272,7 @@ impl Route {
     }
 
     /// Writes one KITTI pose line per frame, relative to `origin` (the drive's first frame).
-    pub fn write_kitti(poses: &[Pose], origin: &Pose, mut out: impl Write) -> io::Result<()> {
+    pub(crate) fn write_kitti(poses: &[Pose], origin: &Pose, mut out: impl Write) -> io::Result<()> {
         for p in poses {
             writeln!(out, "{}", p.kitti_line(origin))?;
         }

@@ -31,23 +31,23 @@ use crate::register::{wrap_angle, Pose2};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FuseParams {
     /// Disagreement (m) beyond the pose's and the fix's uncertainty that is still applied at once.
-    pub gate_m: f64,
+    pub(crate) gate_m: f64,
     /// The same in yaw (rad).
-    pub gate_yaw_rad: f64,
+    pub(crate) gate_yaw_rad: f64,
     /// Two fixes outside the gate re-localise when they agree within this (m)...
-    pub confirm_m: f64,
+    pub(crate) confirm_m: f64,
     /// ... and this (rad) ...
-    pub confirm_yaw_rad: f64,
+    pub(crate) confirm_yaw_rad: f64,
     /// ... and come within this time of each other (s).
-    pub confirm_within_s: f64,
+    pub(crate) confirm_within_s: f64,
     /// Position standard deviation added per metre travelled since the last correction.
-    pub drift_fraction: f64,
+    pub(crate) drift_fraction: f64,
     /// Yaw standard deviation added per metre travelled (rad/m).
-    pub yaw_drift_rad_per_m: f64,
+    pub(crate) yaw_drift_rad_per_m: f64,
     /// Beyond this distance (m) since the last correction the tracked pose is not given out.
-    pub max_uncorrected_m: f64,
+    pub(crate) max_uncorrected_m: f64,
     /// Scans of odometry kept to meet late fixes (sized at start).
-    pub history: usize,
+    pub(crate) history: usize,
 }
 
 impl Default for FuseParams {
@@ -82,7 +82,7 @@ pub struct GlobalFix {
 
 impl GlobalFix {
     /// The correction a fix of scan `scan` offers: only a registered fix with heading has one.
-    pub fn registered(scan: u64, fix: &crate::fix::Fix) -> Option<GlobalFix> {
+    pub(crate) fn registered(scan: u64, fix: &crate::fix::Fix) -> Option<GlobalFix> {
         let (yaw, yaw_variance) = (fix.yaw_rad?, fix.yaw_variance?);
         (fix.quality == crate::fix::FixQuality::Registered).then_some(GlobalFix {
             scan,
@@ -113,7 +113,7 @@ pub enum GlobalOutcome {
 
 impl GlobalOutcome {
     /// The fix corrected the track (set, applied or confirmed a re-localisation).
-    pub fn corrected(self) -> bool {
+    pub(crate) fn corrected(self) -> bool {
         matches!(self, GlobalOutcome::Initialised | GlobalOutcome::Applied | GlobalOutcome::Relocalised)
     }
 }
@@ -126,20 +126,20 @@ pub struct GlobalCounts {
     /// Applied as a smoothed correction.
     pub applied: u64,
     /// Held for confirmation (far from the tracked pose).
-    pub held: u64,
+    pub(crate) held: u64,
     /// Confirmed a held fix: re-localised.
-    pub relocalised: u64,
+    pub(crate) relocalised: u64,
     /// Too late for the tracker's history.
-    pub stale: u64,
+    pub(crate) stale: u64,
     /// Not finite: refused.
-    pub invalid: u64,
+    pub(crate) invalid: u64,
     /// Global results without a registered pose (not recognised, position only, model error).
-    pub no_pose: u64,
+    pub(crate) no_pose: u64,
 }
 
 impl GlobalCounts {
     /// Count one outcome.
-    pub fn record(&mut self, outcome: GlobalOutcome) {
+    pub(crate) fn record(&mut self, outcome: GlobalOutcome) {
         let count = match outcome {
             GlobalOutcome::Initialised => &mut self.initialised,
             GlobalOutcome::Applied => &mut self.applied,
@@ -156,17 +156,17 @@ impl GlobalCounts {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapPose {
     /// Pose of the scan's sensor frame in the map frame.
-    pub pose: Pose2,
+    pub(crate) pose: Pose2,
     /// Position covariance (m^2).
-    pub covariance: [[f64; 2]; 2],
+    pub(crate) covariance: [[f64; 2]; 2],
     /// Yaw variance (rad^2).
-    pub yaw_variance: f64,
+    pub(crate) yaw_variance: f64,
     /// Distance travelled since the last correction (m).
-    pub since_correction_m: f64,
+    pub(crate) since_correction_m: f64,
     /// Scan of the global fix last applied.
-    pub correction_scan: u64,
+    pub(crate) correction_scan: u64,
     /// Re-localisations so far (wraps).
-    pub resets: u8,
+    pub(crate) resets: u8,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -209,7 +209,7 @@ pub struct Fuser {
 
 impl Fuser {
     /// A fuser with its history sized from `params`.
-    pub fn new(params: FuseParams) -> Self {
+    pub(crate) fn new(params: FuseParams) -> Self {
         Fuser {
             history: VecDeque::with_capacity(params.history.max(1)),
             params,
@@ -221,12 +221,12 @@ impl Fuser {
     }
 
     /// Re-localisations so far (wraps at 256, as MAVLink's reset counter).
-    pub fn resets(&self) -> u8 {
+    pub(crate) fn resets(&self) -> u8 {
         self.resets
     }
 
     /// Remember the odometry of `scan` (taken at `time_s`), for a global fix of it arriving later.
-    pub fn record(&mut self, scan: u64, time_s: f64, odom: Odom) {
+    pub(crate) fn record(&mut self, scan: u64, time_s: f64, odom: Odom) {
         if self.history.len() == self.params.history.max(1) {
             self.history.pop_front();
         }
@@ -234,7 +234,7 @@ impl Fuser {
     }
 
     /// Apply a global fix; it is matched to its scan's odometry in the history.
-    pub fn global(&mut self, fix: &GlobalFix) -> GlobalOutcome {
+    pub(crate) fn global(&mut self, fix: &GlobalFix) -> GlobalOutcome {
         let values = [fix.pose.x, fix.pose.y, fix.pose.yaw, fix.yaw_variance];
         let cov = fix.covariance;
         if !(values.iter().chain(cov.iter().flatten()).all(|v| v.is_finite())
@@ -301,7 +301,7 @@ impl Fuser {
     }
 
     /// The map pose of a tracked scan, when its segment has a correction not too long ago.
-    pub fn map_pose(&self, odom: &Odom) -> Option<MapPose> {
+    pub(crate) fn map_pose(&self, odom: &Odom) -> Option<MapPose> {
         let c = self.correction.filter(|c| c.segment == odom.segment)?;
         let since = (odom.distance_m - c.at_distance_m).max(0.0);
         if since > self.params.max_uncorrected_m {

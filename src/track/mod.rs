@@ -2,11 +2,11 @@
 //! fixes of the BEVPlace path as corrections of it ([`fuse`]). [`Tracker`] is the one composition,
 //! used by `run` and `track-eval` alike.
 
-pub mod fuse;
-pub mod odometry;
+pub(crate) mod fuse;
+pub(crate) mod odometry;
 
 pub use fuse::{FuseParams, Fuser, GlobalCounts, GlobalFix, GlobalOutcome, MapPose};
-pub use odometry::{Odom, Odometry, OdometryError, OdometryParams, TrackLost};
+pub(crate) use odometry::{Odom, Odometry, OdometryError, OdometryParams, TrackLost};
 
 use crate::bev::BevImage;
 use crate::register::Geometry;
@@ -17,9 +17,9 @@ pub struct Tracked {
     /// The scan's odometry (None when the image was unusable).
     pub odom: Option<Odom>,
     /// Why tracking broke at this scan (a new segment began, or the image was unusable).
-    pub lost: Option<TrackLost>,
+    pub(crate) lost: Option<TrackLost>,
     /// The map pose, once the segment has a correction.
-    pub map: Option<MapPose>,
+    pub(crate) map: Option<MapPose>,
 }
 
 /// Odometry and corrections of one sensor.
@@ -46,7 +46,7 @@ impl Tracker {
     }
 
     /// The map pose of a scan's odometry under the corrections applied now.
-    pub fn map_pose(&self, odom: &Odom) -> Option<MapPose> {
+    pub(crate) fn map_pose(&self, odom: &Odom) -> Option<MapPose> {
         self.fuser.map_pose(odom)
     }
 
@@ -56,12 +56,12 @@ impl Tracker {
     }
 
     /// The next scan starts a new segment (the caller knows of a gap).
-    pub fn reset_odometry(&mut self) {
+    pub(crate) fn reset_odometry(&mut self) {
         self.odometry.reset();
     }
 
     /// Re-localisations so far.
-    pub fn resets(&self) -> u8 {
+    pub(crate) fn resets(&self) -> u8 {
         self.fuser.resets()
     }
 }

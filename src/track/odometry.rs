@@ -20,21 +20,21 @@ use crate::register::{
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OdometryParams {
     /// Half side of the translation window around the prediction (m).
-    pub window_m: f64,
+    pub(crate) window_m: f64,
     /// Half width of the yaw window around the prediction (rad).
-    pub window_yaw_rad: f64,
+    pub(crate) window_yaw_rad: f64,
     /// Lowest registration score accepted as a tracked step.
-    pub accept_score: f64,
+    pub(crate) accept_score: f64,
     /// A scan this far (m) from its keyframe becomes the next keyframe.
-    pub keyframe_distance_m: f64,
+    pub(crate) keyframe_distance_m: f64,
     /// Or this far in heading (rad).
-    pub keyframe_yaw_rad: f64,
+    pub(crate) keyframe_yaw_rad: f64,
     /// Scans further apart in time than this (s) do not continue a segment (the prediction is void).
-    pub max_gap_s: f64,
+    pub(crate) max_gap_s: f64,
     /// The scans' sweep: each image is deskewed with the predicted velocity (a zero period: not at all).
-    pub sweep: Sweep,
+    pub(crate) sweep: Sweep,
     /// Blur of the images for the fine alignment (cells; the global path's is 1).
-    pub fine_sigma: f64,
+    pub(crate) fine_sigma: f64,
 }
 
 impl Default for OdometryParams {
@@ -58,25 +58,25 @@ impl Default for OdometryParams {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Odom {
     /// Segment the pose belongs to (poses of different segments are unrelated).
-    pub segment: u32,
+    pub(crate) segment: u32,
     /// Pose of the scan's sensor frame in the segment's odom frame.
-    pub pose: Pose2,
+    pub(crate) pose: Pose2,
     /// Velocity in the sensor frame (forward, left; m/s) and yaw rate (rad/s), from the last step.
-    pub velocity: [f64; 3],
+    pub(crate) velocity: [f64; 3],
     /// Variance of each velocity component ((m/s)^2): twice the step registration's position
     /// variance over the step time squared (0 for a segment's first scan, whose velocity is unknown).
-    pub velocity_variance: f64,
+    pub(crate) velocity_variance: f64,
     /// Path length of the segment up to this scan (m).
-    pub distance_m: f64,
+    pub(crate) distance_m: f64,
     /// Registration score of the step (None for the first scan of a segment).
-    pub score: Option<f64>,
+    pub(crate) score: Option<f64>,
     /// For the first scan of a segment after another one: why the previous segment ended.
-    pub lost: Option<TrackLost>,
+    pub(crate) lost: Option<TrackLost>,
 }
 
 /// Why a scan did not continue the segment (it starts the next one instead).
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-pub enum TrackLost {
+pub(crate) enum TrackLost {
     /// The scan could not be registered to the keyframe.
     #[error("registration failed: {0}")]
     Registration(NoRegistration),
@@ -100,7 +100,7 @@ const MIN_OCCUPIED: usize = 50;
 pub struct OdometryError(String);
 
 /// The tracker's state and scratch (all made at construction).
-pub struct Odometry {
+pub(crate) struct Odometry {
     params: OdometryParams,
     registrar: Registrar,
     /// Prepared images: the keyframe, the previous scan and the query are three of them by index
@@ -127,7 +127,7 @@ struct Last {
 
 impl Odometry {
     /// A tracker for images of `geometry`.
-    pub fn new(geometry: Geometry, params: OdometryParams) -> Result<Self, OdometryError> {
+    pub(crate) fn new(geometry: Geometry, params: OdometryParams) -> Result<Self, OdometryError> {
         let p = &params;
         let usable =
             [p.window_m, p.window_yaw_rad, p.accept_score, p.keyframe_distance_m, p.keyframe_yaw_rad, p.max_gap_s]
@@ -162,15 +162,10 @@ impl Odometry {
         })
     }
 
-    /// The settings.
-    pub fn params(&self) -> &OdometryParams {
-        &self.params
-    }
-
     /// Track the scan `image` taken at `time_s` (s, any epoch, increasing): its odometry, continuing
     /// the current segment or, when it cannot ([`Odom::lost`] says why), as the origin of the next.
     /// `Err`: the image itself is unusable (too little structure); the next scan starts a new segment.
-    pub fn track(&mut self, image: &BevImage, time_s: f64) -> Result<Odom, TrackLost> {
+    pub(crate) fn track(&mut self, image: &BevImage, time_s: f64) -> Result<Odom, TrackLost> {
         // Deskewed with the velocity the prediction uses (none without a usable previous scan).
         let velocity = match self.last {
             Some(last) if time_s - last.time_s > 0.0 && time_s - last.time_s <= self.params.max_gap_s => {
@@ -267,7 +262,7 @@ impl Odometry {
     }
 
     /// Forget the segment: the next scan starts a new one (a sensor gap the caller knows of).
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.last = None;
     }
 

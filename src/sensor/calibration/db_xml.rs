@@ -19,7 +19,7 @@ use super::{to_intensity, Calibration, CalibrationError, LaserCorrection};
 impl Calibration {
     /// Parses a Velodyne / VeloView `db.xml` (boost serialization archive).
     /// Only lasers marked enabled in `<enabled_>` are kept (all if the list is absent).
-    pub fn from_db_xml(text: &str) -> Result<Calibration, CalibrationError> {
+    pub(crate) fn from_db_xml(text: &str) -> Result<Calibration, CalibrationError> {
         // The archives start with `<!DOCTYPE boost_serialization>`.
         let options = ParsingOptions { allow_dtd: true, ..ParsingOptions::default() };
         let doc = Document::parse_with_options(text, options)

@@ -51,7 +51,7 @@ pub enum CalibrationError {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LaserCorrection {
     /// Laser id (position in the packet's firing order).
-    pub laser_id: usize,
+    pub(crate) laser_id: usize,
     /// Azimuth correction: the laser's azimuth is the encoder azimuth minus this (rad).
     pub rot_correction: f32,
     /// Elevation angle (rad).
@@ -59,23 +59,23 @@ pub struct LaserCorrection {
     /// Distance offset added to every return (m).
     pub dist_correction: f32,
     /// Two-point distance correction at the x calibration point (m).
-    pub dist_correction_x: f32,
+    pub(crate) dist_correction_x: f32,
     /// Two-point distance correction at the y calibration point (m).
-    pub dist_correction_y: f32,
+    pub(crate) dist_correction_y: f32,
     /// Vertical offset of the laser from the sensor origin (m).
     pub vert_offset_correction: f32,
     /// Horizontal offset of the laser from the sensor origin (m).
-    pub horiz_offset_correction: f32,
+    pub(crate) horiz_offset_correction: f32,
     /// Intensity focal distance (m, as in ROS files).
-    pub focal_distance: f32,
+    pub(crate) focal_distance: f32,
     /// Intensity focal slope.
-    pub focal_slope: f32,
+    pub(crate) focal_slope: f32,
     /// Lower clamp of the corrected intensity.
-    pub min_intensity: u8,
+    pub(crate) min_intensity: u8,
     /// Upper clamp of the corrected intensity.
-    pub max_intensity: u8,
+    pub(crate) max_intensity: u8,
     /// Whether the two-point distance correction applies.
-    pub two_pt_correction_available: bool,
+    pub(crate) two_pt_correction_available: bool,
 }
 
 impl LaserCorrection {
@@ -117,13 +117,13 @@ impl LaserCorrection {
 
 /// Laser data precomputed for decoding.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LaserTrig {
+pub(crate) struct LaserTrig {
     /// sin of the elevation.
-    pub sin_vert: f32,
+    pub(crate) sin_vert: f32,
     /// cos of the elevation.
-    pub cos_vert: f32,
+    pub(crate) cos_vert: f32,
     /// Ring: rank of the laser by elevation, 0 = lowest.
-    pub ring: u16,
+    pub(crate) ring: u16,
 }
 
 /// A validated calibration for all lasers of one sensor, indexed by laser id.
@@ -226,7 +226,7 @@ impl Calibration {
     }
 
     /// Precomputed trigonometry and ring of laser `id`, if present.
-    pub fn trig(&self, id: usize) -> Option<&LaserTrig> {
+    pub(crate) fn trig(&self, id: usize) -> Option<&LaserTrig> {
         self.trig.get(id)
     }
 

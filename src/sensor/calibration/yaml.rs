@@ -23,7 +23,7 @@ use super::{to_intensity, Calibration, CalibrationError, LaserCorrection};
 
 impl Calibration {
     /// Parses a ROS `velodyne_pointcloud` calibration YAML.
-    pub fn from_ros_yaml(text: &str) -> Result<Calibration, CalibrationError> {
+    pub(crate) fn from_ros_yaml(text: &str) -> Result<Calibration, CalibrationError> {
         let mut loader = YamlLoader::<MarkedYaml>::default();
         // Files in use repeat keys (ros-drivers' angles-calibrated.yaml lists `vert_offset_correction`
         // twice) and ROS reads them: allowed, the last value wins.

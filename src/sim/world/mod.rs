@@ -8,8 +8,8 @@ mod grid;
 mod shapes;
 mod town;
 
-pub use shapes::{Cylinder, Ellipsoid, Ground, Shape, Vec3, ZBox};
-pub use town::{Material, Primitive, TownConfig};
+pub(crate) use shapes::{Ground, Vec3};
+pub(crate) use town::{Material, Primitive, TownConfig};
 
 use grid::Grid;
 
@@ -22,13 +22,13 @@ const D_EPS: f64 = 1e-12;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hit {
     /// Distance along the (unit) ray.
-    pub t: f64,
+    pub(crate) t: f64,
     /// Outward unit normal at the hit.
-    pub normal: Vec3,
+    pub(crate) normal: Vec3,
     /// Material hit.
-    pub material: Material,
+    pub(crate) material: Material,
     /// Albedo at the hit (0..1).
-    pub albedo: f64,
+    pub(crate) albedo: f64,
 }
 
 /// The town: ground, primitives and the grid over them.
@@ -43,7 +43,7 @@ pub struct World {
 
 impl World {
     /// Generates the town of `seed`. Same seed and configuration: the same town, primitive for primitive.
-    pub fn generate(seed: u64, config: TownConfig) -> World {
+    pub(crate) fn generate(seed: u64, config: TownConfig) -> World {
         let (ground, prims) = town::generate(seed, &config);
         let top = prims.iter().fold(ground.z0, |top, p| top.max(p.shape.top()));
         let grid = Grid::build(&prims, config.cell_m);
@@ -51,12 +51,12 @@ impl World {
     }
 
     /// The town's configuration.
-    pub fn config(&self) -> &TownConfig {
+    pub(crate) fn config(&self) -> &TownConfig {
         &self.config
     }
 
     /// The ground plane.
-    pub fn ground(&self) -> &Ground {
+    pub(crate) fn ground(&self) -> &Ground {
         &self.ground
     }
 
@@ -65,18 +65,13 @@ impl World {
         &self.prims
     }
 
-    /// Height of the highest primitive.
-    pub fn top(&self) -> f64 {
-        self.top
-    }
-
     /// Material of the ground at `(x, y)`: carriageway, centre marking, sidewalk, or lot.
-    pub fn ground_material(&self, x: f64, y: f64) -> Material {
+    pub(crate) fn ground_material(&self, x: f64, y: f64) -> Material {
         self.config.ground_material(x, y)
     }
 
     /// Nearest surface along the unit ray `o + t d`, `t` in `(0, t_max]`.
-    pub fn cast(&self, o: &Vec3, d: &Vec3, t_max: f64) -> Option<Hit> {
+    pub(crate) fn cast(&self, o: &Vec3, d: &Vec3, t_max: f64) -> Option<Hit> {
         let ground = self.ground.intersect(o, d, T_EPS, t_max);
         let mut limit = ground.map_or(t_max, |g| g.0);
         if d.z > D_EPS {

@@ -6,33 +6,33 @@ use nalgebra::Vector3;
 use super::D_EPS;
 
 /// 3-vector of the simulation (f64: 2 mm at 200 m needs more than f32 gives comfortably).
-pub type Vec3 = Vector3<f64>;
+pub(crate) type Vec3 = Vector3<f64>;
 
 /// A box with vertical sides, rotated by `yaw` about the vertical through its centre.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ZBox {
+pub(crate) struct ZBox {
     /// Centre x, y.
-    pub center: [f64; 2],
+    pub(crate) center: [f64; 2],
     /// Half extents along the box's own x and y axes.
-    pub half: [f64; 2],
+    pub(crate) half: [f64; 2],
     /// Rotation about z (rad, counter-clockwise).
-    pub yaw: f64,
+    pub(crate) yaw: f64,
     /// Bottom height.
-    pub z0: f64,
+    pub(crate) z0: f64,
     /// Top height.
-    pub z1: f64,
+    pub(crate) z1: f64,
     cos: f64,
     sin: f64,
 }
 
 impl ZBox {
     /// A box centred at `(cx, cy)` with half extents `(hx, hy)`, rotated by `yaw`, spanning `z0..z1`.
-    pub fn new(cx: f64, cy: f64, hx: f64, hy: f64, yaw: f64, z0: f64, z1: f64) -> ZBox {
+    pub(crate) fn new(cx: f64, cy: f64, hx: f64, hy: f64, yaw: f64, z0: f64, z1: f64) -> ZBox {
         ZBox { center: [cx, cy], half: [hx, hy], yaw, z0, z1, cos: yaw.cos(), sin: yaw.sin() }
     }
 
     /// Nearest entry point in `[t_min, t_max]` of a ray starting outside: distance and outward normal.
-    pub fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
+    pub(crate) fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
         let (c, s) = (self.cos, self.sin);
         let (px, py) = (o.x - self.center[0], o.y - self.center[1]);
         let lo = [c * px + s * py, -s * px + c * py, o.z];
@@ -72,7 +72,7 @@ impl ZBox {
     }
 
     /// Footprint bounds `[xmin, ymin, xmax, ymax]`.
-    pub fn footprint(&self) -> [f64; 4] {
+    pub(crate) fn footprint(&self) -> [f64; 4] {
         let ex = self.half[0] * self.cos.abs() + self.half[1] * self.sin.abs();
         let ey = self.half[0] * self.sin.abs() + self.half[1] * self.cos.abs();
         [self.center[0] - ex, self.center[1] - ey, self.center[0] + ex, self.center[1] + ey]
@@ -81,20 +81,20 @@ impl ZBox {
 
 /// A vertical cylinder with flat caps.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Cylinder {
+pub(crate) struct Cylinder {
     /// Axis x, y.
-    pub center: [f64; 2],
+    pub(crate) center: [f64; 2],
     /// Radius.
-    pub radius: f64,
+    pub(crate) radius: f64,
     /// Bottom height.
-    pub z0: f64,
+    pub(crate) z0: f64,
     /// Top height.
-    pub z1: f64,
+    pub(crate) z1: f64,
 }
 
 impl Cylinder {
     /// Nearest entry point in `[t_min, t_max]` of a ray starting outside: distance and outward normal.
-    pub fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
+    pub(crate) fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
         let (ox, oy) = (o.x - self.center[0], o.y - self.center[1]);
         let r2 = self.radius * self.radius;
         let mut best: Option<(f64, Vec3)> = None;
@@ -132,7 +132,7 @@ impl Cylinder {
     }
 
     /// Footprint bounds `[xmin, ymin, xmax, ymax]`.
-    pub fn footprint(&self) -> [f64; 4] {
+    pub(crate) fn footprint(&self) -> [f64; 4] {
         let [x, y] = self.center;
         [x - self.radius, y - self.radius, x + self.radius, y + self.radius]
     }
@@ -140,16 +140,16 @@ impl Cylinder {
 
 /// An axis-aligned ellipsoid (a sphere when all radii are equal).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Ellipsoid {
+pub(crate) struct Ellipsoid {
     /// Centre.
-    pub center: Vec3,
+    pub(crate) center: Vec3,
     /// Semi-axes along x, y and z.
-    pub radii: Vec3,
+    pub(crate) radii: Vec3,
 }
 
 impl Ellipsoid {
     /// Nearest entry point in `[t_min, t_max]` of a ray starting outside: distance and outward normal.
-    pub fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
+    pub(crate) fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
         let oc = (o - self.center).component_div(&self.radii);
         let dd = d.component_div(&self.radii);
         let a = dd.dot(&dd);
@@ -169,7 +169,7 @@ impl Ellipsoid {
     }
 
     /// Footprint bounds `[xmin, ymin, xmax, ymax]`.
-    pub fn footprint(&self) -> [f64; 4] {
+    pub(crate) fn footprint(&self) -> [f64; 4] {
         let (c, r) = (self.center, self.radii);
         [c.x - r.x, c.y - r.y, c.x + r.x, c.y + r.y]
     }
@@ -177,7 +177,7 @@ impl Ellipsoid {
 
 /// The geometry of a primitive.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Shape {
+pub(crate) enum Shape {
     /// Building, wall, car, arm, shed.
     Box(ZBox),
     /// Pole, trunk.
@@ -188,7 +188,7 @@ pub enum Shape {
 
 impl Shape {
     /// Nearest entry point in `[t_min, t_max]`: distance and outward unit normal.
-    pub fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
+    pub(crate) fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
         match self {
             Shape::Box(b) => b.intersect(o, d, t_min, t_max),
             Shape::Cylinder(c) => c.intersect(o, d, t_min, t_max),
@@ -197,7 +197,7 @@ impl Shape {
     }
 
     /// Footprint bounds `[xmin, ymin, xmax, ymax]`.
-    pub fn footprint(&self) -> [f64; 4] {
+    pub(crate) fn footprint(&self) -> [f64; 4] {
         match self {
             Shape::Box(b) => b.footprint(),
             Shape::Cylinder(c) => c.footprint(),
@@ -206,7 +206,7 @@ impl Shape {
     }
 
     /// Highest point.
-    pub fn top(&self) -> f64 {
+    pub(crate) fn top(&self) -> f64 {
         match self {
             Shape::Box(b) => b.z1,
             Shape::Cylinder(c) => c.z1,
@@ -219,21 +219,21 @@ impl Shape {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ground {
     /// Height at the origin.
-    pub z0: f64,
+    pub(crate) z0: f64,
     /// Slope along x (dz/dx).
-    pub gx: f64,
+    pub(crate) gx: f64,
     /// Slope along y (dz/dy).
-    pub gy: f64,
+    pub(crate) gy: f64,
 }
 
 impl Ground {
     /// Ground height at `(x, y)`.
-    pub fn height(&self, x: f64, y: f64) -> f64 {
+    pub(crate) fn height(&self, x: f64, y: f64) -> f64 {
         self.z0 + self.gx * x + self.gy * y
     }
 
     /// Where a ray meets the ground from above, in `[t_min, t_max]`: distance and upward normal.
-    pub fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
+    pub(crate) fn intersect(&self, o: &Vec3, d: &Vec3, t_min: f64, t_max: f64) -> Option<(f64, Vec3)> {
         let denom = d.z - self.gx * d.x - self.gy * d.y;
         if denom > -D_EPS {
             return None;

@@ -18,7 +18,7 @@ const PARKING_M: f64 = 2.0;
 
 /// What a surface is made of; sets its albedo range.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Material {
+pub(crate) enum Material {
     /// Carriageway.
     Asphalt,
     /// Painted centre line.
@@ -43,7 +43,7 @@ pub enum Material {
 
 impl Material {
     /// Typical diffuse albedo (0..1; above 1 would be retroreflective).
-    pub fn albedo(self) -> f64 {
+    pub(crate) fn albedo(self) -> f64 {
         match self {
             Material::Asphalt => 0.08,
             Material::Marking => 0.55,
@@ -63,28 +63,28 @@ impl Material {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Primitive {
     /// Geometry.
-    pub shape: Shape,
+    pub(crate) shape: Shape,
     /// Surface material.
-    pub material: Material,
+    pub(crate) material: Material,
     /// Diffuse albedo of this object (0..1).
-    pub albedo: f64,
+    pub(crate) albedo: f64,
 }
 
 /// Sizes of the town.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TownConfig {
+pub(crate) struct TownConfig {
     /// City blocks along x.
-    pub blocks_x: usize,
+    pub(crate) blocks_x: usize,
     /// City blocks along y.
-    pub blocks_y: usize,
+    pub(crate) blocks_y: usize,
     /// Side of a square block (m).
-    pub block_m: f64,
+    pub(crate) block_m: f64,
     /// Street width between blocks, sidewalks included (m).
-    pub street_m: f64,
+    pub(crate) street_m: f64,
     /// Cell size of the acceleration grid (m).
-    pub cell_m: f64,
+    pub(crate) cell_m: f64,
     /// Largest ground slope (dz/dx and dz/dy each drawn in +-this).
-    pub max_slope: f64,
+    pub(crate) max_slope: f64,
 }
 
 impl Default for TownConfig {
@@ -95,12 +95,12 @@ impl Default for TownConfig {
 
 impl TownConfig {
     /// Distance between neighbouring street centre lines.
-    pub fn pitch(&self) -> f64 {
+    pub(crate) fn pitch(&self) -> f64 {
         self.block_m + self.street_m
     }
 
     /// Material of the ground at `(x, y)`: carriageway, centre marking, sidewalk, or lot.
-    pub fn ground_material(&self, x: f64, y: f64) -> Material {
+    pub(crate) fn ground_material(&self, x: f64, y: f64) -> Material {
         let pitch = self.pitch();
         // Offset from the nearest street line of each family, if the point is within the town's streets.
         let line_offset = |v: f64, lines: usize| -> f64 {
