@@ -10,9 +10,10 @@
 //! A revolution closes where the azimuth crosses the cut: going past it, or jumping across it
 //! (a sensor sending only part of a turn, cut inside the part it does not send).
 //!
-//! The sensor model is checked against the stream ([`super::identify`]) once its first
-//! [`super::identify::IDENTIFY_PACKETS`] packets are in: a stream that contradicts the configured model is
-//! reported, and refused unless [`AssemblerConfig::refuse_model_mismatch`] is off. An assembler
+//! The sensor model is checked against the stream ([`super::identify`]): accepted once its first
+//! [`super::identify::IDENTIFY_PACKETS`] valid packets agree with it, while a stream that still
+//! contradicts it after [`super::identify::IDENTIFY_WINDOW`] is reported, and refused unless
+//! [`AssemblerConfig::refuse_model_mismatch`] is off. An assembler
 //! made with [`ScanAssembler::from_stream`] takes the model from the stream instead (from the
 //! first packet, confirmed or corrected by the packet spacing).
 //! Buffers are allocated once: in [`ScanAssembler::new`], or when the stream names the model.
@@ -280,12 +281,13 @@ impl ScanAssembler {
     }
 
     /// Settles the model on the evidence so far: checks the configured one, or takes the one
-    /// the stream names.
-    fn settle(&mut self) {
+    /// the stream names. Unless `last_word`, evidence against it leaves the verdict pending.
+    fn settle(&mut self, last_word: bool) {
         let verdict = match &self.source {
             ModelSource::Configured => {
                 let model = self.decoder.as_ref().map(|d| d.model());
                 match model.map(|m| self.evidence.check(m)) {
+                    Some(Err(_)) if !last_word => return,
                     // Reported by whoever reads the stream (see `refusal`).
                     Some(Err(m)) if self.config.refuse_model_mismatch => Verdict::Refused(StreamRefusal::Mismatch(m)),
                     Some(Err(m)) => {
@@ -297,6 +299,7 @@ impl ScanAssembler {
                 }
             }
             ModelSource::FromStream { .. } => match self.evidence.identify() {
+                None if !last_word => return,
                 None => Verdict::Refused(StreamRefusal::Unidentified(self.evidence.describe())),
                 Some(m) => match self.use_model(m) {
                     Ok(()) => {
@@ -353,6 +356,7 @@ impl ScanAssembler {
             }
             Err(_) => {
                 self.stats.bad_packets += 1;
+                self.evidence.interrupt();
                 return None;
             }
         };
@@ -366,8 +370,8 @@ impl ScanAssembler {
                     }
                 }
             }
-            if self.evidence.ready() {
-                self.settle();
+            if self.evidence.ready() || self.evidence.window_full() {
+                self.settle(self.evidence.window_full());
             }
         }
         if self.refusal().is_some() || self.decoder.is_none() {
@@ -497,11 +501,11 @@ impl ScanAssembler {
         }
     }
 
-    /// Ends the stream: settles the model if fewer than [`super::identify::IDENTIFY_PACKETS`] packets came, then
+    /// Ends the stream: settles the model on the evidence there is if it is still pending, then
     /// delivers the scan in progress if it is complete enough.
     pub fn flush(&mut self) -> Option<Scan<'_>> {
         if self.verdict == Verdict::Pending && self.evidence.packets() > 0 {
-            self.settle();
+            self.settle(true);
         }
         if self.current.is_empty() || self.refusal().is_some() {
             return None;

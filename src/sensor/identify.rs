@@ -1,4 +1,4 @@
-//! Which sensor a data stream comes from, from its first packets: the product byte, the bank
+//! Which sensor a data stream comes from, from its first valid packets: the product byte, the bank
 //! layout of the blocks and the spacing of the packet timestamps.
 //!
 //! A product byte alone does not name the model (some VLP-16 firmware sends 0x21, the HDL-32E's
@@ -6,14 +6,27 @@
 //! HDL-32E 553 us in single-return mode, half that in dual. The bank layout names the HDL-64E and
 //! the VLS-128 on its own. [`StreamEvidence::check`] tests a configured model against the
 //! evidence; [`StreamEvidence::identify`] picks one when none is configured.
+//!
+//! A few bad packets decide nothing. Packets that fail validation are skipped, and a spacing is
+//! measured only between packets adjacent in the stream (a skipped data packet in between would
+//! double it). The product byte and return mode are the majority's, a model fits the spacing when
+//! most spacings fit it. Evidence that agrees gives the verdict after [`IDENTIFY_PACKETS`] valid
+//! packets; evidence that disagrees (or names no model) gives it only after [`IDENTIFY_WINDOW`].
 
 use core::fmt;
 
 use super::model::{BankLayout, SensorModel};
 use super::packet::{Bank, DataPacket, ProductId, ReturnMode, MICROS_PER_HOUR};
 
-/// Packets observed before the verdict (four timestamp spacings).
+/// Valid packets before a verdict that agrees with the evidence (four timestamp spacings).
 pub const IDENTIFY_PACKETS: u32 = 5;
+
+/// Valid packets after which the verdict is given on whatever the evidence says: a stream is
+/// refused only after this many (66 ms of a VLP-16, 8 ms of a VLS-128).
+pub const IDENTIFY_WINDOW: u32 = 50;
+
+/// Spacings between adjacent packets the spacing rule needs.
+const MIN_SPACINGS: usize = IDENTIFY_PACKETS as usize - 1;
 
 /// Relative tolerance on the packet spacing.
 const SPACING_TOLERANCE: f32 = 0.1;
@@ -25,15 +38,21 @@ const MAX_SPACING_US: u32 = 100_000;
 const UPPER_BANK_MODELS: [SensorModel; 4] =
     [SensorModel::Vlp16, SensorModel::Vlp16HiRes, SensorModel::Vlp32c, SensorModel::Hdl32e];
 
-/// What the first packets of a stream say about its sensor.
+/// A packet's product byte and whether it is dual return.
+type Signature = (u8, bool);
+
+/// What the first valid packets of a stream say about its sensor.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StreamEvidence {
     packets: u32,
-    product: Option<u8>,
-    dual: bool,
+    /// The majority signature so far (Boyer-Moore vote) and its lead.
+    signature: Option<Signature>,
+    lead: u32,
     layout: Option<BankLayout>,
+    /// The previous packet's timestamp, while no invalid packet came after it.
     last_timestamp: Option<u32>,
-    min_spacing_us: Option<u32>,
+    /// Spacings between adjacent valid packets (us) and whether the later one was dual return.
+    spacings: Vec<(u32, bool)>,
 }
 
 /// The stream contradicts the configured model.
@@ -64,16 +83,19 @@ impl StreamEvidence {
     pub fn observe(&mut self, packet: &DataPacket<'_>) {
         self.packets += 1;
         let ts = packet.timestamp_us();
+        let dual = packet.return_mode() == ReturnMode::Dual;
         if let Some(prev) = self.last_timestamp {
             let delta = ((ts as u64 + MICROS_PER_HOUR as u64 - prev as u64) % MICROS_PER_HOUR as u64) as u32;
-            if delta > 0 && delta < MAX_SPACING_US {
-                self.min_spacing_us = Some(self.min_spacing_us.map_or(delta, |m| m.min(delta)));
+            if delta > 0 && delta < MAX_SPACING_US && self.spacings.len() < IDENTIFY_WINDOW as usize {
+                self.spacings.push((delta, dual));
             }
         }
         self.last_timestamp = Some(ts);
-        if self.product.is_none() {
-            self.product = Some(packet.as_bytes()[super::packet::PRODUCT_ID_OFFSET]);
-            self.dual = packet.return_mode() == ReturnMode::Dual;
+        let signature = (packet.as_bytes()[super::packet::PRODUCT_ID_OFFSET], dual);
+        match self.signature {
+            _ if self.lead == 0 => (self.signature, self.lead) = (Some(signature), 1),
+            Some(s) if s == signature => self.lead += 1,
+            _ => self.lead -= 1,
         }
         let layout = layout_of(packet);
         // The widest layout seen wins: one packet of a four-bank stream says four banks.
@@ -83,29 +105,57 @@ impl StreamEvidence {
         }
     }
 
-    /// Packets observed so far.
+    /// A payload of a data packet's length failed validation: the next spacing is not measured
+    /// across it.
+    pub fn interrupt(&mut self) {
+        self.last_timestamp = None;
+    }
+
+    /// Valid packets observed so far.
     pub fn packets(&self) -> u32 {
         self.packets
     }
 
-    /// Whether enough packets were seen for a verdict.
+    /// Whether the evidence suffices for a verdict that agrees with it: [`IDENTIFY_PACKETS`] valid
+    /// packets and, for a 16/32-laser layout, their four spacings.
     pub fn ready(&self) -> bool {
-        self.packets >= IDENTIFY_PACKETS
+        let spacing_needed = self.layout == Some(BankLayout::Upper);
+        self.packets >= IDENTIFY_PACKETS && (!spacing_needed || self.spacings.len() >= MIN_SPACINGS)
     }
 
-    /// The smallest spacing seen between consecutive packets (us).
-    pub fn min_spacing_us(&self) -> Option<u32> {
-        self.min_spacing_us
+    /// Whether [`IDENTIFY_WINDOW`] valid packets were seen: the verdict is due, agreeing or not.
+    pub fn window_full(&self) -> bool {
+        self.packets >= IDENTIFY_WINDOW
     }
 
-    /// Whether the packet spacing fits `model` (`None`: not measured, or not a 16/32-laser model).
-    pub fn spacing_fits(&self, model: SensorModel) -> Option<bool> {
-        if !UPPER_BANK_MODELS.contains(&model) {
+    /// The median spacing of adjacent packets (us), once the spacing rule has its spacings.
+    pub fn spacing_us(&self) -> Option<u32> {
+        if self.spacings.len() < MIN_SPACINGS {
             return None;
         }
-        let got = self.min_spacing_us? as f32;
-        let want = model.packet_period_us(self.dual);
-        Some((got - want).abs() <= SPACING_TOLERANCE * want)
+        let mut sorted: Vec<u32> = self.spacings.iter().map(|s| s.0).collect();
+        sorted.sort_unstable();
+        Some(sorted[sorted.len() / 2])
+    }
+
+    /// Whether most spacings fit `model` (`None`: too few measured, or not a 16/32-laser model).
+    pub fn spacing_fits(&self, model: SensorModel) -> Option<bool> {
+        if !UPPER_BANK_MODELS.contains(&model) || self.spacings.len() < MIN_SPACINGS {
+            return None;
+        }
+        let fits = |s: &&(u32, bool)| {
+            let (got, want) = (s.0 as f32, model.packet_period_us(s.1));
+            (got - want).abs() <= SPACING_TOLERANCE * want
+        };
+        Some(self.spacings.iter().filter(fits).count() * 2 > self.spacings.len())
+    }
+
+    fn product(&self) -> Option<u8> {
+        self.signature.map(|s| s.0)
+    }
+
+    fn dual(&self) -> bool {
+        self.signature.is_some_and(|s| s.1)
     }
 
     /// Checks `configured` against the evidence.
@@ -133,12 +183,12 @@ impl StreamEvidence {
         if spacing == Some(false) {
             return Err(mismatch(format!(
                 "packets {} us apart, a {} sends one every {:.0} us",
-                self.min_spacing_us.unwrap_or(0),
+                self.spacing_us().unwrap_or(0),
                 configured.name(),
-                configured.packet_period_us(self.dual)
+                configured.packet_period_us(self.dual())
             )));
         }
-        let named = self.product.and_then(|b| SensorModel::from_product_id(ProductId::from_byte(b)));
+        let named = self.product().and_then(|b| SensorModel::from_product_id(ProductId::from_byte(b)));
         if let Some(named) = named {
             let compatible =
                 named == configured || (configured == SensorModel::Vlp16HiRes && named == SensorModel::Vlp16);
@@ -157,10 +207,10 @@ impl StreamEvidence {
             BankLayout::UpperLower => Some(SensorModel::Hdl64eS3),
             BankLayout::Upper => {
                 let named = self
-                    .product
+                    .product()
                     .and_then(|b| SensorModel::from_product_id(ProductId::from_byte(b)))
                     .filter(|m| UPPER_BANK_MODELS.contains(m));
-                if self.min_spacing_us.is_none() {
+                if self.spacing_us().is_none() {
                     return named;
                 }
                 let fits: Vec<SensorModel> =
@@ -176,7 +226,7 @@ impl StreamEvidence {
     /// The evidence in words, e.g. "product byte 0x21 (HDL-32E), upper bank only, packets 553 us apart".
     pub fn describe(&self) -> String {
         let mut parts = Vec::new();
-        if let Some(b) = self.product {
+        if let Some(b) = self.product() {
             let named = SensorModel::from_product_id(ProductId::from_byte(b));
             parts.push(match named {
                 Some(m) => format!("product byte {b:#04x} ({})", m.name()),
@@ -186,8 +236,8 @@ impl StreamEvidence {
         if let Some(l) = self.layout {
             parts.push(l.describe().to_string());
         }
-        match self.min_spacing_us {
-            Some(s) => parts.push(format!("packets {s} us apart{}", if self.dual { ", dual return" } else { "" })),
+        match self.spacing_us() {
+            Some(s) => parts.push(format!("packets {s} us apart{}", if self.dual() { ", dual return" } else { "" })),
             None => parts.push("packet spacing not measured".to_string()),
         }
         parts.join(", ")

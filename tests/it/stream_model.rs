@@ -7,6 +7,7 @@ use crate::common;
 
 use bevplace_edge::config::SensorConfig;
 use bevplace_edge::localizer::assembler;
+use bevplace_edge::sensor::identify::IDENTIFY_WINDOW;
 use bevplace_edge::sensor::packet::{BLOCKS_PER_PACKET, BLOCK_LEN, DATA_PACKET_LEN, RETURNS_PER_BLOCK};
 use bevplace_edge::sensor::pcap::{PcapReplay, DATA_PORT};
 use bevplace_edge::sensor::{ScanAssembler, SensorModel, StreamRefusal};
@@ -70,14 +71,14 @@ fn configured(model: Option<SensorModel>, refuse: bool) -> ScanAssembler {
 }
 
 /// Item 4: HDL-32E data (553 us spacing, product byte 0x21) given to a VLP-16 decoder is refused
-/// after the first packets (no revolution, nothing decoded after them); with refusal off it is
+/// after the identification window (no revolution, nothing decoded after it); with refusal off it is
 /// decoded and the mismatch is reported. At the parent commit the stream decoded into revolutions.
 #[test]
 fn another_sensors_stream_is_refused() {
     let hdl = stream(2_000, HDL32E_US, 0x21, |_| true);
     let out = run(configured(Some(SensorModel::Vlp16), true), &hdl);
     assert_eq!(out.scans, 0);
-    assert!(out.decoded <= 5, "decoded {} packets", out.decoded);
+    assert!(out.decoded <= u64::from(IDENTIFY_WINDOW), "decoded {} packets", out.decoded);
     let Some(StreamRefusal::Mismatch(m)) = out.refusal else { panic!("not refused: {:?}", out.refusal) };
     assert_eq!((m.configured, m.fits), (SensorModel::Vlp16, Some(SensorModel::Hdl32e)));
     let text = StreamRefusal::Mismatch(m).to_string();
@@ -105,7 +106,7 @@ fn another_sensors_stream_is_refused() {
 }
 
 /// Item 12: without a model the stream names it: the product byte at the first packet, the
-/// packet spacing over the first five (which overrules a product byte that names another model).
+/// packet spacing over the first valid ones (which overrules a product byte that names another model).
 #[test]
 fn model_from_the_stream() {
     let hdl = stream(2_000, HDL32E_US, 0x21, |_| true);
@@ -131,6 +132,30 @@ fn model_from_the_stream() {
         assert_eq!(c.sensor.model, None);
         assert!(c.sensor.refuse_model_mismatch);
     }
+}
+
+/// Issue 27 item 8: a VLP-16 stream whose first five data packets are zero-filled (every other
+/// packet of the first ten) is decoded as the VLP-16 it is, named or taken from the stream; the
+/// zero-filled packets are counted as bad. At the parent commit the five good packets among them,
+/// 2654 us apart, made the verdict "not from a VLP-16".
+#[test]
+fn a_disturbed_start_does_not_decide_the_model() {
+    let mut vlp = stream(1_000, VLP16_US, 0x22, |_| true);
+    for p in vlp.iter_mut().take(10).step_by(2) {
+        p.fill(0);
+    }
+    let out = run(configured(Some(SensorModel::Vlp16), true), &vlp);
+    assert!(out.refusal.is_none(), "{}", out.refusal.map(|r| r.to_string()).unwrap_or_default());
+    assert!(out.scans >= 10 && out.decoded == vlp.len() as u64 - 5, "{} scans, {} decoded", out.scans, out.decoded);
+    let out = run(configured(None, true), &vlp);
+    assert_eq!((out.model, out.refusal), (Some(SensorModel::Vlp16), None));
+    // Another sensor's stream behind the same disturbance is still refused.
+    let mut hdl = stream(2_000, HDL32E_US, 0x21, |_| true);
+    for p in hdl.iter_mut().take(10).step_by(2) {
+        p.fill(0);
+    }
+    let out = run(configured(Some(SensorModel::Vlp16), true), &hdl);
+    assert!(matches!(out.refusal, Some(StreamRefusal::Mismatch(_))) && out.scans == 0, "{:?}", out.refusal);
 }
 
 /// Item 11: a sensor sending 270..90 degrees, cut at 180 (inside the part it does not send):
