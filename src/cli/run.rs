@@ -83,6 +83,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
                 report.dropped,
             );
         }
+        if !report.source.is_clean() {
+            println!("source: {}", report.source);
+        }
     }
     match report.input_error {
         Some(error) => anyhow::bail!("the input failed: {error}"),

@@ -22,6 +22,7 @@ use crate::locate::LocateTimes;
 use crate::map::Map;
 use crate::model::Descriptor;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
+use crate::sensor::{PayloadSource, SourceStats};
 use crate::track::{GlobalCounts, GlobalFix};
 
 /// Errors that stop the localizer before it runs.
@@ -82,6 +83,8 @@ pub struct RunReport {
     pub out_of_order: u64,
     /// Silence periods of a live source (each one no-fix).
     pub silences: u64,
+    /// What the source dropped: datagrams from other addresses.
+    pub source: SourceStats,
     /// Why the input failed (a capture that could not be read or held nothing usable, a socket
     /// error); `None` when it ended normally or the run was stopped. A run with an input error
     /// is a failed run.
@@ -214,6 +217,7 @@ impl Pipeline {
         }
         report.scans = received.scans;
         report.silences = received.silences;
+        report.source = scans.source().stats();
         report.input_error = received.error;
         report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
         let mut window = emitter.latencies.in_order();
@@ -224,8 +228,9 @@ impl Pipeline {
         report.latency_ms_p99 = quantile(&mut window, 0.99);
         report.duration_s = started.elapsed().as_secs_f64();
         let s = scans.assembler().stats();
+        let dropped = if report.source.is_clean() { String::new() } else { format!("; {}", report.source) };
         log::info!(
-            "source: {} packets, {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered, {} gaps, {} incomplete scans",
+            "source: {} packets, {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered, {} gaps, {} incomplete scans{dropped}",
             s.packets, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
         );
         Ok(report)

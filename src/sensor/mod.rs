@@ -27,5 +27,6 @@ pub use nmea_rmc::{NmeaError, Rmc};
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
 pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats, TornTail};
 pub use source::{
-    Capture, CaptureError, Pace, PayloadSource, Received, Silence, SourceError, UdpConfig, UdpSource, DATA_PORT,
+    Capture, CaptureError, Pace, PayloadSource, Received, Silence, SourceError, SourceStats, UdpConfig, UdpSource,
+    DATA_PORT,
 };

@@ -103,6 +103,36 @@ pub struct Received<'a> {
     pub timestamp: Duration,
 }
 
+/// What a source dropped, for the run's summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct SourceStats {
+    /// Datagrams dropped because they came from another address than `sensor_ip`.
+    pub foreign_datagrams: u64,
+    /// The first address they came from.
+    pub foreign_example: Option<IpAddr>,
+}
+
+impl SourceStats {
+    /// Nothing dropped.
+    pub fn is_clean(&self) -> bool {
+        self.foreign_datagrams == 0
+    }
+}
+
+/// "5 datagrams from other addresses dropped, e.g. 10.0.0.5"; empty when clean.
+impl std::fmt::Display for SourceStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let plural = |n: u64| if n == 1 { "" } else { "s" };
+        let mut parts = Vec::new();
+        if self.foreign_datagrams > 0 {
+            let n = self.foreign_datagrams;
+            let example = self.foreign_example.map(|a| format!(", e.g. {a}")).unwrap_or_default();
+            parts.push(format!("{n} datagram{} from other addresses dropped{example}", plural(n)));
+        }
+        write!(f, "{}", parts.join(", "))
+    }
+}
+
 /// A stream of data payloads.
 pub trait PayloadSource {
     /// The next payload; `Ok(None)` at the end of a recording; `Err(Silence)` when a live source
@@ -112,6 +142,11 @@ pub trait PayloadSource {
     /// The consumer made something usable of the payloads so far (a revolution): a live source's
     /// silence timer starts again. Recordings ignore it.
     fn mark_usable(&mut self) {}
+
+    /// What the source dropped so far.
+    fn stats(&self) -> SourceStats {
+        SourceStats::default()
+    }
 }
 
 impl<S: PayloadSource + ?Sized> PayloadSource for Box<S> {
@@ -121,6 +156,10 @@ impl<S: PayloadSource + ?Sized> PayloadSource for Box<S> {
 
     fn mark_usable(&mut self) {
         (**self).mark_usable()
+    }
+
+    fn stats(&self) -> SourceStats {
+        (**self).stats()
     }
 }
 
@@ -148,8 +187,7 @@ pub struct UdpSource {
     deadline: Instant,
     heard: u64,
     heard_foreign: u64,
-    /// Datagrams dropped because they came from another address.
-    pub foreign: u64,
+    stats: SourceStats,
 }
 
 impl UdpSource {
@@ -177,7 +215,7 @@ impl UdpSource {
             opened,
             heard: 0,
             heard_foreign: 0,
-            foreign: 0,
+            stats: SourceStats::default(),
         })
     }
 
@@ -200,8 +238,16 @@ impl PayloadSource for UdpSource {
             }
             match self.socket.recv_from(&mut self.buf) {
                 Ok((n, from)) => {
-                    if self.config.sensor_ip.is_some_and(|ip| ip != from.ip()) {
-                        self.foreign += 1;
+                    if let Some(sensor) = self.config.sensor_ip.filter(|ip| *ip != from.ip()) {
+                        if self.stats.foreign_example.is_none() {
+                            self.stats.foreign_example = Some(from.ip());
+                            log::warn!(
+                                "UDP {}: dropping datagrams from {from}, not the sensor (source.sensor_ip {sensor}); \
+                                 they are counted in the summary",
+                                self.address
+                            );
+                        }
+                        self.stats.foreign_datagrams += 1;
                         self.heard_foreign += 1;
                         continue;
                     }
@@ -221,6 +267,10 @@ impl PayloadSource for UdpSource {
     fn mark_usable(&mut self) {
         (self.heard, self.heard_foreign) = (0, 0);
         self.deadline = Instant::now() + self.config.silence_timeout;
+    }
+
+    fn stats(&self) -> SourceStats {
+        self.stats
     }
 }
 
@@ -504,7 +554,8 @@ mod tests {
             }
         };
         assert_eq!(payloads, 20);
-        assert_eq!((silence.datagrams, silence.foreign, source.foreign), (20, 20, 20));
+        assert_eq!((silence.datagrams, silence.foreign, source.stats().foreign_datagrams), (20, 20, 20));
+        assert_eq!(source.stats().foreign_example, Some("127.0.0.2".parse().unwrap()));
         assert_eq!(
             silence.to_string(),
             "no usable data for 300 ms (20 datagrams from the sensor, 20 from other addresses dropped)"

@@ -22,4 +22,5 @@ mod sim_roundtrip;
 mod split_model;
 mod stream_model;
 mod track_live;
+mod udp_source;
 mod vls128_packets;

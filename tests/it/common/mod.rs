@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod live;
+pub mod run;
 
 use serde_json::Value;
 use std::fs::File;
