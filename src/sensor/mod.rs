@@ -1,6 +1,7 @@
 //! The Velodyne data path: UDP payloads in, calibrated points and full revolutions out.
 //!
-//! Stages, one file each: [`pcap`] (replay of recordings) -> [`packet`] (typed, validated
+//! Stages, one file each: [`source`] (payloads from a socket, or from a recording [`replay`]ed
+//! through [`pcap`]) -> [`packet`] (typed, validated
 //! views of payloads; the GPS sentence of position packets in [`nmea_rmc`]) -> [`decode`] (points of one packet, with a [`calibration`] and a
 //! [`model`]) -> [`assemble`] (revolutions and fault statistics; the stream's model checked or
 //! taken from it by [`identify`]). Bad input is counted and
@@ -14,6 +15,7 @@ pub mod model;
 pub mod nmea_rmc;
 pub mod packet;
 pub mod pcap;
+pub mod replay;
 pub mod source;
 
 pub use assemble::{AssemblerConfig, Scan, ScanAssembler, ScanStats, StreamRefusal};
@@ -26,7 +28,7 @@ pub use model::{BankLayout, SensorModel};
 pub use nmea_rmc::{NmeaError, Rmc};
 pub use packet::{DataPacket, PacketError, PositionPacket, ProductId, ReturnMode};
 pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats, TornTail};
+pub use replay::{Capture, Pace};
 pub use source::{
-    Capture, CaptureError, Pace, PayloadSource, Received, Silence, SourceError, SourceStats, UdpConfig, UdpSource,
-    DATA_PORT,
+    CaptureError, PayloadSource, Received, Silence, SourceError, SourceStats, UdpConfig, UdpSource, DATA_PORT,
 };
