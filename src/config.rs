@@ -253,9 +253,13 @@ pub enum SourceConfig {
     Pcap {
         /// The capture.
         path: PathBuf,
-        /// Speed-up factor (1 = real time).
+        /// Speed-up factor (1 = real time, within [`crate::sensor::Pace::SPEED`]).
         #[serde(default = "default_speed")]
         speed: f64,
+        /// Gaps of the recorded time longer than this are skipped (s, within
+        /// [`crate::sensor::Pace::MAX_GAP_S`]).
+        #[serde(default = "default_max_gap")]
+        max_gap_s: f64,
         /// Start again at the end.
         #[serde(default)]
         r#loop: bool,
@@ -282,6 +286,9 @@ fn default_silence() -> u64 {
 }
 fn default_speed() -> f64 {
     1.0
+}
+fn default_max_gap() -> f64 {
+    crate::sensor::Pace::DEFAULT_MAX_GAP_S
 }
 fn default_port() -> u16 {
     crate::sensor::DATA_PORT
@@ -897,9 +904,21 @@ impl Config {
         let bad = |s: String| Err(ConfigError::Invalid(s));
         self.sensor.validate()?;
         match self.source {
-            SourceConfig::Pcap { speed, port, .. } => {
-                if !positive(speed) {
-                    return bad("source.speed must be positive".into());
+            SourceConfig::Pcap { speed, port, max_gap_s, .. } => {
+                let (speeds, gaps) = (crate::sensor::Pace::SPEED, crate::sensor::Pace::MAX_GAP_S);
+                if !speeds.contains(&speed) {
+                    return bad(format!(
+                        "source.speed is {speed:?}, must be {} to {} (times the recorded pace)",
+                        speeds.start(),
+                        speeds.end()
+                    ));
+                }
+                if !gaps.contains(&max_gap_s) {
+                    return bad(format!(
+                        "source.max_gap_s is {max_gap_s:?}, must be {} to {} s",
+                        gaps.start(),
+                        gaps.end()
+                    ));
                 }
                 if port == 0 {
                     return bad("source.port must be a UDP port, 1 to 65535".into());
@@ -1078,6 +1097,11 @@ path = "m.map"
             (udp(", silence_timeout_ms=100000000"), "source.silence_timeout_ms"),
             (udp(", receive_buffer=0"), "source.receive_buffer is 0"),
             ("source.port=0".into(), "source.port"),
+            ("source.speed=1e-300".into(), "source.speed is 1e-300, must be 0.01 to 1000"),
+            ("source.speed=1e9".into(), "source.speed is 1000000000.0"),
+            ("source.speed=nan".into(), "source.speed is NaN"),
+            ("source.max_gap_s=0.0".into(), "source.max_gap_s is 0.0, must be 0.1 to 86400 s"),
+            ("source.max_gap_s=inf".into(), "source.max_gap_s is inf"),
             ("outputs.udp.address=127.0.0.1:0".into(), "port 0 is not a destination"),
             ("model.threads=0".into(), "model: threads must be 1 to 256"),
             ("model.threads=1000000".into(), "model: threads"),
@@ -1107,6 +1131,9 @@ path = "m.map"
             udp(", silence_timeout_ms=10"),
             mavlink(""),
             "sensor.min_points=1".into(),
+            "source.speed=0.01".into(),
+            "source.speed=1000.0".into(),
+            "source.max_gap_s=86400.0".into(),
         ];
         for set in accepted {
             Config::from_str_with(MINIMAL, "t", std::slice::from_ref(&set)).unwrap_or_else(|e| panic!("{set}: {e}"));

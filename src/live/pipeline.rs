@@ -7,6 +7,7 @@
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use super::emit::{quantile, Emitter, LatencyLog, LATENCY_WINDOW};
@@ -22,7 +23,7 @@ use crate::locate::LocateTimes;
 use crate::map::Map;
 use crate::model::Descriptor;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
-use crate::sensor::{PayloadSource, SourceStats};
+use crate::sensor::{PayloadSource, SourceError, SourceStats};
 use crate::track::{GlobalCounts, GlobalFix};
 
 /// Errors that stop the localizer before it runs.
@@ -83,7 +84,8 @@ pub struct RunReport {
     pub out_of_order: u64,
     /// Silence periods of a live source (each one no-fix).
     pub silences: u64,
-    /// What the source dropped: datagrams from other addresses.
+    /// What the source dropped or skipped: datagrams from other addresses, a replay's gaps and
+    /// backward jumps.
     pub source: SourceStats,
     /// Why the input failed (a capture that could not be read or held nothing usable, a socket
     /// error); `None` when it ended normally or the run was stopped. A run with an input error
@@ -130,14 +132,15 @@ impl Pipeline {
         self.setup.map().expect("a run's setup has a map")
     }
 
-    /// Run until the source ends or `stop` is set; every fix goes to every sink.
-    pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &AtomicBool) -> Result<RunReport, RunError> {
+    /// Run until the source ends or `stop` is set (a source waiting for data looks at it too);
+    /// every fix goes to every sink.
+    pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &Arc<AtomicBool>) -> Result<RunReport, RunError> {
         let started = Instant::now();
         let setup = &self.setup;
         let cfg = &self.config;
         let max_points = setup.sections().scans.max_points;
         let mut scans =
-            PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model())?, assembler(&cfg.sensor)?);
+            PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model(), stop)?, assembler(&cfg.sensor)?);
         let Stages { mut bev, track, describe: mut describers, locate: mut locator } =
             setup.stages(cfg.model.workers)?;
         let descriptor_dim = setup.spec().descriptor_dim;
@@ -185,7 +188,7 @@ impl Pipeline {
                         let (q_model, frames, q_match) = (&q_model, &frames, &q_match);
                         workers.spawn(move || {
                             enter(Stage::Model);
-                            model_stage(describer, q_model, frames, q_match);
+                            model_stage(describer, q_model, frames, q_match, stop);
                         });
                     }
                 });
@@ -196,7 +199,7 @@ impl Pipeline {
                 Some(emitter) => MatchOutput::Sinks(emitter),
                 None => MatchOutput::Tracker(&q_global),
             };
-            estimate_stage(&mut locator, &q_match, &frames, output, &mut report);
+            estimate_stage(&mut locator, &q_match, &frames, output, &mut report, stop);
             enter(previous);
         });
         let c = &emitter.counts;
@@ -275,7 +278,7 @@ fn receive_stage<S: ScanSource>(
                     Item::Work(Job { scan: info.index, time: info.timestamp, payload: cloud, done_at, wall_us }),
                 );
             }
-            Ok(None) => return,
+            Ok(None) | Err(ScanSourceError::Payload(SourceError::Stopped)) => return,
             Err(ScanSourceError::Silence(report)) => {
                 pool.push(cloud);
                 seen.silences += 1;
@@ -437,15 +440,22 @@ fn bev_stage(
     }
 }
 
+/// Describes every scan; once `stop` is set, scans still queued are dropped (an inference under
+/// way is not cut short), so a stopped run ends within one inference.
 fn model_stage(
     model: &mut DescribeStage,
     input: &LatestQueue<Item<Frame>>,
     frames: &LatestQueue<Frame>,
     out: &LatestQueue<Item<Frame>>,
+    stop: &AtomicBool,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
         let next = match item {
+            Item::Work(job) if stop.load(Ordering::Relaxed) => {
+                frames.push(job.payload);
+                continue;
+            }
             Item::Work(mut job) => {
                 enter(Stage::Inference);
                 let Frame { image, descriptor } = &mut job.payload;
@@ -472,12 +482,14 @@ enum MatchOutput<'a, 'e> {
     Tracker(&'a LatestQueue<GlobalResult>),
 }
 
+/// Locates every described scan (dropped once `stop` is set) and writes the result out.
 fn estimate_stage(
     locator: &mut LocateStage,
     input: &LatestQueue<Item<Frame>>,
     frames: &LatestQueue<Frame>,
     mut output: MatchOutput,
     report: &mut RunReport,
+    stop: &AtomicBool,
 ) {
     let mut times = LocateTimes::default();
     let mut newest = None;
@@ -485,6 +497,10 @@ fn estimate_stage(
         let Some(item) = item else { continue };
         let mut done = None;
         let out = match item {
+            Item::Work(job) if stop.load(Ordering::Relaxed) => {
+                frames.push(job.payload);
+                continue;
+            }
             Item::Work(job) if newest.is_some_and(|n| job.scan < n) => {
                 report.out_of_order += 1;
                 frames.push(job.payload);

@@ -31,4 +31,5 @@ pub use pcap::{Datagram, PcapReplay, RawReplay, ReplayError, ReplayStats, TornTa
 pub use replay::{Capture, Pace};
 pub use source::{
     CaptureError, PayloadSource, Received, Silence, SourceError, SourceStats, UdpConfig, UdpSource, DATA_PORT,
+    STOP_CHECK,
 };

@@ -1,9 +1,13 @@
 //! Where data payloads come from, behind one trait: a live UDP socket (here) or a recorded capture
-//! ([`super::replay`]).
+//! ([`super::replay`]). Either can be given a stop flag: a source waiting for data (a socket's
+//! silence, a replay's pacing) checks it at least every [`STOP_CHECK`] and then ends with
+//! [`SourceError::Stopped`].
 
 use std::io;
 use std::net::{IpAddr, SocketAddr, UdpSocket};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use socket2::{Domain, Protocol, Socket, Type};
@@ -12,6 +16,9 @@ use super::pcap::ReplayError;
 
 /// Default UDP port of Velodyne data packets.
 pub const DATA_PORT: u16 = 2368;
+
+/// Longest a waiting source goes without looking at its stop flag.
+pub const STOP_CHECK: Duration = Duration::from_millis(50);
 
 /// Errors of a payload source. Each message is complete and names the capture or address; none
 /// wraps another error as its source.
@@ -52,6 +59,12 @@ pub enum SourceError {
     /// No usable data within the silence timeout.
     #[error("{0}")]
     Silence(Silence),
+    /// The stop flag was set while the source waited.
+    #[error("stopped")]
+    Stopped,
+    /// A replay pace out of range (see [`super::replay::Pace::SPEED`], [`super::replay::Pace::MAX_GAP_S`]).
+    #[error("{0}")]
+    Pace(String),
 }
 
 /// Why a capture gave no payloads.
@@ -101,27 +114,42 @@ pub struct Received<'a> {
     pub timestamp: Duration,
 }
 
-/// What a source dropped, for the run's summary.
+/// What a source dropped or skipped, for the run's summary.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct SourceStats {
     /// Datagrams dropped because they came from another address than `sensor_ip`.
     pub foreign_datagrams: u64,
     /// The first address they came from.
     pub foreign_example: Option<IpAddr>,
+    /// Gaps of the recorded time over the replay's `max_gap`, skipped.
+    pub gaps_skipped: u64,
+    /// Recorded time in those gaps (s).
+    pub skipped_s: f64,
+    /// Steps back of the recorded time, each played at once.
+    pub backward_jumps: u64,
 }
 
 impl SourceStats {
-    /// Nothing dropped.
+    /// Nothing dropped or skipped.
     pub fn is_clean(&self) -> bool {
-        self.foreign_datagrams == 0
+        self.foreign_datagrams == 0 && self.gaps_skipped == 0 && self.backward_jumps == 0
     }
 }
 
-/// "5 datagrams from other addresses dropped, e.g. 10.0.0.5"; empty when clean.
+/// "1 timestamp gap skipped (10800.0 s), 2 backward jumps of the recorded time, 5 datagrams from other
+/// addresses dropped, e.g. 10.0.0.5"; empty when clean.
 impl std::fmt::Display for SourceStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let plural = |n: u64| if n == 1 { "" } else { "s" };
         let mut parts = Vec::new();
+        if self.gaps_skipped > 0 {
+            let n = self.gaps_skipped;
+            parts.push(format!("{n} timestamp gap{} skipped ({:.1} s)", plural(n), self.skipped_s));
+        }
+        if self.backward_jumps > 0 {
+            let n = self.backward_jumps;
+            parts.push(format!("{n} backward jump{} of the recorded time", plural(n)));
+        }
         if self.foreign_datagrams > 0 {
             let n = self.foreign_datagrams;
             let example = self.foreign_example.map(|a| format!(", e.g. {a}")).unwrap_or_default();
@@ -134,14 +162,15 @@ impl std::fmt::Display for SourceStats {
 /// A stream of data payloads.
 pub trait PayloadSource {
     /// The next payload; `Ok(None)` at the end of a recording; `Err(Silence)` when a live source
-    /// heard nothing usable within its timeout (call again to keep waiting).
+    /// heard nothing usable within its timeout (call again to keep waiting); `Err(Stopped)` when
+    /// its stop flag was set while it waited.
     fn next_payload(&mut self) -> Result<Option<Received<'_>>, SourceError>;
 
     /// The consumer made something usable of the payloads so far (a revolution): a live source's
     /// silence timer starts again. Recordings ignore it.
     fn mark_usable(&mut self) {}
 
-    /// What the source dropped so far.
+    /// What the source dropped or skipped so far.
     fn stats(&self) -> SourceStats {
         SourceStats::default()
     }
@@ -159,6 +188,11 @@ impl<S: PayloadSource + ?Sized> PayloadSource for Box<S> {
     fn stats(&self) -> SourceStats {
         (**self).stats()
     }
+}
+
+/// Whether `stop` is given and set.
+pub(super) fn is_set(stop: &Option<Arc<AtomicBool>>) -> bool {
+    stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed))
 }
 
 /// Live UDP reception settings.
@@ -186,6 +220,7 @@ pub struct UdpSource {
     heard: u64,
     heard_foreign: u64,
     stats: SourceStats,
+    stop: Option<Arc<AtomicBool>>,
 }
 
 impl UdpSource {
@@ -214,7 +249,14 @@ impl UdpSource {
             heard: 0,
             heard_foreign: 0,
             stats: SourceStats::default(),
+            stop: None,
         })
+    }
+
+    /// End with [`SourceError::Stopped`] once `stop` is set (checked at every receive tick).
+    pub fn stop_on(mut self, stop: Arc<AtomicBool>) -> Self {
+        self.stop = Some(stop);
+        self
     }
 
     /// The bound local address (useful when binding port 0).
@@ -226,6 +268,9 @@ impl UdpSource {
 impl PayloadSource for UdpSource {
     fn next_payload(&mut self) -> Result<Option<Received<'_>>, SourceError> {
         loop {
+            if is_set(&self.stop) {
+                return Err(SourceError::Stopped);
+            }
             let now = Instant::now();
             if now >= self.deadline {
                 let silence =

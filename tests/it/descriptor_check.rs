@@ -4,7 +4,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::bev::BevImage;
@@ -147,7 +146,7 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
     bevplace_edge::memory::steady();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect(fixes.clone()))];
-    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let report = localizer.run(&mut sinks, &Arc::default()).unwrap();
     assert_eq!((report.fixes_tracked, report.no_fix_reasons.not_localised), (0, report.scans), "{report:?}");
     assert_eq!(report.global_failures.model_error, report.scans, "{report:?}");
     assert!(fixes.lock().unwrap().iter().all(|f| f.fix == Err(NoFixReason::NotLocalised)));
@@ -158,7 +157,7 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
     bevplace_edge::memory::steady();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect(fixes.clone()))];
-    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let report = localizer.run(&mut sinks, &Arc::default()).unwrap();
     println!("{report:?}");
     let fixes = fixes.lock().unwrap();
     assert_eq!(report.scans, 40);

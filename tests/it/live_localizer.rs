@@ -49,7 +49,7 @@ fn replay_demo_fixes_follow_the_ground_truth() {
     bevplace_edge::memory::steady();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     let mut sinks: Vec<Box<dyn FixSink>> = vec![Box::new(Collect { fixes: fixes.clone(), stop_after_silences: None })];
-    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let report = localizer.run(&mut sinks, &Arc::default()).unwrap();
     let truth = read_positions(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
     let poses = read_poses(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
     let fixes = fixes.lock().unwrap();

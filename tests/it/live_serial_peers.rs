@@ -5,7 +5,6 @@
 //! GPS_INPUT yaw, NMEA HDT). A missing python3 or package prints SKIP (tools/peers).
 
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
@@ -73,7 +72,7 @@ fn replay(mavlink: &Pty, nmea: &Pty) -> Vec<LiveFix> {
     let mut sinks = configured_sinks(&config, localizer.map().header().origin).unwrap();
     let fixes = Arc::new(Mutex::new(Vec::new()));
     sinks.push(Box::new(Collect(fixes.clone())));
-    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let report = localizer.run(&mut sinks, &Arc::default()).unwrap();
     assert_eq!(report.sink_errors, 0, "{report:?}");
     drop(sinks);
     let fixes = fixes.lock().unwrap().clone();

@@ -17,6 +17,7 @@ mod map_file;
 mod map_write;
 mod onnx_roundtrip;
 mod output_peers;
+mod replay_pacing;
 mod sensor_decode;
 mod sim_roundtrip;
 mod split_model;

@@ -53,7 +53,7 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     let mut sinks = configured_sinks(&config, localizer.map().header().origin).unwrap();
     let heard: Heard = Arc::new(Mutex::new(Vec::new()));
     sinks.push(Box::new(Collect(heard.clone())));
-    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let report = localizer.run(&mut sinks, &Arc::default()).unwrap();
     drop(sinks);
     let Pty { slave, master, .. } = pty;
     drop((slave, master));
@@ -129,7 +129,7 @@ fn silence_and_a_jump_give_no_fix_then_relocalise_without_inventing() {
     let truth = read_poses(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
     let payloads = demo_payloads();
     let heard: Heard = Arc::new(Mutex::new(Vec::new()));
-    let stop = AtomicBool::new(false);
+    let stop = Arc::new(AtomicBool::new(false));
     let sender = UdpSocket::bind("127.0.0.1:0").unwrap();
     let (report, gap) = std::thread::scope(|scope| {
         let run = scope.spawn(|| {

@@ -6,7 +6,7 @@
 
 use std::io::Read;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use bevplace_edge::config::Config;
@@ -108,7 +108,7 @@ fn check(tracking: bool) {
     sinks.push(Box::new(JsonLines::new(std::fs::File::create(&log_path).unwrap())));
     let snapshots = Arc::new(Mutex::new(Vec::with_capacity(1000)));
     sinks.push(Box::new(Snapshots(snapshots.clone())));
-    let report = localizer.run(&mut sinks, &AtomicBool::new(false)).unwrap();
+    let report = localizer.run(&mut sinks, &Arc::default()).unwrap();
     drop(sinks);
     drop((mavlink, nmea));
     let written: usize = readers.into_iter().map(|r| r.join().unwrap()).sum();
