@@ -7,6 +7,7 @@
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use super::emit::{quantile, Emitter, LatencyLog, LATENCY_WINDOW};
@@ -22,6 +23,7 @@ use crate::locate::LocateTimes;
 use crate::map::Map;
 use crate::model::Descriptor;
 use crate::scan::{PacketScans, PointCloud, ScanSource, ScanSourceError};
+use crate::sensor::{PayloadSource, SourceError, SourceStats};
 use crate::track::{GlobalCounts, GlobalFix};
 
 /// Errors that stop the localizer before it runs.
@@ -81,7 +83,10 @@ pub struct RunReport {
     /// Scans described after a newer one had gone out (parallel workers), dropped as stale.
     pub(crate) out_of_order: u64,
     /// Silence periods of a live source (each one no-fix).
-    pub(crate) silences: u64,
+    pub silences: u64,
+    /// What the source dropped or skipped: datagrams from other addresses, a replay's gaps and
+    /// backward jumps.
+    pub source: SourceStats,
     /// Why the input failed (a capture that could not be read or held nothing usable, a socket
     /// error); `None` when it ended normally or the run was stopped. A run with an input error
     /// is a failed run.
@@ -127,14 +132,15 @@ impl Pipeline {
         self.setup.map().expect("a run's setup has a map")
     }
 
-    /// Run until the source ends or `stop` is set; every fix goes to every sink.
-    pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &AtomicBool) -> Result<RunReport, RunError> {
+    /// Run until the source ends or `stop` is set (a source waiting for data looks at it too);
+    /// every fix goes to every sink.
+    pub fn run(&self, sinks: &mut [Box<dyn FixSink>], stop: &Arc<AtomicBool>) -> Result<RunReport, RunError> {
         let started = Instant::now();
         let setup = &self.setup;
         let cfg = &self.config;
         let max_points = setup.sections().scans.max_points;
         let mut scans =
-            PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model())?, assembler(&cfg.sensor)?);
+            PacketScans::new(payload_source(&cfg.source, cfg.sensor.nominal_model(), stop)?, assembler(&cfg.sensor)?);
         let Stages { mut bev, track, describe: mut describers, locate: mut locator } =
             setup.stages(cfg.model.workers)?;
         let descriptor_dim = setup.spec().descriptor_dim;
@@ -182,7 +188,7 @@ impl Pipeline {
                         let (q_model, frames, q_match) = (&q_model, &frames, &q_match);
                         workers.spawn(move || {
                             enter(Stage::Model);
-                            model_stage(describer, q_model, frames, q_match);
+                            model_stage(describer, q_model, frames, q_match, stop);
                         });
                     }
                 });
@@ -193,7 +199,7 @@ impl Pipeline {
                 Some(emitter) => MatchOutput::Sinks(emitter),
                 None => MatchOutput::Tracker(&q_global),
             };
-            estimate_stage(&mut locator, &q_match, &frames, output, &mut report);
+            estimate_stage(&mut locator, &q_match, &frames, output, &mut report, stop);
             enter(previous);
         });
         let c = &emitter.counts;
@@ -214,6 +220,7 @@ impl Pipeline {
         }
         report.scans = received.scans;
         report.silences = received.silences;
+        report.source = scans.source().stats();
         report.input_error = received.error;
         report.dropped = [q_bev.dropped(), q_model.dropped(), q_match.dropped()];
         let mut window = emitter.latencies.in_order();
@@ -224,8 +231,9 @@ impl Pipeline {
         report.latency_ms_p99 = quantile(&mut window, 0.99);
         report.duration_s = started.elapsed().as_secs_f64();
         let s = scans.assembler().stats();
+        let dropped = if report.source.is_clean() { String::new() } else { format!("; {}", report.source) };
         log::info!(
-            "source: {} packets, {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered, {} gaps, {} incomplete scans",
+            "source: {} packets, {} wrong length, {} bad, {} unknown product, {} duplicate, {} reordered, {} gaps, {} incomplete scans{dropped}",
             s.packets, s.wrong_length, s.bad_packets, s.unknown_product, s.duplicates, s.reordered, s.gaps, s.incomplete_scans
         );
         Ok(report)
@@ -270,7 +278,7 @@ fn receive_stage<S: ScanSource>(
                     Item::Work(Job { scan: info.index, time: info.timestamp, payload: cloud, done_at, wall_us }),
                 );
             }
-            Ok(None) => return,
+            Ok(None) | Err(ScanSourceError::Payload(SourceError::Stopped)) => return,
             Err(ScanSourceError::Silence(report)) => {
                 pool.push(cloud);
                 seen.silences += 1;
@@ -432,15 +440,22 @@ fn bev_stage(
     }
 }
 
+/// Describes every scan; once `stop` is set, scans still queued are dropped (an inference under
+/// way is not cut short), so a stopped run ends within one inference.
 fn model_stage(
     model: &mut DescribeStage,
     input: &LatestQueue<Item<Frame>>,
     frames: &LatestQueue<Frame>,
     out: &LatestQueue<Item<Frame>>,
+    stop: &AtomicBool,
 ) {
     while let Ok(item) = input.pop_timeout(POLL) {
         let Some(item) = item else { continue };
         let next = match item {
+            Item::Work(job) if stop.load(Ordering::Relaxed) => {
+                frames.push(job.payload);
+                continue;
+            }
             Item::Work(mut job) => {
                 enter(Stage::Inference);
                 let Frame { image, descriptor } = &mut job.payload;
@@ -467,12 +482,14 @@ enum MatchOutput<'a, 'e> {
     Tracker(&'a LatestQueue<GlobalResult>),
 }
 
+/// Locates every described scan (dropped once `stop` is set) and writes the result out.
 fn estimate_stage(
     locator: &mut LocateStage,
     input: &LatestQueue<Item<Frame>>,
     frames: &LatestQueue<Frame>,
     mut output: MatchOutput,
     report: &mut RunReport,
+    stop: &AtomicBool,
 ) {
     let mut times = LocateTimes::default();
     let mut newest = None;
@@ -480,6 +497,10 @@ fn estimate_stage(
         let Some(item) = item else { continue };
         let mut done = None;
         let out = match item {
+            Item::Work(job) if stop.load(Ordering::Relaxed) => {
+                frames.push(job.payload);
+                continue;
+            }
             Item::Work(job) if newest.is_some_and(|n| job.scan < n) => {
                 report.out_of_order += 1;
                 frames.push(job.payload);

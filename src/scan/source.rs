@@ -106,7 +106,6 @@ impl<S: PayloadSource> PacketScans<S> {
     }
 
     /// The payload source.
-    #[cfg(test)]
     pub fn source(&self) -> &S {
         &self.source
     }
