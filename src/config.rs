@@ -5,7 +5,7 @@
 use std::net::{IpAddr, SocketAddr};
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::bev::{BevParams, Preset};
 use crate::sensor::{AzimuthWindow, DualSelection, SensorModel};
@@ -38,7 +38,7 @@ pub enum ConfigError {
 }
 
 /// The whole configuration.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
     /// The LiDAR.
@@ -66,12 +66,12 @@ pub struct Config {
 }
 
 /// Sensor model and decoding.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SensorConfig {
     /// Model name (VLP-16, VLP-16-HiRes, VLP-32C, HDL-32E, HDL-64E-S2, HDL-64E-S3, VLS-128);
     /// absent or "auto": taken from the stream (product byte, bank layout, packet spacing).
-    #[serde(default, deserialize_with = "sensor_model")]
+    #[serde(default, deserialize_with = "sensor_model", serialize_with = "sensor_model_name")]
     pub model: Option<SensorModel>,
     /// Refuse a stream whose product byte or firing layout contradicts `model` (else decode it
     /// anyway; either way it is reported).
@@ -142,9 +142,10 @@ impl SensorConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |s: String| Err(ConfigError::Invalid(s));
         let s = self;
-        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m && s.max_range_m <= 1000.0;
+        let longest = crate::bev::BevParams::MAX_LENGTH_M;
+        let ranges_ok = s.min_range_m >= 0.0 && s.max_range_m > s.min_range_m && f64::from(s.max_range_m) <= longest;
         if !ranges_ok || !(0.0..=1.0).contains(&s.min_coverage) {
-            return bad("sensor: need 0 <= min_range_m < max_range_m <= 1000 and 0 <= min_coverage <= 1".into());
+            return bad(format!("sensor: need 0 <= min_range_m < max_range_m <= {longest} and 0 <= min_coverage <= 1"));
         }
         let most_points = s.max_points();
         if !(1..=most_points).contains(&s.min_points) {
@@ -179,12 +180,16 @@ fn sensor_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<SensorM
         .ok_or_else(|| serde::de::Error::custom(format!("'{name}' is not a supported Velodyne model (or \"auto\")")))
 }
 
+fn sensor_model_name<S: serde::Serializer>(model: &Option<SensorModel>, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(model.map_or("auto", |m| m.name()))
+}
+
 fn default_true() -> bool {
     true
 }
 
 /// Which echoes of a dual-return sensor are kept.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ReturnMode {
     /// The strongest return.
@@ -233,7 +238,7 @@ fn default_min_points() -> usize {
 }
 
 /// Packet source.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum SourceConfig {
     /// Live UDP from the sensor.
@@ -288,7 +293,7 @@ fn default_port() -> u16 {
 }
 
 /// BEV projection: a preset, or every parameter.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BevConfig {
     /// `default` (the published facts) or `kitti-published` (reproduces the published KITTI images).
@@ -308,7 +313,7 @@ impl BevConfig {
 }
 
 /// Descriptor model.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
     /// ONNX file, or a split model's folder (`export.py --split`, docs/model.md).
@@ -387,7 +392,7 @@ fn default_threads() -> usize {
 }
 
 /// Map and estimator.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapConfig {
     /// Map file.
@@ -465,7 +470,7 @@ fn default_accept() -> f64 {
 }
 
 /// Stage queues.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PipelineConfig {
     /// Scans waiting between two stages at most (1 to [`PipelineConfig::MAX_QUEUE_DEPTH`]); under
@@ -501,7 +506,7 @@ impl Default for PipelineConfig {
 
 /// Tracking between global fixes (src/track/, docs/track.md): scan-to-keyframe odometry on every
 /// scan, corrected by the registered global fixes.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackConfig {
     /// Track every scan; false: fixes only from the global path, at its rate.
@@ -624,52 +629,48 @@ impl TrackConfig {
         }
     }
 
-    /// Range checks.
+    /// Range checks: each setting within its row below, the error naming it and its range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let t = self;
-        let positive_all = [
-            t.window_m,
-            t.window_yaw_deg,
-            t.keyframe_distance_m,
-            t.keyframe_yaw_deg,
-            t.max_gap_s,
-            t.confirm_m,
-            t.confirm_yaw_deg,
-            t.confirm_within_s,
-            t.max_uncorrected_m,
-        ]
-        .iter()
-        .all(|v| positive(*v));
-        let non_negative = [t.gate_m, t.gate_yaw_deg, t.drift_fraction, t.yaw_drift_deg_per_m]
-            .iter()
-            .all(|v| v.is_finite() && *v >= 0.0);
-        if !(positive_all && non_negative) {
-            return Err(ConfigError::Invalid("track: every setting must be finite, windows and times positive".into()));
+        // Above zero, at most the bound.
+        let positive = [
+            // A wider search is the global path's.
+            ("window_m", t.window_m, 5.0),
+            ("window_yaw_deg", t.window_yaw_deg, 45.0),
+            ("keyframe_distance_m", t.keyframe_distance_m, 100.0),
+            ("keyframe_yaw_deg", t.keyframe_yaw_deg, 180.0),
+            ("max_gap_s", t.max_gap_s, 60.0),
+            ("confirm_m", t.confirm_m, 1_000.0),
+            ("confirm_yaw_deg", t.confirm_yaw_deg, 180.0),
+            ("confirm_within_s", t.confirm_within_s, 3_600.0),
+            ("max_uncorrected_m", t.max_uncorrected_m, 100_000.0),
+        ];
+        for (key, value, high) in positive {
+            float_in(&format!("track.{key}"), value, Low::Above(0.0), high)?;
         }
-        if t.window_m > 5.0 || t.window_yaw_deg > 45.0 {
-            return Err(ConfigError::Invalid(
-                "track.window_m at most 5 and track.window_yaw_deg at most 45 (a wider search is the global path's)"
-                    .into(),
-            ));
-        }
-        if !(-1.0..=1.0).contains(&t.accept_score) {
-            return Err(ConfigError::Invalid("track.accept_score within [-1, 1]".into()));
+        // From the bound's lower end.
+        let closed = [
+            ("gate_m", t.gate_m, 0.0, 1_000.0),
+            ("gate_yaw_deg", t.gate_yaw_deg, 0.0, 180.0),
+            ("drift_fraction", t.drift_fraction, 0.0, 1.0),
+            ("yaw_drift_deg_per_m", t.yaw_drift_deg_per_m, 0.0, 10.0),
+            ("accept_score", t.accept_score, -1.0, 1.0),
+            ("sweep_s", t.sweep_s, 0.0, 1.0),
+            ("sweep_start_deg", t.sweep_start_deg, -360.0, 360.0),
+            ("fine_sigma_cells", t.fine_sigma_cells, 0.0, 3.0),
+        ];
+        for (key, value, low, high) in closed {
+            float_in(&format!("track.{key}"), value, Low::From(low), high)?;
         }
         if !(1..=10_000).contains(&t.history) {
             return Err(ConfigError::Invalid("track.history must be 1 to 10000 scans".into()));
-        }
-        if !((0.0..=1.0).contains(&t.sweep_s) && t.sweep_start_deg.is_finite()) {
-            return Err(ConfigError::Invalid("track.sweep_s within [0, 1] s, track.sweep_start_deg finite".into()));
-        }
-        if !(0.0..=3.0).contains(&t.fine_sigma_cells) {
-            return Err(ConfigError::Invalid("track.fine_sigma_cells within [0, 3]".into()));
         }
         Ok(())
     }
 }
 
 /// All outputs.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutputsConfig {
     /// MAVLink 2 over serial.
@@ -682,8 +683,14 @@ pub struct OutputsConfig {
     pub udp: Option<UdpOutputConfig>,
 }
 
+impl OutputsConfig {
+    /// Accepted `rate_hz` of every output: one fix every 10 s to 1000 a second (above every sensor's
+    /// scan rate: every fix goes out).
+    pub const RATE_HZ: std::ops::RangeInclusive<f64> = 0.1..=1_000.0;
+}
+
 /// MAVLink output.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MavlinkConfig {
     /// Serial device.
@@ -717,7 +724,7 @@ fn default_messages() -> Vec<MavlinkMessage> {
 }
 
 /// A MAVLink message the output can send.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MavlinkMessage {
     /// ODOMETRY (ArduPilot/PX4 external navigation).
@@ -732,7 +739,7 @@ fn default_rate() -> f64 {
 }
 
 /// NMEA output.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NmeaConfig {
     /// Serial device.
@@ -745,7 +752,7 @@ pub struct NmeaConfig {
 }
 
 /// DroneCAN output.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CanConfig {
     /// SocketCAN interface (can0).
@@ -765,7 +772,7 @@ fn default_priority() -> u8 {
 }
 
 /// UDP JSON-lines output.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UdpOutputConfig {
     /// Destination (port 0 is refused).
@@ -938,17 +945,20 @@ impl Config {
             return bad("pipeline.report_interval_s must be 0.1 to 86400".into());
         }
         self.track.validate()?;
-        if self.geodetic.is_some_and(|g| !g.is_valid()) {
-            return bad("geodetic origin out of range".into());
+        if let Some(g) = &self.geodetic {
+            g.check().map_err(|e| ConfigError::Invalid(format!("geodetic.{e}")))?;
         }
         let rates = [
-            self.outputs.mavlink.as_ref().map(|o| o.rate_hz),
-            self.outputs.nmea.as_ref().map(|o| o.rate_hz),
-            self.outputs.can.as_ref().map(|o| o.rate_hz),
-            self.outputs.udp.as_ref().map(|o| o.rate_hz),
+            ("mavlink", self.outputs.mavlink.as_ref().map(|o| o.rate_hz)),
+            ("nmea", self.outputs.nmea.as_ref().map(|o| o.rate_hz)),
+            ("can", self.outputs.can.as_ref().map(|o| o.rate_hz)),
+            ("udp", self.outputs.udp.as_ref().map(|o| o.rate_hz)),
         ];
-        if rates.iter().flatten().any(|r| !positive(*r)) {
-            return bad("every output's rate_hz must be positive".into());
+        for (output, rate) in rates {
+            if let Some(rate) = rate {
+                let (low, high) = OutputsConfig::RATE_HZ.into_inner();
+                float_in(&format!("outputs.{output}.rate_hz"), rate, Low::From(low), high)?;
+            }
         }
         if let Some(m) = &self.outputs.mavlink {
             if m.messages.is_empty() {
@@ -984,6 +994,32 @@ impl Config {
 fn positive(x: f64) -> bool {
     x.is_finite() && x > 0.0
 }
+
+/// The lower end of a float setting's range.
+#[derive(Debug, Clone, Copy)]
+enum Low {
+    /// Excluded.
+    Above(f64),
+    /// Included.
+    From(f64),
+}
+
+/// `value` above `low` and at most `high`, else an error naming `key` and the range (NaN is outside
+/// every range).
+fn float_in(key: &str, value: f64, low: Low, high: f64) -> Result<(), ConfigError> {
+    let (above, range) = match low {
+        Low::Above(l) => (value > l, format!("({l}, {high}]")),
+        Low::From(l) => (value >= l, format!("[{l}, {high}]")),
+    };
+    if above && value <= high {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid(format!("{key} is {value}, must be within {range}")))
+    }
+}
+
+#[cfg(test)]
+mod float_walk;
 
 #[cfg(test)]
 mod tests {
@@ -1090,9 +1126,11 @@ path = "m.map"
             ("map.accept_unregistered_feature_distance=nan".into(), "map.accept_unregistered_feature_distance"),
             ("map.accept_unregistered_feature_distance=1e9".into(), "map.accept_unregistered_feature_distance"),
             ("map.accept_unregistered_feature_distance=-0.5".into(), "map.accept_unregistered_feature_distance"),
-            ("track.sweep_s=-0.1".into(), "track.sweep_s within [0, 1] s"),
-            ("track.sweep_start_deg=nan".into(), "track.sweep_s within [0, 1] s, track.sweep_start_deg finite"),
-            ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells within [0, 3]"),
+            ("track.sweep_s=-0.1".into(), "track.sweep_s is -0.1, must be within [0, 1]"),
+            ("track.sweep_start_deg=nan".into(), "track.sweep_start_deg is NaN, must be within [-360, 360]"),
+            ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells is 4, must be within [0, 3]"),
+            ("outputs.udp={address=\"127.0.0.1:9000\", rate_hz=1e9}".into(), "outputs.udp.rate_hz is 1000000000"),
+            ("geodetic={lat_deg=1.0, lon_deg=2.0, alt_m=1e9, heading_deg=0.0}".into(), "geodetic.alt_m is 1000000000"),
         ];
         for (set, says) in refused {
             let err = Config::from_str_with(MINIMAL, "t", std::slice::from_ref(&set)).err();

@@ -99,30 +99,40 @@ impl BevParams {
         2 * self.half_cells + 1
     }
 
-    /// Check that every number is usable.
+    /// Longest length of any parameter (m), and of `sensor.max_range_m`: no LiDAR sees further.
+    pub const MAX_LENGTH_M: f64 = 1000.0;
+    /// Largest `count_scale`: at 255 a single point already saturates its cell, so larger scales
+    /// give the same image.
+    pub const MAX_COUNT_SCALE: f64 = 255.0;
+
+    /// Check that every number is usable: lengths within [`BevParams::MAX_LENGTH_M`] (sizes above
+    /// zero), `count_scale` in (0, [`BevParams::MAX_COUNT_SCALE`]].
     pub fn validate(&self) -> Result<(), BevParamError> {
-        let positive = |name: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
+        let max = BevParams::MAX_LENGTH_M;
+        let check = |name: &'static str, v: f64, ok: bool, range: String| {
+            if ok {
                 Ok(())
             } else {
-                Err(BevParamError { name, reason: format!("{v} must be finite and > 0") })
+                Err(BevParamError { name, reason: format!("{v} must be within {range}") })
             }
         };
+        let size = |name, v: f64| check(name, v, v > 0.0 && v <= max, format!("(0, {max}]"));
+        let offset = |name, v: f64| check(name, v, v.abs() <= max, format!("[-{max}, {max}]"));
         for c in self.crop {
-            positive("crop", c)?;
+            size("crop", c)?;
         }
         if let Some(v) = self.voxel_size {
-            positive("voxel_size", v)?;
+            size("voxel_size", v)?;
         }
-        positive("cell_size", self.cell_size)?;
-        positive("count_scale", self.count_scale)?;
+        size("cell_size", self.cell_size)?;
+        let scale = self.count_scale;
+        let most = BevParams::MAX_COUNT_SCALE;
+        check("count_scale", scale, scale > 0.0 && scale <= most, format!("(0, {most}]"))?;
         if let Ground::HeightCut { z_min } = self.ground {
-            if !z_min.is_finite() {
-                return Err(BevParamError { name: "ground.z_min", reason: format!("{z_min} must be finite") });
-            }
+            offset("ground.z_min", z_min)?;
         }
-        if !self.cell_offset.iter().all(|v| v.is_finite()) {
-            return Err(BevParamError { name: "cell_offset", reason: "must be finite".into() });
+        for v in self.cell_offset {
+            offset("cell_offset", v)?;
         }
         if self.half_cells > 4096 {
             return Err(BevParamError { name: "half_cells", reason: format!("{} is above 4096", self.half_cells) });

@@ -117,10 +117,9 @@ fn parse_origin(s: &str) -> Result<GeodeticOrigin, String> {
     let [lat_deg, lon_deg, alt_m, heading_deg] = v[..] else {
         return Err("expected LAT,LON,ALT,HEADING_DEG".into());
     };
-    if lat_deg.abs() > 90.0 || lon_deg.abs() > 180.0 || !alt_m.is_finite() || !heading_deg.is_finite() {
-        return Err("origin out of range".into());
-    }
-    Ok(GeodeticOrigin { lat_deg, lon_deg, alt_m, heading_deg })
+    let origin = GeodeticOrigin { lat_deg, lon_deg, alt_m, heading_deg };
+    origin.check()?;
+    Ok(origin)
 }
 
 /// Run a `map` subcommand.

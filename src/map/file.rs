@@ -31,7 +31,7 @@ const META_LEN: usize = 8;
 
 /// A WGS84 point the map frame is tied to, and the map frame's heading there: the `[geodetic]`
 /// section of the configuration and the origin a map file records.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GeodeticOrigin {
     /// Latitude (degrees).
@@ -45,12 +45,25 @@ pub struct GeodeticOrigin {
 }
 
 impl GeodeticOrigin {
-    /// Latitude and longitude on the globe, altitude and heading finite.
-    pub fn is_valid(&self) -> bool {
-        self.lat_deg.abs() <= 90.0
-            && self.lon_deg.abs() <= 180.0
-            && self.alt_m.is_finite()
-            && self.heading_deg.is_finite()
+    /// Accepted `alt_m`: from below the lowest land on earth to above any aircraft.
+    pub const ALT_M: std::ops::RangeInclusive<f64> = -1_000.0..=100_000.0;
+
+    /// Latitude and longitude on the globe, altitude within [`GeodeticOrigin::ALT_M`], heading
+    /// within one turn either way; the error names the first value outside.
+    pub fn check(&self) -> Result<(), String> {
+        let alt = GeodeticOrigin::ALT_M;
+        let limits = [
+            ("lat_deg", self.lat_deg, -90.0..=90.0),
+            ("lon_deg", self.lon_deg, -180.0..=180.0),
+            ("alt_m", self.alt_m, alt),
+            ("heading_deg", self.heading_deg, -360.0..=360.0),
+        ];
+        match limits.into_iter().find(|(_, v, range)| !range.contains(v)) {
+            Some((name, v, range)) => {
+                Err(format!("{name} is {v}, must be within [{}, {}]", range.start(), range.end()))
+            }
+            None => Ok(()),
+        }
     }
 }
 
@@ -458,11 +471,7 @@ impl MapBody {
             }
         }
         if let Some(o) = self.header.origin {
-            let ok =
-                o.lat_deg.abs() <= 90.0 && o.lon_deg.abs() <= 180.0 && o.alt_m.is_finite() && o.heading_deg.is_finite();
-            if !ok {
-                return Err("geodetic origin out of range".into());
-            }
+            o.check().map_err(|e| format!("geodetic origin: {e}"))?;
         }
         Ok(())
     }
