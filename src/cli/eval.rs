@@ -8,7 +8,9 @@ use clap::Args;
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::dataset::{read_poses, FrameRange, Pose};
-use bevplace_edge::eval::{describe_images, error_stats, evaluate_queries, precision_recall};
+use bevplace_edge::eval::{
+    describe_images, error_stats, evaluate_queries, precision_recall, within_3_sigma, SigmaShare, Within3Sigma,
+};
 use bevplace_edge::localizer::Inference;
 use bevplace_edge::register::{rotate_image, Geometry};
 use bevplace_edge::rng::Rng;
@@ -102,6 +104,7 @@ struct Summary {
     reference_distance_error_p10_m: f64,
     reference_distance_error_median_m: f64,
     reference_distance_error_p90_m: f64,
+    within_3_sigma: Within3Sigma,
     map_entries: usize,
     map_bytes: u64,
     encoding: &'static str,
@@ -212,6 +215,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         reference_distance_error_p10_m: quantile(0.1),
         reference_distance_error_median_m: quantile(0.5),
         reference_distance_error_p90_m: quantile(0.9),
+        within_3_sigma: within_3_sigma(&outcomes),
         map_entries: map.entries().len(),
         map_bytes: map.file_bytes(),
         encoding: map.header().encoding.name(),
@@ -227,13 +231,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         writeln!(
             errors,
             "query,rotation_deg,top_feature_distance,top1_correct,has_positive,top1_error_m,estimate_error_m,\
-             trilaterated,registration_score,registered,pose_error_m,yaw_error_deg,reranked_correct"
+             trilaterated,registration_score,registered,pose_error_m,yaw_error_deg,reranked_correct,fix_quality,\
+             fix_error_m,fix_sigmas"
         )?;
         let opt = |v: Option<f64>| v.map(|e| e.to_string()).unwrap_or_default();
         for (i, o) in outcomes.iter().enumerate() {
             writeln!(
                 errors,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 indices[i],
                 rotations[i].to_degrees(),
                 o.top_feature_distance,
@@ -246,7 +251,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
                 o.registered,
                 opt(o.pose_error.map(|p| p.0)),
                 opt(o.pose_error.map(|p| p.1)),
-                o.reranked_correct
+                o.reranked_correct,
+                o.fix_quality.map(|q| format!("{q:?}")).unwrap_or_default(),
+                opt(o.fix_error_m),
+                opt(o.fix_sigmas)
             )?;
         }
         let mut cdf = std::fs::File::create(dir.join("cdf.csv"))?;
@@ -291,6 +299,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             summary.reference_distance_error_p10_m,
             summary.reference_distance_error_median_m,
             summary.reference_distance_error_p90_m
+        );
+        let w = &summary.within_3_sigma;
+        let kind = |s: &SigmaShare| format!("{} of {} ({:.3})", s.within, s.fixes, s.share);
+        println!(
+            "fixes within 3 sigma of their covariance: registered {}, estimated {}, match-only {}",
+            kind(&w.registered),
+            kind(&w.estimated),
+            kind(&w.match_only)
         );
         println!("map: {} entries, {} encoding, {} bytes", summary.map_entries, summary.encoding, summary.map_bytes);
     }

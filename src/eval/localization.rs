@@ -1,12 +1,13 @@
 //! Localisation quality over a query set against a map: recall, precision-recall over the acceptance
 //! threshold, and position errors of the top-1 match, of the estimator and of the registered pose,
-//! through the same [`Locator`] the live path runs.
+//! through the same [`Locator`] the live path runs; and whether each fix's stated covariance covers
+//! its error.
 
 use std::time::Duration;
 
 use crate::bev::BevImage;
 use crate::dataset::Pose;
-use crate::fix::FixQuality;
+use crate::fix::{Fix, FixQuality};
 use crate::locate::{references, LocateTimes, Locator};
 use crate::model::Descriptor;
 
@@ -35,6 +36,10 @@ pub struct QueryOutcome {
     pub fixed: bool,
     /// Distance from the localizer's fix (registered or estimated) to the ground truth (m).
     pub fix_error_m: Option<f64>,
+    /// The kind of the localizer's fix.
+    pub fix_quality: Option<FixQuality>,
+    /// Mahalanobis distance of the ground truth from the localizer's fix under the fix's covariance.
+    pub fix_sigmas: Option<f64>,
     /// Position and yaw errors of the registered pose (m, degrees).
     pub pose_error: Option<(f64, f64)>,
     /// Best registration score of the top-k entries.
@@ -102,6 +107,8 @@ pub fn evaluate_queries(
             registered: registered.is_some(),
             fixed: located.fix.is_ok(),
             fix_error_m: located.fix.as_ref().ok().map(|f| planar(f.position, t)),
+            fix_quality: located.fix.as_ref().ok().map(|f| f.quality),
+            fix_sigmas: located.fix.as_ref().ok().map(|f| mahalanobis(f, t)),
             pose_error: registered.and_then(|f| Some((planar(f.position, t), yaw_error_deg(f.yaw_rad?, pose.yaw)))),
             registration_score: located.registration.map(|(_, r)| r.score),
             reranked_correct: planar(pos(reranked), t) < positive_m,
@@ -110,6 +117,56 @@ pub fn evaluate_queries(
         });
     }
     outcomes
+}
+
+/// Mahalanobis distance of `truth` from `fix` under its covariance (infinite when the covariance is
+/// not positive definite).
+fn mahalanobis(fix: &Fix, truth: [f64; 2]) -> f64 {
+    let [[a, b], [c, d]] = fix.covariance;
+    let det = a * d - b * c;
+    if !(a > 0.0 && det > 0.0) {
+        return f64::INFINITY;
+    }
+    let (x, y) = (fix.position[0] - truth[0], fix.position[1] - truth[1]);
+    ((d * x * x - (b + c) * x * y + a * y * y) / det).max(0.0).sqrt()
+}
+
+/// Fixes of one kind, and those whose error lies within 3 sigma of their stated covariance
+/// (Mahalanobis distance at most 3: 98.9 % of a 2-d Gaussian).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct SigmaShare {
+    /// Fixes of the kind.
+    pub fixes: usize,
+    /// Of them, within 3 sigma.
+    pub within: usize,
+    /// `within / fixes` (NaN without fixes).
+    pub share: f64,
+}
+
+/// [`SigmaShare`] per kind of global fix.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Within3Sigma {
+    /// Registered poses.
+    pub registered: SigmaShare,
+    /// Trilaterated positions.
+    pub estimated: SigmaShare,
+    /// Top-match positions.
+    pub match_only: SigmaShare,
+}
+
+/// Whether the fixes' covariances cover their errors, per kind, over every query with a fix.
+pub fn within_3_sigma(outcomes: &[QueryOutcome]) -> Within3Sigma {
+    let share = |kind: FixQuality| {
+        let sigmas: Vec<f64> =
+            outcomes.iter().filter(|o| o.fix_quality == Some(kind)).filter_map(|o| o.fix_sigmas).collect();
+        let within = sigmas.iter().filter(|&&s| s <= 3.0).count();
+        SigmaShare { fixes: sigmas.len(), within, share: within as f64 / sigmas.len() as f64 }
+    };
+    Within3Sigma {
+        registered: share(FixQuality::Registered),
+        estimated: share(FixQuality::Estimated),
+        match_only: share(FixQuality::MatchOnly),
+    }
 }
 
 /// A point of the precision-recall curve.
@@ -152,4 +209,28 @@ pub fn error_stats(values: &[f64]) -> (f64, f64, f64) {
     v.sort_by(f64::total_cmp);
     let q = |p: f64| v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
     (v.iter().sum::<f64>() / v.len() as f64, q(0.5), q(0.9))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The error is measured in the fix's own sigmas along its axes: 5 m is 2.5 sigma where the
+    /// variance is 4 m^2, 4 m is 4 sigma where it is 1 m^2.
+    #[test]
+    fn sigmas_follow_the_covariance_and_refuse_a_degenerate_one() {
+        let mut fix = Fix {
+            position: [0.0, 0.0],
+            covariance: [[4.0, 0.0], [0.0, 1.0]],
+            yaw_rad: None,
+            yaw_variance: None,
+            quality: FixQuality::MatchOnly,
+            matched: None,
+            track: None,
+        };
+        assert!((mahalanobis(&fix, [5.0, 0.0]) - 2.5).abs() < 1e-12);
+        assert!((mahalanobis(&fix, [0.0, 4.0]) - 4.0).abs() < 1e-12);
+        fix.covariance = [[1.0, 1.0], [1.0, 1.0]];
+        assert_eq!(mahalanobis(&fix, [0.0, 0.0]), f64::INFINITY);
+    }
 }

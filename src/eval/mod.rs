@@ -14,7 +14,9 @@ mod retrieval;
 pub use batch::{describe_images, describe_paths, BatchError, Described};
 pub use cache::{content_key, CacheError, DescriptorCache};
 pub use drive::{quantile, relative_drift, DRIFT_LENGTHS_M};
-pub use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
+pub use localization::{
+    error_stats, evaluate_queries, precision_recall, within_3_sigma, PrPoint, QueryOutcome, SigmaShare, Within3Sigma,
+};
 #[cfg(feature = "lab")]
 pub use plots::{write_plots, write_trajectory, PlotError};
 pub use retrieval::{recall, RecallReport};
