@@ -175,10 +175,12 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         format!(" of {} dims ({:.1} % of the variance)", body.header.stored_dim(), v * 100.0)
     });
     println!(
-        "wrote {}: {} entries, {} encoding{projected}, {} fallback mappings (global alpha {:.3} beta {:.3} gamma {:.3})",
+        "wrote {}: {} entries, {} encoding{projected}, descriptor spread {:.3}, {} fallback mappings (global alpha \
+         {:.3} beta {:.3} gamma {:.3})",
         args.output.display(),
         body.entries.len(),
         body.header.encoding.name(),
+        report.spread,
         report.fallbacks,
         report.global.alpha,
         report.global.beta,

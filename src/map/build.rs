@@ -7,7 +7,7 @@ use super::compress::Compression;
 use super::encoding::{EncodedDescriptors, Encoding};
 use super::file::{GeodeticOrigin, MapBody, MapEntry, MapHeader};
 use super::images::EntryImages;
-use super::mapping::DistanceMapping;
+use super::mapping::{DistanceMapping, FitError, MIN_PAIRS};
 use crate::bev::{BevImage, BevParams};
 use crate::model::Descriptor;
 
@@ -15,6 +15,9 @@ use crate::model::Descriptor;
 pub const FIT_RADIUS_M: f64 = 50.0;
 /// Most pairs of the pooled global fit.
 const GLOBAL_PAIRS: usize = 20_000;
+/// Smallest median feature distance between the model's descriptors of the map's entries (over the
+/// pooled pairs) a map is built with (docs/map.md, "Descriptor spread").
+pub const MIN_SPREAD: f64 = 0.1;
 
 /// What a map is built from.
 pub struct BuildInput<'a> {
@@ -53,6 +56,9 @@ pub struct BuildReport {
     pub global: DistanceMapping,
     /// Share of the descriptors' variance the projection keeps (with `dims`).
     pub retained_variance: Option<f32>,
+    /// Median feature distance between the entries' descriptors as the model gave them (over the
+    /// pooled pairs): at least [`MIN_SPREAD`].
+    pub spread: f64,
 }
 
 fn planar(a: &[f64; 2], b: &[f64; 2]) -> f64 {
@@ -60,7 +66,7 @@ fn planar(a: &[f64; 2], b: &[f64; 2]) -> f64 {
 }
 
 /// Build the map body; errors when inputs disagree in length, a descriptor is not finite and of
-/// unit norm, or no global fit is possible.
+/// unit norm, the descriptors do not spread ([`MIN_SPREAD`]), or no global fit is possible.
 pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
     let n = input.positions.len();
     if n == 0 || input.descriptors.len() != n {
@@ -82,6 +88,7 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
         d.check_unit()
             .map_err(|fault| format!("descriptor {i} is not a valid descriptor ({fault}): no map written"))?;
     }
+    let spread = spread(input.descriptors)?;
     let compression = match input.dims {
         Some(dims) => {
             Some(Compression::fit(input.descriptors, dims).map_err(|e| format!("descriptor projection: {e}"))?)
@@ -124,7 +131,7 @@ pub fn build_map(input: &BuildInput) -> Result<(MapBody, BuildReport), String> {
     };
     Ok((
         MapBody { header, entries, descriptors, residuals, images },
-        BuildReport { fallbacks, global, retained_variance },
+        BuildReport { fallbacks, global, retained_variance, spread },
     ))
 }
 
@@ -142,12 +149,8 @@ pub(super) fn fit_mappings(
     let distance = |i: usize, j: usize| {
         ((stored[i].distance_squared(&stored[j]) as f64).max(0.0) + residual(i) + residual(j)).sqrt()
     };
-    let step = ((n * n) / GLOBAL_PAIRS).max(1);
-    let pooled: Vec<(f64, f64)> = (0..n * n)
-        .step_by(step)
-        .filter(|k| k / n != k % n)
-        .map(|k| (planar(&positions[k / n], &positions[k % n]), distance(k / n, k % n)))
-        .collect();
+    let pooled: Vec<(f64, f64)> =
+        pooled_pairs(n).map(|(i, j)| (planar(&positions[i], &positions[j]), distance(i, j))).collect();
     let global = DistanceMapping::fit(&pooled).map_err(|e| format!("global distance mapping: {e}"))?;
     let tree =
         ImmutableKdTree::<f64, 2>::new_from_slice(positions).map_err(|e| format!("cannot index the positions: {e}"))?;
@@ -166,4 +169,35 @@ pub(super) fn fit_mappings(
         })
         .collect();
     Ok((mappings, global))
+}
+
+/// The pairs of distinct entries the global fit pools: at most about [`GLOBAL_PAIRS`], spread evenly
+/// over all of them.
+fn pooled_pairs(n: usize) -> impl Iterator<Item = (usize, usize)> {
+    let step = ((n * n) / GLOBAL_PAIRS).max(1);
+    (0..n * n).step_by(step).map(move |k| (k / n, k % n)).filter(|(i, j)| i != j)
+}
+
+/// The median feature distance of the model's descriptors over the pooled pairs, or why it is
+/// below [`MIN_SPREAD`].
+fn spread(descriptors: &[Descriptor]) -> Result<f64, String> {
+    let mut feature: Vec<f64> = pooled_pairs(descriptors.len())
+        .map(|(i, j)| (descriptors[i].distance_squared(&descriptors[j]) as f64).max(0.0).sqrt())
+        .collect();
+    if feature.len() < MIN_PAIRS {
+        return Err(format!("global distance mapping: {}", FitError::TooFewPairs(feature.len())));
+    }
+    feature.sort_by(f64::total_cmp);
+    let at = |q: f64| feature[(q * (feature.len() - 1) as f64).round() as usize];
+    let (median, p90) = (at(0.5), at(0.9));
+    if median >= MIN_SPREAD {
+        return Ok(median);
+    }
+    Err(format!(
+        "the descriptors do not spread: the median feature distance between map entries is {median:.4} (90th \
+         percentile {p90:.4}, {} pairs), at least {MIN_SPREAD} is needed (docs/map.md, \"Descriptor spread\"): \
+         the model gives nearly the same descriptor for every scan, so no place can be told from another; no map \
+         written",
+        feature.len()
+    ))
 }

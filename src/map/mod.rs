@@ -10,7 +10,7 @@ mod mapping;
 pub mod synthetic;
 mod wire;
 
-pub use build::{build_map, BuildInput, BuildReport};
+pub use build::{build_map, BuildInput, BuildReport, MIN_SPREAD};
 pub use compress::{CompressError, Compression, DEFAULT_DIMS};
 pub use encoding::{EncodedDescriptors, Encoding};
 pub use file::{hex, GeodeticOrigin, MapBody, MapEntry, MapError, MapHeader, PendingMap, FORMAT_VERSION, MAGIC};

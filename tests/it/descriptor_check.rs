@@ -16,24 +16,27 @@ use sha2::{Digest, Sha256};
 
 use crate::common::{python_has, root};
 
-/// image [1, 1, 151, 151] -> the first `dim` pixels times `factor` -> [1, dim].
+/// image [1, 1, 151, 151] -> the first `dim` pixels times `factor`, plus `first` on the first
+/// value -> [1, dim].
 const MAKE_MODEL: &str = r#"
 import sys
 import onnx
 from onnx import TensorProto, helper
-out, dim, factor = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+out, dim, factor, first = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
 const = lambda name, values: helper.make_tensor(name, TensorProto.INT64, [len(values)], values)
 graph = helper.make_graph(
     [
         helper.make_node("Flatten", ["image"], ["flat"], axis=1),
         helper.make_node("Slice", ["flat", "starts", "ends", "axes"], ["part"]),
-        helper.make_node("Mul", ["part", "factor"], ["descriptor"]),
+        helper.make_node("Mul", ["part", "factor"], ["scaled"]),
+        helper.make_node("Add", ["scaled", "offset"], ["descriptor"]),
     ],
     "bad_descriptor",
     [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 1, 151, 151])],
     [helper.make_tensor_value_info("descriptor", TensorProto.FLOAT, [1, dim])],
     [const("starts", [0]), const("ends", [dim]), const("axes", [1]),
-     helper.make_tensor("factor", TensorProto.FLOAT, [], [factor])],
+     helper.make_tensor("factor", TensorProto.FLOAT, [], [factor]),
+     helper.make_tensor("offset", TensorProto.FLOAT, [1, dim], [first] + [0.0] * (dim - 1))],
 )
 model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
 model.ir_version = 8
@@ -47,13 +50,14 @@ fn scratch(test: &str) -> PathBuf {
     dir
 }
 
-/// Write the model giving `factor` times the first `dim` pixels to `dir/name.onnx`.
-fn write_model(dir: &Path, name: &str, dim: usize, factor: &str) -> PathBuf {
+/// Write the model giving `factor` times the first `dim` pixels, plus `first` on the first value, to
+/// `dir/name.onnx`.
+fn write_model(dir: &Path, name: &str, dim: usize, factor: &str, first: &str) -> PathBuf {
     let path = dir.join(format!("{name}.onnx"));
     let status = Command::new("python3")
         .args(["-c", MAKE_MODEL])
         .arg(&path)
-        .args([dim.to_string(), factor.to_string()])
+        .args([dim.to_string(), factor.to_string(), first.to_string()])
         .status()
         .expect("run python3");
     assert!(status.success(), "writing {name}.onnx failed");
@@ -74,7 +78,7 @@ fn describe_refuses_nan_and_zero_descriptors() {
     let image_path = root().join("models/fixtures/bevplace-ref/scene_a.png");
     let image = BevImage::read_png(&image_path).unwrap();
     for (name, factor, says) in [("nan", "nan", "not finite"), ("zeros", "0", "norm 0.000000")] {
-        let model_path = write_model(&dir, name, 64, factor);
+        let model_path = write_model(&dir, name, 64, factor, "0");
         let spec = ModelSpec { descriptor_dim: 64, ..ModelSpec::default() };
         let mut model = DescriptorModel::load(&model_path, &spec).unwrap();
         let err = model.describe(&image).err().unwrap_or_else(|| panic!("{name}: a descriptor"));
@@ -94,7 +98,7 @@ fn map_build_writes_no_map_from_nan_descriptors() {
         return;
     }
     let dir = scratch("build-check");
-    let model = write_model(&dir, "nan", 64, "nan");
+    let model = write_model(&dir, "nan", 64, "nan", "0");
     let map = dir.join("nan.map");
     let demo = ["--pcap", "models/demo/sim-vlp16.pcap", "--poses", "models/demo/sim-vlp16_poses.txt", "--cache-dir"];
     let args: Vec<&str> =
@@ -104,6 +108,29 @@ fn map_build_writes_no_map_from_nan_descriptors() {
     println!("{}", stderr.trim());
     assert!(!out.status.success(), "map build exited 0");
     assert!(stderr.contains("gave no valid descriptor"), "{stderr}");
+    assert!(!map.exists(), "a map was written");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// A model that gives one unit descriptor for every scan (the first axis) builds no map: its
+/// descriptors do not spread, and every query would match the first entry.
+#[test]
+fn map_build_refuses_a_model_whose_descriptors_do_not_spread() {
+    if !python_has("map_build_refuses_a_model_whose_descriptors_do_not_spread", "onnx") {
+        return;
+    }
+    let dir = scratch("spread-check");
+    let model = write_model(&dir, "constant", 64, "0", "1");
+    let map = dir.join("constant.map");
+    let demo = ["--pcap", "models/demo/sim-vlp16.pcap", "--poses", "models/demo/sim-vlp16_poses.txt", "--cache-dir"];
+    let args: Vec<&str> =
+        ["map", "build", "--descriptor-dim", "64", "--threads", "1"].into_iter().chain(demo).collect();
+    let out = bevplace(&args, &[&dir.join("cache"), Path::new("-o"), &map, Path::new("--model"), &model]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("{}", stderr.trim());
+    assert!(!out.status.success(), "map build exited 0: {}", String::from_utf8_lossy(&out.stdout));
+    let says = "the descriptors do not spread: the median feature distance between map entries is 0.0000";
+    assert!(stderr.contains(says) && stderr.contains("at least 0.1 is needed"), "{stderr}");
     assert!(!map.exists(), "a map was written");
     std::fs::remove_dir_all(dir).unwrap();
 }
@@ -128,7 +155,7 @@ fn run_gives_model_error_no_fix_for_a_nan_model() {
         return;
     }
     let dir = scratch("run-check");
-    let model = write_model(&dir, "nan", 8192, "nan");
+    let model = write_model(&dir, "nan", 8192, "nan", "0");
     let mut body = MapBody::read(&root().join("models/demo/sim-vlp16.map")).unwrap();
     body.header.model_sha256 = Sha256::digest(std::fs::read(&model).unwrap()).into();
     let map = dir.join("stamped.map");

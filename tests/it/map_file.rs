@@ -117,6 +117,47 @@ fn descriptors_that_are_not_finite_unit_vectors_are_refused() {
     }
 }
 
+/// Descriptors that do not spread (one descriptor for every scan, or nearly) build no map: their
+/// feature distances say nothing about where a scan is (docs/map.md, "Descriptor spread").
+#[test]
+fn descriptors_that_do_not_spread_are_refused() {
+    let spread = |d: &Vec<Descriptor>| {
+        let pairs: Vec<f32> =
+            (0..d.len()).flat_map(|i| (0..i).map(move |j| (i, j))).map(|(i, j)| d[i].distance_squared(&d[j])).collect();
+        let mut pairs: Vec<f32> = pairs.into_iter().map(f32::sqrt).collect();
+        pairs.sort_by(f32::total_cmp);
+        pairs[pairs.len() / 2]
+    };
+    let mut own = 0.0;
+    build_small(Encoding::F32, None, |d| own = spread(d)).unwrap();
+    println!("the small map's own spread: {own:.3}");
+    type Tamper = fn(&mut Vec<Descriptor>);
+    let cases: [(&str, Tamper, &str); 2] = [
+        ("one descriptor", |d| d.iter_mut().for_each(|x| *x = d0(16)), "is 0.0000"),
+        ("nearly one", |d| d.iter_mut().enumerate().for_each(|(i, x)| *x = near_d0(16, i, 0.02)), "at least 0.1"),
+    ];
+    for (name, tamper, says) in cases {
+        for dims in [None, Some(4)] {
+            let err = build_small(Encoding::Int8, dims, tamper).err().unwrap_or_else(|| panic!("{name}: map built"));
+            println!("{name}, dims {dims:?}: {err}");
+            assert!(err.contains("do not spread") && err.contains(says) && err.contains("no map written"), "{err}");
+        }
+    }
+}
+
+/// The unit vector along the first axis.
+fn d0(dim: usize) -> Descriptor {
+    Descriptor::from_values((0..dim).map(|k| if k == 0 { 1.0 } else { 0.0 }).collect())
+}
+
+/// [`d0`] moved by `by` along axis `1 + i % (dim - 1)`, normalised.
+fn near_d0(dim: usize, i: usize, by: f32) -> Descriptor {
+    let mut v = d0(dim).values().to_vec();
+    v[1 + i % (dim - 1)] = by;
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    Descriptor::from_values(v.iter().map(|x| x / n).collect())
+}
+
 /// Both readers (bytes in memory, and a file whose images stay on disk) reject every corruption of a
 /// projected map.
 #[test]
