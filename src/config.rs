@@ -632,7 +632,7 @@ impl TrackConfig {
     /// Range checks: each setting within its row below, the error naming it and its range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let t = self;
-        // Above zero, at most the bound.
+        // Within (0, high].
         let positive = [
             // A wider search is the global path's.
             ("window_m", t.window_m, 5.0),
@@ -648,7 +648,7 @@ impl TrackConfig {
         for (key, value, high) in positive {
             float_in(&format!("track.{key}"), value, Low::Above(0.0), high)?;
         }
-        // From the bound's lower end.
+        // Within [low, high].
         let closed = [
             ("gate_m", t.gate_m, 0.0, 1_000.0),
             ("gate_yaw_deg", t.gate_yaw_deg, 0.0, 180.0),
