@@ -684,9 +684,9 @@ pub struct OutputsConfig {
 }
 
 impl OutputsConfig {
-    /// Accepted `rate_hz` of every output: one fix every 10 s to 1000 a second (above every sensor's
-    /// scan rate: every fix goes out).
-    pub const RATE_HZ: std::ops::RangeInclusive<f64> = 0.1..=1_000.0;
+    /// Accepted `rate_hz` of every output: one fix every 10 s to a million a second (no limit in
+    /// practice: every fix goes out).
+    pub const RATE_HZ: std::ops::RangeInclusive<f64> = 0.1..=1e6;
 }
 
 /// MAVLink output.
@@ -1130,6 +1130,7 @@ path = "m.map"
             ("track.sweep_start_deg=nan".into(), "track.sweep_start_deg is NaN, must be within [-360, 360]"),
             ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells is 4, must be within [0, 3]"),
             ("outputs.udp={address=\"127.0.0.1:9000\", rate_hz=1e9}".into(), "outputs.udp.rate_hz is 1000000000"),
+            ("outputs.udp={address=\"127.0.0.1:9000\", rate_hz=1e-300}".into(), "outputs.udp.rate_hz is 0.00"),
             ("geodetic={lat_deg=1.0, lon_deg=2.0, alt_m=1e9, heading_deg=0.0}".into(), "geodetic.alt_m is 1000000000"),
         ];
         for (set, says) in refused {
