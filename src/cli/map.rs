@@ -117,10 +117,9 @@ fn parse_origin(s: &str) -> Result<GeodeticOrigin, String> {
     let [lat_deg, lon_deg, alt_m, heading_deg] = v[..] else {
         return Err("expected LAT,LON,ALT,HEADING_DEG".into());
     };
-    if lat_deg.abs() > 90.0 || lon_deg.abs() > 180.0 || !alt_m.is_finite() || !heading_deg.is_finite() {
-        return Err("origin out of range".into());
-    }
-    Ok(GeodeticOrigin { lat_deg, lon_deg, alt_m, heading_deg })
+    let origin = GeodeticOrigin { lat_deg, lon_deg, alt_m, heading_deg };
+    origin.check()?;
+    Ok(origin)
 }
 
 /// Run a `map` subcommand.
@@ -176,10 +175,12 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         format!(" of {} dims ({:.1} % of the variance)", body.header.stored_dim(), v * 100.0)
     });
     println!(
-        "wrote {}: {} entries, {} encoding{projected}, {} fallback mappings (global alpha {:.3} beta {:.3} gamma {:.3})",
+        "wrote {}: {} entries, {} encoding{projected}, descriptor spread {:.3}, {} fallback mappings (global alpha \
+         {:.3} beta {:.3} gamma {:.3})",
         args.output.display(),
         body.entries.len(),
         body.header.encoding.name(),
+        report.spread,
         report.fallbacks,
         report.global.alpha,
         report.global.beta,

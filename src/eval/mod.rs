@@ -14,7 +14,9 @@ mod retrieval;
 pub(crate) use batch::{describe_images, describe_paths, Described};
 pub(crate) use cache::DescriptorCache;
 pub(crate) use drive::{quantile, relative_drift};
-pub(crate) use localization::{error_stats, evaluate_queries, precision_recall, PrPoint, QueryOutcome};
+pub(crate) use localization::{
+    error_stats, evaluate_queries, precision_recall, within_3_sigma, PrPoint, QueryOutcome, SigmaShare, Within3Sigma,
+};
 #[cfg(feature = "lab")]
 pub(crate) use plots::{write_plots, write_trajectory};
 pub(crate) use retrieval::recall;
