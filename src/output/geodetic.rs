@@ -74,8 +74,14 @@ impl MapFrame {
 
     /// The fix of `fix` and its WGS84 position; None for a no-fix or a frame without an origin.
     pub(crate) fn located<'a>(&self, fix: &'a LiveFix) -> Option<(&'a Fix, Geodetic)> {
-        let f = fix.fix.as_ref().ok()?;
+        let f = self.placed(fix)?;
         Some((f, self.geodetic(f)?))
+    }
+
+    /// The fix of `fix` when the frame has an origin (a WGS84 position exists), without
+    /// converting it; None for a no-fix or a frame without an origin.
+    pub(crate) fn placed<'a>(&self, fix: &'a LiveFix) -> Option<&'a Fix> {
+        fix.fix.as_ref().ok().filter(|_| self.plane.is_some())
     }
 
     /// The position of `fix` in north-east-down (m).

@@ -103,7 +103,7 @@ impl NmeaEncoder {
         let mut body = Sentence::new();
         push(&mut body, format_args!("{}GST,", self.talker()));
         push_time(&mut body, &t);
-        if let Some((f, _)) = self.config.frame.located(fix) {
+        if let Some(f) = self.config.frame.placed(fix) {
             let ne = self.config.frame.axes.cov_map_to_ne(&f.covariance);
             // The ellipse angle from north towards east is a bearing.
             let (major, minor, angle) = error_ellipse(&ne);
@@ -128,7 +128,7 @@ impl NmeaEncoder {
     /// HDT: true heading in degrees, only for a valid fix with a heading (None otherwise: HDT has no
     /// "unknown" form).
     pub(crate) fn hdt(&self, fix: &LiveFix) -> Option<Sentence> {
-        let yaw = self.config.frame.located(fix)?.0.yaw_rad?;
+        let yaw = self.config.frame.placed(fix)?.yaw_rad?;
         let heading = self.config.frame.axes.yaw_map_to_ned(yaw).to_degrees().rem_euclid(360.0);
         let mut body = Sentence::new();
         push(&mut body, format_args!("{}HDT,{heading:.2},T", self.talker()));

@@ -92,6 +92,18 @@ fn describe_refuses_nan_and_zero_descriptors() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
+/// `map build` of the demo capture with a 64-d `model` into `map`, its cache in `dir`: the output
+/// and its stderr (printed).
+fn map_build_on_the_demo(dir: &Path, model: &Path, map: &Path) -> (std::process::Output, String) {
+    let demo = ["--pcap", "models/demo/sim-vlp16.pcap", "--poses", "models/demo/sim-vlp16_poses.txt", "--cache-dir"];
+    let args: Vec<&str> =
+        ["map", "build", "--descriptor-dim", "64", "--threads", "1"].into_iter().chain(demo).collect();
+    let out = bevplace(&args, &[&dir.join("cache"), Path::new("-o"), map, Path::new("--model"), model]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    println!("{}", stderr.trim());
+    (out, stderr)
+}
+
 #[test]
 fn map_build_writes_no_map_from_nan_descriptors() {
     if !python_has("map_build_writes_no_map_from_nan_descriptors", "onnx") {
@@ -100,12 +112,7 @@ fn map_build_writes_no_map_from_nan_descriptors() {
     let dir = scratch("build-check");
     let model = write_model(&dir, "nan", 64, "nan", "0");
     let map = dir.join("nan.map");
-    let demo = ["--pcap", "models/demo/sim-vlp16.pcap", "--poses", "models/demo/sim-vlp16_poses.txt", "--cache-dir"];
-    let args: Vec<&str> =
-        ["map", "build", "--descriptor-dim", "64", "--threads", "1"].into_iter().chain(demo).collect();
-    let out = bevplace(&args, &[&dir.join("cache"), Path::new("-o"), &map, Path::new("--model"), &model]);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    println!("{}", stderr.trim());
+    let (out, stderr) = map_build_on_the_demo(&dir, &model, &map);
     assert!(!out.status.success(), "map build exited 0");
     assert!(stderr.contains("gave no valid descriptor"), "{stderr}");
     assert!(!map.exists(), "a map was written");
@@ -122,12 +129,7 @@ fn map_build_refuses_a_model_whose_descriptors_do_not_spread() {
     let dir = scratch("spread-check");
     let model = write_model(&dir, "constant", 64, "0", "1");
     let map = dir.join("constant.map");
-    let demo = ["--pcap", "models/demo/sim-vlp16.pcap", "--poses", "models/demo/sim-vlp16_poses.txt", "--cache-dir"];
-    let args: Vec<&str> =
-        ["map", "build", "--descriptor-dim", "64", "--threads", "1"].into_iter().chain(demo).collect();
-    let out = bevplace(&args, &[&dir.join("cache"), Path::new("-o"), &map, Path::new("--model"), &model]);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    println!("{}", stderr.trim());
+    let (out, stderr) = map_build_on_the_demo(&dir, &model, &map);
     assert!(!out.status.success(), "map build exited 0: {}", String::from_utf8_lossy(&out.stdout));
     let says = "the descriptors do not spread: the median feature distance between map entries is 0.0000";
     assert!(stderr.contains(says) && stderr.contains("at least 0.1 is needed"), "{stderr}");
