@@ -40,7 +40,9 @@ pub struct PointParams {
     pub(crate) initial_threshold_m: f64,
     /// Motions off the prediction by less than this (m) do not feed the adaptive threshold.
     pub(crate) min_motion_m: f64,
-    /// Gauss-Newton iterations at most.
+    /// Gauss-Newton iterations of a scan's first registration at most. One that has not converged
+    /// by then, or fits badly, is continued (and refined once from a heading searched again) for
+    /// a bounded number more, so a scan's cost stays bounded.
     pub(crate) max_iterations: usize,
     /// A registration in which fewer of the scan's points than this share found a partner in the
     /// map is taken as failed (the track breaks) rather than believed: converged into the wrong
@@ -91,13 +93,26 @@ pub(crate) struct PointStats {
     pub(crate) map_voxels: usize,
     /// Points the local map refused because it was full (a map too small for the scene).
     pub(crate) map_refused: u64,
+    /// The last scan's registration work, in iterations over its whole registered set.
+    pub(crate) iterations: f64,
 }
 
 /// A registration with a smaller share of points with a partner is tried again from other
 /// headings (a step of a steady drive has 0.97 or more; the first frames of a sharp turn 0.4-0.8).
 const RETRY_BELOW: f64 = 0.9;
-/// The headings tried around the prediction then (degrees).
-const RETRY_YAW_DEG: [f64; 4] = [-20.0, -10.0, 10.0, 20.0];
+/// The headings searched around the prediction then: every `SEARCH_STEP_DEG` up to
+/// `SEARCH_STEPS` steps either side (60 degrees: a dropped scan in a 200 degrees/s turn), each
+/// scored by the sparse points with a map point within `SEARCH_DISTANCE_M` (or 3 sigma); the two
+/// best are registered.
+const SEARCH_STEP_DEG: f64 = 5.0;
+const SEARCH_STEPS: usize = 12;
+const SEARCH_DISTANCE_M: f64 = 0.5;
+
+/// Iterations of a registration continued after deskewing again, or refined from a heading.
+const REFINE_ITERATIONS: usize = 30;
+/// Iterations of each heading registered again, on every `RETRY_STRIDE`th registered point.
+const RETRY_ITERATIONS: usize = 12;
+const RETRY_STRIDE: usize = 4;
 
 /// Stop iterating when the update is below this (m and rad).
 const CONVERGENCE: f64 = 1e-4;
@@ -110,8 +125,14 @@ pub(crate) struct PointOdometry {
     map: VoxelMap,
     /// The scan's points with their time after mid-sweep (s), downsampled for the map.
     frame: Vec<(Point3<f32>, f32)>,
+    /// The velocity the frame's points are deskewed with now.
+    deskewed: (Vector3<f64>, Vector3<f64>),
     /// The coarser set that is registered.
     source_points: Vec<Point3<f32>>,
+    /// Every `RETRY_STRIDE`th of them, for the headings tried again.
+    sparse: Vec<Point3<f32>>,
+    /// Point-to-map searches of the last scan's registration.
+    work: usize,
     downsampler: Downsampler,
     ground: GroundEstimator,
     ground_plane: Option<GroundPlane>,
@@ -147,7 +168,10 @@ impl PointOdometry {
             max_gap_s,
             map: VoxelMap::new(params.voxel_m, params.max_range_m, params.map_voxels),
             frame: Vec::with_capacity(max_points),
+            deskewed: (Vector3::zeros(), Vector3::zeros()),
             source_points: Vec::with_capacity(max_points),
+            sparse: Vec::with_capacity(max_points / RETRY_STRIDE + 1),
+            work: 0,
             downsampler: Downsampler::new(max_points),
             ground: GroundEstimator::default(),
             ground_plane: None,
@@ -163,7 +187,12 @@ impl PointOdometry {
 
     /// The local map's state and the ground the segment was levelled on.
     pub(crate) fn stats(&self) -> PointStats {
-        PointStats { ground: self.ground_plane, map_voxels: self.map.len(), map_refused: self.map.refused }
+        PointStats {
+            ground: self.ground_plane,
+            map_voxels: self.map.len(),
+            map_refused: self.map.refused,
+            iterations: self.work as f64 / self.source_points.len().max(1) as f64,
+        }
     }
 
     /// Forget the segment: the next scan starts a new one.
@@ -186,39 +215,19 @@ impl PointOdometry {
         if !(dt > 0.0 && dt <= self.max_gap_s) {
             return Ok(self.start_segment(time_s, Some(TrackLost::Gap(dt))));
         }
-        self.deskew();
         let (v, w) = self.velocity;
+        self.deskew(self.velocity);
         let guess = self.pose * motion(v * dt, w * dt);
-        let sigma = self.threshold.threshold();
-        let settings = IcpSettings {
-            max_distance_m: 3.0 * sigma,
-            kernel_m: sigma,
-            max_iterations: self.params.max_iterations,
-            convergence: CONVERGENCE,
-        };
-        let share = |a: &icp::Aligned| a.inliers as f64 / self.source_points.len().max(1) as f64;
-        let mut aligned = match align(&self.source_points, &self.map, guess, &settings) {
+        let aligned = match self.register(guess, dt) {
             Ok(a) => a,
             Err(e) => return Ok(self.start_segment(time_s, Some(TrackLost::Points(e)))),
         };
-        if share(&aligned) < RETRY_BELOW {
-            // A turn the prediction did not foresee: start again from headings around it.
-            for step in RETRY_YAW_DEG {
-                let turned = guess * motion(Vector3::zeros(), Vector3::z() * step.to_radians());
-                if let Ok(a) = align(&self.source_points, &self.map, turned, &settings) {
-                    if share(&a) > share(&aligned) {
-                        aligned = a;
-                    }
-                }
-            }
-        }
-        let inliers = share(&aligned);
+        let inliers = self.share(&aligned);
         if inliers < self.params.min_inlier_fraction {
             return Ok(self.start_segment(time_s, Some(TrackLost::LowScore(inliers))));
         }
         self.threshold.update(&(guess.inverse() * aligned.pose));
-        let step3 = self.pose.inverse() * aligned.pose;
-        self.velocity = (step3.translation.vector / dt, step3.rotation.scaled_axis() / dt);
+        self.velocity = self.motion_to(&aligned.pose, dt);
         self.pose = aligned.pose;
         self.update_map();
 
@@ -242,6 +251,8 @@ impl PointOdometry {
     fn prepare(&mut self, points: &[Point], has_time: bool) {
         let (min2, max2) = (self.params.min_range_m.powi(2) as f32, self.params.max_range_m.powi(2) as f32);
         self.frame.clear();
+        self.deskewed = (Vector3::zeros(), Vector3::zeros());
+        self.work = 0;
         let capacity = self.frame.capacity();
         for p in points {
             let r2 = p.x * p.x + p.y * p.y + p.z * p.z;
@@ -264,15 +275,98 @@ impl PointOdometry {
         self.downsampler.downsample(&mut self.frame, 0.5 * self.params.voxel_m, |(p, _)| *p);
     }
 
-    /// Move every point to where it lies at mid-sweep under the last motion, then make the
-    /// coarser set that is registered.
-    fn deskew(&mut self) {
-        let (v, w) = self.velocity;
-        if v.norm_squared() + w.norm_squared() > 0.0 {
+    /// Register the deskewed scan from `guess`, `dt` after the last one, within a bounded number of
+    /// iterations. A registration in which few points find a partner is continued after deskewing
+    /// again with the motion it found (a turn the last motion did not foresee smears the sweep),
+    /// and if that fits no better, tried again from headings around the guess on a sparser set,
+    /// the best of them refined on the whole set.
+    fn register(&mut self, guess: Isometry3<f64>, dt: f64) -> Result<icp::Aligned, IcpFailure> {
+        let sigma = self.threshold.threshold();
+        let limit = self.params.max_iterations;
+        let settings = |max_iterations: usize| IcpSettings {
+            max_distance_m: 3.0 * sigma,
+            kernel_m: sigma,
+            max_iterations,
+            convergence: CONVERGENCE,
+        };
+        let n = self.source_points.len();
+        let mut aligned = align(&self.source_points, &self.map, guess, &settings(limit))?;
+        self.work = aligned.iterations * n;
+        if self.share(&aligned) >= RETRY_BELOW && aligned.iterations < limit {
+            return Ok(aligned);
+        }
+        self.deskew(self.motion_to(&aligned.pose, dt));
+        if let Ok(a) = align(&self.source_points, &self.map, aligned.pose, &settings(REFINE_ITERATIONS)) {
+            self.work += a.iterations * n;
+            aligned = a;
+        }
+        if self.share(&aligned) >= RETRY_BELOW {
+            return Ok(aligned);
+        }
+        self.sparse.clear();
+        self.sparse.extend(self.source_points.iter().step_by(RETRY_STRIDE));
+        let mut candidates = [(0usize, 0.0f64); 2];
+        for k in 0..=2 * SEARCH_STEPS {
+            let yaw = (k as f64 - SEARCH_STEPS as f64) * SEARCH_STEP_DEG;
+            let turned = guess * motion(Vector3::zeros(), Vector3::z() * yaw.to_radians());
+            let near = self.near(&turned, (3.0 * sigma).max(SEARCH_DISTANCE_M));
+            self.work += self.sparse.len();
+            if near > candidates[1].0 {
+                candidates[1] = (near, yaw);
+                candidates.sort_by(|a, b| b.0.cmp(&a.0));
+            }
+        }
+        let mut best: Option<icp::Aligned> = None;
+        for (_, yaw) in candidates {
+            let turned = guess * motion(Vector3::zeros(), Vector3::z() * yaw.to_radians());
+            if let Ok(a) = align(&self.sparse, &self.map, turned, &settings(RETRY_ITERATIONS)) {
+                self.work += a.iterations * self.sparse.len();
+                let share = a.inliers as f64 / self.sparse.len().max(1) as f64;
+                if share > self.share(&aligned) && best.is_none_or(|b| a.inliers > b.inliers) {
+                    best = Some(a);
+                }
+            }
+        }
+        if let Some(b) = best {
+            self.deskew(self.motion_to(&b.pose, dt));
+            if let Ok(a) = align(&self.source_points, &self.map, b.pose, &settings(REFINE_ITERATIONS)) {
+                self.work += a.iterations * n;
+                if self.share(&a) > self.share(&aligned) {
+                    return Ok(a);
+                }
+            }
+            self.deskew(self.motion_to(&aligned.pose, dt));
+        }
+        Ok(aligned)
+    }
+
+    /// How many of the sparse points lie within `distance_m` of a map point at `pose`.
+    fn near(&self, pose: &Isometry3<f64>, distance_m: f64) -> usize {
+        self.sparse.iter().filter(|p| self.map.nearest(&(pose * p.cast::<f64>()), distance_m).is_some()).count()
+    }
+
+    /// The share of the registered points that found a partner.
+    fn share(&self, a: &icp::Aligned) -> f64 {
+        a.inliers as f64 / self.source_points.len().max(1) as f64
+    }
+
+    /// The velocity (linear, angular; last sensor frame) that moves the last pose to `pose` in `dt`.
+    fn motion_to(&self, pose: &Isometry3<f64>, dt: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let step = self.pose.inverse() * pose;
+        (step.translation.vector / dt, step.rotation.scaled_axis() / dt)
+    }
+
+    /// Move every point to where it lies at mid-sweep under `velocity` (undoing the one it was
+    /// deskewed with before), then make the coarser set that is registered.
+    fn deskew(&mut self, velocity: (Vector3<f64>, Vector3<f64>)) {
+        let ((v0, w0), (v, w)) = (self.deskewed, velocity);
+        if v0 != v || w0 != w {
             for (p, t) in self.frame.iter_mut() {
                 let tau = f64::from(*t);
-                *p = (motion(v * tau, w * tau) * p.cast::<f64>()).cast();
+                let raw = motion(v0 * tau, w0 * tau).inverse() * p.cast::<f64>();
+                *p = (motion(v * tau, w * tau) * raw).cast();
             }
+            self.deskewed = velocity;
         }
         self.source_points.clear();
         self.source_points.extend(self.frame.iter().map(|(p, _)| *p));

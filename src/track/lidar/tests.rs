@@ -97,8 +97,10 @@ fn a_turn_sharper_than_the_prediction_is_followed_or_breaks_the_track() {
     let max_points = scans.iter().map(|s| s.0.len()).max().unwrap();
     let mut odometry = PointOdometry::new(PointParams::default(), Sweep::kitti(), 0.5, max_points).unwrap();
     let mut start = 0;
+    let mut most_work: f64 = 0.0;
     for (k, (cloud, time_s)) in scans.iter().enumerate() {
         let o = odometry.track(cloud.points(), true, *time_s).expect("usable scan");
+        most_work = most_work.max(odometry.stats().iterations);
         if o.lost.is_some() {
             start = k;
         }
@@ -111,4 +113,28 @@ fn a_turn_sharper_than_the_prediction_is_followed_or_breaks_the_track() {
     }
     let turned = truth[0].inverse().compose(&truth[scans.len() - 1]);
     assert!(wrap_angle(turned.yaw).abs() > 170f64.to_radians(), "the stretch holds the U-turn: {turned:?}");
+    // A live scan has about 100 ms: the turn's registrations stay within a bounded work.
+    let bound = 2.0 * PointParams::default().max_iterations as f64;
+    assert!(most_work <= bound, "the costliest scan took {most_work:.0} iterations over its points (at most {bound})");
+}
+
+/// Under load a live run drops scans: the same U-turn with every other revolution, 40 degrees a
+/// step, is followed through the turn with the right heading. (Two steps break on the share of
+/// partners, not on the heading: a VLP-16's rings move 1.6 m on the ground between the scans kept,
+/// and a third of the points land where the local map has none.)
+#[test]
+fn the_turn_with_every_other_scan_dropped_keeps_its_heading() {
+    let (scans, truth) = drive_from(SensorModel::Vlp16, 1, 840, 55);
+    let max_points = scans.iter().map(|s| s.0.len()).max().unwrap();
+    let mut odometry = PointOdometry::new(PointParams::default(), Sweep::kitti(), 0.5, max_points).unwrap();
+    let (mut start, mut breaks) = (0, 0);
+    for (k, (cloud, time_s)) in scans.iter().enumerate().step_by(2) {
+        let o = odometry.track(cloud.points(), true, *time_s).expect("usable scan");
+        if o.lost.is_some() {
+            (start, breaks) = (k, breaks + 1);
+        }
+        let want = truth[start].inverse().compose(&truth[k]);
+        assert!(wrap_angle(o.pose.yaw - want.yaw).abs() < 2f64.to_radians(), "scan {k}: {:?} vs {want:?}", o.pose);
+    }
+    assert!(breaks <= 2, "{breaks} breaks");
 }

@@ -35,11 +35,14 @@ impl AdaptiveThreshold {
         }
     }
 
-    /// Record the registration's correction of the prediction (prediction^-1 * registered).
+    /// Record the registration's correction of the prediction (prediction^-1 * registered). A
+    /// correction larger than the initial scale counts as that: a turn the heading search caught
+    /// (tens of metres at the range) must not widen every later correspondence.
     pub(crate) fn update(&mut self, deviation: &Isometry3<f64>) {
         let theta = deviation.rotation.angle();
         let error = deviation.translation.vector.norm() + 2.0 * self.max_range_m * (theta / 2.0).sin();
         if error > self.min_motion_m {
+            let error = error.min(self.initial_m);
             self.sum_squares += error * error;
             self.samples += 1;
         }
