@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::voxel::{VoxelDownsampler, VoxelOrigin};
 use super::BevImage;
+use crate::scan::ground::GroundEstimator;
 use crate::scan::Point;
 
 /// How ground returns are removed before downsampling.
@@ -24,6 +25,37 @@ pub enum Ground {
         /// Points at or below this height are dropped.
         z_min: f64,
     },
+    /// Keep only points more than `min_height_m` above the ground, whatever the mounting: the
+    /// ground estimated from each scan (`estimate`: a robust plane through the lowest return of
+    /// each 2 m cell, so the sensor's height and tilt), or a level plane `sensor_height_m` below
+    /// the sensor (also for a scan that shows no ground).
+    AbovePlane {
+        /// Points at or below this height above the ground are dropped (m).
+        min_height_m: f64,
+        /// The sensor's height above the ground when it is not estimated (m).
+        sensor_height_m: f64,
+        /// Estimate the ground plane from each scan.
+        estimate: bool,
+    },
+}
+
+impl Ground {
+    /// Whether two ground rules drop the same points: a height cut is the level plane's
+    /// `AbovePlane` at `z_min = min_height_m - sensor_height_m` (to a micrometre: the maps of
+    /// either spelling stay usable).
+    pub(crate) fn same_cut(&self, other: &Ground) -> bool {
+        let level = |g: &Ground| match *g {
+            Ground::HeightCut { z_min } => Some(z_min),
+            Ground::AbovePlane { min_height_m, sensor_height_m, estimate: false } => {
+                Some(min_height_m - sensor_height_m)
+            }
+            _ => None,
+        };
+        match (level(self), level(other)) {
+            (Some(a), Some(b)) => (a - b).abs() < 1e-6,
+            _ => self == other,
+        }
+    }
 }
 
 /// How a coordinate becomes a cell index.
@@ -83,15 +115,31 @@ impl Default for BevParams {
 
 impl BevParams {
     /// The variant that reproduces the published KITTI images exactly (100% identical pixels on KITTI 00 frames
-    /// 0 and 5; see docs/bev.md): height cut `z > -1.2`, a world-aligned 0.3 m voxel grid, truncated cell index.
+    /// 0 and 5; see docs/bev.md): points more than 0.53 m above a level ground 1.73 m below the sensor (KITTI's
+    /// mounting: `z > -1.2`), a world-aligned 0.3 m voxel grid, truncated cell index.
     pub fn kitti_published_images() -> Self {
         BevParams {
-            ground: Ground::HeightCut { z_min: -1.2 },
+            ground: Ground::AbovePlane { min_height_m: 0.53, sensor_height_m: 1.73, estimate: false },
             voxel_size: Some(0.3),
             voxel_origin: VoxelOrigin::World,
             cell_index: CellIndex::Truncate,
             ..BevParams::default()
         }
+    }
+
+    /// The published images' recipe for any mounting: the same, with the ground estimated from each
+    /// scan (the default for new maps: the model was trained on such images).
+    pub fn above_ground() -> Self {
+        BevParams {
+            ground: Ground::AbovePlane { min_height_m: 0.53, sensor_height_m: 1.73, estimate: true },
+            ..BevParams::kitti_published_images()
+        }
+    }
+
+    /// Whether `other` projects every scan as these do (equal, a height cut spelt either way).
+    pub(crate) fn same_projection(&self, other: &BevParams) -> bool {
+        self.ground.same_cut(&other.ground)
+            && BevParams { ground: Ground::None, ..self.clone() } == BevParams { ground: Ground::None, ..other.clone() }
     }
 
     /// Image side in cells.
@@ -128,8 +176,18 @@ impl BevParams {
         let scale = self.count_scale;
         let most = BevParams::MAX_COUNT_SCALE;
         check("count_scale", scale, scale > 0.0 && scale <= most, format!("(0, {most}]"))?;
-        if let Ground::HeightCut { z_min } = self.ground {
-            offset("ground.z_min", z_min)?;
+        match self.ground {
+            Ground::None => {}
+            Ground::HeightCut { z_min } => offset("ground.z_min", z_min)?,
+            Ground::AbovePlane { min_height_m, sensor_height_m, .. } => {
+                offset("ground.min_height_m", min_height_m)?;
+                check(
+                    "ground.sensor_height_m",
+                    sensor_height_m,
+                    sensor_height_m.abs() <= max,
+                    format!("[-{max}, {max}]"),
+                )?;
+            }
         }
         for v in self.cell_offset {
             offset("cell_offset", v)?;
@@ -155,7 +213,7 @@ pub struct BevParamError {
 }
 
 /// What one projection kept and dropped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ProjectionStats {
     /// Points given.
     pub input: usize,
@@ -165,6 +223,9 @@ pub struct ProjectionStats {
     pub cropped: usize,
     /// Dropped as ground.
     pub ground: usize,
+    /// The ground plane the scan was cut above: the sensor's height over it (m) and its tilt
+    /// (degrees); `None` without an estimated ground (no `AbovePlane` estimate, or none found).
+    pub(crate) ground_plane: Option<(f64, f64)>,
     /// Points after downsampling (occupied voxels).
     pub voxels: usize,
     /// Downsampled points that fell outside the image.
@@ -178,6 +239,7 @@ pub struct ProjectionStats {
 #[derive(Debug, Clone)]
 pub struct BevProjector {
     params: BevParams,
+    ground: GroundEstimator,
     kept: Vec<[f64; 3]>,
     voxels: VoxelDownsampler,
     counts: Vec<u8>,
@@ -194,6 +256,7 @@ impl BevProjector {
             voxels: VoxelDownsampler::with_capacity(max_points),
             counts: vec![0; side * side],
             image: BevImage::zeros(side, side),
+            ground: GroundEstimator::default(),
             params,
         })
     }
@@ -212,6 +275,17 @@ impl BevProjector {
     pub fn project(&mut self, points: &[Point]) -> ProjectionStats {
         let p = &self.params;
         let mut stats = ProjectionStats { input: points.len(), ..ProjectionStats::default() };
+        let plane = match p.ground {
+            Ground::AbovePlane { estimate: true, .. } => self.ground.estimate(points.iter().map(|q| [q.x, q.y, q.z])),
+            _ => None,
+        };
+        stats.ground_plane = plane.map(|g| (g.height_m, g.tilt_rad().to_degrees()));
+        let is_ground = |v: &[f64; 3]| match (p.ground, plane) {
+            (Ground::None, _) => false,
+            (Ground::HeightCut { z_min }, _) => v[2] <= z_min,
+            (Ground::AbovePlane { min_height_m, .. }, Some(g)) => g.height_of(&(*v).into()) <= min_height_m,
+            (Ground::AbovePlane { min_height_m, sensor_height_m, .. }, None) => v[2] <= min_height_m - sensor_height_m,
+        };
         self.kept.clear();
         for pt in points {
             if !pt.is_finite() {
@@ -223,11 +297,9 @@ impl BevProjector {
                 stats.cropped += 1;
                 continue;
             }
-            if let Ground::HeightCut { z_min } = p.ground {
-                if v[2] <= z_min {
-                    stats.ground += 1;
-                    continue;
-                }
+            if is_ground(&v) {
+                stats.ground += 1;
+                continue;
             }
             self.kept.push(v);
         }
@@ -371,6 +443,62 @@ mod tests {
         let params = BevParams { ground: Ground::HeightCut { z_min: -1.0 }, ..BevParams::default() };
         let (_, stats) = project(&params, &[pt(0.0, 0.0, -1.0), pt(0.0, 0.0, -1.5), pt(0.0, 0.0, -0.99)]).unwrap();
         assert_eq!((stats.ground, stats.voxels), (2, 1));
+    }
+
+    /// A street seen from `height` m above its ground, pitched by `pitch_deg`: ground returns every
+    /// 0.35 m, two walls and a few boxes 1-3 m tall on it.
+    fn street(height: f64, pitch_deg: f64) -> Vec<Point> {
+        let tilt = nalgebra::Rotation3::from_euler_angles(0.0, pitch_deg.to_radians(), 0.0);
+        let mut world = Vec::new();
+        for i in -60..60 {
+            for j in -60..60 {
+                world.push([i as f64 * 0.35 + 0.1, j as f64 * 0.35 + 0.05, 0.0]);
+            }
+            for h in 0..12 {
+                let (a, z) = (i as f64 * 0.35, 0.8 + h as f64 * 0.25);
+                world.push([a, 9.0, z]);
+                world.push([a, -7.5, z]);
+            }
+        }
+        for (x, y) in [(5.0, 2.0), (-8.0, -3.0), (12.0, -1.0)] {
+            for k in 0..40 {
+                world.push([x + (k % 5) as f64 * 0.2, y + (k / 5) as f64 * 0.2, 1.0 + (k % 3) as f64 * 0.5]);
+            }
+        }
+        world
+            .iter()
+            .map(|w| {
+                let p = tilt * nalgebra::Vector3::new(w[0], w[1], w[2] - height);
+                pt(p.x as f32, p.y as f32, p.z as f32)
+            })
+            .collect()
+    }
+
+    /// Non-zero cells of `a` also non-zero in `b`, over those of either.
+    fn iou(a: &BevImage, b: &BevImage) -> f64 {
+        let both = a.pixels().iter().zip(b.pixels()).filter(|(x, y)| **x != 0 && **y != 0).count();
+        let either = a.pixels().iter().zip(b.pixels()).filter(|(x, y)| **x != 0 || **y != 0).count();
+        both as f64 / either.max(1) as f64
+    }
+
+    /// The ground comes off whatever the mounting: a rover at 0.5 m, KITTI's car at 1.73 m, a mast
+    /// at 4 m tilted by 6 degrees all see the street's structure alone. KITTI's fixed cut (z > -1.2)
+    /// keeps the rover's whole ground and drops the mast's structure below 2.8 m.
+    #[test]
+    fn above_ground_removes_the_ground_for_any_mounting() {
+        let structure = |height: f64, pitch: f64, params: &BevParams| project(params, &street(height, pitch)).unwrap();
+        let (car, car_stats) = structure(1.73, 0.0, &BevParams::above_ground());
+        let (published, _) = structure(1.73, 0.0, &BevParams::kitti_published_images());
+        assert!(iou(&car, &published) > 0.98, "at KITTI's mounting both cut alike: {}", iou(&car, &published));
+        assert!((car_stats.ground_plane.unwrap().0 - 1.73).abs() < 0.02, "{car_stats:?}");
+        for (height, pitch) in [(0.5, 0.0), (4.0, 6.0)] {
+            let (img, stats) = structure(height, pitch, &BevParams::above_ground());
+            let (h, tilt) = stats.ground_plane.expect("a ground");
+            assert!((h - height).abs() < 0.05 && (tilt - pitch).abs() < 0.3, "{height} m, {pitch} deg: {stats:?}");
+            assert!(iou(&img, &car) > 0.9, "{height} m: {:.3} of the car's cells", iou(&img, &car));
+            let (fixed, _) = structure(height, pitch, &BevParams::kitti_published_images());
+            assert!(iou(&fixed, &car) < 0.6, "{height} m with z > -1.2: {:.3}", iou(&fixed, &car));
+        }
     }
 
     #[test]

@@ -29,7 +29,7 @@ pub(crate) struct BevArgs {
 /// How point clouds become BEV images (the config's `[bev]` section on the command line).
 #[derive(Args, Clone)]
 pub(crate) struct ProjectionArgs {
-    /// Projection preset: default or kitti-published (default: default). With --bev-dir it states
+    /// Projection preset: above-ground, kitti-published or published-facts (default: above-ground). With --bev-dir it states
     /// the projection the images were made with.
     #[arg(long)]
     preset: Option<Preset>,

@@ -38,6 +38,10 @@ pub(crate) struct SimulateArgs {
     /// rolls with them (0: a plane, the car level).
     #[arg(long, default_value_t = 0.0)]
     hills: f64,
+    /// Height of the sensor above the ground (m, 0.2 to 50): a rover's 0.5, KITTI's car 1.73, a mast
+    /// or a low drone higher.
+    #[arg(long, default_value_t = 1.73)]
+    mount_height: f64,
 }
 
 /// Run `simulate`.
@@ -47,6 +51,10 @@ pub(crate) fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     config.frames = args.frames;
     config.start_frame = args.start_frame;
     config.town.hill_m = args.hills;
+    if !(0.2..=50.0).contains(&args.mount_height) {
+        anyhow::bail!("--mount-height {} m: must be 0.2 to 50", args.mount_height);
+    }
+    config.route.mount_height_m = args.mount_height;
     if let Some(path) = &args.calibration {
         config.calibration = Some(Calibration::from_file(path).with_context(|| path.display().to_string())?);
     }

@@ -90,7 +90,7 @@ impl Map {
     /// (a map of images of unstated projection is refused too: nothing can vouch for it).
     pub fn check_projection(&self, configured: &BevParams, name: &str) -> Result<(), MapError> {
         match &self.body.header.projection {
-            Some(p) if p == configured => Ok(()),
+            Some(p) if p.same_projection(configured) => Ok(()),
             recorded => Err(MapError::ProjectionMismatch {
                 path: name.to_string(),
                 map: recorded.as_ref().map_or("images of unstated projection".into(), describe_projection),

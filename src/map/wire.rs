@@ -105,6 +105,7 @@ pub struct BevParams {
 pub enum Ground {
     None,
     HeightCut { z_min: f64 },
+    AbovePlane { min_height_m: f64, sensor_height_m: f64, estimate: bool },
 }
 
 /// [`bev::VoxelOrigin`] (variant order is part of the format).
@@ -328,6 +329,9 @@ impl From<bev::Ground> for Ground {
         match g {
             bev::Ground::None => Ground::None,
             bev::Ground::HeightCut { z_min } => Ground::HeightCut { z_min },
+            bev::Ground::AbovePlane { min_height_m, sensor_height_m, estimate } => {
+                Ground::AbovePlane { min_height_m, sensor_height_m, estimate }
+            }
         }
     }
 }
@@ -337,6 +341,9 @@ impl From<Ground> for bev::Ground {
         match g {
             Ground::None => bev::Ground::None,
             Ground::HeightCut { z_min } => bev::Ground::HeightCut { z_min },
+            Ground::AbovePlane { min_height_m, sensor_height_m, estimate } => {
+                bev::Ground::AbovePlane { min_height_m, sensor_height_m, estimate }
+            }
         }
     }
 }

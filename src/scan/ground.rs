@@ -53,6 +53,7 @@ impl GroundPlane {
 }
 
 /// The lowest return per cell, reused between scans.
+#[derive(Debug, Clone)]
 pub(crate) struct GroundEstimator {
     lowest: Vec<[f32; 3]>,
     cells: usize,

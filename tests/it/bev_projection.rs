@@ -70,8 +70,20 @@ fn params_deserialize_with_defaults() {
     let empty: BevParams = toml::from_str("").unwrap();
     assert_eq!(empty, BevParams::default());
     let text = "voxel_size = 0.3\nvoxel_origin = \"world\"\ncell_index = \"truncate\"\n\
-                ground = { height_cut = { z_min = -1.2 } }\n";
+                ground = { above_plane = { min_height_m = 0.53, sensor_height_m = 1.73, estimate = false } }\n";
     let published: BevParams = toml::from_str(text).unwrap();
     assert_eq!(published, BevParams::kitti_published_images());
+    let cut = text.replace(
+        "above_plane = { min_height_m = 0.53, sensor_height_m = 1.73, estimate = false }",
+        "height_cut = { z_min = -1.2 }",
+    );
+    let cut: BevParams = toml::from_str(&cut).unwrap();
+    assert_ne!(cut, published);
+    let mut projector = BevProjector::new(cut, 10_000).unwrap();
+    let mut cloud = PointCloud::with_capacity(10_000);
+    kitti_bin::read(&fixtures().join("cloud_0.bin"), &mut cloud).unwrap();
+    projector.project(cloud.points());
+    let reference = BevImage::read_png(&fixtures().join("cloud_0.kitti_published.png")).unwrap();
+    assert_eq!(compare(projector.image(), &reference), (1.0, 0), "z > -1.2 is the same cut");
     assert!(toml::from_str::<BevParams>("voxel_sise = 0.3").is_err(), "unknown keys are refused");
 }

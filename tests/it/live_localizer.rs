@@ -118,7 +118,7 @@ fn run_refuses_a_map_built_with_another_projection() {
     let message = err.to_string();
     println!("{message}");
     assert!(message.contains("preset kitti-published"), "{message}");
-    assert!(message.contains("preset default"), "{message}");
+    assert!(message.contains("preset above-ground"), "{message}");
     let with_params = demo_config(&["bev.params={cap=3}"]);
     let message = Pipeline::new(with_params).err().expect("explicit parameters differ too").to_string();
     assert!(message.contains("preset kitti-published") && message.contains("\"cap\":3"), "{message}");
@@ -138,5 +138,5 @@ fn eval_refuses_a_map_built_with_another_projection() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     println!("{stderr}");
     assert!(!out.status.success());
-    assert!(stderr.contains("preset kitti-published") && stderr.contains("preset default"), "{stderr}");
+    assert!(stderr.contains("preset kitti-published") && stderr.contains("preset above-ground"), "{stderr}");
 }

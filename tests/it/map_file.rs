@@ -269,7 +269,7 @@ fn the_projection_is_checked_and_an_invalid_one_is_rejected() {
     let map = Map::from_body(small_map(Encoding::F32), 0, "mem").unwrap();
     assert!(map.check_projection(&BevParams::default(), "mem").is_ok());
     let err = map.check_projection(&BevParams::kitti_published_images(), "mem").err().unwrap().to_string();
-    assert!(err.contains("preset default") && err.contains("preset kitti-published"), "{err}");
+    assert!(err.contains("preset published-facts") && err.contains("preset kitti-published"), "{err}");
     let mut body = small_map(Encoding::F32);
     body.header.projection = Some(BevParams { cell_size: -1.0, ..BevParams::default() });
     assert!(MapBody::from_bytes(&body.to_bytes().unwrap(), "bad projection").is_err());

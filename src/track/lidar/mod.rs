@@ -313,7 +313,7 @@ impl PointOdometry {
             self.work += self.sparse.len();
             if near > candidates[1].0 {
                 candidates[1] = (near, yaw);
-                candidates.sort_by(|a, b| b.0.cmp(&a.0));
+                candidates.sort_by_key(|c| std::cmp::Reverse(c.0));
             }
         }
         let mut best: Option<icp::Aligned> = None;
