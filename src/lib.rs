@@ -16,6 +16,7 @@ pub mod config;
 pub mod dataset;
 pub mod eval;
 pub mod fix;
+pub(crate) mod graph;
 #[cfg(feature = "onnx")]
 pub mod live;
 #[cfg(feature = "onnx")]

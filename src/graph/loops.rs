@@ -1,0 +1,214 @@
+//! Loop closures of a drive: candidates by descriptor retrieval among the frames older than a window,
+//! verified by registration (score, the map's gate, and consistency with the odometry's stated drift).
+
+use rayon::prelude::*;
+
+use crate::bev::BevImage;
+use crate::map::{Compression, DEFAULT_DIMS};
+use crate::model::Descriptor;
+use crate::register::{wrap_angle, Geometry, Pose2, RegisterConfig, Registrar, Registration, SearchWindow};
+
+/// Settings of the loop search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LoopParams {
+    /// Candidates of frame j are the frames up to j - this.
+    pub(crate) window_frames: usize,
+    /// Candidates per frame, best by descriptor distance.
+    pub(crate) top_k: usize,
+    /// Largest feature distance of a candidate (the map's `accept_feature_distance`).
+    pub(crate) max_feature_distance: f64,
+    /// Lowest registration score of a loop (the map's `accept_registration_score`).
+    pub(crate) accept_score: f64,
+    /// Translation window of the registration, and the gate: a loop further apart is dropped (the
+    /// map's reference radius, as the locate stage's).
+    pub(crate) window_m: f64,
+    /// A loop is consistent with the odometry when it lies within this many of its standard
+    /// deviations (the drift it states over the path between the two frames, plus the loop's own).
+    pub(crate) consistency_sigmas: f64,
+}
+
+/// A frame and an older one that look alike.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub(crate) struct Candidate {
+    /// The newer frame (index into the drive).
+    pub(crate) query: usize,
+    /// The older one.
+    pub(crate) reference: usize,
+    pub(crate) feature_distance: f32,
+}
+
+/// For each frame, the `top_k` older frames (by at least the window) nearest in descriptor distance
+/// within `max_feature_distance`. Distances go through a PCA of the drive's own descriptors with
+/// each one's residual, as a map's (docs/map.md), when the drive is long enough to fit one.
+pub(crate) fn candidates(descriptors: &[Descriptor], params: &LoopParams) -> Vec<Candidate> {
+    let n = descriptors.len();
+    let projected: Vec<(Vec<f32>, f32)> = match Compression::fit(descriptors, DEFAULT_DIMS) {
+        Ok(c) if n > 4 * DEFAULT_DIMS => descriptors
+            .iter()
+            .map(|d| {
+                let (p, r) = c.project_descriptor(d);
+                (p.values().to_vec(), r)
+            })
+            .collect(),
+        _ => descriptors.iter().map(|d| (d.values().to_vec(), 0.0)).collect(),
+    };
+    let limit = (params.max_feature_distance * params.max_feature_distance) as f32;
+    (params.window_frames..n)
+        .into_par_iter()
+        .flat_map_iter(|j| {
+            let (q, rq) = &projected[j];
+            let mut best: Vec<(f32, usize)> = Vec::with_capacity(params.top_k + 1);
+            for (i, (e, re)) in projected[..=j - params.window_frames].iter().enumerate() {
+                let d: f32 = q.iter().zip(e).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() + rq + re;
+                if d > limit || best.len() == params.top_k && best.last().is_some_and(|w| d >= w.0) {
+                    continue;
+                }
+                let at = best.partition_point(|w| w.0 <= d);
+                best.insert(at, (d, i));
+                best.truncate(params.top_k);
+            }
+            best.into_iter().map(move |(d, i)| Candidate { query: j, reference: i, feature_distance: d.max(0.0).sqrt() })
+        })
+        .collect()
+}
+
+/// Register each candidate's query image against its reference image (360 degrees, the window of
+/// `params`): the pose of the query in the reference's frame, or `None` when the registration fails.
+pub(crate) fn register(
+    geometry: &Geometry,
+    images: &[BevImage],
+    candidates: &[Candidate],
+    params: &LoopParams,
+) -> Result<Vec<Option<Registration>>, crate::register::ConfigError> {
+    let config = RegisterConfig { max_translation_m: params.window_m, ..RegisterConfig::default() };
+    Registrar::new(geometry.clone(), config)?;
+    let window = SearchWindow::wide(params.window_m);
+    Ok(candidates
+        .par_iter()
+        .map_init(
+            || {
+                let registrar = Registrar::new(geometry.clone(), config).expect("checked above");
+                let (q, r) = (registrar.prepared(), registrar.prepared());
+                (registrar, q, r)
+            },
+            |(registrar, q, r), c| {
+                registrar.prepare(&images[c.query], q).ok()?;
+                registrar.prepare(&images[c.reference], r).ok()?;
+                registrar.register(q, r, &window).ok()
+            },
+        )
+        .collect())
+}
+
+/// Why a registered candidate is not a loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub(crate) enum Refusal {
+    /// The registration failed.
+    Unregistered,
+    /// Its score is below the acceptance score.
+    LowScore,
+    /// It puts the frames further apart than the window.
+    Gate,
+    /// It disagrees with the odometry beyond the odometry's stated drift.
+    Inconsistent,
+}
+
+/// The odometry between two frames of one segment: the relative pose and the path length.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct OdometryBetween {
+    pub(crate) relative: Pose2,
+    pub(crate) distance_m: f64,
+}
+
+/// The odometry's stated drift (the tracker's, docs/track.md): over a path of d metres, a position
+/// standard deviation of `fraction * d + yaw_rad_per_m * d^2 / 2` and a yaw one of `yaw_rad_per_m * d`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Drift {
+    pub(crate) fraction: f64,
+    pub(crate) yaw_rad_per_m: f64,
+}
+
+/// Whether `registration` is a loop: its score, the gate, and (when the two frames are in one
+/// segment, `odometry`) its agreement with the odometry within the stated drift.
+pub(crate) fn verify(
+    registration: Option<&Registration>,
+    odometry: Option<OdometryBetween>,
+    drift: Drift,
+    params: &LoopParams,
+) -> Result<(), Refusal> {
+    let reg = registration.ok_or(Refusal::Unregistered)?;
+    if reg.score < params.accept_score {
+        return Err(Refusal::LowScore);
+    }
+    if reg.pose.x.hypot(reg.pose.y) > params.window_m {
+        return Err(Refusal::Gate);
+    }
+    let Some(odo) = odometry else { return Ok(()) };
+    let d = odo.distance_m.max(0.0);
+    let sigma_m = drift.fraction * d + drift.yaw_rad_per_m * d * d / 2.0;
+    let sigma_yaw = drift.yaw_rad_per_m * d;
+    let c = reg.covariance;
+    let position = (sigma_m * sigma_m + c[0][0].max(c[1][1])).sqrt();
+    let yaw = (sigma_yaw * sigma_yaw + c[2][2]).sqrt();
+    let off = odo.relative.inverse().compose(&reg.pose);
+    let k = params.consistency_sigmas;
+    if off.x.hypot(off.y) > k * position || wrap_angle(off.yaw).abs() > k * yaw {
+        return Err(Refusal::Inconsistent);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> LoopParams {
+        LoopParams {
+            window_frames: 3,
+            top_k: 2,
+            max_feature_distance: 1.0,
+            accept_score: 0.7,
+            window_m: 5.0,
+            consistency_sigmas: 3.0,
+        }
+    }
+
+    fn registration(pose: Pose2, score: f64) -> Registration {
+        let covariance = [[0.01, 0.0, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 1e-5]];
+        Registration { pose, score, runner_up: None, covariance, overlap: 1.0 }
+    }
+
+    #[test]
+    fn candidates_are_older_than_the_window_and_near_in_descriptor() {
+        // Frames 0 and 5 alike, everything else apart.
+        let unit = |k: usize| {
+            let mut v = vec![0.0f32; 16];
+            v[k] = 1.0;
+            Descriptor::from_values(v)
+        };
+        let descriptors: Vec<Descriptor> = (0..8).map(|k| unit(if k == 5 { 0 } else { k })).collect();
+        let found = candidates(&descriptors, &params());
+        assert_eq!(found, vec![Candidate { query: 5, reference: 0, feature_distance: 0.0 }]);
+        let narrow = LoopParams { window_frames: 6, ..params() };
+        assert!(candidates(&descriptors, &narrow).is_empty(), "frame 0 is within 6 frames of frame 5");
+    }
+
+    #[test]
+    fn a_loop_against_the_odometry_is_refused() {
+        let drift = Drift { fraction: 0.03, yaw_rad_per_m: 0.05f64.to_radians() };
+        let odometry = Some(OdometryBetween { relative: Pose2::new(1.0, 0.5, 0.1), distance_m: 30.0 });
+        let p = params();
+        let right = registration(Pose2::new(1.2, 0.3, 0.11), 0.9);
+        assert_eq!(verify(Some(&right), odometry, drift, &p), Ok(()));
+        // 30 m of path: the odometry vouches for 1.3 m and 1.5 degrees (1 sigma); this is 4.7 m off.
+        let wrong = registration(Pose2::new(-3.0, 3.0, 0.1), 0.9);
+        assert_eq!(verify(Some(&wrong), odometry, drift, &p), Err(Refusal::Inconsistent));
+        let turned = registration(Pose2::new(1.0, 0.5, 0.1 + 0.5), 0.9);
+        assert_eq!(verify(Some(&turned), odometry, drift, &p), Err(Refusal::Inconsistent));
+        assert_eq!(verify(Some(&wrong), None, drift, &p), Ok(()), "another segment: the odometry cannot tell");
+        assert_eq!(verify(Some(&registration(right.pose, 0.5)), odometry, drift, &p), Err(Refusal::LowScore));
+        assert_eq!(verify(Some(&registration(Pose2::new(4.0, 4.0, 0.0), 0.9)), None, drift, &p), Err(Refusal::Gate));
+        assert_eq!(verify(None, odometry, drift, &p), Err(Refusal::Unregistered));
+    }
+}

@@ -1,0 +1,446 @@
+//! Sparse Levenberg-Marquardt on an SE(2) pose graph, with a graduated Cauchy loss on the loop edges.
+//!
+//! - **Error** of an edge i -> j measuring Z: `e = (Z^-1 (X_i^-1 X_j))` as (x, y, yaw), cost
+//!   `s = e^T Omega e`. Odometry edges cost `s`; loop edges `c^2 ln(1 + s / c^2)` (Cauchy), solved by
+//!   reweighting (weight `1 / (1 + s / c^2)` at the linearisation point).
+//! - **Graduated**: c starts where every loop's initial cost is inside it (the least-squares solution)
+//!   and halves each stage down to `cauchy_c`, so that the loops that agree pull the map together
+//!   first and the one that does not loses its weight as c falls (graduated non-convexity).
+//! - **Linear step**: the normal equations of all nodes (3 unknowns each, node 0 held), solved by
+//!   conjugate gradients preconditioned with the exact block-tridiagonal solve of the odometry chain
+//!   plus every node's own block. The chain holds most of the information, so a few loops leave few
+//!   distinct eigenvalues and CG needs few iterations; nothing is ever dense.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::{EdgeKind, PoseGraph};
+use crate::register::{wrap_angle, Pose2};
+
+/// Settings of [`optimise`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct SolveParams {
+    /// Final Cauchy scale of the loop edges (in units of their standard deviation); `None`: plain
+    /// least squares on every edge.
+    pub(crate) cauchy_c: Option<f64>,
+    /// Levenberg-Marquardt iterations per stage of c.
+    pub(crate) iterations: usize,
+}
+
+impl Default for SolveParams {
+    fn default() -> Self {
+        SolveParams { cauchy_c: Some(DEFAULT_CAUCHY_C), iterations: 30 }
+    }
+}
+
+/// Default final Cauchy scale: a loop 3 standard deviations off keeps half its weight.
+pub(crate) const DEFAULT_CAUCHY_C: f64 = 3.0;
+
+/// What [`optimise`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Solved {
+    /// Cost (with the final loss) before and after.
+    pub(crate) cost_before: f64,
+    pub(crate) cost_after: f64,
+    /// Linearisations over all stages, and conjugate-gradient iterations over all of them.
+    pub(crate) iterations: usize,
+    pub(crate) cg_iterations: usize,
+    /// Per edge, in the graph's order: its final cost `s` and robust weight (1 for odometry).
+    pub(crate) edge_cost: Vec<f64>,
+    pub(crate) edge_weight: Vec<f64>,
+}
+
+/// Why the graph cannot be solved.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub(crate) enum SolveError {
+    /// An edge refers to a node that does not exist, or a node lacks its odometry edge.
+    #[error("graph: {0}")]
+    Structure(String),
+    /// A pose, measurement or information that is not finite, or an information that is not
+    /// positive definite.
+    #[error("graph: {0}")]
+    Values(String),
+}
+
+/// Optimise `graph.poses` in place.
+pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<Solved, SolveError> {
+    check(graph)?;
+    let n = graph.poses.len();
+    let final_c2 = params.cauchy_c.map(|c| c * c);
+    let initial: Vec<f64> = graph.edges.iter().map(|e| edge_error(&graph.poses, e).0).collect();
+    let cost_before = total_cost(graph, &initial, final_c2);
+    // The schedule of c^2: from above the largest initial loop cost down to the final one.
+    let mut stages = Vec::new();
+    if let Some(c2) = final_c2 {
+        let largest = graph.edges.iter().zip(&initial).filter(|(e, _)| e.kind == EdgeKind::Loop).map(|(_, s)| *s);
+        let mut stage = largest.fold(c2, f64::max);
+        while stage > c2 {
+            stages.push(stage);
+            stage /= 4.0;
+        }
+    }
+    stages.push(final_c2.unwrap_or(f64::INFINITY));
+    let mut system = System::new(n);
+    let (mut iterations, mut cg_iterations) = (0, 0);
+    for c2 in stages {
+        let c2 = final_c2.map(|_| c2);
+        let mut lambda = 1e-4;
+        let mut costs: Vec<f64> = graph.edges.iter().map(|e| edge_error(&graph.poses, e).0).collect();
+        let mut cost = total_cost(graph, &costs, c2);
+        for _ in 0..params.iterations {
+            iterations += 1;
+            system.linearise(graph, c2);
+            let mut improved = false;
+            while lambda < 1e8 {
+                let (step, cg) = system.solve(lambda);
+                cg_iterations += cg;
+                let trial: Vec<Pose2> = graph
+                    .poses
+                    .iter()
+                    .zip(&step)
+                    .map(|(p, d)| Pose2::new(p.x + d[0], p.y + d[1], wrap_angle(p.yaw + d[2])))
+                    .collect();
+                let trial_costs: Vec<f64> = graph.edges.iter().map(|e| edge_error(&trial, e).0).collect();
+                let trial_cost = total_cost(graph, &trial_costs, c2);
+                if trial_cost.is_finite() && trial_cost <= cost {
+                    let converged = cost - trial_cost <= 1e-9 * cost.max(1e-12);
+                    graph.poses = trial;
+                    costs = trial_costs;
+                    cost = trial_cost;
+                    lambda = (lambda / 3.0).max(1e-9);
+                    improved = !converged;
+                    break;
+                }
+                lambda *= 4.0;
+            }
+            if !improved {
+                break;
+            }
+        }
+    }
+    let edge_cost: Vec<f64> = graph.edges.iter().map(|e| edge_error(&graph.poses, e).0).collect();
+    let edge_weight = graph.edges.iter().zip(&edge_cost).map(|(e, &s)| weight(e.kind, s, final_c2)).collect();
+    Ok(Solved {
+        cost_before,
+        cost_after: total_cost(graph, &edge_cost, final_c2),
+        iterations,
+        cg_iterations,
+        edge_cost,
+        edge_weight,
+    })
+}
+
+fn check(graph: &PoseGraph) -> Result<(), SolveError> {
+    let n = graph.poses.len();
+    if let Some(p) = graph.poses.iter().position(|p| ![p.x, p.y, p.yaw].iter().all(|v| v.is_finite())) {
+        return Err(SolveError::Values(format!("pose {p} is not finite")));
+    }
+    let mut chained = vec![false; n];
+    for (k, e) in graph.edges.iter().enumerate() {
+        if e.from >= n || e.to >= n || e.from == e.to {
+            return Err(SolveError::Structure(format!("edge {k} joins {} and {} of {n} nodes", e.from, e.to)));
+        }
+        let m = e.measured;
+        let finite = [m.x, m.y, m.yaw].iter().chain(e.information.iter()).all(|v| v.is_finite());
+        let symmetric = (e.information - e.information.transpose()).abs().max() <= 1e-9 * e.information.abs().max();
+        if !finite || !symmetric || e.information.cholesky().is_none() {
+            return Err(SolveError::Values(format!("edge {k}: not finite or not positive definite")));
+        }
+        if e.kind == EdgeKind::Odometry && e.to == e.from + 1 {
+            chained[e.to] = true;
+        }
+    }
+    if let Some(k) = (1..n).find(|&k| !chained[k]) {
+        return Err(SolveError::Structure(format!("node {k} has no odometry edge from node {}", k - 1)));
+    }
+    Ok(())
+}
+
+/// The robust weight of an edge of cost `s` under the Cauchy scale `c2` (squared).
+fn weight(kind: EdgeKind, s: f64, c2: Option<f64>) -> f64 {
+    match (kind, c2) {
+        (EdgeKind::Loop, Some(c2)) => 1.0 / (1.0 + s / c2),
+        _ => 1.0,
+    }
+}
+
+fn total_cost(graph: &PoseGraph, costs: &[f64], c2: Option<f64>) -> f64 {
+    graph
+        .edges
+        .iter()
+        .zip(costs)
+        .map(|(e, &s)| match (e.kind, c2) {
+            (EdgeKind::Loop, Some(c2)) => c2 * (s / c2).ln_1p(),
+            _ => s,
+        })
+        .sum()
+}
+
+/// The cost `s`, the error e and its Jacobians with respect to the `from` and `to` poses.
+fn edge_error(poses: &[Pose2], e: &super::Edge) -> (f64, Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let (pi, pj, z) = (poses[e.from], poses[e.to], e.measured);
+    let (si, ci) = pi.yaw.sin_cos();
+    let (sz, cz) = z.yaw.sin_cos();
+    let (dx, dy) = (pj.x - pi.x, pj.y - pi.y);
+    // X_i^-1 X_j's translation, then Z^-1 applied to it.
+    let (lx, ly) = (ci * dx + si * dy, -si * dx + ci * dy);
+    let (tx, ty) = (lx - z.x, ly - z.y);
+    let error = Vector3::new(cz * tx + sz * ty, -sz * tx + cz * ty, wrap_angle(pj.yaw - pi.yaw - z.yaw));
+    // R_z^T R_i^T and R_z^T dR_i^T/dyaw (t_j - t_i).
+    let (c, s) = (cz * ci - sz * si, cz * si + sz * ci);
+    let rt = [[c, s], [-s, c]];
+    let (dlx, dly) = (-si * dx + ci * dy, -ci * dx - si * dy);
+    let dyaw = [cz * dlx + sz * dly, -sz * dlx + cz * dly];
+    let a = Matrix3::new(-rt[0][0], -rt[0][1], dyaw[0], -rt[1][0], -rt[1][1], dyaw[1], 0.0, 0.0, -1.0);
+    let b = Matrix3::new(rt[0][0], rt[0][1], 0.0, rt[1][0], rt[1][1], 0.0, 0.0, 0.0, 1.0);
+    ((error.transpose() * e.information * error)[0], error, a, b)
+}
+
+/// The normal equations `H d = -g` in blocks: each node's diagonal block, each edge's off-diagonal
+/// block, and the gradient.
+struct System {
+    diagonal: Vec<Matrix3<f64>>,
+    /// (i, j, H_ij) with i < j.
+    off: Vec<(usize, usize, Matrix3<f64>)>,
+    gradient: Vec<Vector3<f64>>,
+}
+
+/// Information that holds node 0 where it is (the graph's frame is the first scan's).
+const ANCHOR: f64 = 1e9;
+
+impl System {
+    fn new(n: usize) -> Self {
+        System { diagonal: vec![Matrix3::zeros(); n], off: Vec::new(), gradient: vec![Vector3::zeros(); n] }
+    }
+
+    fn linearise(&mut self, graph: &PoseGraph, c2: Option<f64>) {
+        self.diagonal.iter_mut().for_each(|d| *d = Matrix3::zeros());
+        self.gradient.iter_mut().for_each(|g| *g = Vector3::zeros());
+        self.off.clear();
+        for e in &graph.edges {
+            let (s, error, a, b) = edge_error(&graph.poses, e);
+            let omega = e.information * weight(e.kind, s, c2);
+            let (at, bt) = (a.transpose() * omega, b.transpose() * omega);
+            self.diagonal[e.from] += at * a;
+            self.diagonal[e.to] += bt * b;
+            self.gradient[e.from] += at * error;
+            self.gradient[e.to] += bt * error;
+            let (i, j, block) = if e.from < e.to { (e.from, e.to, at * b) } else { (e.to, e.from, bt * a) };
+            self.off.push((i, j, block));
+        }
+        self.diagonal[0] += Matrix3::identity() * ANCHOR;
+    }
+
+    /// The step of damping `lambda` (Marquardt: the diagonal scaled by 1 + lambda) and the CG
+    /// iterations it took.
+    fn solve(&self, lambda: f64) -> (Vec<Vector3<f64>>, usize) {
+        let n = self.diagonal.len();
+        let damped: Vec<Matrix3<f64>> = self
+            .diagonal
+            .iter()
+            .map(|d| d + Matrix3::from_diagonal(&d.diagonal()) * lambda + Matrix3::identity() * 1e-12)
+            .collect();
+        let chain = Chain::factor(&damped, &self.off);
+        let apply = |v: &[Vector3<f64>], out: &mut Vec<Vector3<f64>>| {
+            out.clear();
+            out.extend(damped.iter().zip(v).map(|(d, x)| d * x));
+            for (i, j, h) in &self.off {
+                out[*i] += h * v[*j];
+                out[*j] += h.transpose() * v[*i];
+            }
+        };
+        let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| a.iter().zip(b).map(|(x, y)| x.dot(y)).sum::<f64>();
+        let mut x = vec![Vector3::zeros(); n];
+        let mut r: Vec<Vector3<f64>> = self.gradient.iter().map(|g| -g).collect();
+        let target = 1e-20 * dot(&r, &r);
+        let mut z = chain.solve(&r);
+        let mut p = z.clone();
+        let mut rz = dot(&r, &z);
+        let mut q = Vec::with_capacity(n);
+        let mut used = 0;
+        for _ in 0..CG_ITERATIONS {
+            if dot(&r, &r) <= target || rz <= 0.0 {
+                break;
+            }
+            used += 1;
+            apply(&p, &mut q);
+            let alpha = rz / dot(&p, &q);
+            for k in 0..n {
+                x[k] += p[k] * alpha;
+                r[k] -= q[k] * alpha;
+            }
+            z = chain.solve(&r);
+            let rz_next = dot(&r, &z);
+            let beta = rz_next / rz;
+            rz = rz_next;
+            for k in 0..n {
+                p[k] = z[k] + p[k] * beta;
+            }
+        }
+        (x, used)
+    }
+}
+
+/// Most conjugate-gradient iterations of one step.
+const CG_ITERATIONS: usize = 3000;
+
+/// The block-tridiagonal part of the normal matrix (the diagonal blocks and the chain's
+/// (k, k + 1) blocks), factored once per step: the preconditioner.
+struct Chain {
+    /// Inverse of each pivot block.
+    pivots: Vec<Matrix3<f64>>,
+    /// The (k, k + 1) block.
+    upper: Vec<Matrix3<f64>>,
+}
+
+impl Chain {
+    fn factor(diagonal: &[Matrix3<f64>], off: &[(usize, usize, Matrix3<f64>)]) -> Self {
+        let n = diagonal.len();
+        let mut upper = vec![Matrix3::zeros(); n.saturating_sub(1)];
+        for (i, j, h) in off {
+            if *j == i + 1 {
+                upper[*i] += h;
+            }
+        }
+        let mut pivots: Vec<Matrix3<f64>> = Vec::with_capacity(n);
+        for k in 0..n {
+            let mut s = diagonal[k];
+            if k > 0 {
+                s -= upper[k - 1].transpose() * pivots[k - 1] * upper[k - 1];
+            }
+            // The pivot of a positive definite matrix is positive definite; a rounding failure
+            // falls back to the block's own diagonal, which keeps the preconditioner usable.
+            let inverse = s
+                .try_inverse()
+                .filter(|m| m.iter().all(|v| v.is_finite()))
+                .unwrap_or_else(|| Matrix3::from_diagonal(&s.diagonal().map(|v| 1.0 / v.max(1e-12))));
+            pivots.push(inverse);
+        }
+        Chain { pivots, upper }
+    }
+
+    fn solve(&self, r: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+        let n = r.len();
+        let mut y: Vec<Vector3<f64>> = Vec::with_capacity(n);
+        for k in 0..n {
+            let mut v = r[k];
+            if k > 0 {
+                v -= self.upper[k - 1].transpose() * (self.pivots[k - 1] * y[k - 1]);
+            }
+            y.push(v);
+        }
+        let mut x = vec![Vector3::zeros(); n];
+        for k in (0..n).rev() {
+            let mut v = y[k];
+            if k + 1 < n {
+                v -= self.upper[k] * x[k + 1];
+            }
+            x[k] = self.pivots[k] * v;
+        }
+        x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::{diagonal_information, Edge};
+    use crate::rng::Rng;
+
+    /// A square loop of `laps` laps, 1 m steps, 40 m sides: the truth, and an odometry with a yaw
+    /// bias and noise.
+    fn square_drive(laps: usize, seed: u64) -> (Vec<Pose2>, Vec<Pose2>) {
+        let side = 40;
+        let mut truth = vec![Pose2::default()];
+        for k in 0..4 * side * laps {
+            let turn = if (k + 1) % side == 0 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+            truth.push(truth[k].compose(&Pose2::new(1.0, 0.0, turn)));
+        }
+        let mut rng = Rng::new(seed);
+        let mut odom = vec![truth[0]];
+        for k in 1..truth.len() {
+            let step = truth[k - 1].inverse().compose(&truth[k]);
+            let noisy = Pose2::new(
+                step.x * 1.01 + 0.01 * rng.gaussian(),
+                step.y + 0.01 * rng.gaussian(),
+                step.yaw + 0.004 + 0.002 * rng.gaussian(),
+            );
+            odom.push(odom[k - 1].compose(&noisy));
+        }
+        (truth, odom)
+    }
+
+    fn graph_with_loops(truth: &[Pose2], odom: &[Pose2], loops: &[(usize, usize)], wrong: &[(usize, usize, Pose2)]) -> PoseGraph {
+        let mut graph = PoseGraph::chain(odom.to_vec(), |_| diagonal_information(0.02, 0.005));
+        let loop_info = diagonal_information(0.05, 0.005);
+        for &(i, j) in loops {
+            let measured = truth[i].inverse().compose(&truth[j]);
+            graph.edges.push(Edge { from: i, to: j, measured, information: loop_info, kind: EdgeKind::Loop });
+        }
+        for &(i, j, measured) in wrong {
+            graph.edges.push(Edge { from: i, to: j, measured, information: loop_info, kind: EdgeKind::Loop });
+        }
+        graph
+    }
+
+    /// Largest position error after putting both trajectories' first pose together.
+    fn max_error(truth: &[Pose2], poses: &[Pose2]) -> f64 {
+        truth.iter().zip(poses).map(|(t, p)| (t.x - p.x).hypot(t.y - p.y)).fold(0.0, f64::max)
+    }
+
+    fn true_loops(laps: usize) -> Vec<(usize, usize)> {
+        // Every 10th pose of each later lap against the same place on the first.
+        (1..laps).flat_map(|lap| (0..160).step_by(10).map(move |k| (k, k + 160 * lap))).collect()
+    }
+
+    #[test]
+    fn true_loops_take_the_drift_out() {
+        let (truth, odom) = square_drive(3, 7);
+        let before = max_error(&truth, &odom);
+        let mut graph = graph_with_loops(&truth, &odom, &true_loops(3), &[]);
+        let solved = optimise(&mut graph, &SolveParams::default()).unwrap();
+        let after = max_error(&truth, &graph.poses);
+        assert!(before > 30.0, "the odometry drifts: {before} m");
+        assert!(after < 1.0, "the loops take most of it out: {after} m (before {before} m)");
+        assert!(solved.cost_after < solved.cost_before);
+        assert!(solved.edge_weight.iter().all(|&w| w > 0.5), "no loop is down-weighted");
+    }
+
+    #[test]
+    fn one_wrong_loop_does_not_bend_the_map() {
+        let (truth, odom) = square_drive(3, 11);
+        // Pose 100 (a side of the first lap) said to be 15 m along and 5 m across from where pose
+        // 420 is, and facing another way.
+        let wrong_pose = truth[100].inverse().compose(&truth[420]).compose(&Pose2::new(15.0, 5.0, 0.6));
+        let wrong = [(100, 420, wrong_pose)];
+        let loops = true_loops(3);
+        let least_squares = SolveParams { cauchy_c: None, ..SolveParams::default() };
+        let mut without = graph_with_loops(&truth, &odom, &loops, &[]);
+        optimise(&mut without, &least_squares).unwrap();
+        let mut plain = graph_with_loops(&truth, &odom, &loops, &wrong);
+        optimise(&mut plain, &least_squares).unwrap();
+        let bent = max_error(&without.poses, &plain.poses);
+        assert!(bent > 2.0, "least squares follows the wrong loop: {bent} m from the map without it");
+        let mut robust = graph_with_loops(&truth, &odom, &loops, &wrong);
+        let solved = optimise(&mut robust, &SolveParams::default()).unwrap();
+        let moved = max_error(&without.poses, &robust.poses);
+        assert!(moved < 0.1, "the robust loss keeps the map: {moved} m from the map without the wrong loop");
+        let last = solved.edge_weight.len() - 1;
+        assert!(solved.edge_weight[last] < 0.01, "the wrong loop loses its weight: {}", solved.edge_weight[last]);
+        let true_weights = &solved.edge_weight[last - loops.len()..last];
+        assert!(true_weights.iter().all(|&w| w > 0.5), "the true loops keep theirs: {true_weights:?}");
+    }
+
+    #[test]
+    fn bad_graphs_are_refused() {
+        let (_, odom) = square_drive(1, 1);
+        let mut graph = PoseGraph::chain(odom.clone(), |_| diagonal_information(0.02, 0.005));
+        graph.edges.remove(5);
+        assert!(matches!(optimise(&mut graph, &SolveParams::default()), Err(SolveError::Structure(_))));
+        let mut graph = PoseGraph::chain(odom.clone(), |_| diagonal_information(0.02, 0.005));
+        graph.edges[3].information[(2, 2)] = f64::NAN;
+        assert!(matches!(optimise(&mut graph, &SolveParams::default()), Err(SolveError::Values(_))));
+        let mut graph = PoseGraph::chain(odom, |_| diagonal_information(0.02, 0.005));
+        graph.edges.push(Edge { to: 999, ..graph.edges[0] });
+        assert!(matches!(optimise(&mut graph, &SolveParams::default()), Err(SolveError::Structure(_))));
+    }
+}
