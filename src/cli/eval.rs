@@ -135,7 +135,7 @@ pub(crate) fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let projection = setup.bev().context("the projection")?.clone();
     let poses = read_poses(&args.poses)?;
     let Frames { indices, mut described, mut images, .. } =
-        args.input.describe(&setup, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
+        args.input.describe(&setup, &args.cache_dir, args.frames, 1, Some(poses.len()), |_, _| {})?;
     let mut truth: Vec<Pose> = indices.iter().map(|&i| poses[i]).collect();
     let mut rotations = vec![0.0; images.len()];
     if let Some(seed) = args.rotate_queries {

@@ -104,18 +104,20 @@ impl InputArgs {
     }
 
     /// The BEV images of every `step`-th frame of `frames` (default all) of the input, which must
-    /// have `poses` frames: their indices, the images (point clouds projected by `localizer`), their
+    /// have `poses` frames when poses are given: their indices, the images (point clouds projected by `localizer`), their
     /// paths for a folder of PNGs, and the input as a command-line fragment.
     pub(crate) fn images(
         &self,
         localizer: &mut Localizer,
         frames: Option<FrameRange>,
         step: usize,
-        poses: usize,
+        poses: Option<usize>,
     ) -> anyhow::Result<Images> {
         anyhow::ensure!(step > 0, "the frame step must be at least 1");
         let select = |count: usize| -> anyhow::Result<Vec<usize>> {
-            anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
+            if let Some(poses) = poses {
+                anyhow::ensure!(count == poses, "{count} frames but {poses} poses");
+            }
             let range = frames.unwrap_or(FrameRange { start: 0, end: count });
             anyhow::ensure!(range.end <= count, "frames {}..{} requested, {count} available", range.start, range.end);
             Ok(range.iter().step_by(step).collect())
@@ -164,14 +166,14 @@ impl InputArgs {
     }
 
     /// Describe every `step`-th frame of `frames` (default all) of the input, which must have
-    /// `poses` frames, with the setup's model through the descriptor cache.
+    /// `poses` frames when poses are given, with the setup's model through the descriptor cache.
     pub(crate) fn describe(
         &self,
         setup: &Setup,
         cache_dir: &Path,
         frames: Option<FrameRange>,
         step: usize,
-        poses: usize,
+        poses: Option<usize>,
         progress: impl FnMut(usize, usize),
     ) -> anyhow::Result<Frames> {
         let mut localizer = setup.localizer()?;

@@ -17,7 +17,8 @@ use super::ModelArgs;
 /// `map` subcommands.
 #[derive(Subcommand)]
 pub(crate) enum MapCommand {
-    /// Build a map from BEV images and their poses.
+    /// Build a map from BEV images and their poses, or without poses from the drive's own odometry
+    /// and loop closures.
     Build(Box<BuildArgs>),
     /// Print a map's header and sizes; fails on any invalid file.
     Info {
@@ -35,9 +36,12 @@ pub(crate) struct BuildArgs {
     model: ModelArgs,
     #[command(flatten)]
     input: InputArgs,
-    /// Poses, KITTI layout (one 3x4 pose per frame).
+    /// Poses, KITTI layout (one 3x4 pose per frame). Without them the poses come from the drive
+    /// itself: odometry, loop closures and a pose graph (docs/map.md).
     #[arg(long)]
-    poses: PathBuf,
+    poses: Option<PathBuf>,
+    #[command(flatten)]
+    graph: super::map_graph::GraphArgs,
     /// Frames to put in the map, end-exclusive (default: all).
     #[arg(long)]
     frames: Option<FrameRange>,
@@ -134,36 +138,65 @@ pub(crate) fn run(command: &MapCommand) -> anyhow::Result<()> {
 fn build(args: &BuildArgs) -> anyhow::Result<()> {
     // Before any descriptor is computed: an output that cannot be written fails now.
     let output = PendingMap::create(&args.output)?;
-    let poses = read_poses(&args.poses)?;
-    let setup = super::offline_setup(&args.model, None, &args.input, &[], Inference::Cached)?;
+    let poses = args.poses.as_deref().map(read_poses).transpose()?;
+    anyhow::ensure!(
+        poses.is_none() || !args.graph.any(),
+        "--write-poses, --write-odometry, --graph-report and --graph-plot are for a build without --poses"
+    );
+    // Without poses the odometry tracks every frame of the range; the map takes every step-th.
+    let (sets, step): (&[String], usize) = match poses {
+        Some(_) => (&[], args.step),
+        None => (&[String::from("track.enabled=true")], 1),
+    };
+    let setup = super::offline_setup(&args.model, None, &args.input, sets, Inference::Cached)?;
     let model_sha256 = *setup.model_sha256().context("the model's identity")?;
-    let bar = ProgressBar::new(0)
-        .with_style(ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left").expect("valid template"));
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template("descriptors {bar:40} {pos}/{len} images, {eta} left").expect("valid template"),
+    );
     let progress = |done: usize, todo: usize| {
         bar.set_length(todo as u64);
         bar.set_position(done as u64);
     };
-    let Frames { indices, described, images, projection, source } =
-        args.input.describe(&setup, &args.cache_dir, args.frames, args.step, poses.len(), progress)?;
-    let chosen: Vec<[f64; 2]> = indices.iter().map(|&i| poses[i].position).collect();
-    let z_yaw: Vec<[f64; 2]> = indices.iter().map(|&i| [poses[i].z, poses[i].yaw]).collect();
+    let frames =
+        args.input.describe(&setup, &args.cache_dir, args.frames, step, poses.as_ref().map(Vec::len), progress)?;
     bar.finish_and_clear();
+    // Each entry: its frame (index into `frames`), position, and z and yaw.
+    let placed: Vec<(usize, [f64; 2], [f64; 2])> = match &poses {
+        Some(poses) => frames
+            .indices
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| (k, poses[i].position, [poses[i].z, poses[i].yaw]))
+            .collect(),
+        None => {
+            anyhow::ensure!(args.step > 0, "the frame step must be at least 1");
+            let drive =
+                super::map_graph::drive_poses(&args.graph, &setup, &args.input, &frames, args.reference_radius_m)?;
+            drive.iter().enumerate().step_by(args.step).map(|(k, p)| (k, [p.x, p.y], [0.0, p.yaw])).collect()
+        }
+    };
+    let Frames { indices, described, images, projection, source } = frames;
+    let chosen: Vec<[f64; 2]> = placed.iter().map(|p| p.1).collect();
+    let z_yaw: Vec<[f64; 2]> = placed.iter().map(|p| p.2).collect();
+    let descriptors: Vec<_> = placed.iter().map(|p| described.descriptors[p.0].clone()).collect();
+    let images: Vec<_> = placed.iter().map(|p| images[p.0].clone()).collect();
     let input = BuildInput {
         positions: &chosen,
         z_yaw: Some(&z_yaw),
-        descriptors: &described.descriptors,
+        descriptors: &descriptors,
         images: &images,
         encoding: args.encoding,
-        dims: args.dims.resolve(indices.len(), described.descriptors.first().map_or(0, |d| d.values().len())),
+        dims: args.dims.resolve(placed.len(), descriptors.first().map_or(0, |d| d.values().len())),
         model_sha256,
         projection,
         frame: args.frame.clone(),
         origin: args.origin,
         reference_radius_m: args.reference_radius_m,
         built_by: format!(
-            "bevplace-edge {} map build {source}, {} frames from {} to {} every {}",
+            "bevplace-edge {} map build {source}{}, {} frames from {} to {} every {}",
             env!("CARGO_PKG_VERSION"),
-            indices.len(),
+            if poses.is_some() { "" } else { " without poses (odometry and loop closures)" },
+            placed.len(),
             indices.first().copied().unwrap_or(0),
             indices.last().copied().unwrap_or(0),
             args.step

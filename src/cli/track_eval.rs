@@ -23,11 +23,9 @@ use crate::localizer::{Inference, StageTimes};
 use crate::register::{wrap_angle, Pose2};
 use crate::track::{GlobalCounts, GlobalOutcome, TrackInput};
 
+use super::drive::{track_drive, FRAME_S};
 use super::input::{frame_points, Frames, InputArgs};
 use super::ModelArgs;
-
-/// Frame period of the replay (KITTI records at 10 Hz).
-const FRAME_S: f64 = 0.1;
 
 /// Arguments of `track-eval`.
 #[derive(Args)]
@@ -184,7 +182,7 @@ pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let map = setup.map().context("a map")?.clone();
     let poses = read_poses(&args.poses)?;
     let Frames { indices, described, images, .. } =
-        args.input.describe(&setup, &args.cache_dir, args.frames, 1, poses.len(), |_, _| {})?;
+        args.input.describe(&setup, &args.cache_dir, args.frames, 1, Some(poses.len()), |_, _| {})?;
     let inference_ms = inference_ms(&args.model, &described.times_ms, &images)?;
     let mut localizer = setup.localizer()?;
     let mut clouds = args.input.clouds()?;
@@ -361,19 +359,17 @@ fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let setup = super::offline_setup(&args.model, None, &args.input, &set, Inference::Unchecked)?;
     let mut localizer = setup.localizer()?;
     let poses = read_poses(&args.poses)?;
-    let frames = args.input.images(&mut localizer, args.frames, 1, poses.len())?;
+    let frames = args.input.images(&mut localizer, args.frames, 1, Some(poses.len()))?;
     let mut clouds = args.input.clouds()?;
+    let drive = track_drive(&mut localizer, &mut clouds, &frames.indices, &frames.images, |_| {})?;
     let (mut truth, mut odom, mut track_ms, mut rows) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut scores = Vec::new();
     let mut breaks = 0;
-    for (k, (&frame, image)) in frames.indices.iter().zip(&frames.images).enumerate() {
+    for (&frame, (tracked, ms)) in frames.indices.iter().zip(drive) {
         let p = poses[frame];
         let true_pose = Pose2::new(p.position[0], p.position[1], p.yaw);
         truth.push(true_pose);
-        let t = Instant::now();
-        let input = TrackInput { image, points: frame_points(&mut clouds, frame)? };
-        let tracked = localizer.track(k as u64, k as f64 * FRAME_S, input).context("tracking is on")?;
-        track_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        track_ms.push(ms);
         let lost = tracked.lost.map(|l| l.to_string());
         breaks += usize::from(lost.is_some());
         scores.extend(tracked.odom.and_then(|o| o.score));

@@ -28,7 +28,7 @@ pub(crate) struct LoopParams {
 }
 
 /// A frame and an older one that look alike.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Candidate {
     /// The newer frame (index into the drive).
     pub(crate) query: usize,
@@ -67,37 +67,46 @@ pub(crate) fn candidates(descriptors: &[Descriptor], params: &LoopParams) -> Vec
                 best.insert(at, (d, i));
                 best.truncate(params.top_k);
             }
-            best.into_iter().map(move |(d, i)| Candidate { query: j, reference: i, feature_distance: d.max(0.0).sqrt() })
+            best.into_iter().map(move |(d, i)| Candidate {
+                query: j,
+                reference: i,
+                feature_distance: d.max(0.0).sqrt(),
+            })
         })
         .collect()
 }
 
-/// Register each candidate's query image against its reference image (360 degrees, the window of
-/// `params`): the pose of the query in the reference's frame, or `None` when the registration fails.
+/// Register each pair's query image against its reference image within its window (query,
+/// reference, window): the pose of the query in the reference's frame, or `None` when the
+/// registration fails. The engine's translation limit is `params.window_m`.
 pub(crate) fn register(
     geometry: &Geometry,
     images: &[BevImage],
-    candidates: &[Candidate],
+    pairs: &[(usize, usize, SearchWindow)],
     params: &LoopParams,
 ) -> Result<Vec<Option<Registration>>, crate::register::ConfigError> {
     let config = RegisterConfig { max_translation_m: params.window_m, ..RegisterConfig::default() };
-    Registrar::new(geometry.clone(), config)?;
-    let window = SearchWindow::wide(params.window_m);
-    Ok(candidates
+    Registrar::new(*geometry, config)?;
+    Ok(pairs
         .par_iter()
         .map_init(
             || {
-                let registrar = Registrar::new(geometry.clone(), config).expect("checked above");
+                let registrar = Registrar::new(*geometry, config).expect("checked above");
                 let (q, r) = (registrar.prepared(), registrar.prepared());
                 (registrar, q, r)
             },
-            |(registrar, q, r), c| {
-                registrar.prepare(&images[c.query], q).ok()?;
-                registrar.prepare(&images[c.reference], r).ok()?;
+            |(registrar, q, r), &(query, reference, window)| {
+                registrar.prepare(&images[query], q).ok()?;
+                registrar.prepare(&images[reference], r).ok()?;
                 registrar.register(q, r, &window).ok()
             },
         )
         .collect())
+}
+
+/// The 360-degree window of a loop candidate (the map's reference radius around the older frame).
+pub(crate) fn loop_window(params: &LoopParams) -> SearchWindow {
+    SearchWindow::wide(params.window_m)
 }
 
 /// Why a registered candidate is not a loop.
@@ -159,6 +168,55 @@ pub(crate) fn verify(
     Ok(())
 }
 
+/// Loops within this many frames (of the newer frame) check each other ([`supported`]).
+pub(crate) const SUPPORT_FRAMES: usize = 20;
+/// A loop needs this many neighbours that agree with it.
+pub(crate) const SUPPORT_NEEDED: usize = 2;
+
+/// A verified loop: the older frame, the newer one, and the newer's pose in the older's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Loop {
+    pub(crate) from: usize,
+    pub(crate) to: usize,
+    pub(crate) measured: Pose2,
+}
+
+/// Which loops agree with at least [`SUPPORT_NEEDED`] others whose newer frame lies within
+/// [`SUPPORT_FRAMES`] of theirs. Two loops a and b agree when the cycle they close with the
+/// odometry (`odometry(i, j)`, within one segment) is consistent: the older frames' relative pose
+/// through the loops, `Z_a . odo(a.to, b.to) . Z_b^-1`, lies within `consistency_sigmas` of the
+/// odometry's own `odo(a.from, b.from)`, by the drift stated over both stretches. A true revisit
+/// gives a run of loops that agree; a look-alike street matched at places that slide or jump does
+/// not (KITTI 00: 40 such loops at a score of 0.71-0.83).
+pub(crate) fn supported(
+    loops: &[Loop],
+    odometry: impl Fn(usize, usize) -> Option<OdometryBetween>,
+    drift: Drift,
+    params: &LoopParams,
+) -> Vec<bool> {
+    let agree = |a: &Loop, b: &Loop| {
+        let (Some(newer), Some(older)) = (odometry(a.to, b.to), odometry(a.from, b.from)) else { return false };
+        let through = a.measured.compose(&newer.relative).compose(&b.measured.inverse());
+        let off = older.relative.inverse().compose(&through);
+        let d = newer.distance_m.abs() + older.distance_m.abs();
+        let sigma_m = drift.fraction * d + drift.yaw_rad_per_m * d * d / 2.0 + LOOP_SIGMA_M;
+        let sigma_yaw = drift.yaw_rad_per_m * d + LOOP_SIGMA_YAW;
+        let k = params.consistency_sigmas;
+        off.x.hypot(off.y) <= k * sigma_m && wrap_angle(off.yaw).abs() <= k * sigma_yaw
+    };
+    loops
+        .iter()
+        .map(|a| {
+            let near = loops.iter().filter(|b| b.to != a.to && b.to.abs_diff(a.to) <= SUPPORT_FRAMES);
+            near.filter(|b| agree(a, b)).count() >= SUPPORT_NEEDED
+        })
+        .collect()
+}
+
+/// The standard deviations a loop's registration is taken to have in [`supported`]: m and rad.
+const LOOP_SIGMA_M: f64 = 0.2;
+const LOOP_SIGMA_YAW: f64 = 0.01;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -192,6 +250,24 @@ mod tests {
         assert_eq!(found, vec![Candidate { query: 5, reference: 0, feature_distance: 0.0 }]);
         let narrow = LoopParams { window_frames: 6, ..params() };
         assert!(candidates(&descriptors, &narrow).is_empty(), "frame 0 is within 6 frames of frame 5");
+    }
+
+    #[test]
+    fn loops_that_do_not_agree_with_their_neighbours_lack_support() {
+        // A straight road driven twice at 1 m a frame, frames 100.. over frames 0..: the truth is
+        // frame 100 + k at frame k. Loops 0..5 right; loops 10..15 match a look-alike that jumps.
+        let drift = Drift { fraction: 0.03, yaw_rad_per_m: 0.05f64.to_radians() };
+        let pose = |k: usize| Pose2::new(if k >= 100 { (k - 100) as f64 } else { k as f64 }, 0.0, 0.0);
+        let odometry = |i: usize, j: usize| {
+            Some(OdometryBetween { relative: pose(i).inverse().compose(&pose(j)), distance_m: j as f64 - i as f64 })
+        };
+        let mut loops: Vec<Loop> =
+            (0..5).map(|k| Loop { from: k, to: 100 + k, measured: Pose2::new(0.1, -0.05, 0.0) }).collect();
+        let jumps = [40, 47, 38, 52, 44];
+        loops.extend((10..15).map(|k| Loop { from: jumps[k - 10], to: 100 + k, measured: Pose2::new(1.0, 0.5, 0.0) }));
+        let p = params();
+        let support = supported(&loops, odometry, drift, &p);
+        assert_eq!(support, [true, true, true, true, true, false, false, false, false, false]);
     }
 
     #[test]

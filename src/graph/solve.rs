@@ -369,7 +369,12 @@ mod tests {
         (truth, odom)
     }
 
-    fn graph_with_loops(truth: &[Pose2], odom: &[Pose2], loops: &[(usize, usize)], wrong: &[(usize, usize, Pose2)]) -> PoseGraph {
+    fn graph_with_loops(
+        truth: &[Pose2],
+        odom: &[Pose2],
+        loops: &[(usize, usize)],
+        wrong: &[(usize, usize, Pose2)],
+    ) -> PoseGraph {
         let mut graph = PoseGraph::chain(odom.to_vec(), |_| diagonal_information(0.02, 0.005));
         let loop_info = diagonal_information(0.05, 0.005);
         for &(i, j) in loops {
