@@ -270,7 +270,7 @@ pub(crate) fn drive_poses(
     // The best-scoring loop of each frame.
     let mut best: Vec<Option<(Candidate, Registration)>> = vec![None; n];
     for (c, reg) in candidates.iter().zip(&registrations) {
-        let outcome = loops::verify(reg.as_ref(), between(&odom, c.reference, c.query), drift, &params);
+        let outcome = loops::verify(reg.as_ref(), between(odom, c.reference, c.query), drift, &params);
         verified += usize::from(matches!(outcome, Ok(()) | Err(Refusal::Inconsistent)));
         match (outcome, reg) {
             (Ok(()), Some(reg)) => {
@@ -325,12 +325,12 @@ pub(crate) fn drive_poses(
         })
         .collect();
     let path_m: f64 = initial.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum();
-    let longest = segment_lengths(&odom).into_iter().fold(0.0, f64::max);
+    let longest = segment_lengths(odom).into_iter().fold(0.0, f64::max);
     let odometry_only = accepted.is_empty();
     let report = GraphReport {
         frames: n,
         path_m,
-        segments: segment_lengths(&odom).len(),
+        segments: segment_lengths(odom).len(),
         untracked_frames: odom.iter().filter(|o| o.is_none()).count(),
         loop_window_frames: params.window_frames,
         loop_top_k: params.top_k,
@@ -525,9 +525,8 @@ fn plot(before: &[Pose2], after: &[Pose2], loops: &[LoopRecord]) -> String {
     let scale = (size - 2.0 * margin) / side;
     let (cx, cy) = ((lo.0 + hi.0) / 2.0, (lo.1 + hi.1) / 2.0);
     let at = |p: &Pose2| (size / 2.0 + (p.x - cx) * scale, size / 2.0 - (p.y - cy) * scale);
-    let line = |poses: &[Pose2]| {
-        poses.iter().map(|p| at(p)).map(|(x, y)| format!("{x:.1},{y:.1}")).collect::<Vec<_>>().join(" ")
-    };
+    let line =
+        |poses: &[Pose2]| poses.iter().map(&at).map(|(x, y)| format!("{x:.1},{y:.1}")).collect::<Vec<_>>().join(" ");
     let mut svg = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size}\" height=\"{size}\" viewBox=\"0 0 {size} {size}\">\n\
          <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\

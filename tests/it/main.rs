@@ -17,6 +17,7 @@ mod health_live;
 mod live_localizer;
 mod live_serial_peers;
 mod map_file;
+mod map_graph;
 mod map_write;
 mod onnx_roundtrip;
 mod output_peers;

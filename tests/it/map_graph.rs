@@ -1,0 +1,62 @@
+//! `map build` without `--poses`: the demo capture (40 revolutions, no loop within them) is mapped
+//! from its own odometry; the report says so, the poses follow the simulator's truth, and the map
+//! holds every frame.
+
+use std::process::Command;
+
+use bevplace_edge::dataset::read_poses;
+use bevplace_edge::map::MapBody;
+use bevplace_edge::register::Pose2;
+
+use crate::common::root;
+
+#[test]
+fn a_drive_without_a_loop_is_mapped_from_its_odometry() {
+    let dir = std::env::temp_dir().join(format!("bev-map-graph-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (map, poses, report) = (dir.join("town.map"), dir.join("poses.txt"), dir.join("report.json"));
+    let out = Command::new(env!("CARGO_BIN_EXE_bevplace-edge"))
+        .current_dir(root())
+        .args(["map", "build", "--threads", "2", "--preset", "kitti-published", "--pcap", "models/demo/sim-vlp16.pcap"])
+        .arg("--cache-dir")
+        .arg(dir.join("cache"))
+        .arg("-o")
+        .arg(&map)
+        .arg("--write-poses")
+        .arg(&poses)
+        .arg("--graph-report")
+        .arg(&report)
+        .arg("--graph-plot")
+        .arg(dir.join("graph.svg"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("no loop: the map is the odometry's alone"), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(report["odometry_only"], true);
+    assert_eq!(report["loops_accepted"], 0);
+    assert!(report["drift_bound_m"].as_f64().is_some_and(|d| d > 0.0), "{report}");
+
+    let truth = read_poses(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap();
+    let built = read_poses(&poses).unwrap();
+    assert_eq!(built.len(), truth.len(), "a pose per revolution");
+    // The built frame is the first scan's: carry it onto the truth's first pose.
+    let pose = |p: &bevplace_edge::dataset::Pose| Pose2::new(p.position[0], p.position[1], p.yaw);
+    let start = pose(&truth[0]);
+    let worst = truth
+        .iter()
+        .zip(&built)
+        .map(|(t, b)| {
+            let b = start.compose(&pose(b));
+            (b.x - t.position[0]).hypot(b.y - t.position[1])
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 0.5, "the odometry's poses are {worst} m from the truth at worst");
+
+    let body = MapBody::read(&map).unwrap();
+    assert_eq!(body.entries.len(), truth.len());
+    assert!(std::fs::read_to_string(dir.join("graph.svg")).unwrap().starts_with("<svg"));
+    std::fs::remove_dir_all(dir).unwrap();
+}
