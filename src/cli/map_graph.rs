@@ -124,6 +124,8 @@ impl Registered {
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Cached {
     source: String,
+    /// The first frame of the range and the number of frames.
+    first: usize,
     frames: usize,
     loop_window: usize,
     loop_top_k: usize,
@@ -230,18 +232,21 @@ pub(crate) fn drive_poses(
     let stages = match (&args.graph_cache, args.reuse) {
         (Some(path), true) => {
             let stages = read_cache(path)?;
+            let first = frames.indices.first().copied().unwrap_or(0);
             let same = stages.source == frames.source
+                && stages.first == first
                 && stages.frames == n
                 && stages.loop_window == params.window_frames
                 && stages.loop_top_k == params.top_k
                 && stages.window_m == window_m;
             anyhow::ensure!(
                 same,
-                "{} holds another input or loop search ({}, {} frames, --loop-window {}, --loop-top-k {}, radius {} m): \
-                 build without --reuse",
+                "{} holds another input or loop search ({}, {} frames from {}, --loop-window {}, --loop-top-k {}, \
+                 radius {} m): build without --reuse",
                 path.display(),
                 stages.source,
                 stages.frames,
+                stages.first,
                 stages.loop_window,
                 stages.loop_top_k,
                 stages.window_m
@@ -423,6 +428,7 @@ fn slow_stages(
     let registration_s = t.elapsed().as_secs_f64();
     Ok(Cached {
         source: frames.source.clone(),
+        first: frames.indices.first().copied().unwrap_or(0),
         frames: n,
         loop_window: params.window_frames,
         loop_top_k: params.top_k,
