@@ -424,7 +424,7 @@ fn slow_stages(
     let window = loops::loop_window(params);
     let pairs: Vec<_> = candidates.iter().map(|c| (c.query, c.reference, window)).collect();
     let registrations = loops::register(&geometry, &frames.images, &pairs, params).map_err(anyhow::Error::msg)?;
-    let odometry: Vec<Option<Step>> = drive.iter().map(|(tracked, _)| tracked.odom.as_ref().map(Step::of)).collect();
+    let odometry: Vec<Option<Step>> = drive.iter().map(|s| s.tracked.odom.as_ref().map(Step::of)).collect();
     let registration_s = t.elapsed().as_secs_f64();
     Ok(Cached {
         source: frames.source.clone(),

@@ -23,7 +23,7 @@ use crate::localizer::{Inference, StageTimes};
 use crate::register::{wrap_angle, Pose2};
 use crate::track::{GlobalCounts, GlobalOutcome, TrackInput};
 
-use super::drive::{track_drive, FRAME_S};
+use super::drive::{point_iterations, point_stats, track_drive, FRAME_S};
 use super::input::{frame_points, Frames, InputArgs};
 use super::ModelArgs;
 
@@ -85,6 +85,11 @@ struct OdometryFigures {
     /// Voxels in the point odometry's local map at the end, and points it refused when full.
     point_map_voxels: Option<usize>,
     point_map_refused: Option<u64>,
+    /// The point registrations' work a scan, in iterations over its registered set (median, p99,
+    /// max): a cost that does not depend on the machine or its load.
+    point_iterations_median: Option<f64>,
+    point_iterations_p99: Option<f64>,
+    point_iterations_max: Option<f64>,
 }
 
 impl OdometryFigures {
@@ -92,9 +97,11 @@ impl OdometryFigures {
         truth: &[Pose2],
         odometry: &[Option<(u32, Pose2)>],
         track_ms: &[f64],
+        iterations: &[f64],
         breaks: usize,
         points: Option<crate::track::lidar::PointStats>,
     ) -> Self {
+        let work = |q: f64| points.map(|_| quantile(iterations, q));
         let (drift_translation_pct, drift_yaw_deg_per_100m, drift_pairs) = relative_drift(truth, odometry);
         let ground = points.and_then(|p| p.ground);
         OdometryFigures {
@@ -109,6 +116,9 @@ impl OdometryFigures {
             ground_tilt_deg: ground.map(|g| g.tilt_rad().to_degrees()),
             point_map_voxels: points.map(|p| p.map_voxels),
             point_map_refused: points.map(|p| p.map_refused),
+            point_iterations_median: work(0.5),
+            point_iterations_p99: work(0.99),
+            point_iterations_max: work(1.0),
         }
     }
 }
@@ -192,6 +202,7 @@ pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let mut rows = Vec::with_capacity(images.len());
     let mut odometry = Vec::with_capacity(images.len());
     let mut track_ms = Vec::with_capacity(images.len());
+    let mut iterations = Vec::with_capacity(images.len());
     let mut latencies = Vec::new();
     // Error and stated sigma of each global fix with a position.
     let mut global_fixes: Vec<(f64, f64)> = Vec::new();
@@ -220,6 +231,7 @@ pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
         let input = TrackInput { image, points: frame_points(&mut clouds, frame)? };
         let tracked = localizer.track(k as u64, time_of(k as u64), input).context("tracking is on")?;
         track_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        iterations.extend(point_iterations(&localizer, &clouds));
         breaks += usize::from(tracked.lost.is_some());
         let odom = tracked.odom.map(|o| (o.segment, o.pose));
         odometry.push(odom);
@@ -291,7 +303,14 @@ pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
         global_fixes: global_fixes.len(),
         sigma_median_tracked_m: quantile(&sigmas(&tracked), 0.5),
         sigma_median_global_m: quantile(&sigmas(&global_fixes), 0.5),
-        odometry: OdometryFigures::new(&truth, &odometry, &track_ms, breaks, point_stats(&localizer, &clouds)),
+        odometry: OdometryFigures::new(
+            &truth,
+            &odometry,
+            &track_ms,
+            &iterations,
+            breaks,
+            point_stats(&localizer, &clouds),
+        ),
         relocalisations: localizer.tracking().map_or(0, |t| t.resets()),
         uncovered_frames: uncovered.len(),
         uncovered_fixed: uncovered_errors.len(),
@@ -363,13 +382,16 @@ fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let mut clouds = args.input.clouds()?;
     let drive = track_drive(&mut localizer, &mut clouds, &frames.indices, &frames.images, |_| {})?;
     let (mut truth, mut odom, mut track_ms, mut rows) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut iterations = Vec::new();
     let mut scores = Vec::new();
     let mut breaks = 0;
-    for (&frame, (tracked, ms)) in frames.indices.iter().zip(drive) {
+    for (&frame, step) in frames.indices.iter().zip(drive) {
+        let tracked = step.tracked;
         let p = poses[frame];
         let true_pose = Pose2::new(p.position[0], p.position[1], p.yaw);
         truth.push(true_pose);
-        track_ms.push(ms);
+        track_ms.push(step.ms);
+        iterations.extend(step.iterations);
         let lost = tracked.lost.map(|l| l.to_string());
         breaks += usize::from(lost.is_some());
         scores.extend(tracked.odom.and_then(|o| o.score));
@@ -383,7 +405,7 @@ fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
     }
     let s = OdometrySummary {
         frames: frames.indices.len(),
-        odometry: OdometryFigures::new(&truth, &odom, &track_ms, breaks, point_stats(&localizer, &clouds)),
+        odometry: OdometryFigures::new(&truth, &odom, &track_ms, &iterations, breaks, point_stats(&localizer, &clouds)),
         score_median: quantile(&scores, 0.5),
     };
     if args.json {
@@ -403,15 +425,6 @@ fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// The point odometry's state when it tracked the frames (they have points and it is on).
-fn point_stats(
-    localizer: &crate::localizer::Localizer,
-    clouds: &Option<super::input::FrameClouds>,
-) -> Option<crate::track::lidar::PointStats> {
-    clouds.as_ref()?;
-    localizer.tracking()?.point_stats()
 }
 
 /// Median inference time (ms): of the descriptors computed in this run, or measured on a few frames.

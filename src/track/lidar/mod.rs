@@ -61,7 +61,7 @@ impl Default for PointParams {
             map_voxels: 60_000,
             initial_threshold_m: 2.0,
             min_motion_m: 0.1,
-            max_iterations: 100,
+            max_iterations: 60,
             min_inlier_fraction: 0.6,
         }
     }

@@ -114,7 +114,7 @@ fn a_turn_sharper_than_the_prediction_is_followed_or_breaks_the_track() {
     let turned = truth[0].inverse().compose(&truth[scans.len() - 1]);
     assert!(wrap_angle(turned.yaw).abs() > 170f64.to_radians(), "the stretch holds the U-turn: {turned:?}");
     // A live scan has about 100 ms: the turn's registrations stay within a bounded work.
-    let bound = 2.0 * PointParams::default().max_iterations as f64;
+    let bound = 2.5 * PointParams::default().max_iterations as f64;
     assert!(most_work <= bound, "the costliest scan took {most_work:.0} iterations over its points (at most {bound})");
 }
 
