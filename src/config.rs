@@ -417,6 +417,10 @@ pub(crate) struct MapConfig {
     /// below it the fix is the estimator's, without heading.
     #[serde(default = "default_accept_score")]
     pub(crate) accept_registration_score: f64,
+    /// Least lead of the accepted registration's score over any hypothesis that puts the scan
+    /// elsewhere (its second basin, another entry's registration; docs/register.md).
+    #[serde(default = "default_accept_margin")]
+    pub(crate) accept_registration_margin: f64,
     /// With registration on: a scan that does not register gets the estimator's position (no
     /// heading) only when its top-1 feature distance is at most this; above it, no fix.
     #[serde(default = "default_accept_unregistered")]
@@ -434,6 +438,14 @@ impl MapConfig {
     /// Default of `accept_registration_score` (docs/register.md: every wrong registration measured
     /// scored at most 0.57; 99% of true pairs score above 0.70).
     pub(crate) const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
+    /// Default of `accept_registration_margin` (docs/register.md: within the range fitted on
+    /// KITTI 00 and on 06 alike; no wrong pose on either, thinned maps included).
+    pub(crate) const DEFAULT_ACCEPT_REGISTRATION_MARGIN: f64 = 0.05;
+
+    /// The registration's acceptance rule.
+    pub(crate) fn accept_rule(&self) -> crate::locate::AcceptRule {
+        crate::locate::AcceptRule { score: self.accept_registration_score, margin: self.accept_registration_margin }
+    }
 }
 
 impl MapConfig {
@@ -458,6 +470,9 @@ impl MapConfig {
                 "map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into(),
             ));
         }
+        if !(0.0..=2.0).contains(&self.accept_registration_margin) {
+            return Err(ConfigError::Invalid("map.accept_registration_margin must be in [0, 2]".into()));
+        }
         Ok(())
     }
 }
@@ -470,6 +485,9 @@ fn default_top_k() -> usize {
 }
 fn default_accept_score() -> f64 {
     MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE
+}
+fn default_accept_margin() -> f64 {
+    MapConfig::DEFAULT_ACCEPT_REGISTRATION_MARGIN
 }
 
 fn default_accept() -> f64 {
@@ -1227,6 +1245,8 @@ path = "m.map"
             ("map.accept_unregistered_feature_distance=nan".into(), "map.accept_unregistered_feature_distance"),
             ("map.accept_unregistered_feature_distance=1e9".into(), "map.accept_unregistered_feature_distance"),
             ("map.accept_unregistered_feature_distance=-0.5".into(), "map.accept_unregistered_feature_distance"),
+            ("map.accept_registration_margin=nan".into(), "map.accept_registration_margin must be in [0, 2]"),
+            ("map.accept_registration_margin=-0.1".into(), "map.accept_registration_margin must be in [0, 2]"),
             ("track.sweep_s=-0.1".into(), "track.sweep_s is -0.1, must be within [0, 1]"),
             ("track.sweep_start_deg=nan".into(), "track.sweep_start_deg is NaN, must be within [-360, 360]"),
             ("track.fine_sigma_cells=4.0".into(), "track.fine_sigma_cells is 4, must be within [0, 3]"),

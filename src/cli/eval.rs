@@ -59,6 +59,10 @@ pub(crate) struct EvalArgs {
     /// configuration's.
     #[arg(long)]
     accept_registration_score: Option<f64>,
+    /// Least lead of the accepted registration over a competing one
+    /// (`map.accept_registration_margin`); default: the configuration's.
+    #[arg(long)]
+    accept_registration_margin: Option<f64>,
     /// A `[map]` or `[model]` setting, `section.key=value` (repeatable), as in a configuration file.
     #[arg(long = "set")]
     set: Vec<String>,
@@ -119,6 +123,7 @@ impl EvalArgs {
             ("register_top_k", self.register_top_k.map(|v| v.to_string())),
             ("accept_unregistered_feature_distance", self.accept_unregistered_feature_distance.map(|v| v.to_string())),
             ("accept_registration_score", self.accept_registration_score.map(|v| v.to_string())),
+            ("accept_registration_margin", self.accept_registration_margin.map(|v| v.to_string())),
         ]
         .into_iter()
         .filter_map(|(key, value)| value.map(|v| format!("map.{key}={v}")))
@@ -259,6 +264,34 @@ pub(crate) fn run(args: &EvalArgs) -> anyhow::Result<()> {
                 opt(o.fix_error_m),
                 opt(o.fix_sigmas)
             )?;
+        }
+        let mut candidates = std::fs::File::create(dir.join("candidates.csv"))?;
+        writeln!(
+            candidates,
+            "query,has_positive,rank,entry,feature_distance,score,runner_up,x,y,yaw,entry_m,nearest_entry_m,held,error_m,yaw_error_deg,accepted"
+        )?;
+        for (i, o) in outcomes.iter().enumerate() {
+            for (rank, c) in o.candidates.iter().enumerate() {
+                writeln!(
+                    candidates,
+                    "{},{},{rank},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    indices[i],
+                    o.has_positive,
+                    c.entry,
+                    c.feature_distance,
+                    c.score,
+                    opt(c.runner_up),
+                    c.pose[0],
+                    c.pose[1],
+                    c.pose[2],
+                    c.entry_m,
+                    c.nearest_entry_m,
+                    c.held,
+                    c.error_m,
+                    c.yaw_error_deg,
+                    c.accepted
+                )?;
+            }
         }
         let mut cdf = std::fs::File::create(dir.join("cdf.csv"))?;
         writeln!(cdf, "error_m,top1_share,estimate_share,registered_share")?;

@@ -44,15 +44,45 @@ pub(crate) struct QueryOutcome {
     pub(crate) pose_error: Option<(f64, f64)>,
     /// Best registration score of the top-k entries.
     pub(crate) registration_score: Option<f64>,
-    /// True when the top entry after re-ranking (the registered entry when accepted, else the top-1)
-    /// lies within the positive radius.
+    /// True when the top entry after re-ranking (the entry nearest to the registered pose when one
+    /// was accepted, else the top-1) lies within the positive radius.
     pub(crate) reranked_correct: bool,
+    /// Every registration of the top-k entries, in descriptor order.
+    pub(crate) candidates: Vec<CandidateOutcome>,
     /// Time the registration of the top-k entries took.
     #[serde(skip)]
     pub(crate) register_time: Duration,
     /// Time of the whole locate stage: retrieval, estimation and registration.
     #[serde(skip)]
     pub(crate) locate_time: Duration,
+}
+
+/// One registered top-k entry of a query, against the truth (the features an acceptance rule is
+/// fitted on: `eval --plots` writes them to candidates.csv).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub(crate) struct CandidateOutcome {
+    /// The entry.
+    pub(crate) entry: usize,
+    /// Feature distance of the query to the entry.
+    pub(crate) feature_distance: f64,
+    /// Registration score.
+    pub(crate) score: f64,
+    /// Best score of another basin of the same registration.
+    pub(crate) runner_up: Option<f64>,
+    /// The map pose through this entry.
+    pub(crate) pose: [f64; 3],
+    /// Distance from that pose to the entry (m).
+    pub(crate) entry_m: f64,
+    /// Distance from that pose to the map entry nearest to it (m).
+    pub(crate) nearest_entry_m: f64,
+    /// Whether the map holds that pose (within its reference radius of an entry).
+    pub(crate) held: bool,
+    /// Position and yaw errors of the map pose through this entry (m, degrees).
+    pub(crate) error_m: f64,
+    /// See `error_m`.
+    pub(crate) yaw_error_deg: f64,
+    /// Whether the rule in force accepted this one.
+    pub(crate) accepted: bool,
 }
 
 fn planar(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -91,7 +121,9 @@ pub(crate) fn evaluate_queries(
         let k = one_percent.min(order.len());
         order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
         let registered = located.fix.as_ref().ok().filter(|f| f.quality == FixQuality::Registered);
-        let reranked = registered.and_then(|f| f.matched).map_or(top, |m| m.top_entry);
+        // The re-ranked place: the entry nearest to the registered pose (the registered entry
+        // may lie up to the search window's corner from it), else the top-1.
+        let reranked = registered.map_or(top, |f| map.nearest(f.position).0);
         outcomes.push(QueryOutcome {
             top_feature_distance: (top_d2 as f64).max(0.0).sqrt(),
             top1_correct: planar(pos(top), t) < positive_m,
@@ -112,6 +144,23 @@ pub(crate) fn evaluate_queries(
             pose_error: registered.and_then(|f| Some((planar(f.position, t), yaw_error_deg(f.yaw_rad?, pose.yaw)))),
             registration_score: located.registration.map(|(_, r)| r.score),
             reranked_correct: planar(pos(reranked), t) < positive_m,
+            candidates: locator
+                .registrations()
+                .iter()
+                .map(|c| CandidateOutcome {
+                    entry: c.entry,
+                    feature_distance: f64::from(distances[c.entry]).max(0.0).sqrt(),
+                    score: c.registration.score,
+                    runner_up: c.registration.runner_up,
+                    pose: [c.pose.x, c.pose.y, c.pose.yaw],
+                    entry_m: c.registration.pose.x.hypot(c.registration.pose.y),
+                    nearest_entry_m: map.nearest([c.pose.x, c.pose.y]).1,
+                    held: c.held,
+                    error_m: planar([c.pose.x, c.pose.y], t),
+                    yaw_error_deg: yaw_error_deg(c.pose.yaw, pose.yaw),
+                    accepted: registered.and_then(|f| f.matched).is_some_and(|m| m.top_entry == c.entry),
+                })
+                .collect(),
             register_time: times.register,
             locate_time: times.retrieve + times.estimate + times.register,
         });

@@ -279,7 +279,7 @@ impl Setup {
         };
         let pose = PoseParams {
             top_k: settings.register_top_k,
-            accept_score: settings.accept_registration_score,
+            accept: settings.accept_rule(),
             unregistered_feature_distance: settings.accept_unregistered_feature_distance,
             window_m: map.reference_radius_m(),
         };

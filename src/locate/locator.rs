@@ -6,6 +6,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use super::accept::{best_held, AcceptRule, Candidate};
 use super::estimate::{locate, retrieve, EstimateParams, NoFix, Scratch};
 use crate::bev::{BevImage, BevParams};
 use crate::fix::{Fix, FixQuality, Match};
@@ -17,13 +18,13 @@ use crate::register::{Geometry, Pose2, Prepared, RegisterConfig, Registrar, Regi
 pub(crate) struct PoseParams {
     /// Entries (best by descriptor distance) registered per scan; 0 turns registration off.
     pub(crate) top_k: usize,
-    /// Lowest registration score accepted as a pose.
-    pub(crate) accept_score: f64,
+    /// Which registration, if any, gives the pose.
+    pub(crate) accept: AcceptRule,
     /// With registration on, the estimator's position (no heading) stands in for a failed
     /// registration only when the top-1 feature distance is at most this.
     pub(crate) unregistered_feature_distance: f64,
-    /// Half side of the translation window searched around each entry, and the radius around an
-    /// entry within which a registration is taken (m): the map's reference radius.
+    /// Half side of the translation window searched around each entry, and the radius around the
+    /// map's entries within which a registered pose is held by the map (m): its reference radius.
     pub(crate) window_m: f64,
 }
 
@@ -61,6 +62,8 @@ pub(crate) struct Locator {
     /// An entry's image stream read from the map file.
     entry_stream: Vec<u8>,
     candidates: Vec<(f32, usize)>,
+    /// The last query's registrations, best score first.
+    registered: Vec<Candidate>,
 }
 
 /// The engine and its two prepared-image buffers.
@@ -83,7 +86,8 @@ impl Locator {
         params: EstimateParams,
         pose: PoseParams,
     ) -> Result<Self, LocatorError> {
-        if !(pose.accept_score.is_finite() && pose.window_m.is_finite() && pose.window_m > 0.0) {
+        let AcceptRule { score, margin } = pose.accept;
+        if !(score.is_finite() && margin.is_finite() && pose.window_m.is_finite() && pose.window_m > 0.0) {
             return Err(LocatorError(format!("unusable settings {pose:?}")));
         }
         let side = map.images().side();
@@ -112,6 +116,7 @@ impl Locator {
             entry_image: BevImage::zeros(side, side),
             entry_stream: Vec::with_capacity(longest_stream),
             candidates: Vec::with_capacity(pose.top_k),
+            registered: Vec::with_capacity(pose.top_k),
         })
     }
 
@@ -130,10 +135,17 @@ impl Locator {
         self.scratch.distances()
     }
 
+    /// The last query's registrations of its top-k entries, in descriptor order (empty when it was
+    /// not registered).
+    pub(crate) fn registrations(&self) -> &[Candidate] {
+        &self.registered
+    }
+
     /// As [`Locator::locate`], with the estimator's fix and the best registration beside the fix
     /// (for evaluation).
     pub(crate) fn locate_all(&mut self, image: &BevImage, descriptor: &[f32], times: &mut LocateTimes) -> Located {
         *times = LocateTimes::default();
+        self.registered.clear();
         let t = Instant::now();
         let retrieved = retrieve(&self.map, descriptor, &mut self.scratch);
         times.retrieve = t.elapsed();
@@ -144,57 +156,59 @@ impl Locator {
         let t = Instant::now();
         let estimated = locate(&self.map, top, top_d, &self.params, &mut self.scratch);
         times.estimate = t.elapsed();
-        if estimated.as_ref().is_err_and(|e| matches!(e, NoFix::NotRecognised(_))) {
+        // With registration on, the registration rule alone decides on a pose, whatever the
+        // feature distance (docs/register.md, "Acceptance"); the estimator keeps its gates.
+        if self.registering.is_none() && estimated.as_ref().is_err_and(|e| matches!(e, NoFix::NotRecognised(_))) {
             return Located { fix: estimated.clone(), estimated, registration: None };
         }
         let t = Instant::now();
-        let registration = self.register_top_k(image);
+        self.register_top_k(image);
         times.register = t.elapsed();
-        let fix = match registration {
-            Some((entry, reg)) if reg.score >= self.pose.accept_score => Ok(self.registered_fix(entry, &reg)),
-            _ if self.registering.is_some() && top_d > self.pose.unregistered_feature_distance => {
+        let registration = best_held(&self.registered).map(|c| (c.entry, c.registration));
+        let fix = match self.pose.accept.accepted(&self.registered) {
+            Some(c) => Ok(self.registered_fix(c.entry, &c.registration)),
+            None if estimated.as_ref().is_err_and(|e| matches!(e, NoFix::NotRecognised(_))) => estimated.clone(),
+            None if self.registering.is_some() && top_d > self.pose.unregistered_feature_distance => {
                 Err(NoFix::Unregistered(top_d))
             }
-            Some((_, reg)) => estimated.clone().map(|mut fix| {
-                if let Some(m) = fix.matched.as_mut() {
-                    m.registration_score = Some(reg.score);
-                }
-                fix
-            }),
-            None => estimated.clone(),
+            None => match registration {
+                Some((_, reg)) => estimated.clone().map(|mut fix| {
+                    if let Some(m) = fix.matched.as_mut() {
+                        m.registration_score = Some(reg.score);
+                    }
+                    fix
+                }),
+                None => estimated.clone(),
+            },
         };
         Located { fix, estimated, registration }
     }
 
-    /// The `top_k` entries nearest in descriptor distance, registered against `image`: the best
-    /// registration and its entry (None when registration is off or nothing registered).
-    fn register_top_k(&mut self, image: &BevImage) -> Option<(usize, Registration)> {
-        let Registering { registrar, query, reference } = self.registering.as_mut()?;
+    /// The `top_k` entries nearest in descriptor distance registered against `image`, into
+    /// `registered` (nothing when registration is off or the query does not prepare).
+    fn register_top_k(&mut self, image: &BevImage) {
+        let Some(Registering { registrar, query, reference }) = self.registering.as_mut() else { return };
         smallest(self.scratch.distances(), self.pose.top_k, &mut self.candidates);
-        registrar.prepare(image, query).ok()?;
+        if registrar.prepare(image, query).is_err() {
+            return;
+        }
         let window = SearchWindow::wide(self.pose.window_m);
-        let mut best: Option<(usize, Registration)> = None;
         for &(_, entry) in &self.candidates {
-            if self.map.entries()[entry].yaw.is_none() {
-                continue;
-            }
+            let e = &self.map.entries()[entry];
+            let Some(yaw) = e.yaw else { continue };
             if self.map.images().decode_into(entry, &mut self.entry_stream, &mut self.entry_image).is_err() {
                 continue;
             }
             if registrar.prepare(&self.entry_image, reference).is_err() {
                 continue;
             }
-            let Ok(reg) = registrar.register(query, reference, &window) else { continue };
-            // The map covers the reference radius around each entry: a scan registered further out
-            // is at a place the map does not hold.
-            if reg.pose.x.hypot(reg.pose.y) > self.pose.window_m {
-                continue;
-            }
-            if best.as_ref().is_none_or(|(_, b)| reg.score > b.score) {
-                best = Some((entry, reg));
-            }
+            let Ok(registration) = registrar.register(query, reference, &window) else { continue };
+            let pose = Pose2::new(e.x, e.y, yaw).compose(&registration.pose);
+            // The map covers its reference radius around each entry: a pose further from every
+            // entry is at a place the map does not hold.
+            let held = self.map.nearest([pose.x, pose.y]).1 <= self.pose.window_m;
+            self.registered.push(Candidate { entry, registration, pose, held });
         }
-        best
     }
 
     /// The map pose of a scan registered to `entry`: the entry's pose composed with the transform,

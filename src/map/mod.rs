@@ -146,6 +146,12 @@ impl Map {
             .collect()
     }
 
+    /// The entry nearest to `position` (map frame) and its distance (m).
+    pub(crate) fn nearest(&self, position: [f64; 2]) -> (usize, f64) {
+        let n = self.tree.query(&position).nearest_one::<SquaredEuclidean<f64>>().execute();
+        (n.item as usize, n.distance.max(0.0).sqrt())
+    }
+
     /// Squared descriptor distances from `query` (a model descriptor) to every entry, into `out`;
     /// `buffers` hold the query's projection and quantised copy between calls. With a projection,
     /// the distance is that of the projections plus both residuals (`compress`).

@@ -208,8 +208,8 @@ pub enum NoRegistration {
     BadValues,
 }
 
-/// Accept a registration whose score is at least this (KITTI 00 and 06: every true pair and none of the
-/// wrong registrations; docs/register.md).
+/// Accept a registration whose score is at least this (KITTI 00 and 06: every true pair; with the locate
+/// stage's margin over competing hypotheses, none of the wrong registrations; docs/register.md).
 pub(crate) const DEFAULT_ACCEPT_SCORE: f64 = 0.7;
 
 /// Fewer occupied cells than this: nothing to register.
