@@ -413,6 +413,10 @@ pub(crate) struct MapConfig {
     /// reference radius.
     #[serde(default = "default_top_k")]
     pub(crate) register_top_k: usize,
+    /// Threads registering a scan's entries: 2 (the locate stage's thread and a helper, each
+    /// every other entry) or 1.
+    #[serde(default = "default_register_threads")]
+    pub(crate) register_threads: usize,
     /// Lowest registration score (normalised cross-correlation, docs/map.md) accepted as a pose;
     /// below it the fix is the estimator's, without heading.
     #[serde(default = "default_accept_score")]
@@ -435,6 +439,8 @@ impl MapConfig {
     pub(crate) const DEFAULT_ACCEPT_FEATURE_DISTANCE: f64 = 1.0;
     /// Default of `register_top_k` (docs/register.md: 3 candidates cost about 5 ms a scan).
     pub(crate) const DEFAULT_REGISTER_TOP_K: usize = 3;
+    /// Default of `register_threads` (docs/map.md, "City scale": the registration is most of a query).
+    pub(crate) const DEFAULT_REGISTER_THREADS: usize = 2;
     /// Default of `accept_registration_score` (docs/register.md: every wrong registration measured
     /// scored at most 0.57; 99% of true pairs score above 0.70).
     pub(crate) const DEFAULT_ACCEPT_REGISTRATION_SCORE: f64 = crate::register::DEFAULT_ACCEPT_SCORE;
@@ -470,6 +476,9 @@ impl MapConfig {
                 "map.register_top_k must be 0 to 64, map.accept_registration_score within [-1, 1]".into(),
             ));
         }
+        if !(1..=2).contains(&self.register_threads) {
+            return Err(ConfigError::Invalid("map.register_threads must be 1 or 2".into()));
+        }
         if !(0.0..=2.0).contains(&self.accept_registration_margin) {
             return Err(ConfigError::Invalid("map.accept_registration_margin must be in [0, 2]".into()));
         }
@@ -482,6 +491,9 @@ fn default_accept_unregistered() -> f64 {
 }
 fn default_top_k() -> usize {
     MapConfig::DEFAULT_REGISTER_TOP_K
+}
+fn default_register_threads() -> usize {
+    MapConfig::DEFAULT_REGISTER_THREADS
 }
 fn default_accept_score() -> f64 {
     MapConfig::DEFAULT_ACCEPT_REGISTRATION_SCORE
@@ -1245,6 +1257,8 @@ path = "m.map"
             ("map.accept_unregistered_feature_distance=nan".into(), "map.accept_unregistered_feature_distance"),
             ("map.accept_unregistered_feature_distance=1e9".into(), "map.accept_unregistered_feature_distance"),
             ("map.accept_unregistered_feature_distance=-0.5".into(), "map.accept_unregistered_feature_distance"),
+            ("map.register_threads=0".into(), "map.register_threads must be 1 or 2"),
+            ("map.register_threads=3".into(), "map.register_threads must be 1 or 2"),
             ("map.accept_registration_margin=nan".into(), "map.accept_registration_margin must be in [0, 2]"),
             ("map.accept_registration_margin=-0.1".into(), "map.accept_registration_margin must be in [0, 2]"),
             ("track.sweep_s=-0.1".into(), "track.sweep_s is -0.1, must be within [0, 1]"),

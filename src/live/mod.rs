@@ -16,5 +16,6 @@ pub use outputs::{configured_sinks, dronecan_sink};
 pub use pipeline::{pipeline_from, Pipeline, RunError, RunReport};
 pub use reopen::LinkCounts;
 pub use sink::{FixSink, JsonLines};
+pub(crate) use stage::enter;
 pub use stage::{current_stage, Stage};
 pub(crate) use watchdog::{feed_every, Notify, Watchdog};

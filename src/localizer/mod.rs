@@ -280,6 +280,7 @@ impl Setup {
         let pose = PoseParams {
             top_k: settings.register_top_k,
             accept: settings.accept_rule(),
+            threads: settings.register_threads,
             unregistered_feature_distance: settings.accept_unregistered_feature_distance,
             window_m: map.reference_radius_m(),
         };

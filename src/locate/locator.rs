@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use super::accept::{best_held, AcceptRule, Candidate};
 use super::estimate::{locate, retrieve, EstimateParams, NoFix, Scratch};
+use super::helper::Helper;
 use crate::bev::{BevImage, BevParams};
 use crate::fix::{Fix, FixQuality, Match};
 use crate::map::Map;
@@ -20,6 +21,8 @@ pub(crate) struct PoseParams {
     pub(crate) top_k: usize,
     /// Which registration, if any, gives the pose.
     pub(crate) accept: AcceptRule,
+    /// Threads registering a query's entries: 1 or 2 (`map.register_threads`).
+    pub(crate) threads: usize,
     /// With registration on, the estimator's position (no heading) stands in for a failed
     /// registration only when the top-1 feature distance is at most this.
     pub(crate) unregistered_feature_distance: f64,
@@ -58,19 +61,57 @@ pub(crate) struct Locator {
     scratch: Scratch,
     /// None when registration is off.
     registering: Option<Registering>,
-    entry_image: BevImage,
-    /// An entry's image stream read from the map file.
-    entry_stream: Vec<u8>,
     candidates: Vec<(f32, usize)>,
-    /// The last query's registrations, best score first.
+    /// The last query's registrations, in descriptor order.
     registered: Vec<Candidate>,
 }
 
-/// The engine and its two prepared-image buffers.
+/// The engine, its buffers, and the helper thread that takes every other entry.
 struct Registering {
     registrar: Registrar,
     query: Prepared,
+    entry: EntryBuffers,
+    /// None with one thread.
+    helper: Option<Helper>,
+    /// This thread's and the helper's registrations, in their entries' order.
+    own: Vec<Option<Registration>>,
+    theirs: Vec<Option<Registration>>,
+}
+
+/// What registering one entry needs besides the engine and the prepared query.
+pub(crate) struct EntryBuffers {
     reference: Prepared,
+    image: BevImage,
+    /// The entry's image stream read from the map file.
+    stream: Vec<u8>,
+}
+
+impl EntryBuffers {
+    /// Buffers for the entries of `map` and the engine `registrar`.
+    pub(crate) fn new(map: &Map, registrar: &Registrar) -> Self {
+        let side = map.images().side();
+        EntryBuffers {
+            reference: registrar.prepared(),
+            image: BevImage::zeros(side, side),
+            stream: Vec::with_capacity(map.images().max_stream_len()),
+        }
+    }
+}
+
+/// Entry `entry` of `map` registered against the prepared `query` within `window`; None when the
+/// entry has no heading or its image does not decode, prepare or register.
+pub(crate) fn register_entry(
+    map: &Map,
+    registrar: &mut Registrar,
+    query: &Prepared,
+    b: &mut EntryBuffers,
+    entry: usize,
+    window: &SearchWindow,
+) -> Option<Registration> {
+    map.entries()[entry].yaw?;
+    map.images().decode_into(entry, &mut b.stream, &mut b.image).ok()?;
+    registrar.prepare(&b.image, &mut b.reference).ok()?;
+    registrar.register(query, &b.reference, window).ok()
 }
 
 /// Why the locator cannot be built.
@@ -87,7 +128,8 @@ impl Locator {
         pose: PoseParams,
     ) -> Result<Self, LocatorError> {
         let AcceptRule { score, margin } = pose.accept;
-        if !(score.is_finite() && margin.is_finite() && pose.window_m.is_finite() && pose.window_m > 0.0) {
+        let usable = score.is_finite() && margin.is_finite() && pose.window_m.is_finite() && pose.window_m > 0.0;
+        if !usable || !(1..=2).contains(&pose.threads) {
             return Err(LocatorError(format!("unusable settings {pose:?}")));
         }
         let side = map.images().side();
@@ -100,21 +142,31 @@ impl Locator {
         }
         let registering = if pose.top_k > 0 {
             let config = RegisterConfig { max_translation_m: pose.window_m, ..RegisterConfig::default() };
-            let registrar = Registrar::new(geometry, config).map_err(|e| LocatorError(e.to_string()))?;
-            let (query, reference) = (registrar.prepared(), registrar.prepared());
-            Some(Registering { registrar, query, reference })
+            let engine = || Registrar::new(geometry, config).map_err(|e| LocatorError(e.to_string()));
+            let registrar = engine()?;
+            let helper = if pose.threads > 1 && pose.top_k > 1 {
+                let capacity = pose.top_k / 2;
+                Some(Helper::start(map.clone(), engine()?, capacity).map_err(|e| LocatorError(e.to_string()))?)
+            } else {
+                None
+            };
+            Some(Registering {
+                query: registrar.prepared(),
+                entry: EntryBuffers::new(&map, &registrar),
+                registrar,
+                helper,
+                own: Vec::with_capacity(pose.top_k),
+                theirs: Vec::with_capacity(pose.top_k),
+            })
         } else {
             None
         };
-        let longest_stream = map.images().max_stream_len();
         Ok(Locator {
             scratch: Scratch::for_map(&map),
             map,
             params,
             pose,
             registering,
-            entry_image: BevImage::zeros(side, side),
-            entry_stream: Vec::with_capacity(longest_stream),
             candidates: Vec::with_capacity(pose.top_k),
             registered: Vec::with_capacity(pose.top_k),
         })
@@ -185,25 +237,33 @@ impl Locator {
     }
 
     /// The `top_k` entries nearest in descriptor distance registered against `image`, into
-    /// `registered` (nothing when registration is off or the query does not prepare).
+    /// `registered` (nothing when registration is off): with the helper, it takes the 2nd, 4th, ...
+    /// entries while this thread registers the others.
     fn register_top_k(&mut self, image: &BevImage) {
-        let Some(Registering { registrar, query, reference }) = self.registering.as_mut() else { return };
+        let Some(r) = self.registering.as_mut() else { return };
         smallest(self.scratch.distances(), self.pose.top_k, &mut self.candidates);
-        if registrar.prepare(image, query).is_err() {
-            return;
-        }
         let window = SearchWindow::wide(self.pose.window_m);
-        for &(_, entry) in &self.candidates {
+        if let Some(helper) = &r.helper {
+            helper.begin(image, self.candidates.iter().skip(1).step_by(2).map(|c| c.1), window);
+        }
+        let step = if r.helper.is_some() { 2 } else { 1 };
+        let prepared = r.registrar.prepare(image, &mut r.query).is_ok();
+        r.own.clear();
+        for &(_, entry) in self.candidates.iter().step_by(step) {
+            let registered =
+                prepared.then(|| register_entry(&self.map, &mut r.registrar, &r.query, &mut r.entry, entry, &window));
+            r.own.push(registered.flatten());
+        }
+        r.theirs.clear();
+        if let Some(helper) = &r.helper {
+            helper.finish(&mut r.theirs);
+        }
+        for (i, &(_, entry)) in self.candidates.iter().enumerate() {
+            let mine = step == 1 || i % 2 == 0;
+            let result = if mine { r.own.get(i / step) } else { r.theirs.get(i / 2) };
+            let Some(&Some(registration)) = result else { continue };
             let e = &self.map.entries()[entry];
-            let Some(yaw) = e.yaw else { continue };
-            if self.map.images().decode_into(entry, &mut self.entry_stream, &mut self.entry_image).is_err() {
-                continue;
-            }
-            if registrar.prepare(&self.entry_image, reference).is_err() {
-                continue;
-            }
-            let Ok(registration) = registrar.register(query, reference, &window) else { continue };
-            let pose = Pose2::new(e.x, e.y, yaw).compose(&registration.pose);
+            let pose = Pose2::new(e.x, e.y, e.yaw.unwrap_or(0.0)).compose(&registration.pose);
             // The map covers its reference radius around each entry: a pose further from every
             // entry is at a place the map does not hold.
             let held = self.map.nearest([pose.x, pose.y]).1 <= self.pose.window_m;
@@ -265,7 +325,35 @@ fn smallest(distances: &[f32], k: usize, out: &mut Vec<(f32, usize)>) {
 
 #[cfg(test)]
 mod tests {
-    use super::smallest;
+    use super::*;
+    use crate::map::synthetic::{make, queries, Spec};
+
+    /// The helper thread takes every other entry; the registrations, their order and the fixes are
+    /// those of one thread.
+    #[test]
+    fn two_threads_register_as_one() {
+        let body = make(&Spec { entries: 300, dims: Some(32), like: None }).unwrap();
+        let map = Arc::new(Map::from_body(body, 0, "synthetic").unwrap());
+        let projection = map.header().projection.clone().unwrap();
+        let locator = |threads| {
+            let accept = AcceptRule { score: 0.7, margin: 0.05 };
+            let pose = PoseParams { top_k: 5, accept, threads, unregistered_feature_distance: 0.8, window_m: 5.0 };
+            Locator::new(map.clone(), &projection, EstimateParams::for_map(&map), pose).unwrap()
+        };
+        let (mut one, mut two) = (locator(1), locator(2));
+        assert!(one.registering.as_ref().unwrap().helper.is_none());
+        assert!(two.registering.as_ref().unwrap().helper.is_some());
+        let mut times = LocateTimes::default();
+        let mut registered = 0;
+        for q in queries(&map, 0, 6).unwrap() {
+            let a = one.locate_all(&q.image, q.descriptor.values(), &mut times);
+            let b = two.locate_all(&q.image, q.descriptor.values(), &mut times);
+            assert_eq!(one.registrations(), two.registrations());
+            assert_eq!(a.fix, b.fix);
+            registered += one.registrations().len();
+        }
+        assert!(registered >= 12, "only {registered} registrations of 30");
+    }
 
     #[test]
     fn smallest_keeps_the_k_best_in_order() {

@@ -3,6 +3,7 @@
 
 mod accept;
 mod estimate;
+mod helper;
 mod locator;
 mod trilaterate;
 
