@@ -1,7 +1,7 @@
 //! The locate stage in full: retrieval, the paper's estimator, and verification by registration of
 //! the top-k entries' BEV images with the scan's (re-ranking by registration score). A registration
-//! at or above the acceptance score gives a pose (position and heading); otherwise the estimator's
-//! position is the fix, without heading, with the best score recorded in it.
+//! the acceptance rule takes (src/locate/accept.rs) gives a pose (position and heading); otherwise
+//! the estimator's position is the fix, without heading, with the best score recorded in it.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -209,7 +209,8 @@ impl Locator {
         let estimated = locate(&self.map, top, top_d, &self.params, &mut self.scratch);
         times.estimate = t.elapsed();
         // With registration on, the registration rule alone decides on a pose, whatever the
-        // feature distance (docs/register.md, "Acceptance"); the estimator keeps its gates.
+        // feature distance (docs/register.md, "The locate stage's acceptance rule"); the
+        // estimator keeps its gates.
         if self.registering.is_none() && estimated.as_ref().is_err_and(|e| matches!(e, NoFix::NotRecognised(_))) {
             return Located { fix: estimated.clone(), estimated, registration: None };
         }

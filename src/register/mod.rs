@@ -22,7 +22,8 @@
 //! **Score.** Normalised cross-correlation of the blurred query and the blurred reference resampled at the
 //! pose, over the query cells whose transform lands in the reference's data area (both areas shrunk by the
 //! blur's reach, 3 sigma; zeros included), in [-1, 1]; on KITTI true pairs score above 0.7 and wrong
-//! registrations below 0.6 ([`DEFAULT_ACCEPT_SCORE`]). **Covariance** of (x, y, yaw): the inverse
+//! registrations of look-alike places up to 0.67 ([`DEFAULT_ACCEPT_SCORE`]; slips along a street reach
+//! 0.83 against a sparse map, which the locate stage's margin refuses). **Covariance** of (x, y, yaw): the inverse
 //! Gauss-Newton Hessian at the optimum times the residual variance (per signal cell, times the cells a
 //! blurred residual is correlated over, times [`RegisterConfig::covariance_scale`]); directions the images do
 //! not constrain (a straight corridor's axis) get a large variance (capped at 1e4 m^2); a floor of (2 cm)^2
