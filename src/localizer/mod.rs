@@ -279,7 +279,8 @@ impl Setup {
         };
         let pose = PoseParams {
             top_k: settings.register_top_k,
-            accept_score: settings.accept_registration_score,
+            accept: settings.accept_rule(),
+            threads: settings.register_threads,
             unregistered_feature_distance: settings.accept_unregistered_feature_distance,
             window_m: map.reference_radius_m(),
         };
