@@ -114,8 +114,10 @@ const REFINE_ITERATIONS: usize = 30;
 const RETRY_ITERATIONS: usize = 12;
 const RETRY_STRIDE: usize = 4;
 
-/// Stop iterating when the update is below this (m and rad).
-const CONVERGENCE: f64 = 1e-4;
+/// Stop iterating when the update is below this (m and rad). KISS-ICP stops at 1e-4; 1e-3 drifted
+/// the same or less on the simulated drives (VLP-16 / VLP-32C / HDL-32E 0.226 / 0.126 / 0.146 %
+/// against 0.227 / 0.127 / 0.167 %) in 20-30 % less time a scan.
+const CONVERGENCE: f64 = 1e-3;
 
 /// The point odometry's state and scratch (all made at construction).
 pub(crate) struct PointOdometry {
