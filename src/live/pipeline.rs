@@ -440,12 +440,20 @@ fn bev_stage(
         };
         let next = match item {
             Item::Work(job) => {
-                let projected = bev.project(job.payload.points()).is_ok();
-                let reason = (!projected).then(|| NoFixReason::TooFewPoints(job.payload.len()));
+                let points = job.payload.points();
+                let reason = bev.usable(points.len()).err();
+                // Tracked on its points, a scan needs its image only when it goes to the global path.
+                let on_points = track.as_ref().is_some_and(|t| t.track.point_stats().is_some());
+                if reason.is_none() && !on_points {
+                    let _ = bev.project(points);
+                }
                 let mut due = true;
                 if let (None, Some(t)) = (&reason, track.as_mut()) {
-                    let input = TrackInput { image: bev.image(), points: Some(job.payload.points()) };
+                    let input = TrackInput { image: bev.image(), points: Some(points) };
                     due = t.track(job.scan, job.time, job.done_at, job.wall_us, input);
+                }
+                if reason.is_none() && on_points && due {
+                    let _ = bev.project(points);
                 }
                 clouds.push(job.payload);
                 if let Some(reason) = reason {

@@ -26,11 +26,17 @@ impl BevStage {
 
     /// Project `points`; the image stays in the stage ([`BevStage::image`]).
     pub(crate) fn project(&mut self, points: &[Point]) -> Result<&BevImage, NoFixReason> {
-        if points.len() < self.min_points {
-            return Err(NoFixReason::TooFewPoints(points.len()));
-        }
+        self.usable(points.len())?;
         self.projector.project(points);
         Ok(self.projector.image())
+    }
+
+    /// Whether a scan of `points` points is projected at all (else: too few points).
+    pub(crate) fn usable(&self, points: usize) -> Result<(), NoFixReason> {
+        if points < self.min_points {
+            return Err(NoFixReason::TooFewPoints(points));
+        }
+        Ok(())
     }
 
     /// The last projected image.
