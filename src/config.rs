@@ -614,6 +614,8 @@ pub struct TrackConfig {
     pub(crate) point_min_range_m: f64,
     /// Voxels the local map holds at most (fixed at start; about 250 bytes each in use).
     pub(crate) point_map_voxels: usize,
+    /// Threads a point registration runs on, 1 or 2 (docs/track.md, "Point odometry").
+    pub(crate) point_threads: usize,
     /// While fixes tracked on points come, a global query at most every this many seconds (0: at
     /// every free moment); before the first fix, after a loss and when tracking on images, at
     /// every free moment (docs/track.md, "Duty cycle").
@@ -657,6 +659,7 @@ impl Default for TrackConfig {
             point_max_range_m: p.max_range_m,
             point_min_range_m: p.min_range_m,
             point_map_voxels: p.map_voxels,
+            point_threads: p.threads,
             global_interval_s: Self::DEFAULT_GLOBAL_INTERVAL_S,
         }
     }
@@ -710,6 +713,7 @@ impl TrackConfig {
             max_range_m: self.point_max_range_m,
             min_range_m: self.point_min_range_m,
             map_voxels: self.point_map_voxels,
+            threads: self.point_threads,
             ..crate::track::PointParams::default()
         })
     }
@@ -779,6 +783,9 @@ impl TrackConfig {
         }
         if !(1_000..=4_000_000).contains(&t.point_map_voxels) {
             return Err(ConfigError::Invalid("track.point_map_voxels must be 1000 to 4000000".into()));
+        }
+        if !(1..=2).contains(&t.point_threads) {
+            return Err(ConfigError::Invalid("track.point_threads must be 1 or 2".into()));
         }
         Ok(())
     }
@@ -1259,6 +1266,8 @@ path = "m.map"
             ("map.accept_unregistered_feature_distance=-0.5".into(), "map.accept_unregistered_feature_distance"),
             ("map.register_threads=0".into(), "map.register_threads must be 1 or 2"),
             ("map.register_threads=3".into(), "map.register_threads must be 1 or 2"),
+            ("track.point_threads=0".into(), "track.point_threads must be 1 or 2"),
+            ("track.point_threads=3".into(), "track.point_threads must be 1 or 2"),
             ("map.accept_registration_margin=nan".into(), "map.accept_registration_margin must be in [0, 2]"),
             ("map.accept_registration_margin=-0.1".into(), "map.accept_registration_margin must be in [0, 2]"),
             ("track.sweep_s=-0.1".into(), "track.sweep_s is -0.1, must be within [0, 1]"),

@@ -3,6 +3,7 @@
 
 use nalgebra::{Isometry3, Matrix3x6, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 
+use super::helper::Helper;
 use super::voxel::VoxelMap;
 
 /// The settings of one alignment.
@@ -46,34 +47,33 @@ pub(crate) enum IcpFailure {
 /// Fewest correspondences an alignment may rest on.
 pub(crate) const MIN_CORRESPONDENCES: usize = 30;
 
-/// Align `source` (sensor frame) to `map`, starting from `guess`.
+/// Align `source` (sensor frame) to `map`, starting from `guess`; with `helper`, the second half
+/// of each iteration's correspondence search runs on its thread (the same sums, in another order).
 pub(crate) fn align(
     source: &[Point3<f32>],
     map: &VoxelMap,
     guess: Isometry3<f64>,
     settings: &IcpSettings,
+    helper: Option<&Helper>,
 ) -> Result<Aligned, IcpFailure> {
+    let (mine, theirs) = match helper {
+        Some(h) if source.len() >= Helper::MIN_POINTS && source.len() - source.len() / 2 <= h.capacity() => {
+            source.split_at(source.len() / 2)
+        }
+        _ => (source, &source[source.len()..]),
+    };
+    let helper = helper.filter(|_| !theirs.is_empty());
+    if let Some(h) = helper {
+        h.load(theirs);
+    }
     let mut pose = guess;
-    let k = settings.kernel_m;
     for iteration in 1..=settings.max_iterations.max(1) {
-        let mut system = System::default();
-        for p in source {
-            let q = pose * p.cast::<f64>();
-            let Some((m, _)) = map.nearest(&q, settings.max_distance_m) else { continue };
-            let r = q.coords - Vector3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]));
-            let r2 = r.norm_squared();
-            let w = k * k / ((k + r2) * (k + r2));
-            let s = q.coords;
-            #[rustfmt::skip]
-            let j = Matrix3x6::new(
-                1.0, 0.0, 0.0, 0.0, s.z, -s.y,
-                0.0, 1.0, 0.0, -s.z, 0.0, s.x,
-                0.0, 0.0, 1.0, s.y, -s.x, 0.0,
-            );
-            system.jtj += j.transpose() * j * w;
-            system.jtr += j.transpose() * r * w;
-            system.weighted_r2 += w * r2;
-            system.count += 1;
+        if let Some(h) = helper {
+            h.begin(&pose, settings);
+        }
+        let mut system = System::of(mine, map, &pose, settings);
+        if let Some(h) = helper {
+            system.add(&h.finish().unwrap_or_else(|| System::of(theirs, map, &pose, settings)));
         }
         if system.count < MIN_CORRESPONDENCES {
             return Err(IcpFailure::TooFewCorrespondences(system.count));
@@ -98,14 +98,49 @@ pub(crate) fn align(
 
 /// The normal equations of one iteration.
 #[derive(Debug, Clone, Copy, Default)]
-struct System {
+pub(crate) struct System {
     jtj: Matrix6<f64>,
-    jtr: Vector6<f64>,
+    pub(super) jtr: Vector6<f64>,
     weighted_r2: f64,
-    count: usize,
+    /// Points with a partner.
+    pub(super) count: usize,
 }
 
 impl System {
+    /// The sums of `points` at `pose`: each point's nearest map point within the correspondence
+    /// distance as its partner, weighted by the Geman-McClure kernel.
+    pub(crate) fn of(points: &[Point3<f32>], map: &VoxelMap, pose: &Isometry3<f64>, settings: &IcpSettings) -> Self {
+        let mut system = System::default();
+        let k = settings.kernel_m;
+        for p in points {
+            let q = pose * p.cast::<f64>();
+            let Some((m, _)) = map.nearest(&q, settings.max_distance_m) else { continue };
+            let r = q.coords - Vector3::new(f64::from(m[0]), f64::from(m[1]), f64::from(m[2]));
+            let r2 = r.norm_squared();
+            let w = k * k / ((k + r2) * (k + r2));
+            let s = q.coords;
+            #[rustfmt::skip]
+            let j = Matrix3x6::new(
+                1.0, 0.0, 0.0, 0.0, s.z, -s.y,
+                0.0, 1.0, 0.0, -s.z, 0.0, s.x,
+                0.0, 0.0, 1.0, s.y, -s.x, 0.0,
+            );
+            system.jtj += j.transpose() * j * w;
+            system.jtr += j.transpose() * r * w;
+            system.weighted_r2 += w * r2;
+            system.count += 1;
+        }
+        system
+    }
+
+    /// Add the sums of another part of the points.
+    fn add(&mut self, other: &System) {
+        self.jtj += other.jtj;
+        self.jtr += other.jtr;
+        self.weighted_r2 += other.weighted_r2;
+        self.count += other.count;
+    }
+
     /// The Gauss-Newton step, or `None` when the information is singular.
     fn solve(&self) -> Option<Vector6<f64>> {
         let chol = self.jtj.cholesky()?;
@@ -154,7 +189,7 @@ mod tests {
         let scan: Vec<Point3<f32>> =
             pts.iter().step_by(7).map(|p| (truth.inverse() * p.cast::<f64>()).cast()).collect();
         let settings = IcpSettings { max_distance_m: 1.5, kernel_m: 0.5, max_iterations: 100, convergence: 1e-5 };
-        let aligned = align(&scan, &map, Isometry3::identity(), &settings).expect("aligned");
+        let aligned = align(&scan, &map, Isometry3::identity(), &settings, None).expect("aligned");
         let error = aligned.pose.inverse() * truth;
         assert!(error.translation.vector.norm() < 0.02, "{error:?}");
         assert!(error.rotation.angle() < 0.2f64.to_radians(), "{error:?}");
@@ -166,7 +201,7 @@ mod tests {
     fn an_empty_map_gives_no_pose() {
         let map = VoxelMap::new(0.5, 100.0, 16);
         let settings = IcpSettings { max_distance_m: 1.5, kernel_m: 0.5, max_iterations: 10, convergence: 1e-5 };
-        let r = align(&room(), &map, Isometry3::identity(), &settings);
+        let r = align(&room(), &map, Isometry3::identity(), &settings, None);
         assert_eq!(r, Err(IcpFailure::TooFewCorrespondences(0)));
     }
 }

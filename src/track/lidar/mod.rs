@@ -10,9 +10,12 @@
 //! It gives the same [`Odom`] as the image odometry, with the same segment contract: a scan that
 //! cannot be registered, or a gap in time, starts a new segment.
 
+mod helper;
 pub(crate) mod icp;
 mod threshold;
 pub(crate) mod voxel;
+
+use std::sync::{Arc, RwLock};
 
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
@@ -20,6 +23,7 @@ use super::odometry::{Odom, TrackLost};
 use crate::register::{Pose2, Sweep};
 use crate::scan::ground::{GroundEstimator, GroundPlane};
 use crate::scan::Point;
+use helper::{read, Helper};
 use icp::{align, IcpFailure, IcpSettings, MIN_CORRESPONDENCES};
 use threshold::AdaptiveThreshold;
 use voxel::{Downsampler, VoxelMap};
@@ -48,6 +52,8 @@ pub struct PointParams {
     /// map is taken as failed (the track breaks) rather than believed: converged into the wrong
     /// place, as in a turn faster than the prediction can follow.
     pub(crate) min_inlier_fraction: f64,
+    /// Threads a registration runs on, 1 or 2 (a second searches half of the partners).
+    pub(crate) threads: usize,
 }
 
 impl Default for PointParams {
@@ -63,6 +69,7 @@ impl Default for PointParams {
             min_motion_m: 0.1,
             max_iterations: 60,
             min_inlier_fraction: 0.6,
+            threads: 2,
         }
     }
 }
@@ -80,6 +87,7 @@ impl PointParams {
             && p.map_voxels > 0
             && p.max_iterations > 0
             && (0.0..=1.0).contains(&p.min_inlier_fraction)
+            && (1..=2).contains(&p.threads)
     }
 }
 
@@ -124,7 +132,10 @@ pub(crate) struct PointOdometry {
     params: PointParams,
     sweep: Sweep,
     max_gap_s: f64,
-    map: VoxelMap,
+    /// The local map, shared with the helper thread for reading (written between registrations).
+    map: Arc<RwLock<VoxelMap>>,
+    /// The second thread of a registration (`threads` 2).
+    helper: Option<Helper>,
     /// The scan's points with their time after mid-sweep (s), downsampled for the map.
     frame: Vec<(Point3<f32>, f32)>,
     /// The velocity the frame's points are deskewed with now.
@@ -159,16 +170,23 @@ struct Last {
 
 impl PointOdometry {
     /// Odometry for scans of at most `max_points` points, their sweep (for points without their
-    /// own time) and the longest gap that continues a segment.
+    /// own time) and the longest gap that continues a segment. `None`: unusable settings, or the
+    /// second thread could not start.
     pub(crate) fn new(params: PointParams, sweep: Sweep, max_gap_s: f64, max_points: usize) -> Option<Self> {
         if !(params.is_usable() && sweep.is_usable() && max_gap_s.is_finite() && max_gap_s > 0.0) {
             return None;
         }
+        let map = Arc::new(RwLock::new(VoxelMap::new(params.voxel_m, params.max_range_m, params.map_voxels)));
+        let helper = match params.threads {
+            2 => Some(Helper::start(map.clone(), max_points / 2 + 1).ok()?),
+            _ => None,
+        };
         Some(PointOdometry {
             params,
             sweep,
             max_gap_s,
-            map: VoxelMap::new(params.voxel_m, params.max_range_m, params.map_voxels),
+            map,
+            helper,
             frame: Vec::with_capacity(max_points),
             deskewed: (Vector3::zeros(), Vector3::zeros()),
             source_points: Vec::with_capacity(max_points),
@@ -191,8 +209,8 @@ impl PointOdometry {
     pub(crate) fn stats(&self) -> PointStats {
         PointStats {
             ground: self.ground_plane,
-            map_voxels: self.map.len(),
-            map_refused: self.map.refused,
+            map_voxels: read(&self.map).len(),
+            map_refused: read(&self.map).refused,
             iterations: self.work as f64 / self.source_points.len().max(1) as f64,
         }
     }
@@ -292,13 +310,19 @@ impl PointOdometry {
             convergence: CONVERGENCE,
         };
         let n = self.source_points.len();
-        let mut aligned = align(&self.source_points, &self.map, guess, &settings(limit))?;
+        let mut aligned = align(&self.source_points, &read(&self.map), guess, &settings(limit), self.helper.as_ref())?;
         self.work = aligned.iterations * n;
         if self.share(&aligned) >= RETRY_BELOW && aligned.iterations < limit {
             return Ok(aligned);
         }
         self.deskew(self.motion_to(&aligned.pose, dt));
-        if let Ok(a) = align(&self.source_points, &self.map, aligned.pose, &settings(REFINE_ITERATIONS)) {
+        if let Ok(a) = align(
+            &self.source_points,
+            &read(&self.map),
+            aligned.pose,
+            &settings(REFINE_ITERATIONS),
+            self.helper.as_ref(),
+        ) {
             self.work += a.iterations * n;
             aligned = a;
         }
@@ -321,7 +345,9 @@ impl PointOdometry {
         let mut best: Option<icp::Aligned> = None;
         for (_, yaw) in candidates {
             let turned = guess * motion(Vector3::zeros(), Vector3::z() * yaw.to_radians());
-            if let Ok(a) = align(&self.sparse, &self.map, turned, &settings(RETRY_ITERATIONS)) {
+            if let Ok(a) =
+                align(&self.sparse, &read(&self.map), turned, &settings(RETRY_ITERATIONS), self.helper.as_ref())
+            {
                 self.work += a.iterations * self.sparse.len();
                 let share = a.inliers as f64 / self.sparse.len().max(1) as f64;
                 if share > self.share(&aligned) && best.is_none_or(|b| a.inliers > b.inliers) {
@@ -331,7 +357,9 @@ impl PointOdometry {
         }
         if let Some(b) = best {
             self.deskew(self.motion_to(&b.pose, dt));
-            if let Ok(a) = align(&self.source_points, &self.map, b.pose, &settings(REFINE_ITERATIONS)) {
+            if let Ok(a) =
+                align(&self.source_points, &read(&self.map), b.pose, &settings(REFINE_ITERATIONS), self.helper.as_ref())
+            {
                 self.work += a.iterations * n;
                 if self.share(&a) > self.share(&aligned) {
                     return Ok(a);
@@ -344,7 +372,8 @@ impl PointOdometry {
 
     /// How many of the sparse points lie within `distance_m` of a map point at `pose`.
     fn near(&self, pose: &Isometry3<f64>, distance_m: f64) -> usize {
-        self.sparse.iter().filter(|p| self.map.nearest(&(pose * p.cast::<f64>()), distance_m).is_some()).count()
+        let map = read(&self.map);
+        self.sparse.iter().filter(|p| map.nearest(&(pose * p.cast::<f64>()), distance_m).is_some()).count()
     }
 
     /// The share of the registered points that found a partner.
@@ -376,7 +405,7 @@ impl PointOdometry {
     }
 
     fn update_map(&mut self) {
-        self.map.update(self.frame.iter().map(|(p, _)| *p), &self.pose);
+        write(&self.map).update(self.frame.iter().map(|(p, _)| *p), &self.pose);
     }
 
     /// The last pose in the segment's planar odom frame.
@@ -400,7 +429,7 @@ impl PointOdometry {
         self.origin = Pose2::default();
         let origin = self.planar();
         self.origin = origin;
-        self.map.clear();
+        write(&self.map).clear();
         self.update_map();
         let odom = Odom {
             segment: self.segment,
@@ -414,6 +443,11 @@ impl PointOdometry {
         self.last = Some(Last { time_s, odom });
         odom
     }
+}
+
+/// The map for writing, also after a panic elsewhere.
+fn write(map: &RwLock<VoxelMap>) -> std::sync::RwLockWriteGuard<'_, VoxelMap> {
+    map.write().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The rigid motion of a translation `t` and a rotation vector `w`.

@@ -138,3 +138,25 @@ fn the_turn_with_every_other_scan_dropped_keeps_its_heading() {
     }
     assert!(breaks <= 2, "{breaks} breaks");
 }
+
+/// The second thread changes where the sums are made, not what they are: the same drive tracked
+/// on one thread and on two gives the same poses (to the summation order's rounding).
+#[test]
+fn two_threads_track_a_drive_as_one() {
+    let (scans, _) = drive(SensorModel::Vlp32c, 3, 20);
+    let max_points = scans.iter().map(|s| s.0.len()).max().unwrap();
+    let mut one =
+        PointOdometry::new(PointParams { threads: 1, ..PointParams::default() }, Sweep::kitti(), 0.5, max_points)
+            .unwrap();
+    let mut two = PointOdometry::new(PointParams::default(), Sweep::kitti(), 0.5, max_points).unwrap();
+    assert!(one.helper.is_none() && two.helper.is_some());
+    for (k, (cloud, time_s)) in scans.iter().enumerate() {
+        let a = one.track(cloud.points(), true, *time_s).expect("usable scan");
+        let b = two.track(cloud.points(), true, *time_s).expect("usable scan");
+        let registered = two.source_points.len();
+        assert!(k == 0 || registered >= Helper::MIN_POINTS, "scan {k}: {registered} points, on one thread");
+        assert_eq!((a.segment, b.segment), (0, 0));
+        let d = a.pose.inverse().compose(&b.pose);
+        assert!(d.x.hypot(d.y) < 1e-6 && d.yaw.abs() < 1e-8, "{:?} vs {:?}", a.pose, b.pose);
+    }
+}
