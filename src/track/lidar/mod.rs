@@ -170,15 +170,17 @@ struct Last {
 
 impl PointOdometry {
     /// Odometry for scans of at most `max_points` points, their sweep (for points without their
-    /// own time) and the longest gap that continues a segment. `None`: unusable settings, or the
-    /// second thread could not start.
+    /// own time) and the longest gap that continues a segment; `None` for unusable settings. If
+    /// the second thread cannot start, registrations run on one.
     pub(crate) fn new(params: PointParams, sweep: Sweep, max_gap_s: f64, max_points: usize) -> Option<Self> {
         if !(params.is_usable() && sweep.is_usable() && max_gap_s.is_finite() && max_gap_s > 0.0) {
             return None;
         }
         let map = Arc::new(RwLock::new(VoxelMap::new(params.voxel_m, params.max_range_m, params.map_voxels)));
         let helper = match params.threads {
-            2 => Some(Helper::start(map.clone(), max_points / 2 + 1).ok()?),
+            2 => Helper::start(map.clone(), max_points / 2 + 1)
+                .map_err(|e| log::warn!("point odometry on one thread: its second did not start ({e})"))
+                .ok(),
             _ => None,
         };
         Some(PointOdometry {
