@@ -2,6 +2,7 @@
 //! ([`loops`]), optimised with a robust loss on the loops ([`solve`]), so that one wrong loop does not
 //! bend the map. docs/map.md, "Maps without poses".
 
+pub(crate) mod gnss_log;
 pub(crate) mod loops;
 pub(crate) mod solve;
 
