@@ -1,12 +1,13 @@
-//! A map from the robot's own drive: an SE(2) pose graph of odometry and verified loop closures
-//! ([`loops`]), optimised with a robust loss on the loops ([`solve`]), so that one wrong loop does not
-//! bend the map. docs/map.md, "Maps without poses".
+//! A map from the robot's own drive: an SE(2) pose graph of odometry, verified loop closures
+//! ([`loops`]) and optionally GNSS positions ([`gnss_log`], [`anchor`]), optimised with a robust loss
+//! on the loops and the positions ([`solve`]), so that one wrong loop or GNSS sample does not bend
+//! the map. docs/map.md, "Maps without poses".
 
 pub(crate) mod gnss_log;
 pub(crate) mod loops;
 pub(crate) mod solve;
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix2, Matrix3};
 
 use crate::register::Pose2;
 
@@ -31,12 +32,25 @@ pub(crate) struct Edge {
     pub(crate) kind: EdgeKind,
 }
 
-/// The poses of a drive (one node a scan) and the edges between them. Every node k > 0 has an
-/// odometry edge from k - 1 (the chain the solver is preconditioned with).
+/// A measured position (GNSS, under the robust loss): the point at `lever` in `node`'s frame (the
+/// antenna) is at `position` in the graph's frame, with the information (inverse covariance) of x
+/// and y.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Prior {
+    pub(crate) node: usize,
+    pub(crate) position: [f64; 2],
+    pub(crate) lever: [f64; 2],
+    pub(crate) information: Matrix2<f64>,
+}
+
+/// The poses of a drive (one node a scan), the edges between them and the positions measured of
+/// them. Every node k > 0 has an odometry edge from k - 1 (the chain the solver is preconditioned
+/// with). Without priors node 0 is held where it is; with them they place the graph.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct PoseGraph {
     pub(crate) poses: Vec<Pose2>,
     pub(crate) edges: Vec<Edge>,
+    pub(crate) priors: Vec<Prior>,
 }
 
 /// Information of independent x, y and yaw standard deviations (m, m, rad).
@@ -58,6 +72,6 @@ impl PoseGraph {
                 kind: EdgeKind::Odometry,
             })
             .collect();
-        PoseGraph { poses, edges }
+        PoseGraph { poses, edges, priors: Vec::new() }
     }
 }

@@ -1,26 +1,30 @@
-//! Sparse Levenberg-Marquardt on an SE(2) pose graph, with a graduated Cauchy loss on the loop edges.
+//! Sparse Levenberg-Marquardt on an SE(2) pose graph, with a graduated Cauchy loss on the loop edges
+//! and the position priors.
 //!
 //! - **Error** of an edge i -> j measuring Z: `e = (Z^-1 (X_i^-1 X_j))` as (x, y, yaw), cost
-//!   `s = e^T Omega e`. Odometry edges cost `s`; loop edges `c^2 ln(1 + s / c^2)` (Cauchy), solved by
-//!   reweighting (weight `1 / (1 + s / c^2)` at the linearisation point).
-//! - **Graduated**: c starts where every loop's initial cost is inside it (the least-squares solution)
-//!   and halves each stage down to `cauchy_c`, so that the loops that agree pull the map together
-//!   first and the one that does not loses its weight as c falls (graduated non-convexity).
+//!   `s = e^T Omega e`; of a prior measuring z at lever l of node i: `e = t_i + R_i l - z`. Odometry
+//!   edges cost `s`; loop edges and priors `c^2 ln(1 + s / c^2)` (Cauchy), solved by reweighting
+//!   (weight `1 / (1 + s / c^2)` at the linearisation point).
+//! - **Graduated**: c starts where every robust term's initial cost is inside it (the least-squares
+//!   solution) and halves each stage down to `cauchy_c`, so that the loops and positions that agree
+//!   pull the map together first and the one that does not loses its weight as c falls (graduated
+//!   non-convexity).
+//! - **Gauge**: without priors node 0 is held where it is; with them they place the graph.
 //! - **Linear step**: the normal equations of all nodes (3 unknowns each, node 0 held), solved by
 //!   conjugate gradients preconditioned with the exact block-tridiagonal solve of the odometry chain
 //!   plus every node's own block. The chain holds most of the information, so a few loops leave few
 //!   distinct eigenvalues and CG needs few iterations; nothing is ever dense.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix2x3, Matrix3, Vector2, Vector3};
 
-use super::{EdgeKind, PoseGraph};
+use super::{EdgeKind, PoseGraph, Prior};
 use crate::register::{wrap_angle, Pose2};
 
 /// Settings of [`optimise`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct SolveParams {
-    /// Final Cauchy scale of the loop edges (in units of their standard deviation); `None`: plain
-    /// least squares on every edge.
+    /// Final Cauchy scale of the loop edges and the priors (in units of their standard deviation);
+    /// `None`: plain least squares on every term.
     pub(crate) cauchy_c: Option<f64>,
     /// Levenberg-Marquardt iterations per stage of c.
     pub(crate) iterations: usize,
@@ -32,7 +36,7 @@ impl Default for SolveParams {
     }
 }
 
-/// Default final Cauchy scale: a loop 3 standard deviations off keeps half its weight.
+/// Default final Cauchy scale: a loop or prior 3 standard deviations off keeps half its weight.
 pub(crate) const DEFAULT_CAUCHY_C: f64 = 3.0;
 
 /// What [`optimise`] did.
@@ -47,6 +51,9 @@ pub(crate) struct Solved {
     /// Per edge, in the graph's order: its final cost `s` and robust weight (1 for odometry).
     pub(crate) edge_cost: Vec<f64>,
     pub(crate) edge_weight: Vec<f64>,
+    /// Per prior, in the graph's order: its final cost and robust weight.
+    pub(crate) prior_cost: Vec<f64>,
+    pub(crate) prior_weight: Vec<f64>,
 }
 
 /// Why the graph cannot be solved.
@@ -66,13 +73,13 @@ pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<So
     check(graph)?;
     let n = graph.poses.len();
     let final_c2 = params.cauchy_c.map(|c| c * c);
-    let initial: Vec<f64> = graph.edges.iter().map(|e| edge_error(&graph.poses, e).0).collect();
-    let cost_before = total_cost(graph, &initial, final_c2);
-    // The schedule of c^2: from above the largest initial loop cost down to the final one.
+    let initial = Costs::of(graph, &graph.poses);
+    let cost_before = initial.total(graph, final_c2);
+    // The schedule of c^2: from above the largest initial robust cost down to the final one.
     let mut stages = Vec::new();
     if let Some(c2) = final_c2 {
-        let largest = graph.edges.iter().zip(&initial).filter(|(e, _)| e.kind == EdgeKind::Loop).map(|(_, s)| *s);
-        let mut stage = largest.fold(c2, f64::max);
+        let loops = graph.edges.iter().zip(&initial.edges).filter(|(e, _)| e.kind == EdgeKind::Loop).map(|(_, s)| *s);
+        let mut stage = loops.chain(initial.priors.iter().copied()).fold(c2, f64::max);
         while stage > c2 {
             stages.push(stage);
             stage /= 4.0;
@@ -84,8 +91,7 @@ pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<So
     for c2 in stages {
         let c2 = final_c2.map(|_| c2);
         let mut lambda = 1e-4;
-        let mut costs: Vec<f64> = graph.edges.iter().map(|e| edge_error(&graph.poses, e).0).collect();
-        let mut cost = total_cost(graph, &costs, c2);
+        let mut cost = Costs::of(graph, &graph.poses).total(graph, c2);
         for _ in 0..params.iterations {
             iterations += 1;
             system.linearise(graph, c2);
@@ -99,12 +105,10 @@ pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<So
                     .zip(&step)
                     .map(|(p, d)| Pose2::new(p.x + d[0], p.y + d[1], wrap_angle(p.yaw + d[2])))
                     .collect();
-                let trial_costs: Vec<f64> = graph.edges.iter().map(|e| edge_error(&trial, e).0).collect();
-                let trial_cost = total_cost(graph, &trial_costs, c2);
+                let trial_cost = Costs::of(graph, &trial).total(graph, c2);
                 if trial_cost.is_finite() && trial_cost <= cost {
                     let converged = cost - trial_cost <= 1e-9 * cost.max(1e-12);
                     graph.poses = trial;
-                    costs = trial_costs;
                     cost = trial_cost;
                     lambda = (lambda / 3.0).max(1e-9);
                     improved = !converged;
@@ -117,16 +121,46 @@ pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<So
             }
         }
     }
-    let edge_cost: Vec<f64> = graph.edges.iter().map(|e| edge_error(&graph.poses, e).0).collect();
-    let edge_weight = graph.edges.iter().zip(&edge_cost).map(|(e, &s)| weight(e.kind, s, final_c2)).collect();
+    let last = Costs::of(graph, &graph.poses);
+    let edge_weight = graph.edges.iter().zip(&last.edges).map(|(e, &s)| weight(e.kind, s, final_c2)).collect();
+    let prior_weight = last.priors.iter().map(|&s| weight(EdgeKind::Loop, s, final_c2)).collect();
     Ok(Solved {
         cost_before,
-        cost_after: total_cost(graph, &edge_cost, final_c2),
+        cost_after: last.total(graph, final_c2),
         iterations,
         cg_iterations,
-        edge_cost,
+        edge_cost: last.edges,
         edge_weight,
+        prior_cost: last.priors,
+        prior_weight,
     })
+}
+
+/// Each edge's and each prior's cost `s` at some poses.
+struct Costs {
+    edges: Vec<f64>,
+    priors: Vec<f64>,
+}
+
+impl Costs {
+    fn of(graph: &PoseGraph, poses: &[Pose2]) -> Self {
+        Costs {
+            edges: graph.edges.iter().map(|e| edge_error(poses, e).0).collect(),
+            priors: graph.priors.iter().map(|p| prior_error(poses, p).0).collect(),
+        }
+    }
+
+    /// The total under the Cauchy scale `c2` (squared) of the robust terms.
+    fn total(&self, graph: &PoseGraph, c2: Option<f64>) -> f64 {
+        let robust = |s: f64| c2.map_or(s, |c2| c2 * (s / c2).ln_1p());
+        let edges: f64 = graph
+            .edges
+            .iter()
+            .zip(&self.edges)
+            .map(|(e, &s)| if e.kind == EdgeKind::Loop { robust(s) } else { s })
+            .sum();
+        edges + self.priors.iter().map(|&s| robust(s)).sum::<f64>()
+    }
 }
 
 fn check(graph: &PoseGraph) -> Result<(), SolveError> {
@@ -149,30 +183,29 @@ fn check(graph: &PoseGraph) -> Result<(), SolveError> {
             chained[e.to] = true;
         }
     }
+    for (k, p) in graph.priors.iter().enumerate() {
+        if p.node >= n {
+            return Err(SolveError::Structure(format!("prior {k} is of node {} of {n}", p.node)));
+        }
+        let finite = p.position.iter().chain(&p.lever).chain(p.information.iter()).all(|v| v.is_finite());
+        let symmetric = (p.information - p.information.transpose()).abs().max() <= 1e-9 * p.information.abs().max();
+        if !finite || !symmetric || p.information.cholesky().is_none() {
+            return Err(SolveError::Values(format!("prior {k}: not finite or not positive definite")));
+        }
+    }
     if let Some(k) = (1..n).find(|&k| !chained[k]) {
         return Err(SolveError::Structure(format!("node {k} has no odometry edge from node {}", k - 1)));
     }
     Ok(())
 }
 
-/// The robust weight of an edge of cost `s` under the Cauchy scale `c2` (squared).
+/// The robust weight of an edge of cost `s` under the Cauchy scale `c2` (squared); a prior's is a
+/// loop's.
 fn weight(kind: EdgeKind, s: f64, c2: Option<f64>) -> f64 {
     match (kind, c2) {
         (EdgeKind::Loop, Some(c2)) => 1.0 / (1.0 + s / c2),
         _ => 1.0,
     }
-}
-
-fn total_cost(graph: &PoseGraph, costs: &[f64], c2: Option<f64>) -> f64 {
-    graph
-        .edges
-        .iter()
-        .zip(costs)
-        .map(|(e, &s)| match (e.kind, c2) {
-            (EdgeKind::Loop, Some(c2)) => c2 * (s / c2).ln_1p(),
-            _ => s,
-        })
-        .sum()
 }
 
 /// The cost `s`, the error e and its Jacobians with respect to the `from` and `to` poses.
@@ -195,6 +228,16 @@ fn edge_error(poses: &[Pose2], e: &super::Edge) -> (f64, Vector3<f64>, Matrix3<f
     ((error.transpose() * e.information * error)[0], error, a, b)
 }
 
+/// The cost `s`, the error e and its Jacobian with respect to the node's pose.
+fn prior_error(poses: &[Pose2], p: &Prior) -> (f64, Vector2<f64>, Matrix2x3<f64>) {
+    let pose = poses[p.node];
+    let (s, c) = pose.yaw.sin_cos();
+    let [lx, ly] = p.lever;
+    let error = Vector2::new(pose.x + c * lx - s * ly - p.position[0], pose.y + s * lx + c * ly - p.position[1]);
+    let jacobian = Matrix2x3::new(1.0, 0.0, -s * lx - c * ly, 0.0, 1.0, c * lx - s * ly);
+    ((error.transpose() * p.information * error)[0], error, jacobian)
+}
+
 /// The normal equations `H d = -g` in blocks: each node's diagonal block, each edge's off-diagonal
 /// block, and the gradient.
 struct System {
@@ -204,7 +247,7 @@ struct System {
     gradient: Vec<Vector3<f64>>,
 }
 
-/// Information that holds node 0 where it is (the graph's frame is the first scan's).
+/// Information that holds node 0 where it is (without priors the graph's frame is the first scan's).
 const ANCHOR: f64 = 1e9;
 
 impl System {
@@ -227,7 +270,15 @@ impl System {
             let (i, j, block) = if e.from < e.to { (e.from, e.to, at * b) } else { (e.to, e.from, bt * a) };
             self.off.push((i, j, block));
         }
-        self.diagonal[0] += Matrix3::identity() * ANCHOR;
+        for p in &graph.priors {
+            let (s, error, j) = prior_error(&graph.poses, p);
+            let jt: nalgebra::Matrix3x2<f64> = j.transpose() * (p.information * weight(EdgeKind::Loop, s, c2));
+            self.diagonal[p.node] += jt * j;
+            self.gradient[p.node] += jt * error;
+        }
+        if graph.priors.is_empty() {
+            self.diagonal[0] += Matrix3::identity() * ANCHOR;
+        }
     }
 
     /// The step of damping `lambda` (Marquardt: the diagonal scaled by 1 + lambda) and the CG
@@ -343,8 +394,9 @@ impl Chain {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::{diagonal_information, Edge};
+    use crate::graph::{diagonal_information, Edge, Prior};
     use crate::rng::Rng;
+    use nalgebra::Matrix2;
 
     /// A square loop of `laps` laps, 1 m steps, 40 m sides: the truth, and an odometry with a yaw
     /// bias and noise.
@@ -392,6 +444,11 @@ mod tests {
         truth.iter().zip(poses).map(|(t, p)| (t.x - p.x).hypot(t.y - p.y)).fold(0.0, f64::max)
     }
 
+    fn rms_error(truth: &[Pose2], poses: &[Pose2]) -> f64 {
+        let sum: f64 = truth.iter().zip(poses).map(|(t, p)| (t.x - p.x).powi(2) + (t.y - p.y).powi(2)).sum();
+        (sum / truth.len() as f64).sqrt()
+    }
+
     fn true_loops(laps: usize) -> Vec<(usize, usize)> {
         // Every 10th pose of each later lap against the same place on the first.
         (1..laps).flat_map(|lap| (0..160).step_by(10).map(move |k| (k, k + 160 * lap))).collect()
@@ -433,6 +490,101 @@ mod tests {
         assert!(solved.edge_weight[last] < 0.01, "the wrong loop loses its weight: {}", solved.edge_weight[last]);
         let true_weights = &solved.edge_weight[last - loops.len()..last];
         assert!(true_weights.iter().all(|&w| w > 0.5), "the true loops keep theirs: {true_weights:?}");
+    }
+
+    /// The square drive's truth in a frame turned by 0.7 rad and moved by (100, -50) m (as the
+    /// earth's frame is to the first scan's), and an antenna at `lever` on each pose there.
+    fn in_earth_frame(poses: &[Pose2]) -> Vec<Pose2> {
+        let frame = Pose2::new(100.0, -50.0, 0.7);
+        poses.iter().map(|p| frame.compose(p)).collect()
+    }
+
+    fn antenna(p: &Pose2, lever: [f64; 2]) -> [f64; 2] {
+        let a = p.compose(&Pose2::new(lever[0], lever[1], 0.0));
+        [a.x, a.y]
+    }
+
+    /// Priors on every node: the truth's antenna positions with Gaussian noise of `sigma_m`.
+    fn priors(truth: &[Pose2], lever: [f64; 2], sigma_m: f64, seed: u64) -> Vec<Prior> {
+        let mut rng = Rng::new(seed);
+        let information = Matrix2::identity() / (sigma_m * sigma_m);
+        truth
+            .iter()
+            .enumerate()
+            .map(|(node, p)| {
+                let [x, y] = antenna(p, lever);
+                let position = [x + sigma_m * rng.gaussian(), y + sigma_m * rng.gaussian()];
+                Prior { node, position, lever, information }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn gnss_priors_take_the_drift_out_in_the_earth_frame() {
+        let (truth, odom) = square_drive(3, 7);
+        let (truth, odom) = (in_earth_frame(&truth), in_earth_frame(&odom));
+        let before = max_error(&truth, &odom);
+        let lever = [0.5, -0.3];
+        let mut graph = graph_with_loops(&truth, &odom, &[], &[]);
+        graph.priors = priors(&truth, lever, 1.0, 5);
+        let solved = optimise(&mut graph, &SolveParams::default()).unwrap();
+        let (after, rms) = (max_error(&truth, &graph.poses), rms_error(&truth, &graph.poses));
+        assert!(before > 30.0, "the odometry drifts: {before} m");
+        // Priors of 1 m on every node: the RMS well under their sigma, the worst node near it.
+        assert!(
+            rms < 0.5 && after < 1.5,
+            "the priors take it out, without any alignment: RMS {rms} m, largest {after} m"
+        );
+        assert!(solved.cost_after < solved.cost_before);
+        let kept = solved.prior_weight.iter().filter(|&&w| w > 0.5).count();
+        assert!(kept as f64 > 0.97 * truth.len() as f64, "{kept} of {} priors keep their weight", truth.len());
+    }
+
+    #[test]
+    fn bad_gnss_samples_do_not_bend_the_map() {
+        let (truth, odom) = square_drive(3, 11);
+        let (truth, odom) = (in_earth_frame(&truth), in_earth_frame(&odom));
+        let lever = [0.0, 0.0];
+        let good = priors(&truth, lever, 1.0, 9);
+        // A burst of 5 samples 30 m off (multipath), and one sample 80 m off.
+        let mut bad = good.clone();
+        for p in &mut bad[200..205] {
+            p.position[0] += 30.0;
+        }
+        bad[400].position[1] -= 80.0;
+        let solve = |priors: &[Prior], params: &SolveParams| {
+            let mut graph = graph_with_loops(&truth, &odom, &[], &[]);
+            graph.priors = priors.to_vec();
+            let solved = optimise(&mut graph, params).unwrap();
+            (graph.poses, solved)
+        };
+        let least_squares = SolveParams { cauchy_c: None, ..SolveParams::default() };
+        let (without, _) = solve(&good, &SolveParams::default());
+        let (plain, _) = solve(&bad, &least_squares);
+        let bent = max_error(&without, &plain);
+        assert!(bent > 2.0, "least squares follows the bad samples: {bent} m from the map without them");
+        let (robust, solved) = solve(&bad, &SolveParams::default());
+        let moved = max_error(&without, &robust);
+        assert!(moved < 0.1, "the robust loss keeps the map: {moved} m from the map without the bad samples");
+        let bad_weights: Vec<f64> = [200, 201, 202, 203, 204, 400].iter().map(|&k| solved.prior_weight[k]).collect();
+        // The final loss gives a sample 30 sigma off about 1 / (1 + 30^2 / 3^2) = 0.01 of its weight.
+        assert!(bad_weights.iter().all(|&w| w < 0.02), "the bad samples lose their weight: {bad_weights:?}");
+    }
+
+    #[test]
+    fn bad_priors_are_refused() {
+        let (truth, odom) = square_drive(1, 1);
+        let mut graph = PoseGraph::chain(odom, |_| diagonal_information(0.02, 0.005));
+        graph.priors = priors(&truth, [0.0, 0.0], 1.0, 1);
+        let mut wrong_node = graph.clone();
+        wrong_node.priors[3].node = 10_000;
+        assert!(matches!(optimise(&mut wrong_node, &SolveParams::default()), Err(SolveError::Structure(_))));
+        let mut not_finite = graph.clone();
+        not_finite.priors[3].position[1] = f64::NAN;
+        assert!(matches!(optimise(&mut not_finite, &SolveParams::default()), Err(SolveError::Values(_))));
+        let mut singular = graph;
+        singular.priors[3].information = Matrix2::zeros();
+        assert!(matches!(optimise(&mut singular, &SolveParams::default()), Err(SolveError::Values(_))));
     }
 
     #[test]
