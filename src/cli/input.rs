@@ -15,6 +15,7 @@ use crate::sensor::Capture;
 
 use super::bev::{ProjectionArgs, MAX_POINTS};
 use super::capture::CaptureArgs;
+use super::drive::FRAME_S;
 use super::eval_bev::open_cache;
 
 /// One of the three inputs and how to turn point clouds into BEV images.
@@ -51,6 +52,8 @@ pub(crate) struct Frames {
     pub(crate) projection: Option<BevParams>,
     /// The input, as a command-line fragment.
     pub(crate) source: String,
+    /// Their times (s), as [`Images::times_s`].
+    pub(crate) times_s: Vec<f64>,
 }
 
 /// PNG files of a folder, sorted by name.
@@ -64,22 +67,32 @@ pub(crate) fn sorted_pngs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(paths)
 }
 
-/// Every scan of `source` through the localizer's projection.
+/// Every scan of `source` through the localizer's projection, and each scan's stamp (s).
 fn project_all(
     source: &mut dyn ScanSource,
     localizer: &mut Localizer,
     max_points: usize,
-) -> anyhow::Result<Vec<BevImage>> {
+) -> anyhow::Result<(Vec<BevImage>, Vec<f64>)> {
     let mut cloud = PointCloud::with_capacity(max_points);
-    let mut images = Vec::new();
+    let (mut images, mut stamps) = (Vec::new(), Vec::new());
     while let Some(info) = source.next_scan(&mut cloud)? {
         anyhow::ensure!(info.dropped_points == 0, "scan {} has more than {max_points} points", info.index);
         let image = localizer
             .image(ScanData::Points(cloud.points()))
             .map_err(|e| anyhow::anyhow!("scan {}: {e:?}", info.index))?;
         images.push(image.clone());
+        stamps.push(info.timestamp.as_secs_f64());
     }
-    Ok(images)
+    Ok((images, stamps))
+}
+
+/// The middle of each revolution of a capture: its scan's stamp (the capture time of its last
+/// payload) less half the median interval between stamps.
+fn revolution_middles(stamps: &[f64]) -> Vec<f64> {
+    let mut intervals: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+    intervals.sort_by(f64::total_cmp);
+    let half = intervals.get(intervals.len() / 2).map_or(0.0, |d| d / 2.0);
+    stamps.iter().map(|t| t - half).collect()
 }
 
 impl InputArgs {
@@ -128,15 +141,21 @@ impl InputArgs {
             let paths: Vec<PathBuf> = indices.iter().map(|&i| all[i].clone()).collect();
             let images = paths.iter().map(|p| BevImage::read_png(p)).collect::<Result<_, _>>()?;
             let source = format!("--bev-dir {}", dir.display());
-            return Ok(Images { indices, images, paths: Some(paths), source });
+            let times_s = indices.iter().map(|&i| i as f64 * FRAME_S).collect();
+            return Ok(Images { indices, images, paths: Some(paths), source, times_s });
         }
         let max_points = self.scan_shape()?.max_points;
         let (mut scans, source) =
             self.scans()?.context("one of --bev-dir, --bin-dir, --pcd-dir, --pcap is required")?;
-        let all = project_all(scans.as_mut(), localizer, max_points)?;
+        let (all, stamps) = project_all(scans.as_mut(), localizer, max_points)?;
         let indices = select(all.len())?;
         let images = indices.iter().map(|&i| all[i].clone()).collect();
-        Ok(Images { indices, images, paths: None, source })
+        let times: Vec<f64> = match self.pcap {
+            Some(_) => revolution_middles(&stamps),
+            None => (0..all.len()).map(|i| i as f64 * FRAME_S).collect(),
+        };
+        let times_s = indices.iter().map(|&i| times[i]).collect();
+        Ok(Images { indices, images, paths: None, source, times_s })
     }
 
     /// The input's point clouds in frame order, and the input as a command-line fragment (`None`
@@ -177,7 +196,7 @@ impl InputArgs {
         progress: impl FnMut(usize, usize),
     ) -> anyhow::Result<Frames> {
         let mut localizer = setup.localizer()?;
-        let Images { indices, images, paths, source } = self.images(&mut localizer, frames, step, poses)?;
+        let Images { indices, images, paths, source, times_s } = self.images(&mut localizer, frames, step, poses)?;
         let model = &setup.sections().model;
         let spec = setup.spec();
         let mut cache = open_cache(cache_dir, &model.path, spec.descriptor_dim)?;
@@ -185,7 +204,7 @@ impl InputArgs {
             Some(paths) => describe_paths(&model.path, &spec, paths, &mut cache, false, progress)?,
             None => describe_images(&model.path, &spec, &images, &mut cache, progress)?,
         };
-        Ok(Frames { indices, described, images, projection: setup.bev().cloned(), source })
+        Ok(Frames { indices, described, images, projection: setup.bev().cloned(), source, times_s })
     }
 }
 
@@ -199,6 +218,9 @@ pub(crate) struct Images {
     pub(crate) paths: Option<Vec<PathBuf>>,
     /// The input, as a command-line fragment.
     pub(crate) source: String,
+    /// Their times (s): for a capture the middle of each revolution on the capture's clock (pcap
+    /// record times: Unix seconds), for a folder the frame's index times the 10 Hz period.
+    pub(crate) times_s: Vec<f64>,
 }
 
 /// An input's point clouds, read in frame order.

@@ -63,7 +63,7 @@ pub(crate) struct BuildArgs {
     /// Name of the map frame.
     #[arg(long, default_value = "map")]
     frame: String,
-    /// WGS84 tie of the map frame: LAT,LON,ALT,HEADING_DEG.
+    /// WGS84 tie of the map frame: LAT,LON,ALT,HEADING_DEG (with --gnss it comes from the positions).
     #[arg(long, value_parser = parse_origin)]
     origin: Option<GeodeticOrigin>,
     /// Descriptor cache folder.
@@ -141,7 +141,12 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
     let poses = args.poses.as_deref().map(read_poses).transpose()?;
     anyhow::ensure!(
         poses.is_none() || !args.graph.any(),
-        "--write-poses, --write-odometry, --graph-report and --graph-plot are for a build without --poses"
+        "--write-poses, --write-odometry, --graph-report, --graph-plot, --graph-cache and --gnss are for a build \
+         without --poses"
+    );
+    anyhow::ensure!(
+        args.origin.is_none() || !args.graph.anchored(),
+        "--origin and --gnss: with GNSS the map's origin comes from the positions"
     );
     // Without poses the odometry tracks every frame of the range; the map takes every step-th.
     let (sets, step): (&[String], usize) = match poses {
@@ -161,6 +166,7 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         args.input.describe(&setup, &args.cache_dir, args.frames, step, poses.as_ref().map(Vec::len), progress)?;
     bar.finish_and_clear();
     // Each entry: its frame (index into `frames`), position, and z and yaw.
+    let mut origin = args.origin;
     let placed: Vec<(usize, [f64; 2], [f64; 2])> = match &poses {
         Some(poses) => frames
             .indices
@@ -172,10 +178,11 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
             anyhow::ensure!(args.step > 0, "the frame step must be at least 1");
             let drive =
                 super::map_graph::drive_poses(&args.graph, &setup, &args.input, &frames, args.reference_radius_m)?;
-            drive.iter().enumerate().step_by(args.step).map(|(k, p)| (k, [p.x, p.y], [0.0, p.yaw])).collect()
+            origin = origin.or(drive.origin);
+            drive.poses.iter().enumerate().step_by(args.step).map(|(k, p)| (k, [p.x, p.y], [0.0, p.yaw])).collect()
         }
     };
-    let Frames { indices, described, images, projection, source } = frames;
+    let Frames { indices, described, images, projection, source, .. } = frames;
     let chosen: Vec<[f64; 2]> = placed.iter().map(|p| p.1).collect();
     let z_yaw: Vec<[f64; 2]> = placed.iter().map(|p| p.2).collect();
     let descriptors: Vec<_> = placed.iter().map(|p| described.descriptors[p.0].clone()).collect();
@@ -190,12 +197,16 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         model_sha256,
         projection,
         frame: args.frame.clone(),
-        origin: args.origin,
+        origin,
         reference_radius_m: args.reference_radius_m,
         built_by: format!(
             "bevplace-edge {} map build {source}{}, {} frames from {} to {} every {}",
             env!("CARGO_PKG_VERSION"),
-            if poses.is_some() { "" } else { " without poses (odometry and loop closures)" },
+            match (&poses, origin) {
+                (Some(_), _) => "",
+                (None, Some(_)) if args.graph.anchored() => " without poses (odometry, loop closures and GNSS)",
+                (None, _) => " without poses (odometry and loop closures)",
+            },
             placed.len(),
             indices.first().copied().unwrap_or(0),
             indices.last().copied().unwrap_or(0),

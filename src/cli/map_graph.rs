@@ -1,6 +1,6 @@
-//! `map build` without `--poses`: the drive's poses from its own odometry and verified loop closures
-//! through the pose graph (src/graph, docs/map.md "Maps without poses"), and what the build writes
-//! about them: the poses, a JSON report and an SVG plot.
+//! `map build` without `--poses`: the drive's poses from its own odometry, verified loop closures
+//! and optionally GNSS positions through the pose graph (src/graph, docs/map.md "Maps without
+//! poses"), and what the build writes about them: the poses, a JSON report and an SVG plot.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -11,9 +11,12 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::config::MapConfig;
+use crate::graph::anchor::{self, AnchorParams};
+use crate::graph::gnss_log::{self, Clock, Dropped};
 use crate::graph::loops::{self, Candidate, Drift, LoopParams, OdometryBetween, Refusal};
 use crate::graph::solve::{optimise, SolveParams, DEFAULT_CAUCHY_C};
 use crate::graph::{diagonal_information, Edge, EdgeKind, PoseGraph};
+use crate::map::GeodeticOrigin;
 use crate::register::{Geometry, Pose2, Registration};
 use crate::track::Odom;
 
@@ -51,6 +54,30 @@ pub(crate) struct GraphArgs {
     /// again (its settings: --cauchy-c; the loop search's must be the cached run's).
     #[arg(long, requires = "graph_cache")]
     reuse: bool,
+    /// Without --poses: GNSS positions as priors of the graph, from an NMEA log (GGA, with GST for
+    /// the accuracy) or a CSV `time_s,lat_deg,lon_deg,sigma_m` on the scans' clock (docs/map.md,
+    /// "GNSS anchoring"). The map's frame is then x east, y north at the first scan, its origin
+    /// written in the map.
+    #[arg(long)]
+    gnss: Option<PathBuf>,
+    /// With --gnss: a scan takes a position only between two samples at most this far from it (s).
+    #[arg(long, default_value_t = 1.0)]
+    gnss_max_gap: f64,
+    /// With --gnss: the horizontal error (m) of HDOP 1, for a GGA without a GST of its time.
+    #[arg(long, default_value_t = 3.0)]
+    gnss_uere: f64,
+    /// With --gnss: the antenna's position in the scan's frame, X,Y (m, forward and left).
+    #[arg(long, default_value = "0,0", value_parser = parse_lever)]
+    gnss_lever: [f64; 2],
+}
+
+fn parse_lever(s: &str) -> Result<[f64; 2], String> {
+    let v: Vec<f64> =
+        s.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    match v[..] {
+        [x, y] if x.is_finite() && y.is_finite() => Ok([x, y]),
+        _ => Err("expected X,Y in metres".into()),
+    }
 }
 
 impl GraphArgs {
@@ -61,7 +88,19 @@ impl GraphArgs {
             || self.graph_report.is_some()
             || self.graph_plot.is_some()
             || self.graph_cache.is_some()
+            || self.gnss.is_some()
     }
+
+    /// Whether the build is anchored to GNSS.
+    pub(crate) fn anchored(&self) -> bool {
+        self.gnss.is_some()
+    }
+}
+
+/// The drive's poses and, with GNSS, the origin of their frame.
+pub(crate) struct DrivePoses {
+    pub(crate) poses: Vec<Pose2>,
+    pub(crate) origin: Option<GeodeticOrigin>,
 }
 
 /// Standard deviations of an odometry step at rest: x and y (m), yaw (rad).
@@ -203,7 +242,38 @@ struct GraphReport {
     cost_before: f64,
     cost_after: f64,
     time: Times,
+    /// With --gnss: the positions and what the graph made of them.
+    gnss: Option<GnssReport>,
     loops: Vec<LoopRecord>,
+}
+
+/// The GNSS part of the report.
+#[derive(serde::Serialize)]
+struct GnssReport {
+    file: String,
+    clock: Clock,
+    /// Positions read, and the lines dropped by reason.
+    samples: usize,
+    dropped: Dropped,
+    sigma_from_gst: usize,
+    sigma_from_hdop: usize,
+    scans_matched: usize,
+    scans_unmatched: usize,
+    /// The share of a sample each prior carries (scans' interval over the samples').
+    share: f64,
+    /// The motion that turned the loops' solution onto the positions (before the graph with them).
+    alignment_x_m: f64,
+    alignment_y_m: f64,
+    alignment_yaw_deg: f64,
+    /// Priors whose final robust weight is below 0.5.
+    priors_rejected_by_loss: usize,
+    /// RMS distance of the kept priors from their scans' antennas at the solution (m).
+    residual_rms_m: f64,
+    /// The map's origin: the first scan's position.
+    origin_lat_deg: f64,
+    origin_lon_deg: f64,
+    origin_alt_m: f64,
+    optimisation_s: f64,
 }
 
 /// The poses of the drive `frames` (every frame of the range, in order) from its odometry and loops.
@@ -214,7 +284,7 @@ pub(crate) fn drive_poses(
     input: &InputArgs,
     frames: &Frames,
     window_m: f64,
-) -> anyhow::Result<Vec<Pose2>> {
+) -> anyhow::Result<DrivePoses> {
     let n = frames.indices.len();
     anyhow::ensure!(n >= 2, "a drive of {n} frames: nothing to track");
     anyhow::ensure!(args.cauchy_c >= 0.0 && args.cauchy_c.is_finite(), "--cauchy-c must be a number >= 0");
@@ -310,8 +380,17 @@ pub(crate) fn drive_poses(
     }
     let t = Instant::now();
     let solve = SolveParams { cauchy_c: (args.cauchy_c > 0.0).then_some(args.cauchy_c), ..SolveParams::default() };
-    let solved = optimise(&mut graph, &solve)?;
+    let mut solved = optimise(&mut graph, &solve)?;
     let optimisation_s = t.elapsed().as_secs_f64();
+    let mut before = initial.clone();
+    let (mut gnss, mut origin) = (None, None);
+    if let Some(path) = &args.gnss {
+        let anchored = anchor_to_gnss(args, path, &mut graph, &frames.times_s, &solve)?;
+        before = anchored.before(&initial);
+        solved = anchored.solved.clone();
+        origin = Some(anchored.origin);
+        gnss = Some(anchored.report);
+    }
 
     // The odometry's n - 1 edges come first, then the loops.
     let first_loop = n - 1;
@@ -350,6 +429,7 @@ pub(crate) fn drive_poses(
         solver_cg_iterations: solved.cg_iterations,
         cost_before: solved.cost_before,
         cost_after: solved.cost_after,
+        gnss,
         time: Times {
             odometry_s,
             candidates_s,
@@ -373,6 +453,21 @@ pub(crate) fn drive_poses(
         report.time.optimisation_s,
         report.solver_iterations
     );
+    if let Some(g) = &report.gnss {
+        eprintln!(
+            "gnss: {} positions ({} lines dropped), {} of {} scans matched, {} rejected by the loss, residual rms {:.2} m; \
+             origin {:.7} {:.7} {:.1} m",
+            g.samples,
+            g.dropped.total(),
+            g.scans_matched,
+            g.scans_matched + g.scans_unmatched,
+            g.priors_rejected_by_loss,
+            g.residual_rms_m,
+            g.origin_lat_deg,
+            g.origin_lon_deg,
+            g.origin_alt_m
+        );
+    }
     if let Some(bound) = report.drift_bound_m {
         eprintln!(
             "no loop: the map is the odometry's alone; its stated drift over the longest segment ({longest:.0} m) is \
@@ -390,10 +485,96 @@ pub(crate) fn drive_poses(
             .with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &args.graph_plot {
-        let svg = plot(&initial, &graph.poses, &report.loops);
+        let svg = plot(&before, &graph.poses, &report.loops);
         std::fs::write(path, svg).with_context(|| format!("writing {}", path.display()))?;
     }
-    Ok(graph.poses)
+    Ok(DrivePoses { poses: graph.poses, origin })
+}
+
+/// What anchoring the graph to GNSS made.
+struct Anchored {
+    solved: crate::graph::solve::Solved,
+    origin: GeodeticOrigin,
+    report: GnssReport,
+    /// The alignment, and the plane position of the first scan that the origin moved to.
+    motion: Pose2,
+    shift: [f64; 2],
+}
+
+impl Anchored {
+    /// The odometry moved as the alignment moved the loops' solution, for the plot.
+    fn before(&self, odometry: &[Pose2]) -> Vec<Pose2> {
+        let shift = Pose2::new(-self.shift[0], -self.shift[1], 0.0);
+        odometry.iter().map(|p| shift.compose(&self.motion.compose(p))).collect()
+    }
+}
+
+/// The GNSS positions of `path` as priors of `graph` (solved with its loops): matched to the scans
+/// at `times_s`, the graph turned onto them, solved again with them, and carried onto the plane
+/// at its first pose, which is the map's origin.
+fn anchor_to_gnss(
+    args: &GraphArgs,
+    path: &Path,
+    graph: &mut PoseGraph,
+    times_s: &[f64],
+    solve: &SolveParams,
+) -> anyhow::Result<Anchored> {
+    anyhow::ensure!(
+        args.gnss_max_gap > 0.0 && args.gnss_max_gap.is_finite(),
+        "--gnss-max-gap must be a positive number of seconds"
+    );
+    anyhow::ensure!(
+        args.gnss_uere > 0.0 && args.gnss_uere.is_finite(),
+        "--gnss-uere must be a positive number of metres"
+    );
+    let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let log = gnss_log::parse(&String::from_utf8_lossy(&text), args.gnss_uere)
+        .with_context(|| format!("{}", path.display()))?;
+    let params = AnchorParams { max_gap_s: args.gnss_max_gap, lever_m: args.gnss_lever };
+    let matched = anchor::match_scans(&log, times_s, &params)?;
+    let motion = anchor::align(&graph.poses, &matched.priors)?;
+    graph.poses = graph.poses.iter().map(|p| motion.compose(p)).collect();
+    graph.priors = matched.priors.clone();
+    let t = Instant::now();
+    let solved = optimise(graph, solve)?;
+    let optimisation_s = t.elapsed().as_secs_f64();
+    let residual_rms_m = {
+        let distances: Vec<f64> = graph
+            .priors
+            .iter()
+            .zip(&solved.prior_weight)
+            .filter(|(_, w)| **w >= REJECTED_WEIGHT)
+            .map(|(p, _)| {
+                let a = anchor::antenna(&graph.poses[p.node], p.lever);
+                (a[0] - p.position[0]).powi(2) + (a[1] - p.position[1]).powi(2)
+            })
+            .collect();
+        (distances.iter().sum::<f64>() / distances.len().max(1) as f64).sqrt()
+    };
+    let shift = [graph.poses[0].x, graph.poses[0].y];
+    let (origin, carried) = anchor::recentre(&matched.plane, &graph.poses)?;
+    graph.poses = carried;
+    let report = GnssReport {
+        file: path.display().to_string(),
+        clock: log.clock,
+        samples: log.samples.len(),
+        dropped: log.dropped.clone(),
+        sigma_from_gst: log.sigma_from_gst,
+        sigma_from_hdop: log.sigma_from_hdop,
+        scans_matched: matched.priors.len(),
+        scans_unmatched: matched.unmatched,
+        share: matched.share,
+        alignment_x_m: motion.x,
+        alignment_y_m: motion.y,
+        alignment_yaw_deg: motion.yaw.to_degrees(),
+        priors_rejected_by_loss: solved.prior_weight.iter().filter(|w| **w < REJECTED_WEIGHT).count(),
+        residual_rms_m,
+        origin_lat_deg: origin.lat_deg,
+        origin_lon_deg: origin.lon_deg,
+        origin_alt_m: origin.alt_m,
+        optimisation_s,
+    };
+    Ok(Anchored { solved, origin, report, motion, shift })
 }
 
 /// The odometry over the drive, the loop candidates and their registrations.

@@ -3,6 +3,7 @@
 //! on the loops and the positions ([`solve`]), so that one wrong loop or GNSS sample does not bend
 //! the map. docs/map.md, "Maps without poses".
 
+pub(crate) mod anchor;
 pub(crate) mod gnss_log;
 pub(crate) mod loops;
 pub(crate) mod solve;
