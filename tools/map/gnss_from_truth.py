@@ -15,7 +15,8 @@ with time constant T s and a stationary deviation of `--bias` / sqrt(2) m on eac
 started from that distribution. `--outliers N` moves N samples (chosen at random) 30 to 100 m in a random
 direction (bad GNSS samples; drawn apart, so the other samples are the same as without them). Everything
 random comes from `--seed`. GST states `--noise` as the latitude and
-longitude sigmas (the bias is not in them, as a receiver does not know its own).
+longitude sigmas (the bias is not in them, as a receiver does not know its own). `--csv` writes the same samples
+as `time_s,lat_deg,lon_deg,sigma_m` rows, the time in Unix seconds (the capture's clock).
 
     tools/map/gnss_from_truth.py --truth sim_poses.txt --origin 47.3977,8.5456,535 --heading-deg 30 -o gnss.nmea
 """
@@ -69,6 +70,7 @@ def main():
     ap.add_argument("--outliers", type=int, default=0)
     ap.add_argument("--geoid-separation", type=float, default=47.0)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--csv", action="store_true", help="write time_s,lat_deg,lon_deg,sigma_m (Unix seconds) instead")
     ap.add_argument("-o", "--output", required=True)
     args = ap.parse_args()
 
@@ -89,7 +91,7 @@ def main():
     if args.bias_walk_s:
         axis = args.bias / math.sqrt(2.0)
         bias = [rng.gauss(0.0, axis), rng.gauss(0.0, axis)]
-    lines = []
+    lines = ["time_s,lat_deg,lon_deg,sigma_m\n"] if args.csv else []
     k = 0
     previous = None
     for i, tick in enumerate(ticks):
@@ -110,6 +112,9 @@ def main():
             r, a = outlier_rng.uniform(30.0, 100.0), outlier_rng.uniform(0.0, 2.0 * math.pi)
             e, n = e + r * math.cos(a), n + r * math.sin(a)
         lat, lon, h = plane.to_geodetic(e, n)
+        if args.csv:
+            lines.append(f"{tick / args.rate:.3f},{lat:.9f},{lon:.9f},{args.noise:.3f}\n")
+            continue
         hhmmss = time_of_day(round(tick * 100 / args.rate))
         ns, ew = ("N" if lat >= 0 else "S"), ("E" if lon >= 0 else "W")
         msl = h - args.geoid_separation
@@ -123,7 +128,7 @@ def main():
     with open(args.output, "w", newline="") as out:
         out.writelines(lines)
     print(
-        f"wrote {args.output}: {len(ticks)} GGA + GST at {args.rate:g} Hz, noise {args.noise} m per axis, "
+        f"wrote {args.output}: {len(ticks)} {'CSV rows' if args.csv else 'GGA + GST'} at {args.rate:g} Hz, noise {args.noise} m per axis, "
         f"bias {'walk ' + str(args.bias_walk_s) + ' s' if args.bias_walk_s else 'constant'} "
         f"({args.bias} m), {len(bad)} outliers, seed {args.seed}"
     )
