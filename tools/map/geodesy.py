@@ -47,20 +47,6 @@ class Plane:
         return tuple(sum(self.basis[r][i] * d[i] for i in range(3)) for r in range(3))
 
 
-def read_kitti(path):
-    """Planar poses (x, y, yaw) of a KITTI pose file, as bevplace-edge reads them."""
-    poses = []
-    with open(path) as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            v = [float(x) for x in line.split()]
-            if len(v) != 12:
-                raise SystemExit(f"{path}:{n}: {len(v)} values, expected 12")
-            poses.append((v[3], v[7], math.atan2(v[4], v[0])))
-    return poses
-
-
 def truth_enu(pose, heading_deg):
     """A truth pose of the simulator's first-scan frame in east-north, the first scan facing `heading_deg`
     (clockwise from north)."""

@@ -20,8 +20,8 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(__file__))
-from geodesy import Plane, parse_origin, read_kitti, truth_enu  # noqa: E402
-from ate import ate  # noqa: E402
+from ate import ate, read as read_kitti  # noqa: E402
+from geodesy import Plane, parse_origin, truth_enu  # noqa: E402
 
 
 def main():

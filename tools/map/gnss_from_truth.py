@@ -27,7 +27,8 @@ import random
 import sys
 
 sys.path.insert(0, __import__("os").path.dirname(__file__))
-from geodesy import Plane, parse_origin, read_kitti, truth_enu  # noqa: E402
+from ate import read as read_kitti  # noqa: E402
+from geodesy import Plane, parse_origin, truth_enu  # noqa: E402
 
 
 def checksum(body):

@@ -22,7 +22,8 @@ import threading
 import tty
 
 sys.path.insert(0, os.path.dirname(__file__))
-from geodesy import Plane, parse_origin, read_kitti, truth_enu  # noqa: E402
+from ate import read as read_kitti  # noqa: E402
+from geodesy import Plane, parse_origin, truth_enu  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 
