@@ -208,6 +208,7 @@ struct Times {
     odometry_s: f64,
     candidates_s: f64,
     registration_s: f64,
+    /// With --gnss both solves (without the priors, then with them).
     optimisation_s: f64,
     /// Loops (candidates, registration, verification) and optimisation.
     graph_s: f64,
@@ -273,6 +274,7 @@ struct GnssReport {
     origin_lat_deg: f64,
     origin_lon_deg: f64,
     origin_alt_m: f64,
+    /// The solve with the priors.
     optimisation_s: f64,
 }
 
@@ -381,13 +383,14 @@ pub(crate) fn drive_poses(
     let t = Instant::now();
     let solve = SolveParams { cauchy_c: (args.cauchy_c > 0.0).then_some(args.cauchy_c), ..SolveParams::default() };
     let mut solved = optimise(&mut graph, &solve)?;
-    let optimisation_s = t.elapsed().as_secs_f64();
+    let mut optimisation_s = t.elapsed().as_secs_f64();
     let mut before = initial.clone();
     let (mut gnss, mut origin) = (None, None);
     if let Some(path) = &args.gnss {
         let anchored = anchor_to_gnss(args, path, &mut graph, &frames.times_s, &solve)?;
         before = anchored.before(&initial);
         solved = anchored.solved.clone();
+        optimisation_s += anchored.report.optimisation_s;
         origin = Some(anchored.origin);
         gnss = Some(anchored.report);
     }

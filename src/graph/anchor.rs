@@ -59,11 +59,12 @@ const DAY_S: f64 = 86_400.0;
 /// The scans' times (s, on the scans' clock) on the log's: for NMEA, less the UTC midnight
 /// before the first scan, and a day either way when the log starts more than half a day off.
 fn on_log_clock(log: &GnssLog, scan_times_s: &[f64]) -> Vec<f64> {
-    let (Clock::UtcTimeOfDay, Some(&first)) = (log.clock, scan_times_s.first()) else {
+    let (Clock::UtcTimeOfDay, Some(&first), Some(log_first)) =
+        (log.clock, scan_times_s.first(), log.samples.first().map(|s| s.time_s))
+    else {
         return scan_times_s.to_vec();
     };
     let mut offset = -(first / DAY_S).floor() * DAY_S;
-    let log_first = log.samples[0].time_s;
     if log_first - (first + offset) > DAY_S / 2.0 {
         offset += DAY_S;
     } else if (first + offset) - log_first > DAY_S / 2.0 {
@@ -81,6 +82,14 @@ fn median(mut values: Vec<f64>) -> Option<f64> {
 /// within the gap takes the position interpolated between them, with the larger of their sigmas.
 pub(crate) fn match_scans(log: &GnssLog, scan_times_s: &[f64], params: &AnchorParams) -> Result<Matched, AnchorError> {
     let samples = &log.samples;
+    let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
+        return Err(AnchorError::NoOverlap {
+            max_gap_s: params.max_gap_s,
+            log: (f64::NAN, f64::NAN),
+            scans: (f64::NAN, f64::NAN),
+            clock: log.clock,
+        });
+    };
     let count = samples.len() as f64;
     let alts: Vec<f64> = samples.iter().filter_map(|s| s.alt_m).collect();
     let origin = Geodetic {
@@ -126,7 +135,7 @@ pub(crate) fn match_scans(log: &GnssLog, scan_times_s: &[f64], params: &AnchorPa
         let span = |v: &[f64]| (v.first().copied().unwrap_or(f64::NAN), v.last().copied().unwrap_or(f64::NAN));
         return Err(AnchorError::NoOverlap {
             max_gap_s: params.max_gap_s,
-            log: (samples[0].time_s, samples[samples.len() - 1].time_s),
+            log: (first.time_s, last.time_s),
             scans: span(&times),
             clock: log.clock,
         });
@@ -275,11 +284,13 @@ mod tests {
 
     #[test]
     fn no_overlap_in_time_is_an_error() {
-        let log = log(Clock::Scans, eastward(&[100.0, 101.0, 102.0]));
+        let far = log(Clock::Scans, eastward(&[100.0, 101.0, 102.0]));
         let scans: Vec<f64> = (0..10).map(|k| 0.1 * k as f64).collect();
-        let err = match_scans(&log, &scans, &PARAMS).unwrap_err();
+        let err = match_scans(&far, &scans, &PARAMS).unwrap_err();
         assert!(matches!(err, AnchorError::NoOverlap { .. }), "{err}");
         assert!(err.to_string().contains("100.00"), "{err}");
+        let empty = match_scans(&log(Clock::UtcTimeOfDay, Vec::new()), &scans, &PARAMS);
+        assert!(matches!(empty, Err(AnchorError::NoOverlap { .. })));
     }
 
     fn turned(poses: &[Pose2], by: Pose2) -> Vec<Pose2> {
