@@ -389,10 +389,8 @@ pub(crate) fn drive_poses(
     if let Some(path) = &args.gnss {
         let anchored = anchor_to_gnss(args, path, &mut graph, &frames.times_s, &solve)?;
         before = anchored.before(&initial);
-        solved = anchored.solved.clone();
         optimisation_s += anchored.report.optimisation_s;
-        origin = Some(anchored.origin);
-        gnss = Some(anchored.report);
+        (solved, origin, gnss) = (anchored.solved, Some(anchored.origin), Some(anchored.report));
     }
 
     // The odometry's n - 1 edges come first, then the loops.
