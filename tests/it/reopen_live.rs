@@ -5,13 +5,13 @@
 //! and the run summary must count the loss and the reopening.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bevplace_edge::config::Config;
 use bevplace_edge::live::{configured_sinks, Pipeline};
 
-use crate::common::live::{drain_timed, timed_frames};
+use crate::common::live::{drain_timed, drain_timed_shared, timed_frames};
 use crate::common::{open_pty, python_has, root, run_serial_peer, Pty};
 
 /// Points `link` at `target`, atomically (a new symlink renamed over the old one).
@@ -45,10 +45,18 @@ fn mavlink_resumes_on_a_recreated_pty_within_2_s() {
     let stop = Arc::new(AtomicBool::new(false));
     let (stop_first, stop_second) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
     let Pty { master, slave, .. } = first;
-    let first_reader = drain_timed(master, stop_first.clone());
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let first_reader = drain_timed_shared(master, stop_first.clone(), seen.clone());
     let (report, second_reader, switched) = std::thread::scope(|scope| {
         let run = scope.spawn(|| localizer.run(&mut sinks, &stop));
-        std::thread::sleep(Duration::from_secs(3));
+        // The first pty carries ODOMETRY before it goes (how soon depends on the machine's load:
+        // the model loads and the first global fix is computed first), then a second more.
+        let started = Instant::now();
+        let odometry_seen = || timed_frames(&seen.lock().unwrap()).1.iter().any(|(id, _)| *id == 331);
+        while !odometry_seen() && started.elapsed() < Duration::from_secs(60) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_secs(1));
         // The device goes: its name disappears (as udev removes it), its master closes, the sink's
         // writes fail.
         std::fs::remove_file(&link).unwrap();

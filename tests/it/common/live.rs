@@ -59,9 +59,18 @@ pub fn drain(mut master: std::fs::File) -> JoinHandle<Vec<u8>> {
 /// Reads a pty master until every slave descriptor is closed or `stop` is set (then closes it):
 /// the chunks with their arrival times.
 pub fn drain_timed(master: std::fs::File, stop: Arc<AtomicBool>) -> JoinHandle<Vec<(Instant, Vec<u8>)>> {
+    drain_timed_shared(master, stop, Arc::default())
+}
+
+/// [`drain_timed`], each chunk also pushed to `seen` as it arrives (for a test to watch).
+pub fn drain_timed_shared(
+    master: std::fs::File,
+    stop: Arc<AtomicBool>,
+    seen: Arc<std::sync::Mutex<Vec<(Instant, Vec<u8>)>>>,
+) -> JoinHandle<Vec<(Instant, Vec<u8>)>> {
     std::thread::spawn(move || {
         let mut master = master;
-        let (mut chunks, mut chunk) = (Vec::new(), [0u8; 4096]);
+        let mut chunk = [0u8; 4096];
         while !stop.load(Ordering::Relaxed) {
             let mut poll = libc::pollfd { fd: master.as_raw_fd(), events: libc::POLLIN, revents: 0 };
             // SAFETY: one valid pollfd for the duration of the call.
@@ -69,11 +78,11 @@ pub fn drain_timed(master: std::fs::File, stop: Arc<AtomicBool>) -> JoinHandle<V
                 continue;
             }
             match master.read(&mut chunk) {
-                Ok(n) if n > 0 => chunks.push((Instant::now(), chunk[..n].to_vec())),
+                Ok(n) if n > 0 => seen.lock().unwrap().push((Instant::now(), chunk[..n].to_vec())),
                 _ => break,
             }
         }
-        chunks
+        std::mem::take(&mut *seen.lock().unwrap())
     })
 }
 
