@@ -141,7 +141,8 @@ fn node_trace(path: &std::path::Path, image: &BevImage, around: usize) -> anyhow
     let (h, w) = (image.height(), image.width());
     let plan =
         tract_onnx::onnx().model_for_path(path)?.with_input_fact(0, f32::fact([1, 1, h, w]).into())?.into_typed()?;
-    let plan = bevplace_edge::model::optimize(plan)?;
+    let plan =
+        bevplace_edge::model::optimize_with(plan, bevplace_edge::model::kernels::Kernels::Project { threads: 1 })?;
     let plan = plan.into_runnable_with_options(&bevplace_edge::model::run_options())?;
     let (mut plain, mut plain_bytes, mut exotic) = (0usize, 0usize, 0usize);
     for node in plan.model().nodes() {

@@ -341,6 +341,10 @@ pub(crate) struct ModelConfig {
     /// (throughput; the latency of one scan stays that of one call).
     #[serde(default = "default_workers")]
     pub(crate) workers: usize,
+    /// The project's kernels where they measured faster than tract's (docs/model.md "Project
+    /// kernels"); false: tract's own everywhere.
+    #[serde(default = "default_true")]
+    pub(crate) project_kernels: bool,
 }
 
 impl ModelConfig {
@@ -351,6 +355,7 @@ impl ModelConfig {
             input_width: self.input_width,
             descriptor_dim: self.descriptor_dim,
             threads: self.threads,
+            project_kernels: self.project_kernels,
         }
     }
 

@@ -34,6 +34,10 @@ pub(crate) struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Time the model twice in this one invocation, with the project's kernels and with tract's
+    /// own (two loads), in alternating rounds of 5 runs each (`--runs` runs each).
+    #[arg(long)]
+    compare_kernels: bool,
 }
 
 #[derive(serde::Serialize)]
@@ -134,6 +138,9 @@ pub(crate) fn run(args: &BenchArgs) -> anyhow::Result<()> {
         args.images.clone()
     };
     let images = paths.iter().map(|p| BevImage::read_png(p)).collect::<Result<Vec<_>, _>>()?;
+    if args.compare_kernels {
+        return compare_kernels(args, &images);
+    }
     let mut model = args.model.load()?;
     let mut out = model.new_descriptor();
     model.describe_into(&images[0], &mut out)?;
@@ -163,6 +170,89 @@ pub(crate) fn run(args: &BenchArgs) -> anyhow::Result<()> {
             report.runs,
             report.threads,
             report.peak_rss_kb.map_or("unknown".into(), |kb| format!("{kb} kB"))
+        );
+    }
+    Ok(())
+}
+
+#[derive(serde::Serialize)]
+struct KernelsReport {
+    model: String,
+    threads: usize,
+    runs: usize,
+    project_ms_median: f64,
+    tract_ms_median: f64,
+    project_ms_rounds: Vec<f64>,
+    tract_ms_rounds: Vec<f64>,
+    /// The largest difference of a descriptor value between the two, over the images.
+    max_abs_diff: f32,
+}
+
+/// `--compare-kernels`: the model loaded with the project's kernels and with tract's only, timed in
+/// alternating rounds (ABBA order) on the same images.
+fn compare_kernels(args: &BenchArgs, images: &[BevImage]) -> anyhow::Result<()> {
+    const ROUND: usize = 5;
+    let spec = args.model.spec()?;
+    let load = |project_kernels| -> anyhow::Result<crate::model::DescriptorModel> {
+        let spec = crate::model::ModelSpec { project_kernels, ..spec.clone() };
+        Ok(crate::model::DescriptorModel::load(&args.model.model, &spec)?)
+    };
+    let mut models = [load(true)?, load(false)?];
+    crate::memory::steady();
+    let mut outs = [models[0].new_descriptor(), models[1].new_descriptor()];
+    let mut max_abs_diff = 0.0f32;
+    for image in images {
+        for (model, out) in models.iter_mut().zip(&mut outs) {
+            model.describe_into(image, out)?;
+        }
+        let diff = outs[0].values().iter().zip(outs[1].values()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        max_abs_diff = max_abs_diff.max(diff);
+    }
+    let rounds = args.runs.div_ceil(ROUND);
+    let mut times = [Vec::new(), Vec::new()];
+    let mut round_medians = [Vec::new(), Vec::new()];
+    let mut next = 0;
+    for r in 0..rounds {
+        let order = if r % 2 == 0 { [0, 1] } else { [1, 0] };
+        let runs = ROUND.min(args.runs - r * ROUND);
+        for m in order {
+            let mut round = Vec::with_capacity(runs);
+            for i in 0..runs {
+                let start = Instant::now();
+                models[m].describe_into(&images[(next + i) % images.len()], &mut outs[m])?;
+                round.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+            times[m].extend_from_slice(&round);
+            round_medians[m].push(median(&mut round));
+        }
+        next += runs;
+    }
+    let [mut project, mut tract] = times;
+    let report = KernelsReport {
+        model: args.model.model.display().to_string(),
+        threads: spec.threads,
+        runs: args.runs,
+        project_ms_median: median(&mut project),
+        tract_ms_median: median(&mut tract),
+        project_ms_rounds: round_medians[0].clone(),
+        tract_ms_rounds: round_medians[1].clone(),
+        max_abs_diff,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{}, {} threads, {} runs each in rounds of {ROUND}: project's kernels median {:.1} ms (rounds {:.1?}), \
+             tract's only {:.1} ms (rounds {:.1?}): {:.2}x; descriptors max abs diff {:.1e}",
+            report.model,
+            report.threads,
+            report.runs,
+            report.project_ms_median,
+            report.project_ms_rounds,
+            report.tract_ms_median,
+            report.tract_ms_rounds,
+            report.tract_ms_median / report.project_ms_median,
+            report.max_abs_diff
         );
     }
     Ok(())

@@ -84,6 +84,9 @@ pub(crate) struct ModelArgs {
     /// Inference threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// tract's own kernels everywhere, none of the project's (`model.project_kernels = false`).
+    #[arg(long)]
+    tract_kernels: bool,
 }
 
 impl ModelArgs {
@@ -94,6 +97,9 @@ impl ModelArgs {
         let keys =
             [("input_height", self.height), ("input_width", self.width), ("descriptor_dim", self.descriptor_dim)];
         sets.extend(keys.iter().filter_map(|(k, v)| v.map(|v| format!("model.{k}={v}"))));
+        if self.tract_kernels {
+            sets.push("model.project_kernels=false".into());
+        }
         sets
     }
 

@@ -2,6 +2,8 @@
 
 mod descriptor;
 #[cfg(feature = "onnx")]
+pub mod kernels;
+#[cfg(feature = "onnx")]
 mod onnx;
 #[cfg(feature = "onnx")]
 mod optimize;
@@ -15,5 +17,5 @@ pub use descriptor::{Descriptor, DescriptorFault, NORM_TOLERANCE};
 #[cfg(feature = "onnx")]
 pub use onnx::{model_sha256, run_options, DescriptorModel, ModelError, ModelPlan};
 #[cfg(feature = "onnx")]
-pub use optimize::{optimize, share_packed_weights};
+pub use optimize::{optimize_with, share_packed_weights};
 pub use spec::ModelSpec;

@@ -8,6 +8,7 @@ use sha2::{Digest, Sha256};
 use tract_hir::infer::Factoid;
 use tract_onnx::prelude::*;
 
+use super::kernels::Kernels;
 use super::split::{self, SplitPlan, SplitRunner};
 use super::{Descriptor, DescriptorFault, ModelSpec};
 use crate::bev::BevImage;
@@ -93,7 +94,8 @@ fn load_error(path: &Path) -> impl Fn(TractError) -> ModelError + '_ {
 impl ModelPlan {
     /// Read `path` (an ONNX file, or a split model's folder or manifest), check its input
     /// `[1, 1, H, W]` f32 and output `[1, D]` f32 against `spec` and optimise it once for
-    /// `spec.threads`.
+    /// `spec.threads` (with the project's kernels where they are faster, unless
+    /// `spec.project_kernels` is off).
     pub fn load(path: &Path, spec: &ModelSpec) -> Result<Self, ModelError> {
         let sha256 = model_sha256(path)
             .map_err(|e| ModelError::Load { path: path.to_path_buf(), reason: format!("cannot read: {e}") })?;
@@ -102,8 +104,9 @@ impl ModelPlan {
             return Err(shape_error("threads must be at least 1".into()));
         }
         keep_no_packed_operands();
+        let kernels = |threads| if spec.project_kernels { Kernels::Project { threads } } else { Kernels::Tract };
         if let Some(manifest) = split::manifest_path(path) {
-            let (plan, out_shape) = SplitPlan::load(&manifest, spec.input_height, spec.input_width)?;
+            let (plan, out_shape) = SplitPlan::load(&manifest, spec.input_height, spec.input_width, kernels(1))?;
             if out_shape.as_slice() != [1, spec.descriptor_dim] {
                 return Err(shape_error(format!(
                     "output {out_shape:?}, configuration expects f32 [1, {}]",
@@ -146,7 +149,7 @@ impl ModelPlan {
                 out.datum_type, out_shape, spec.descriptor_dim
             )));
         }
-        let optimized = super::optimize(typed).map_err(load_error(path))?;
+        let optimized = super::optimize_with(typed, kernels(spec.threads)).map_err(load_error(path))?;
         let options = RunOptions {
             executor: (spec.threads > 1).then(|| super::priority::inference_executor(spec.threads)),
             ..run_options()

@@ -8,8 +8,16 @@ use tract_linalg::mmm::EagerPackedInput;
 use tract_linalg::pack::PackedFormat;
 use tract_onnx::prelude::*;
 
-/// tract's optimised form of `typed`, its equal packed weights shared ([`share_packed_weights`]).
-pub fn optimize(typed: TypedModel) -> TractResult<TypedModel> {
+use super::kernels::Kernels;
+
+/// tract's optimised form of `typed`, its equal packed weights shared ([`share_packed_weights`]);
+/// with [`Kernels::Project`] its 5x5 convolutions are first given to the project's kernel where that
+/// measured faster ([`super::kernels::swap::swap_convolutions`]).
+pub fn optimize_with(mut typed: TypedModel, kernels: Kernels) -> TractResult<TypedModel> {
+    if let Kernels::Project { threads } = kernels {
+        let swapped = super::kernels::swap::swap_convolutions(&mut typed, threads)?;
+        log::debug!("{swapped} convolutions run by the project's kernel");
+    }
     let mut optimized = typed.into_optimized()?;
     let dropped = share_packed_weights(&mut optimized);
     log::debug!("{dropped} packed weights were copies of another");
@@ -109,7 +117,7 @@ mod tests {
                 .into_typed()
         };
         let plain = typed()?.into_optimized()?;
-        let shared = optimize(typed()?)?;
+        let shared = optimize_with(typed()?, Kernels::Tract)?;
         let (before, after) = (packed_weights(&plain), packed_weights(&shared));
         assert_eq!(before.len(), after.len());
         let (bytes_before, bytes_after) = (distinct_bytes(&before), distinct_bytes(&after));

@@ -11,10 +11,13 @@ pub struct ModelSpec {
     pub descriptor_dim: usize,
     /// Inference threads (1 = single-threaded); a split model uses at most one a lane.
     pub threads: usize,
+    /// The project's kernels where they measured faster than tract's (`model::kernels`, issue
+    /// #28); false: tract's own everywhere.
+    pub project_kernels: bool,
 }
 
 impl Default for ModelSpec {
     fn default() -> Self {
-        ModelSpec { input_height: 151, input_width: 151, descriptor_dim: 8192, threads: 1 }
+        ModelSpec { input_height: 151, input_width: 151, descriptor_dim: 8192, threads: 1, project_kernels: true }
     }
 }

@@ -11,6 +11,7 @@ use std::thread::JoinHandle;
 use sha2::{Digest, Sha256};
 use tract_onnx::prelude::*;
 
+use super::kernels::Kernels;
 use super::onnx::ModelError;
 
 /// The manifest's file name in a split model's folder.
@@ -66,8 +67,14 @@ fn output_shape(plan: &TypedSimplePlan, slot: usize) -> TractResult<TVec<usize>>
 impl SplitPlan {
     /// Read the manifest at `manifest` and every part it names (checking each part's sha256), give the
     /// parts their inputs ([1, 1, height, width] for the extractors, the upstream outputs for the
-    /// others) and optimise them; returns the plans and the descriptor's shape.
-    pub(crate) fn load(manifest: &Path, height: usize, width: usize) -> Result<(Self, TVec<usize>), ModelError> {
+    /// others) and optimise them with `kernels` (each part runs on one thread); returns the plans and
+    /// the descriptor's shape.
+    pub(crate) fn load(
+        manifest: &Path,
+        height: usize,
+        width: usize,
+        kernels: Kernels,
+    ) -> Result<(Self, TVec<usize>), ModelError> {
         let folder = manifest.parent().unwrap_or(Path::new("."));
         let error = |reason: String| ModelError::Load { path: manifest.to_path_buf(), reason };
         let text = std::fs::read_to_string(manifest).map_err(|e| error(format!("cannot read: {e}")))?;
@@ -86,7 +93,7 @@ impl SplitPlan {
                 m.sample.len()
             )));
         }
-        let load = |part: &Part, inputs: &[TVec<usize>]| load_part(folder, part, inputs);
+        let load = |part: &Part, inputs: &[TVec<usize>]| load_part(folder, part, inputs, kernels);
         let image: TVec<usize> = tvec![1, 1, height, width];
         let extract = m.extract.iter().map(|p| load(p, std::slice::from_ref(&image))).collect::<Result<Vec<_>, _>>()?;
         let features = extract.iter().map(|p| output_shape(p, 0)).collect::<TractResult<Vec<_>>>();
@@ -118,8 +125,13 @@ impl SplitPlan {
 }
 
 /// A part named by the manifest: read (its bytes checked against `part.sha256`, then released),
-/// given `inputs` f32 facts, optimised, made runnable single-threaded.
-fn load_part(folder: &Path, part: &Part, inputs: &[TVec<usize>]) -> Result<Arc<TypedSimplePlan>, ModelError> {
+/// given `inputs` f32 facts, optimised with `kernels`, made runnable single-threaded.
+fn load_part(
+    folder: &Path,
+    part: &Part,
+    inputs: &[TVec<usize>],
+    kernels: Kernels,
+) -> Result<Arc<TypedSimplePlan>, ModelError> {
     let path = folder.join(&part.file);
     let error = |reason: String| ModelError::Load { path: path.clone(), reason };
     if part.file.is_empty() || Path::new(&part.file).components().count() != 1 || part.file.starts_with('.') {
@@ -148,7 +160,9 @@ fn load_part(folder: &Path, part: &Part, inputs: &[TVec<usize>]) -> Result<Arc<T
     if typed.output_fact(0).map_err(tract_error)?.datum_type != f32::datum_type() {
         return Err(error("output is not f32".into()));
     }
-    super::optimize(typed).and_then(|m| m.into_runnable_with_options(&super::onnx::run_options())).map_err(tract_error)
+    super::optimize_with(typed, kernels)
+        .and_then(|m| m.into_runnable_with_options(&super::onnx::run_options()))
+        .map_err(tract_error)
 }
 
 /// One lane's run states: extractor, sampler and group CNN.

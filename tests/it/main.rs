@@ -21,6 +21,7 @@ mod map_graph;
 mod map_write;
 mod onnx_roundtrip;
 mod output_peers;
+mod project_kernels;
 mod reopen_live;
 mod replay_pacing;
 mod sensor_decode;

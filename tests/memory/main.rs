@@ -7,6 +7,7 @@ mod common;
 
 mod alloc_run;
 mod alloc_steady_state;
+mod kernel_alloc;
 mod live_udp_silence;
 mod register_alloc;
 mod track_alloc;

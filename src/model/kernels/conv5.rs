@@ -1,0 +1,544 @@
+//! Direct 5x5 convolution, stride 1, zero padding 2, no bias: the light CNN's convolutions on one
+//! image in NCHW ([C, H, W] rows). Blocked over output channels: each step keeps a tile of
+//! `CO_BLOCK` output channels x `X_TILE` columns of one output row in registers and adds every input
+//! channel's 25 taps to it, so an input vector is loaded once for `CO_BLOCK` channels and a weight
+//! once for `X_TILE` columns. The compiler vectorises the tile; x86-64 picks AVX-512 or AVX2 + FMA
+//! at run time, other targets get what they were compiled for. The zero-padded input is a
+//! thread's scratch, grown to the largest shape: no allocation once every shape has run.
+
+use std::cell::RefCell;
+use std::fmt;
+use std::sync::Arc;
+
+/// Output channels a tile holds.
+const CO_BLOCK: usize = 4;
+/// Output columns a tile holds (four AVX-512 vectors).
+const X_TILE: usize = 64;
+const K: usize = 5;
+const PAD: usize = 2;
+
+/// A shape or buffer the kernel cannot take.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ShapeError(String);
+
+impl fmt::Display for ShapeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "conv5x5: {}", self.0)
+    }
+}
+
+impl std::error::Error for ShapeError {}
+
+/// One 5x5 convolution of fixed shape, its weights repacked once. Equal: the same shape and the
+/// same packed weights (one packing, shared by clones).
+#[derive(Clone)]
+pub struct Conv5x5 {
+    cin: usize,
+    cout: usize,
+    height: usize,
+    width: usize,
+    /// Weights as [cout / CO_BLOCK][cin][25][CO_BLOCK], zero rows past `cout`.
+    packed: Arc<Vec<f32>>,
+}
+
+impl fmt::Debug for Conv5x5 {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "Conv5x5({} -> {}, {} x {})", self.cin, self.cout, self.height, self.width)
+    }
+}
+
+impl PartialEq for Conv5x5 {
+    fn eq(&self, other: &Self) -> bool {
+        (self.cin, self.cout, self.height, self.width) == (other.cin, other.cout, other.height, other.width)
+            && Arc::ptr_eq(&self.packed, &other.packed)
+    }
+}
+
+impl Eq for Conv5x5 {}
+
+thread_local! {
+    /// The zero-padded input of the last convolution run on this thread: grown to the largest
+    /// one, then reused (no allocation once every shape has run).
+    static PADDED: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+impl Conv5x5 {
+    /// A convolution of `cin` to `cout` channels on `height` x `width` images with OIHW weights
+    /// `[cout, cin, 5, 5]`.
+    pub fn new(cin: usize, cout: usize, height: usize, width: usize, weights: &[f32]) -> Result<Self, ShapeError> {
+        if cin == 0 || cout == 0 || height == 0 || width == 0 {
+            return Err(ShapeError(format!("empty shape: {cin} -> {cout} channels, {height} x {width}")));
+        }
+        if weights.len() != cout * cin * K * K {
+            return Err(ShapeError(format!("{} weights, expected {cout} x {cin} x 5 x 5", weights.len())));
+        }
+        let blocks = cout.div_ceil(CO_BLOCK);
+        let mut packed = vec![0.0; blocks * cin * K * K * CO_BLOCK];
+        for co in 0..cout {
+            for ci in 0..cin {
+                for t in 0..K * K {
+                    let (b, c) = (co / CO_BLOCK, co % CO_BLOCK);
+                    packed[((b * cin + ci) * K * K + t) * CO_BLOCK + c] = weights[(co * cin + ci) * K * K + t];
+                }
+            }
+        }
+        Ok(Conv5x5 { cin, cout, height, width, packed: Arc::new(packed) })
+    }
+
+    /// Multiply-adds of one run.
+    pub fn multiply_adds(&self) -> usize {
+        self.cout * self.cin * K * K * self.height * self.width
+    }
+
+    /// The same convolution with every weight's magnitude: run on |x| it gives each output's sum
+    /// of |w x|, the scale of its rounding error.
+    pub fn magnitudes(&self) -> Conv5x5 {
+        Conv5x5 { packed: Arc::new(self.packed.iter().map(|w| w.abs()).collect()), ..self.clone() }
+    }
+
+    /// Input channels, output channels, rows, columns.
+    pub fn shape(&self) -> (usize, usize, usize, usize) {
+        (self.cin, self.cout, self.height, self.width)
+    }
+
+    /// Whether this kernel measured faster than tract's convolution on this shape at `threads`
+    /// threads on this CPU (`examples/conv_bench`, docs/model.md "Project kernels"): only with
+    /// AVX-512F; the AVX2 and portable paths did not beat tract's.
+    pub fn faster_than_tract(&self, threads: usize) -> bool {
+        let _ = threads;
+        avx512_here()
+    }
+
+    /// `input` [cin, height, width] -> `output` [cout, height, width], the output channel blocks
+    /// shared as `threads` says. Allocates only the first time this thread runs a shape larger than
+    /// any before (its padded input scratch); [`Threads::Spawn`] allocates its threads every call.
+    pub fn run(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>) -> Result<(), ShapeError> {
+        let (h, w) = (self.height, self.width);
+        if input.len() != self.cin * h * w || output.len() != self.cout * h * w {
+            return Err(ShapeError(format!(
+                "buffers of {} and {} values, expected {} and {}",
+                input.len(),
+                output.len(),
+                self.cin * h * w,
+                self.cout * h * w
+            )));
+        }
+        let pw = width_padded(w);
+        let plane = (h + K - 1) * pw;
+        PADDED.with_borrow_mut(|padded| {
+            if padded.len() < self.cin * plane {
+                padded.resize(self.cin * plane, 0.0);
+            }
+            let padded = &mut padded[..self.cin * plane];
+            for ci in 0..self.cin {
+                let p = &mut padded[ci * plane..][..plane];
+                p[..PAD * pw].fill(0.0);
+                p[(h + PAD) * pw..].fill(0.0);
+                for y in 0..h {
+                    let r = &mut p[(y + PAD) * pw..][..pw];
+                    r[..PAD].fill(0.0);
+                    r[PAD..PAD + w].copy_from_slice(&input[(ci * h + y) * w..][..w]);
+                    r[PAD + w..].fill(0.0);
+                }
+            }
+            self.run_padded(padded, output, threads);
+        });
+        Ok(())
+    }
+
+    fn run_padded(&self, padded: &[f32], output: &mut [f32], threads: Threads<'_>) {
+        let (h, w) = (self.height, self.width);
+        let blocks = self.cout.div_ceil(CO_BLOCK);
+        let geometry = Geometry { cin: self.cin, height: h, width: w, padded_width: width_padded(w) };
+        let packed = &self.packed[..];
+        let parts = threads.count().clamp(1, blocks);
+        if parts == 1 {
+            return run_blocks(&geometry, padded, packed, 0..blocks, output);
+        }
+        // Part i: blocks i * per_part.. of the output, their channels' planes in order (the last
+        // part's last block may hold fewer than CO_BLOCK channels).
+        let per_part = blocks.div_ceil(parts);
+        let part_len = per_part * CO_BLOCK * h * w;
+        let run_part = |i: usize, out: &mut [f32]| {
+            let first = i * per_part;
+            run_blocks(&geometry, padded, packed, first..(first + per_part).min(blocks), out)
+        };
+        match threads {
+            Threads::One => unreachable!("one part"),
+            Threads::Pool(pool) => {
+                use rayon::prelude::*;
+                pool.install(|| output.par_chunks_mut(part_len).enumerate().for_each(|(i, out)| run_part(i, out)));
+            }
+            Threads::Spawn(_) => std::thread::scope(|scope| {
+                let mut parts = output.chunks_mut(part_len).enumerate();
+                let mine = parts.next();
+                for (i, out) in parts {
+                    scope.spawn(move || run_part(i, out));
+                }
+                if let Some((i, out)) = mine {
+                    run_part(i, out);
+                }
+            }),
+        }
+    }
+}
+
+/// Which threads share a run's output channel blocks.
+#[derive(Clone, Copy, Debug)]
+pub enum Threads<'a> {
+    /// The calling thread alone.
+    One,
+    /// A pool's threads (tract's executor, the model's thread budget), one part of the blocks each;
+    /// the caller waits.
+    Pool(&'a rayon::ThreadPool),
+    /// This many threads, the caller one of them and the others started for the call and joined
+    /// (the baseline of what starting threads per call costs).
+    Spawn(usize),
+}
+
+impl Threads<'_> {
+    fn count(self) -> usize {
+        match self {
+            Threads::One => 1,
+            Threads::Pool(pool) => pool.current_num_threads(),
+            Threads::Spawn(n) => n,
+        }
+    }
+}
+
+/// Whether this CPU has AVX-512F (the kernel's fast path).
+fn avx512_here() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Row length of the padded input: whole tiles plus the kernel's reach.
+fn width_padded(width: usize) -> usize {
+    width.div_ceil(X_TILE) * X_TILE + K - 1
+}
+
+#[derive(Clone, Copy)]
+struct Geometry {
+    cin: usize,
+    height: usize,
+    width: usize,
+    padded_width: usize,
+}
+
+/// Output channel blocks `blocks` into `out` (their channels' planes, in order).
+fn run_blocks(g: &Geometry, padded: &[f32], packed: &[f32], blocks: std::ops::Range<usize>, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx512_here() {
+            // SAFETY: the CPU has AVX-512F (checked above).
+            return unsafe { run_blocks_avx512(g, padded, packed, blocks, out) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { run_blocks_avx2(g, padded, packed, blocks, out) };
+        }
+    }
+    run_blocks_generic::<{ cfg!(target_arch = "aarch64") }>(g, padded, packed, blocks, out)
+}
+
+/// The AVX-512 path: the same blocks, each tile in 16 vector registers
+/// ([`avx512::tile`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_blocks_avx512(
+    g: &Geometry,
+    padded: &[f32],
+    packed: &[f32],
+    blocks: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    let (h, w, pw) = (g.height, g.width, g.padded_width);
+    let plane = (h + K - 1) * pw;
+    let block_weights = g.cin * K * K * CO_BLOCK;
+    let first = blocks.start;
+    let mut acc = [[0.0f32; X_TILE]; CO_BLOCK];
+    for b in blocks {
+        let weights = &packed[b * block_weights..][..block_weights];
+        let channels = ((b - first) * CO_BLOCK * h * w)..out.len().min((b + 1 - first) * CO_BLOCK * h * w);
+        let out_block = &mut out[channels];
+        let live = out_block.len() / (h * w);
+        for y in 0..h {
+            for x0 in (0..w).step_by(X_TILE) {
+                // The tile reads rows y..y + 5 and columns x0..x0 + X_TILE + 4 of every input channel's
+                // plane: inside `padded` (planes of h + 4 rows of padded_width >= x0 + X_TILE + 4).
+                debug_assert!(x0 + X_TILE + K - 1 <= pw && y + K <= h + K - 1);
+                // SAFETY: the reads are in bounds (above); the CPU has AVX-512F (caller).
+                unsafe { avx512::tile(padded[y * pw + x0..].as_ptr(), weights, plane, pw, &mut acc) };
+                let n = X_TILE.min(w - x0);
+                for (c, row) in acc.iter().enumerate().take(live) {
+                    out_block[(c * h + y) * w + x0..][..n].copy_from_slice(&row[..n]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{CO_BLOCK, K, X_TILE};
+
+    const VECTORS: usize = X_TILE / 16;
+
+    /// One tile of `CO_BLOCK` x `X_TILE` outputs into `acc`: `src` points at the tile's first tap of
+    /// input channel 0, `weights` holds the block's [cin][25][CO_BLOCK] taps.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; for every input channel ci < weights.len() / (25 CO_BLOCK),
+    /// `src + ci * plane + ky * row + x` is readable for ky < 5, x < X_TILE + 4.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn tile(
+        src: *const f32,
+        weights: &[f32],
+        plane: usize,
+        row: usize,
+        acc: &mut [[f32; X_TILE]; CO_BLOCK],
+    ) {
+        let mut sum = [_mm512_setzero_ps(); CO_BLOCK * VECTORS];
+        for (ci, taps) in weights.chunks_exact(K * K * CO_BLOCK).enumerate() {
+            for ky in 0..K {
+                // SAFETY: in bounds by the caller's contract.
+                let r = unsafe { src.add(ci * plane + ky * row) };
+                for kx in 0..K {
+                    // SAFETY: kx + 16 j + 16 <= X_TILE + 4, in bounds by the caller's contract.
+                    let x: [__m512; VECTORS] = std::array::from_fn(|j| unsafe { _mm512_loadu_ps(r.add(kx + 16 * j)) });
+                    for c in 0..CO_BLOCK {
+                        let t = _mm512_set1_ps(taps[(ky * K + kx) * CO_BLOCK + c]);
+                        for j in 0..VECTORS {
+                            sum[c * VECTORS + j] = _mm512_fmadd_ps(t, x[j], sum[c * VECTORS + j]);
+                        }
+                    }
+                }
+            }
+        }
+        for c in 0..CO_BLOCK {
+            for j in 0..VECTORS {
+                // SAFETY: acc[c] holds X_TILE = 16 VECTORS values.
+                unsafe { _mm512_storeu_ps(acc[c][16 * j..].as_mut_ptr(), sum[c * VECTORS + j]) };
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_blocks_avx2(
+    g: &Geometry,
+    padded: &[f32],
+    packed: &[f32],
+    blocks: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    run_blocks_generic::<true>(g, padded, packed, blocks, out)
+}
+
+/// `FUSED`: multiply-adds as fused instructions (where the target has them; a library call
+/// elsewhere).
+#[inline(always)]
+fn run_blocks_generic<const FUSED: bool>(
+    g: &Geometry,
+    padded: &[f32],
+    packed: &[f32],
+    blocks: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    let (h, w, pw) = (g.height, g.width, g.padded_width);
+    let plane = (h + K - 1) * pw;
+    let block_weights = g.cin * K * K * CO_BLOCK;
+    let first = blocks.start;
+    for b in blocks {
+        let weights = &packed[b * block_weights..][..block_weights];
+        let channels = ((b - first) * CO_BLOCK * h * w)..out.len().min((b + 1 - first) * CO_BLOCK * h * w);
+        let out_block = &mut out[channels];
+        let live = out_block.len() / (h * w);
+        for y in 0..h {
+            for x0 in (0..w).step_by(X_TILE) {
+                let tile = tile::<FUSED>(padded, weights, g.cin, plane, pw, y, x0);
+                let n = X_TILE.min(w - x0);
+                for (c, row) in tile.iter().enumerate().take(live) {
+                    out_block[(c * h + y) * w + x0..][..n].copy_from_slice(&row[..n]);
+                }
+            }
+        }
+    }
+}
+
+/// One tile: `CO_BLOCK` output channels x `X_TILE` columns from `x0` of output row `y`.
+#[inline(always)]
+fn tile<const FUSED: bool>(
+    padded: &[f32],
+    weights: &[f32],
+    cin: usize,
+    plane: usize,
+    pw: usize,
+    y: usize,
+    x0: usize,
+) -> [[f32; X_TILE]; CO_BLOCK] {
+    let mut acc = [[0.0f32; X_TILE]; CO_BLOCK];
+    for ci in 0..cin {
+        let w_ci: &[f32; K * K * CO_BLOCK] = weights[ci * K * K * CO_BLOCK..][..K * K * CO_BLOCK].try_into().unwrap();
+        for ky in 0..K {
+            let row: &[f32; X_TILE + K - 1] =
+                padded[ci * plane + (y + ky) * pw + x0..][..X_TILE + K - 1].try_into().unwrap();
+            for kx in 0..K {
+                let taps = &w_ci[(ky * K + kx) * CO_BLOCK..][..CO_BLOCK];
+                for c in 0..CO_BLOCK {
+                    let t = taps[c];
+                    for l in 0..X_TILE {
+                        acc[c][l] = if FUSED { t.mul_add(row[kx + l], acc[c][l]) } else { acc[c][l] + t * row[kx + l] };
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// A graph of one ONNX-style `Conv` (5x5, pads 2, zero bias) on [1, cin, height, width]: tract's
+/// own operator for the convolution [`Conv5x5`] computes, the baseline of the equality tests and
+/// of `examples/conv_bench`.
+pub fn conv5x5_model(
+    cin: usize,
+    cout: usize,
+    height: usize,
+    width: usize,
+    weights: &[f32],
+) -> tract_onnx::prelude::TractResult<tract_onnx::prelude::TypedModel> {
+    use tract_core::ops::cnn::{Conv, KernelFormat, PaddingSpec, PoolSpec};
+    use tract_core::ops::nn::DataFormat;
+    use tract_onnx::prelude::*;
+    let mut model = TypedModel::default();
+    let x = model.add_source("x", f32::fact([1, cin, height, width]))?;
+    let kernel = model.add_const("kernel", Tensor::from_shape(&[cout, cin, K, K], weights)?)?;
+    let bias = model.add_const("bias", Tensor::zero::<f32>(&[cout])?)?;
+    let pool_spec = PoolSpec {
+        data_format: DataFormat::NCHW,
+        kernel_shape: tvec![K, K],
+        padding: PaddingSpec::Explicit(tvec![PAD, PAD], tvec![PAD, PAD]),
+        dilations: None,
+        strides: None,
+        input_channels: cin,
+        output_channels: cout,
+    };
+    let op = Conv { pool_spec, kernel_fmt: KernelFormat::OIHW, group: 1, q_params: None };
+    let y = model.wire_node("conv", op, &[x, kernel, bias])?;
+    model.select_output_outlets(&y)?;
+    Ok(model)
+}
+
+/// `model` optimised (with tract's kernels only) and planned as the loader plans a model, on
+/// tract's multi-threaded executor where `threads` > 1.
+pub fn plan_with_threads(
+    model: tract_onnx::prelude::TypedModel,
+    threads: usize,
+) -> tract_onnx::prelude::TractResult<std::sync::Arc<tract_onnx::prelude::TypedSimplePlan>> {
+    use tract_onnx::prelude::*;
+    let options = RunOptions {
+        executor: (threads > 1).then(|| multithread::Executor::multithread(threads)),
+        ..super::super::run_options()
+    };
+    super::super::optimize_with(model, super::Kernels::Tract)?.into_runnable_with_options(&options)
+}
+
+/// tract's own operator for the convolution ([`conv5x5_model`]), planned ([`plan_with_threads`]).
+pub fn tract_conv5x5(
+    cin: usize,
+    cout: usize,
+    height: usize,
+    width: usize,
+    weights: &[f32],
+    threads: usize,
+) -> tract_onnx::prelude::TractResult<std::sync::Arc<tract_onnx::prelude::TypedSimplePlan>> {
+    plan_with_threads(conv5x5_model(cin, cout, height, width, weights)?, threads)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tract_onnx::prelude::*;
+
+    /// Values in -1..1 from a fixed linear congruential sequence.
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// Max abs difference of ours (one thread, `threads` spawned, a pool of `threads`) from tract's
+    /// Conv, and the largest sum of |w x| over an output
+    /// (the scale that float rounding errors are relative to).
+    fn compare(cin: usize, cout: usize, h: usize, w: usize, threads: usize) -> (f32, f32) {
+        let weights = values(cout * cin * 25, 1 + cin as u64);
+        let input = values(cin * h * w, 2 + w as u64);
+        let plan = tract_conv5x5(cin, cout, h, w, &weights, 1).expect("tract plan");
+        let x = Tensor::from_shape(&[1, cin, h, w], &input).expect("input tensor");
+        let theirs = plan.run(tvec![x.into()]).expect("tract run").remove(0);
+        let theirs = theirs.try_as_plain_ram().expect("plain output");
+        let theirs = theirs.as_slice::<f32>().expect("f32 output");
+        let conv = Conv5x5::new(cin, cout, h, w, &weights).expect("kernel");
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        let mut diff = 0.0f32;
+        for split in [Threads::One, Threads::Spawn(threads), Threads::Pool(&pool)] {
+            let mut ours = vec![f32::NAN; cout * h * w];
+            conv.run(&input, &mut ours, split).expect("kernel run");
+            let d = ours.iter().zip(theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, d| {
+                if d.is_nan() {
+                    f32::INFINITY
+                } else {
+                    m.max(d)
+                }
+            });
+            diff = diff.max(d);
+        }
+        let abs_x: Vec<f32> = input.iter().map(|v| v.abs()).collect();
+        let mut scale = vec![0.0f32; cout * h * w];
+        conv.magnitudes().run(&abs_x, &mut scale, Threads::One).expect("run");
+        (diff, scale.iter().copied().fold(0.0, f32::max))
+    }
+
+    #[test]
+    fn equals_tracts_conv_on_random_inputs() {
+        // Tails of a tile, channel counts not a multiple of the block, images smaller than the
+        // kernel, the extractor's channel counts.
+        for (cin, cout, h, w, threads) in [
+            (2, 16, 23, 70, 1),
+            (3, 6, 9, 130, 2),
+            (16, 32, 12, 64, 2),
+            (32, 32, 7, 65, 1),
+            (1, 1, 3, 2, 2),
+            (5, 9, 4, 4, 3),
+        ] {
+            let (diff, scale) = compare(cin, cout, h, w, threads);
+            // f32 sums of up to 800 terms in two different orders: a few ulp of the terms' scale.
+            assert!(
+                diff <= 1e-5 * scale,
+                "{cin}->{cout} {h}x{w}, {threads} threads: max abs diff {diff}, scale {scale}"
+            );
+        }
+    }
+
+    #[test]
+    fn refuses_wrong_shapes() {
+        assert!(Conv5x5::new(2, 4, 5, 5, &[0.0; 10]).is_err());
+        assert!(Conv5x5::new(0, 4, 5, 5, &[]).is_err());
+        let conv = Conv5x5::new(1, 1, 5, 5, &[0.0; 25]).expect("kernel");
+        assert!(conv.run(&[0.0; 24], &mut [0.0; 25], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 25], &mut [0.0; 26], Threads::One).is_err());
+    }
+}
