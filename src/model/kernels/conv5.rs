@@ -1,7 +1,7 @@
 //! Direct 5x5 convolution, stride 1, zero padding 2, no bias: the light CNN's convolutions on one
 //! image in NCHW ([C, H, W] rows). Blocked over output channels: each step keeps a tile of
-//! `CO_BLOCK` output channels x `X_TILE` columns of one output row in registers and adds every input
-//! channel's 25 taps to it, so an input vector is loaded once for `CO_BLOCK` channels and a weight
+//! `CO_BLOCK` output channels x `X_TILE` consecutive output positions (of rows laid end to end,
+//! [`Geometry`]) in registers and adds every input channel's 25 taps to it, so an input vector is loaded once for `CO_BLOCK` channels and a weight
 //! once for `X_TILE` columns. The compiler vectorises the tile; x86-64 picks AVX-512 or AVX2 + FMA
 //! at run time, other targets get what they were compiled for. The zero-padded input is a
 //! thread's scratch, grown to the largest shape: no allocation once every shape has run.
@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 /// Output channels a tile holds.
 const CO_BLOCK: usize = 4;
-/// Output columns a tile holds (four AVX-512 vectors).
+/// Output positions a tile holds (four AVX-512 vectors).
 const X_TILE: usize = 64;
 const K: usize = 5;
 const PAD: usize = 2;
@@ -102,11 +102,14 @@ impl Conv5x5 {
     }
 
     /// Whether this kernel measured faster than tract's convolution on this shape at `threads`
-    /// threads on this CPU (`examples/conv_bench`, docs/model.md "Project kernels"): only with
-    /// AVX-512F; the AVX2 and portable paths did not beat tract's.
+    /// threads on this CPU (`examples/conv_bench`, docs/model.md "Project kernels (issue #28)"):
+    /// with AVX-512F on every shape of the extractor from 6 x 6 pixels up, at 1 and 2 threads alike;
+    /// tract's stays on the 4 x 4 images of the smallest warp (one tile, three quarters of it
+    /// dropped) and without AVX-512F (the AVX2 and portable paths are not measured to be faster).
     pub fn faster_than_tract(&self, threads: usize) -> bool {
+        // The line measured the same at 1 and 2 threads.
         let _ = threads;
-        avx512_here()
+        avx512_here() && self.height * self.width >= MIN_PIXELS
     }
 
     /// `input` [cin, height, width] -> `output` [cout, height, width], the output channel blocks
@@ -123,37 +126,35 @@ impl Conv5x5 {
                 self.cout * h * w
             )));
         }
-        let pw = width_padded(w);
-        let plane = (h + K - 1) * pw;
+        let g = Geometry::new(self.cin, h, w);
         PADDED.with_borrow_mut(|padded| {
-            if padded.len() < self.cin * plane {
-                padded.resize(self.cin * plane, 0.0);
+            if padded.len() < self.cin * g.plane {
+                padded.resize(self.cin * g.plane, 0.0);
             }
-            let padded = &mut padded[..self.cin * plane];
+            let padded = &mut padded[..self.cin * g.plane];
             for ci in 0..self.cin {
-                let p = &mut padded[ci * plane..][..plane];
-                p[..PAD * pw].fill(0.0);
-                p[(h + PAD) * pw..].fill(0.0);
+                let p = &mut padded[ci * g.plane..][..g.plane];
+                p[..PAD * g.row].fill(0.0);
+                p[(h + PAD) * g.row..].fill(0.0);
                 for y in 0..h {
-                    let r = &mut p[(y + PAD) * pw..][..pw];
+                    let r = &mut p[(y + PAD) * g.row..][..g.row];
                     r[..PAD].fill(0.0);
                     r[PAD..PAD + w].copy_from_slice(&input[(ci * h + y) * w..][..w]);
                     r[PAD + w..].fill(0.0);
                 }
             }
-            self.run_padded(padded, output, threads);
+            self.run_padded(&g, padded, output, threads);
         });
         Ok(())
     }
 
-    fn run_padded(&self, padded: &[f32], output: &mut [f32], threads: Threads<'_>) {
+    fn run_padded(&self, geometry: &Geometry, padded: &[f32], output: &mut [f32], threads: Threads<'_>) {
         let (h, w) = (self.height, self.width);
         let blocks = self.cout.div_ceil(CO_BLOCK);
-        let geometry = Geometry { cin: self.cin, height: h, width: w, padded_width: width_padded(w) };
         let packed = &self.packed[..];
-        let parts = threads.count().clamp(1, blocks);
+        let parts = if self.multiply_adds() < MIN_SPLIT { 1 } else { threads.count().clamp(1, blocks) };
         if parts == 1 {
-            return run_blocks(&geometry, padded, packed, 0..blocks, output);
+            return run_blocks(geometry, padded, packed, 0..blocks, output);
         }
         // Part i: blocks i * per_part.. of the output, their channels' planes in order (the last
         // part's last block may hold fewer than CO_BLOCK channels).
@@ -161,7 +162,7 @@ impl Conv5x5 {
         let part_len = per_part * CO_BLOCK * h * w;
         let run_part = |i: usize, out: &mut [f32]| {
             let first = i * per_part;
-            run_blocks(&geometry, padded, packed, first..(first + per_part).min(blocks), out)
+            run_blocks(geometry, padded, packed, first..(first + per_part).min(blocks), out)
         };
         match threads {
             Threads::One => unreachable!("one part"),
@@ -218,18 +219,41 @@ fn avx512_here() -> bool {
     }
 }
 
-/// Row length of the padded input: whole tiles plus the kernel's reach.
-fn width_padded(width: usize) -> usize {
-    width.div_ceil(X_TILE) * X_TILE + K - 1
-}
-
+/// Where the zero-padded input of one convolution lies in the scratch, and which output
+/// positions a tile covers. Each input channel is a plane of h + 4 rows of w + 4 values (two zeros
+/// on every side) and a tail of zeros. Output (y, x) is then position p = y (w + 4) + x of the
+/// plane, and its tap (ky, kx) the value at p + ky (w + 4) + kx: a tile is `X_TILE` consecutive
+/// positions, whole rows and parts of rows, and the 4 positions past each row's end are computed
+/// and dropped (w / (w + 4) of the work is used, on images of any width).
 #[derive(Clone, Copy)]
 struct Geometry {
     cin: usize,
     height: usize,
     width: usize,
-    padded_width: usize,
+    /// Values of a padded row: w + 4.
+    row: usize,
+    /// Values of a padded input channel: (h + 4) (w + 4) and a tail that the last tile reads.
+    plane: usize,
+    /// Output positions: h (w + 4).
+    span: usize,
 }
+
+impl Geometry {
+    fn new(cin: usize, height: usize, width: usize) -> Self {
+        let row = width + 2 * PAD;
+        // The last tile starts before `span` and reads X_TILE + 4 values from 4 rows further on.
+        let plane = (height + 2 * PAD) * row + X_TILE + K - 1;
+        Geometry { cin, height, width, row, plane, span: height * row }
+    }
+}
+
+/// Pixels of the smallest image where the kernel measured faster than tract's (6 x 6 faster, 4 x 4
+/// slower: [`Conv5x5::faster_than_tract`]).
+const MIN_PIXELS: usize = 32;
+
+/// Multiply-adds below which a run stays on the calling thread: handing work to the pool and
+/// waiting for it costs about 0.02 ms (`examples/conv_bench`), the time of about 2 M multiply-adds.
+const MIN_SPLIT: usize = 1 << 22;
 
 /// Output channel blocks `blocks` into `out` (their channels' planes, in order).
 fn run_blocks(g: &Geometry, padded: &[f32], packed: &[f32], blocks: std::ops::Range<usize>, out: &mut [f32]) {
@@ -247,8 +271,47 @@ fn run_blocks(g: &Geometry, padded: &[f32], packed: &[f32], blocks: std::ops::Ra
     run_blocks_generic::<{ cfg!(target_arch = "aarch64") }>(g, padded, packed, blocks, out)
 }
 
-/// The AVX-512 path: the same blocks, each tile in 16 vector registers
-/// ([`avx512::tile`]).
+/// Every tile of the output channel blocks `blocks`: `tile(p0, weights, acc)` computes the tile of
+/// positions p0.. of one block (its [cin][25][CO_BLOCK] weights) into `acc`, which then goes to
+/// `out`.
+#[inline(always)]
+fn for_each_tile(
+    g: &Geometry,
+    packed: &[f32],
+    blocks: std::ops::Range<usize>,
+    out: &mut [f32],
+    mut tile: impl FnMut(usize, &[f32], &mut [[f32; X_TILE]; CO_BLOCK]),
+) {
+    let (h, w) = (g.height, g.width);
+    let block_weights = g.cin * K * K * CO_BLOCK;
+    let first = blocks.start;
+    let mut acc = [[0.0f32; X_TILE]; CO_BLOCK];
+    for b in blocks {
+        let weights = &packed[b * block_weights..][..block_weights];
+        let channels = ((b - first) * CO_BLOCK * h * w)..out.len().min((b + 1 - first) * CO_BLOCK * h * w);
+        let out_block = &mut out[channels];
+        let live = out_block.len() / (h * w);
+        for p0 in (0..g.span).step_by(X_TILE) {
+            tile(p0, weights, &mut acc);
+            // The tile's positions row by row, the columns past the image dropped.
+            let end = (p0 + X_TILE).min(g.span);
+            let mut p = p0;
+            while p < end {
+                let (y, x) = (p / g.row, p % g.row);
+                let row_end = ((y + 1) * g.row).min(end);
+                if x < w {
+                    let n = (w - x).min(row_end - p);
+                    for (c, values) in acc.iter().enumerate().take(live) {
+                        out_block[(c * h + y) * w + x..][..n].copy_from_slice(&values[p - p0..][..n]);
+                    }
+                }
+                p = row_end;
+            }
+        }
+    }
+}
+
+/// The AVX-512 path: each tile in 16 vector registers ([`avx512::tile`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn run_blocks_avx512(
@@ -258,30 +321,14 @@ unsafe fn run_blocks_avx512(
     blocks: std::ops::Range<usize>,
     out: &mut [f32],
 ) {
-    let (h, w, pw) = (g.height, g.width, g.padded_width);
-    let plane = (h + K - 1) * pw;
-    let block_weights = g.cin * K * K * CO_BLOCK;
-    let first = blocks.start;
-    let mut acc = [[0.0f32; X_TILE]; CO_BLOCK];
-    for b in blocks {
-        let weights = &packed[b * block_weights..][..block_weights];
-        let channels = ((b - first) * CO_BLOCK * h * w)..out.len().min((b + 1 - first) * CO_BLOCK * h * w);
-        let out_block = &mut out[channels];
-        let live = out_block.len() / (h * w);
-        for y in 0..h {
-            for x0 in (0..w).step_by(X_TILE) {
-                // The tile reads rows y..y + 5 and columns x0..x0 + X_TILE + 4 of every input channel's
-                // plane: inside `padded` (planes of h + 4 rows of padded_width >= x0 + X_TILE + 4).
-                debug_assert!(x0 + X_TILE + K - 1 <= pw && y + K <= h + K - 1);
-                // SAFETY: the reads are in bounds (above); the CPU has AVX-512F (caller).
-                unsafe { avx512::tile(padded[y * pw + x0..].as_ptr(), weights, plane, pw, &mut acc) };
-                let n = X_TILE.min(w - x0);
-                for (c, row) in acc.iter().enumerate().take(live) {
-                    out_block[(c * h + y) * w + x0..][..n].copy_from_slice(&row[..n]);
-                }
-            }
-        }
-    }
+    assert!(padded.len() >= g.cin * g.plane);
+    for_each_tile(g, packed, blocks, out, |p0, weights, acc| {
+        // The tile reads positions p0 + ky row + kx + l (l < X_TILE) of each of the cin planes: at
+        // most span - 1 + 4 row + X_TILE + 3 < plane (Geometry::new), inside `padded` (asserted).
+        debug_assert!(p0 < g.span && weights.len() == g.cin * K * K * CO_BLOCK);
+        // SAFETY: the reads are in bounds (above); the CPU has AVX-512F (caller).
+        unsafe { avx512::tile(padded.as_ptr().add(p0), weights, g.plane, g.row, acc) };
+    });
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -354,44 +401,24 @@ fn run_blocks_generic<const FUSED: bool>(
     blocks: std::ops::Range<usize>,
     out: &mut [f32],
 ) {
-    let (h, w, pw) = (g.height, g.width, g.padded_width);
-    let plane = (h + K - 1) * pw;
-    let block_weights = g.cin * K * K * CO_BLOCK;
-    let first = blocks.start;
-    for b in blocks {
-        let weights = &packed[b * block_weights..][..block_weights];
-        let channels = ((b - first) * CO_BLOCK * h * w)..out.len().min((b + 1 - first) * CO_BLOCK * h * w);
-        let out_block = &mut out[channels];
-        let live = out_block.len() / (h * w);
-        for y in 0..h {
-            for x0 in (0..w).step_by(X_TILE) {
-                let tile = tile::<FUSED>(padded, weights, g.cin, plane, pw, y, x0);
-                let n = X_TILE.min(w - x0);
-                for (c, row) in tile.iter().enumerate().take(live) {
-                    out_block[(c * h + y) * w + x0..][..n].copy_from_slice(&row[..n]);
-                }
-            }
-        }
-    }
+    for_each_tile(g, packed, blocks, out, |p0, weights, acc| tile::<FUSED>(g, padded, weights, p0, acc));
 }
 
-/// One tile: `CO_BLOCK` output channels x `X_TILE` columns from `x0` of output row `y`.
+/// One tile: `CO_BLOCK` output channels x `X_TILE` positions from `p0`.
 #[inline(always)]
 fn tile<const FUSED: bool>(
+    g: &Geometry,
     padded: &[f32],
     weights: &[f32],
-    cin: usize,
-    plane: usize,
-    pw: usize,
-    y: usize,
-    x0: usize,
-) -> [[f32; X_TILE]; CO_BLOCK] {
-    let mut acc = [[0.0f32; X_TILE]; CO_BLOCK];
-    for ci in 0..cin {
+    p0: usize,
+    acc: &mut [[f32; X_TILE]; CO_BLOCK],
+) {
+    *acc = [[0.0f32; X_TILE]; CO_BLOCK];
+    for ci in 0..g.cin {
         let w_ci: &[f32; K * K * CO_BLOCK] = weights[ci * K * K * CO_BLOCK..][..K * K * CO_BLOCK].try_into().unwrap();
         for ky in 0..K {
             let row: &[f32; X_TILE + K - 1] =
-                padded[ci * plane + (y + ky) * pw + x0..][..X_TILE + K - 1].try_into().unwrap();
+                padded[ci * g.plane + ky * g.row + p0..][..X_TILE + K - 1].try_into().unwrap();
             for kx in 0..K {
                 let taps = &w_ci[(ky * K + kx) * CO_BLOCK..][..CO_BLOCK];
                 for c in 0..CO_BLOCK {
@@ -403,7 +430,6 @@ fn tile<const FUSED: bool>(
             }
         }
     }
-    acc
 }
 
 /// A graph of one ONNX-style `Conv` (5x5, pads 2, zero bias) on [1, cin, height, width]: tract's

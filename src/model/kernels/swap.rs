@@ -177,4 +177,23 @@ mod tests {
         println!("swapped vs tract's convolutions: cosine {cosine:.10}, max abs diff {diff:.2e}");
         assert!(cosine >= 0.99999 && diff <= 1e-4, "cosine {cosine}, max abs diff {diff}");
     }
+
+    /// The gate: with AVX-512F every convolution of the shipped fast graph but the six on 4 x 4
+    /// images goes to the project's kernel, without it none.
+    #[test]
+    fn swaps_only_where_ours_measured_faster() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/bevplace-ref-fast.onnx");
+        let mut typed = tract_onnx::onnx().model_for_path(&path).expect("model").into_typed().expect("typed");
+        let small = convolutions(&typed).expect("convolutions").iter().filter(|(_, c)| c.shape().2 == 4).count();
+        assert_eq!(small, 6);
+        #[cfg(target_arch = "x86_64")]
+        let avx512 = std::arch::is_x86_feature_detected!("avx512f");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx512 = false;
+        for threads in [1, 2] {
+            let swapped = swap_convolutions(&mut typed.clone(), threads).expect("swap");
+            assert_eq!(swapped, if avx512 { 100 - small } else { 0 }, "{threads} threads");
+        }
+        assert_eq!(swap_convolutions(&mut typed, 2).expect("swap"), if avx512 { 94 } else { 0 });
+    }
 }
