@@ -7,8 +7,10 @@ architecture. Rounds alternate the runtimes, so slow phases of a noisy machine h
     python3 tools/bench/acceptance.py --plain P.onnx --fast F.onnx [--split S/] --image IMG... \
         [--checkpoint C] [--e2e-plain M.onnx:CONFIG] [--e2e-fast M.onnx:CONFIG] [--threads 2]
 
---split adds the split model's folder (export.py --split) in tract. Prints a Markdown table (with
-each tract row's largest `bench` peak RSS), and with --json one object per row.
+--split adds the split model's folder (export.py --split) in tract; --tract-kernels-too times each
+tract row a second time with tract's own kernels only (`bench --tract-kernels`, no project kernels:
+docs/model.md "Project kernels"). Prints a Markdown table (with each tract row's largest `bench`
+peak RSS), and with --json one object per row.
 """
 
 import argparse
@@ -26,8 +28,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tools" / "export"))
 
 
-def tract_images(binary, model, images, threads, runs):
+def tract_images(binary, model, images, threads, runs, extra=()):
     cmd = [str(binary), "bench", "--model", str(model), "--threads", str(threads), "--runs", str(runs), "--json"]
+    cmd += list(extra)
     for image in images:
         cmd += ["--image", str(image)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT).stdout
@@ -82,6 +85,7 @@ def main():
     ap.add_argument("--checkpoint", help="PyTorch checkpoint for the authors' steps (omit to skip)")
     ap.add_argument("--e2e-plain", help="MODEL:CONFIG for `bench --capture`, plain layout")
     ap.add_argument("--e2e-fast", help="MODEL:CONFIG for `bench --capture`, fast layout")
+    ap.add_argument("--tract-kernels-too", action="store_true", help="each tract row also with tract's kernels only")
     ap.add_argument("--binary", default=str(ROOT / "target" / "release" / "bevplace-edge"))
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=10, help="timed runs per runtime and round")
@@ -95,9 +99,13 @@ def main():
         rows.setdefault(name, []).append(value)
 
     def add_tract(name, model):
-        ms, peak_kb = tract_images(args.binary, model, args.image, args.threads, args.runs)
-        add(name, ms)
-        rss[name] = max(rss.get(name, 0), peak_kb or 0)
+        variants = [(name, ())]
+        if args.tract_kernels_too:
+            variants.append((f"{name}, tract's kernels only", ("--tract-kernels",)))
+        for label, extra in variants:
+            ms, peak_kb = tract_images(args.binary, model, args.image, args.threads, args.runs, extra)
+            add(label, ms)
+            rss[label] = max(rss.get(label, 0), peak_kb or 0)
 
     for _ in range(args.rounds):
         if args.split:
