@@ -116,6 +116,11 @@ impl Conv5x5 {
     /// shared as `threads` says. Allocates only the first time this thread runs a shape larger than
     /// any before (its padded input scratch); [`Threads::Spawn`] allocates its threads every call.
     pub fn run(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>) -> Result<(), ShapeError> {
+        self.run_on(input, output, threads, Path::best())
+    }
+
+    /// [`Conv5x5::run`] on the vector path `path` (which the CPU must have).
+    fn run_on(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>, path: Path) -> Result<(), ShapeError> {
         let (h, w) = (self.height, self.width);
         if input.len() != self.cin * h * w || output.len() != self.cout * h * w {
             return Err(ShapeError(format!(
@@ -143,18 +148,18 @@ impl Conv5x5 {
                     r[PAD + w..].fill(0.0);
                 }
             }
-            self.run_padded(&g, padded, output, threads);
+            self.run_padded(&g, padded, output, threads, path);
         });
         Ok(())
     }
 
-    fn run_padded(&self, geometry: &Geometry, padded: &[f32], output: &mut [f32], threads: Threads<'_>) {
+    fn run_padded(&self, geometry: &Geometry, padded: &[f32], output: &mut [f32], threads: Threads<'_>, path: Path) {
         let (h, w) = (self.height, self.width);
         let blocks = self.cout.div_ceil(CO_BLOCK);
         let packed = &self.packed[..];
         let parts = if self.multiply_adds() < MIN_SPLIT { 1 } else { threads.count().clamp(1, blocks) };
         if parts == 1 {
-            return run_blocks(geometry, padded, packed, 0..blocks, output);
+            return run_blocks(path, geometry, padded, packed, 0..blocks, output);
         }
         // Part i: blocks i * per_part.. of the output, their channels' planes in order (the last
         // part's last block may hold fewer than CO_BLOCK channels).
@@ -162,7 +167,7 @@ impl Conv5x5 {
         let part_len = per_part * CO_BLOCK * h * w;
         let run_part = |i: usize, out: &mut [f32]| {
             let first = i * per_part;
-            run_blocks(geometry, padded, packed, first..(first + per_part).min(blocks), out)
+            run_blocks(path, geometry, padded, packed, first..(first + per_part).min(blocks), out)
         };
         match threads {
             Threads::One => unreachable!("one part"),
@@ -255,20 +260,76 @@ const MIN_PIXELS: usize = 32;
 /// waiting for it costs about 0.02 ms (`examples/conv_bench`), the time of about 2 M multiply-adds.
 const MIN_SPLIT: usize = 1 << 22;
 
-/// Output channel blocks `blocks` into `out` (their channels' planes, in order).
-fn run_blocks(g: &Geometry, padded: &[f32], packed: &[f32], blocks: std::ops::Range<usize>, out: &mut [f32]) {
+/// The kernel's vector paths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Path {
+    /// AVX-512F intrinsics ([`avx512::tile`]).
     #[cfg(target_arch = "x86_64")]
-    {
-        if avx512_here() {
-            // SAFETY: the CPU has AVX-512F (checked above).
-            return unsafe { run_blocks_avx512(g, padded, packed, blocks, out) };
+    Avx512,
+    /// The portable code compiled for AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    /// The portable code for the compiled target (fused multiply-adds on aarch64).
+    Portable,
+}
+
+impl Path {
+    /// The fastest path this CPU has.
+    fn best() -> Path {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if avx512_here() {
+                return Path::Avx512;
+            }
+            if avx2_fma_here() {
+                return Path::Avx2;
+            }
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU has AVX2 and FMA (checked above).
-            return unsafe { run_blocks_avx2(g, padded, packed, blocks, out) };
-        }
+        Path::Portable
     }
-    run_blocks_generic::<{ cfg!(target_arch = "aarch64") }>(g, padded, packed, blocks, out)
+
+    /// Every path this CPU has, fastest first.
+    #[cfg(test)]
+    fn here() -> Vec<Path> {
+        let mut paths = vec![];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if avx512_here() {
+                paths.push(Path::Avx512);
+            }
+            if avx2_fma_here() {
+                paths.push(Path::Avx2);
+            }
+        }
+        paths.push(Path::Portable);
+        paths
+    }
+}
+
+/// Whether this CPU has AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+fn avx2_fma_here() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
+/// Output channel blocks `blocks` into `out` (their channels' planes, in order) on `path`.
+fn run_blocks(
+    path: Path,
+    g: &Geometry,
+    padded: &[f32],
+    packed: &[f32],
+    blocks: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    match path {
+        // SAFETY: the CPU has AVX-512F (Path::here).
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx512 => unsafe { run_blocks_avx512(g, padded, packed, blocks, out) },
+        // SAFETY: the CPU has AVX2 and FMA (Path::here).
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx2 => unsafe { run_blocks_avx2(g, padded, packed, blocks, out) },
+        Path::Portable => run_blocks_generic::<{ cfg!(target_arch = "aarch64") }>(g, padded, packed, blocks, out),
+    }
 }
 
 /// Every tile of the output channel blocks `blocks`: `tile(p0, weights, acc)` computes the tile of
@@ -404,7 +465,12 @@ fn run_blocks_generic<const FUSED: bool>(
     for_each_tile(g, packed, blocks, out, |p0, weights, acc| tile::<FUSED>(g, padded, weights, p0, acc));
 }
 
-/// One tile: `CO_BLOCK` output channels x `X_TILE` positions from `p0`.
+/// Positions the portable tile adds up at a time: 4 x 16 sums fit the 16 AVX2 or 32 NEON registers
+/// as 8 or 16 vectors.
+const SUB_TILE: usize = 16;
+
+/// One tile: `CO_BLOCK` output channels x `X_TILE` positions from `p0`, `SUB_TILE` positions at a
+/// time.
 #[inline(always)]
 fn tile<const FUSED: bool>(
     g: &Geometry,
@@ -413,21 +479,28 @@ fn tile<const FUSED: bool>(
     p0: usize,
     acc: &mut [[f32; X_TILE]; CO_BLOCK],
 ) {
-    *acc = [[0.0f32; X_TILE]; CO_BLOCK];
-    for ci in 0..g.cin {
-        let w_ci: &[f32; K * K * CO_BLOCK] = weights[ci * K * K * CO_BLOCK..][..K * K * CO_BLOCK].try_into().unwrap();
-        for ky in 0..K {
-            let row: &[f32; X_TILE + K - 1] =
-                padded[ci * g.plane + ky * g.row + p0..][..X_TILE + K - 1].try_into().unwrap();
-            for kx in 0..K {
-                let taps = &w_ci[(ky * K + kx) * CO_BLOCK..][..CO_BLOCK];
-                for c in 0..CO_BLOCK {
-                    let t = taps[c];
-                    for l in 0..X_TILE {
-                        acc[c][l] = if FUSED { t.mul_add(row[kx + l], acc[c][l]) } else { acc[c][l] + t * row[kx + l] };
+    for s in (0..X_TILE).step_by(SUB_TILE) {
+        let mut sum = [[0.0f32; SUB_TILE]; CO_BLOCK];
+        for ci in 0..g.cin {
+            let w_ci: &[f32; K * K * CO_BLOCK] =
+                weights[ci * K * K * CO_BLOCK..][..K * K * CO_BLOCK].try_into().unwrap();
+            for ky in 0..K {
+                let row: &[f32; SUB_TILE + K - 1] =
+                    padded[ci * g.plane + ky * g.row + p0 + s..][..SUB_TILE + K - 1].try_into().unwrap();
+                for kx in 0..K {
+                    let taps = &w_ci[(ky * K + kx) * CO_BLOCK..][..CO_BLOCK];
+                    for c in 0..CO_BLOCK {
+                        let t = taps[c];
+                        for l in 0..SUB_TILE {
+                            sum[c][l] =
+                                if FUSED { t.mul_add(row[kx + l], sum[c][l]) } else { sum[c][l] + t * row[kx + l] };
+                        }
                     }
                 }
             }
+        }
+        for c in 0..CO_BLOCK {
+            acc[c][s..s + SUB_TILE].copy_from_slice(&sum[c]);
         }
     }
 }
@@ -506,7 +579,8 @@ mod tests {
             .collect()
     }
 
-    /// Max abs difference of ours (one thread, `threads` spawned, a pool of `threads`) from tract's
+    /// Max abs difference of ours (every vector path this CPU has; one thread, `threads` spawned, a
+    /// pool of `threads`) from tract's
     /// Conv, and the largest sum of |w x| over an output
     /// (the scale that float rounding errors are relative to).
     fn compare(cin: usize, cout: usize, h: usize, w: usize, threads: usize) -> (f32, f32) {
@@ -520,9 +594,10 @@ mod tests {
         let conv = Conv5x5::new(cin, cout, h, w, &weights).expect("kernel");
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
         let mut diff = 0.0f32;
-        for split in [Threads::One, Threads::Spawn(threads), Threads::Pool(&pool)] {
+        let splits = [Threads::One, Threads::Spawn(threads), Threads::Pool(&pool)];
+        for (path, split) in Path::here().into_iter().flat_map(|p| splits.iter().map(move |s| (p, *s))) {
             let mut ours = vec![f32::NAN; cout * h * w];
-            conv.run(&input, &mut ours, split).expect("kernel run");
+            conv.run_on(&input, &mut ours, split, path).expect("kernel run");
             let d = ours.iter().zip(theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, d| {
                 if d.is_nan() {
                     f32::INFINITY
@@ -566,5 +641,27 @@ mod tests {
         let conv = Conv5x5::new(1, 1, 5, 5, &[0.0; 25]).expect("kernel");
         assert!(conv.run(&[0.0; 24], &mut [0.0; 25], Threads::One).is_err());
         assert!(conv.run(&[0.0; 25], &mut [0.0; 26], Threads::One).is_err());
+    }
+
+    /// Rate of every vector path this CPU has on the extractor's costliest shape, one thread (run
+    /// with `--ignored --nocapture`; prints, asserts nothing about time).
+    #[test]
+    #[ignore]
+    fn rate_of_each_path() {
+        let (cin, cout, h, w) = (16, 32, 151, 151);
+        let conv = Conv5x5::new(cin, cout, h, w, &values(cout * cin * 25, 3)).expect("kernel");
+        let input = values(cin * h * w, 4);
+        let mut out = vec![0.0f32; cout * h * w];
+        let gflop = 2.0 * conv.multiply_adds() as f64 / 1e9;
+        for path in Path::here() {
+            let mut times = vec![];
+            for _ in 0..7 {
+                let start = std::time::Instant::now();
+                conv.run_on(&input, &mut out, Threads::One, path).expect("run");
+                times.push(start.elapsed().as_secs_f64());
+            }
+            times.sort_by(f64::total_cmp);
+            println!("{path:?}: median {:.2} ms, {:.0} GFLOP/s", times[3] * 1e3, gflop / times[3]);
+        }
     }
 }
