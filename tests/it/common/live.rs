@@ -56,9 +56,12 @@ pub fn drain(mut master: std::fs::File) -> JoinHandle<Vec<u8>> {
     })
 }
 
+/// Chunks read from a pty master with their arrival times.
+pub type TimedChunks = Vec<(Instant, Vec<u8>)>;
+
 /// Reads a pty master until every slave descriptor is closed or `stop` is set (then closes it):
 /// the chunks with their arrival times.
-pub fn drain_timed(master: std::fs::File, stop: Arc<AtomicBool>) -> JoinHandle<Vec<(Instant, Vec<u8>)>> {
+pub fn drain_timed(master: std::fs::File, stop: Arc<AtomicBool>) -> JoinHandle<TimedChunks> {
     drain_timed_shared(master, stop, Arc::default())
 }
 
@@ -66,8 +69,8 @@ pub fn drain_timed(master: std::fs::File, stop: Arc<AtomicBool>) -> JoinHandle<V
 pub fn drain_timed_shared(
     master: std::fs::File,
     stop: Arc<AtomicBool>,
-    seen: Arc<std::sync::Mutex<Vec<(Instant, Vec<u8>)>>>,
-) -> JoinHandle<Vec<(Instant, Vec<u8>)>> {
+    seen: Arc<std::sync::Mutex<TimedChunks>>,
+) -> JoinHandle<TimedChunks> {
     std::thread::spawn(move || {
         let mut master = master;
         let mut chunk = [0u8; 4096];
