@@ -1,7 +1,7 @@
 //! The project's kernels (issue #28) against tract's own operators on real inputs: every 5x5
 //! convolution of the fast graph on its input from a KITTI image, and the whole descriptor with and
 //! without the project's kernels over the 41 + 41 reference images (when ../shared is there; the
-//! paper checkpoint's fast export in the ignored models/local/).
+//! paper checkpoint's fast export, made into the ignored target/models/).
 
 use std::path::{Path, PathBuf};
 
@@ -12,27 +12,22 @@ use bevplace_edge::model::kernels::Kernels;
 use bevplace_edge::model::{Descriptor, DescriptorModel, ModelSpec};
 use tract_onnx::prelude::*;
 
-use crate::common::{self, root, skip};
+use crate::common;
 
-/// The paper checkpoint's fast export (`export.py --fast --checkpoint ... --out
-/// models/local/bevplace-paper-fast.onnx`), or `None` after a skip line.
-fn paper_fast(test: &str) -> Option<PathBuf> {
-    let path = root().join("models/local/bevplace-paper-fast.onnx");
-    if path.exists() {
-        Some(path)
-    } else {
-        skip(test, &format!("{} is not there (tools/export/export.py --fast --checkpoint ...)", path.display()));
-        None
-    }
+/// The paper checkpoint's fast export (`export.py --fast`, cached in the ignored `target/models/`,
+/// shared with the split model's test), or `None` after a skip line.
+fn paper_fast(test: &str, shared: &Path) -> Option<PathBuf> {
+    let ckpt = shared.join("checkpoints/bevplace_paper_kitti.pth.tar");
+    let args: [&std::ffi::OsStr; 3] = ["--fast".as_ref(), "--checkpoint".as_ref(), ckpt.as_os_str()];
+    common::export_model(test, "bevplace-paper-fast.onnx", &args)
 }
 
 fn plain(t: &TValue) -> Vec<f32> {
     t.try_as_plain_ram().unwrap().as_slice::<f32>().unwrap().to_vec()
 }
 
-/// Every 5x5 convolution of the fast graph (the paper's weights where exported, else the seeded
-/// model's), run by our kernel on the input tract computes for it from KITTI 00 000000, against
-/// tract's output of the same node in the same run.
+/// Every 5x5 convolution of the paper checkpoint's fast graph, run by our kernel on the input tract
+/// computes for it from KITTI 00 000000, against tract's output of the same node in the same run.
 #[test]
 fn every_convolution_equals_tracts_on_a_kitti_image() {
     let test = "every_convolution_equals_tracts_on_a_kitti_image";
@@ -40,8 +35,7 @@ fn every_convolution_equals_tracts_on_a_kitti_image() {
     let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
     let (images, _) = common::reference_set(&shared, "KITTI");
     let image = BevImage::read_png(&images[0]).unwrap();
-    let path = root().join("models/local/bevplace-paper-fast.onnx");
-    let path = if path.exists() { path } else { root().join("models/bevplace-ref-fast.onnx") };
+    let Some(path) = paper_fast(test, &shared) else { return };
     let mut model = tract_onnx::onnx()
         .model_for_path(&path)
         .unwrap()
@@ -95,7 +89,7 @@ fn paper_descriptors_with_project_kernels_equal_tracts() {
     let test = "paper_descriptors_with_project_kernels_equal_tracts";
     let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
     let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
-    let Some(path) = paper_fast(test) else { return };
+    let Some(path) = paper_fast(test, &shared) else { return };
     let spec = ModelSpec { threads: 2, ..ModelSpec::default() };
     let mut ours = DescriptorModel::load(&path, &spec).unwrap();
     let mut tract = DescriptorModel::load(&path, &ModelSpec { project_kernels: false, ..spec.clone() }).unwrap();

@@ -4,15 +4,12 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::Mutex;
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::{model_sha256, Descriptor, DescriptorModel, ModelSpec};
 use bevplace_edge::npy;
 
-use crate::common::{self, root, skip};
-
-static EXPORT: Mutex<()> = Mutex::new(());
+use crate::common::{self, root};
 
 /// `export.py --split LANES [ARGS]` into the ignored `target/models/NAME`; `None` (after a skip
 /// line) without torch.
@@ -20,38 +17,7 @@ fn split_model(test: &str, name: &str, lanes: u32, args: &[&std::ffi::OsStr]) ->
     let lanes = std::ffi::OsString::from(lanes.to_string());
     let mut all: Vec<&std::ffi::OsStr> = vec!["--split".as_ref(), lanes.as_os_str()];
     all.extend_from_slice(args);
-    export(test, name, &all)
-}
-
-/// `export.py --out target/models/NAME [ARGS]` (a split folder when NAME has no `.onnx`), reused
-/// while newer than every exporter source; `None` (after a skip line) without torch.
-fn export(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
-    let _once = EXPORT.lock().unwrap_or_else(|e| e.into_inner());
-    let out = root().join("target/models").join(name);
-    let newest_source = std::fs::read_dir(root().join("tools/export"))
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().extension().is_some_and(|x| x == "py"))
-        .filter_map(|e| e.metadata().ok()?.modified().ok())
-        .max();
-    let made = if name.ends_with(".onnx") { out.clone() } else { out.join("split.json") };
-    if std::fs::metadata(&made).ok().and_then(|m| m.modified().ok()) >= newest_source {
-        return Some(out);
-    }
-    let has_torch = Command::new("python3").args(["-c", "import torch, onnx"]).status().is_ok_and(|s| s.success());
-    if !has_torch {
-        skip(test, "python3 with torch and onnx is not installed (pip install -r tools/export/requirements.txt)");
-        return None;
-    }
-    let status = Command::new("python3")
-        .arg(root().join("tools/export/export.py"))
-        .arg("--out")
-        .arg(&out)
-        .args(args)
-        .status()
-        .expect("run exporter");
-    assert!(status.success(), "exporting {name} failed");
-    Some(out)
+    common::export_model(test, name, &all)
 }
 
 fn fixture_images() -> Vec<PathBuf> {
@@ -112,7 +78,7 @@ fn paper_split_model_agrees_with_fast_graph_and_authors() {
         return;
     };
     let fast_args: [&std::ffi::OsStr; 3] = ["--fast".as_ref(), "--checkpoint".as_ref(), ckpt.as_os_str()];
-    let Some(fast_path) = export(test, "bevplace-paper-fast.onnx", &fast_args) else { return };
+    let Some(fast_path) = common::export_model(test, "bevplace-paper-fast.onnx", &fast_args) else { return };
     let spec = ModelSpec { threads: 2, ..ModelSpec::default() };
     let mut model = DescriptorModel::load(&split, &spec).unwrap();
     let mut fast = DescriptorModel::load(&fast_path, &spec).unwrap();

@@ -156,3 +156,37 @@ pub fn run_serial_peer(script: &str, bytes: &[u8], count: usize) -> Vec<Value> {
     assert!(status.success(), "{script} failed: {err}");
     lines
 }
+
+static EXPORT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// `export.py --out target/models/NAME [ARGS]` (a split folder when NAME has no `.onnx`), reused
+/// while newer than every exporter source, one export at a time; `None` (after a skip line)
+/// without torch.
+pub fn export_model(test: &str, name: &str, args: &[&std::ffi::OsStr]) -> Option<PathBuf> {
+    let _once = EXPORT.lock().unwrap_or_else(|e| e.into_inner());
+    let out = root().join("target/models").join(name);
+    let newest_source = std::fs::read_dir(root().join("tools/export"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "py"))
+        .filter_map(|e| e.metadata().ok()?.modified().ok())
+        .max();
+    let made = if name.ends_with(".onnx") { out.clone() } else { out.join("split.json") };
+    if std::fs::metadata(&made).ok().and_then(|m| m.modified().ok()) >= newest_source {
+        return Some(out);
+    }
+    let has_torch = Command::new("python3").args(["-c", "import torch, onnx"]).status().is_ok_and(|s| s.success());
+    if !has_torch {
+        skip(test, "python3 with torch and onnx is not installed (pip install -r tools/export/requirements.txt)");
+        return None;
+    }
+    let status = Command::new("python3")
+        .arg(root().join("tools/export/export.py"))
+        .arg("--out")
+        .arg(&out)
+        .args(args)
+        .status()
+        .expect("run exporter");
+    assert!(status.success(), "exporting {name} failed");
+    Some(out)
+}
