@@ -2,13 +2,12 @@
 //! ../shared and torch are available) the paper checkpoint against the authors' descriptors.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::{Descriptor, DescriptorModel, ModelSpec};
 use bevplace_edge::npy;
 
-use crate::common::{self, root, skip};
+use crate::common::{self, root};
 
 /// (min cosine, max abs difference) of tract's descriptors against expected ones.
 fn compare(model: &mut DescriptorModel, images: &[PathBuf], expected: &npy::NpyF32) -> (f64, f32, Vec<f64>) {
@@ -73,47 +72,17 @@ fn corrupt_model_file_is_a_clear_error() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
-/// Export the paper checkpoint into an ignored cache with our exporter, if torch is available.
-fn paper_model(shared: &Path) -> Option<PathBuf> {
-    let out = root().join("target/models/bevplace-paper.onnx");
-    let ckpt = shared.join("checkpoints/bevplace_paper_kitti.pth.tar");
-    // The cached conversion is reused only when it is newer than every exporter source file.
-    let newest_source = std::fs::read_dir(root().join("tools/export"))
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().extension().is_some_and(|x| x == "py"))
-        .filter_map(|e| e.metadata().ok()?.modified().ok())
-        .max();
-    let fresh = |p: &Path| std::fs::metadata(p).ok().and_then(|m| m.modified().ok()) >= newest_source;
-    if fresh(&out) {
-        return Some(out);
-    }
-    let has_torch = Command::new("python3").args(["-c", "import torch, onnx"]).status().is_ok_and(|s| s.success());
-    if !has_torch {
-        skip(
-            "paper_checkpoint_reproduces_authors_descriptors",
-            "python3 with torch and onnx is not installed (pip install -r tools/export/requirements.txt)",
-        );
-        return None;
-    }
-    let status = Command::new("python3")
-        .arg(root().join("tools/export/export.py"))
-        .arg("--checkpoint")
-        .arg(&ckpt)
-        .arg("--out")
-        .arg(&out)
-        .status()
-        .expect("run exporter");
-    assert!(status.success(), "exporting the paper checkpoint failed");
-    Some(out)
-}
-
 #[test]
 fn paper_checkpoint_reproduces_authors_descriptors() {
     let test = "paper_checkpoint_reproduces_authors_descriptors";
     let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
     let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
-    let Some(model_path) = paper_model(&shared) else { return };
+    let ckpt = shared.join("checkpoints/bevplace_paper_kitti.pth.tar");
+    let Some(model_path) =
+        common::export_model(test, "bevplace-paper.onnx", &["--checkpoint".as_ref(), ckpt.as_os_str()])
+    else {
+        return;
+    };
     let mut model = DescriptorModel::load(&model_path, &ModelSpec::default()).unwrap();
     for set in ["KITTI", "KITTIRot"] {
         let (images, expected) = common::reference_set(&shared, set);
