@@ -48,12 +48,8 @@ mod policy {
         }
 
         unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-            match large::alloc(layout.size(), layout.align()) {
-                Some(ptr) => {
-                    // SAFETY: the block has layout.size() writable bytes.
-                    unsafe { ptr.write_bytes(0, layout.size()) };
-                    ptr
-                }
+            match large::alloc_zeroed(layout.size(), layout.align()) {
+                Some(ptr) => ptr,
                 // SAFETY: the caller's layout, passed on.
                 None => unsafe { System.alloc_zeroed(layout) },
             }

@@ -9,7 +9,7 @@
 //! close to the largest working set. Once loaded ([`keep_freed`]) freed pages are kept for reuse, so
 //! a scan makes no system call for them.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// Smallest block served here. Measured on `run` with a 3000-entry map (docs/model.md, "Memory"):
@@ -29,6 +29,36 @@ const MAX_FREE: usize = 4096;
 struct Range {
     start: usize,
     len: usize,
+}
+
+impl Range {
+    const EMPTY: Range = Range { start: 0, len: 0 };
+
+    fn end(self) -> usize {
+        self.start + self.len
+    }
+
+    /// The smallest range holding both.
+    fn hull(self, other: Range) -> Range {
+        match (self.len, other.len) {
+            (0, _) => other,
+            (_, 0) => self,
+            _ => {
+                let start = self.start.min(other.start);
+                Range { start, len: self.end().max(other.end()) - start }
+            }
+        }
+    }
+
+    /// The part of `self` inside `other`.
+    fn within(self, other: Range) -> Range {
+        let (start, end) = (self.start.max(other.start), self.end().min(other.end()));
+        if start < end {
+            Range { start, len: end - start }
+        } else {
+            Range::EMPTY
+        }
+    }
 }
 
 /// The free ranges of an address range: sorted by address, none adjacent to another.
@@ -91,9 +121,15 @@ struct Region {
     list: FreeList<MAX_FREE>,
     /// Set when the range could not be reserved: every block then goes to the system allocator.
     unavailable: bool,
+    /// Whether freed pages go back to the system at once (while loading).
+    release_on_free: bool,
+    /// A range holding every page that was freed without going back to the system: the only pages
+    /// a new block can find written (the others were never used or read as zeros again).
+    written: Range,
 }
 
-static REGION: Mutex<Region> = Mutex::new(Region { list: FreeList::new(), unavailable: false });
+static REGION: Mutex<Region> =
+    Mutex::new(Region { list: FreeList::new(), unavailable: false, release_on_free: true, written: Range::EMPTY });
 /// The reserved range, `[BASE, BASE + RESERVE)`; 0 until reserved.
 static BASE: AtomicUsize = AtomicUsize::new(0);
 /// Bytes freed that could not be tracked: lost for reuse.
@@ -101,8 +137,6 @@ static LOST: AtomicUsize = AtomicUsize::new(0);
 /// Bytes in blocks now, and the most at any time since [`keep_freed`].
 static LIVE: AtomicUsize = AtomicUsize::new(0);
 static PEAK: AtomicUsize = AtomicUsize::new(0);
-/// Whether freed pages go back to the system at once (while loading).
-static RELEASE_ON_FREE: AtomicBool = AtomicBool::new(true);
 
 fn region() -> std::sync::MutexGuard<'static, Region> {
     REGION.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
@@ -121,6 +155,20 @@ pub(crate) fn owns(ptr: *mut u8) -> bool {
 /// A block of `size` bytes (at least [`MIN_BLOCK`]) aligned to `align`, or None where the caller
 /// must ask the system allocator (smaller block, alignment above a page, range full or unavailable).
 pub(crate) fn alloc(size: usize, align: usize) -> Option<*mut u8> {
+    take(size, align).map(|(ptr, _)| ptr)
+}
+
+/// [`alloc`] for a block that must read as zeros. Only the part that can hold old contents is
+/// zeroed, so that the pages of a fresh block stay out of the resident set until used.
+pub(crate) fn alloc_zeroed(size: usize, align: usize) -> Option<*mut u8> {
+    let (ptr, written) = take(size, align)?;
+    // SAFETY: `written` lies within the block, which is writable and ours.
+    unsafe { (written.start as *mut u8).write_bytes(0, written.len) };
+    Some(ptr)
+}
+
+/// A block, and the part of it whose pages may have been written before.
+fn take(size: usize, align: usize) -> Option<(*mut u8, Range)> {
     if size < MIN_BLOCK || align > PAGE {
         return None;
     }
@@ -137,19 +185,23 @@ pub(crate) fn alloc(size: usize, align: usize) -> Option<*mut u8> {
         BASE.store(base, Ordering::Relaxed);
     }
     let start = region.list.take(pages(size))?;
+    let written = Range { start, len: size }.within(region.written);
     let live = LIVE.fetch_add(pages(size), Ordering::Relaxed) + pages(size);
     PEAK.fetch_max(live, Ordering::Relaxed);
-    Some(start as *mut u8)
+    Some((start as *mut u8, written))
 }
 
 /// Return a block of `size` bytes that [`alloc`] gave.
 pub(crate) fn dealloc(ptr: *mut u8, size: usize) {
     let (start, len) = (ptr as usize, pages(size));
     LIVE.fetch_sub(len, Ordering::Relaxed);
-    if RELEASE_ON_FREE.load(Ordering::Relaxed) {
+    let mut region = region();
+    if region.release_on_free {
         release(Range { start, len });
+    } else {
+        region.written = region.written.hull(Range { start, len });
     }
-    if !region().list.give(start, len) {
+    if !region.list.give(start, len) {
         LOST.fetch_add(len, Ordering::Relaxed);
     }
 }
@@ -159,16 +211,22 @@ pub(crate) fn fits_in_place(old: usize, new: usize) -> bool {
     new >= MIN_BLOCK && pages(new) == pages(old)
 }
 
-/// From now on freed pages go back to the system at once (the state at start).
+/// From now on freed pages go back to the system at once (the state at start); those kept so far go
+/// back now.
 pub(crate) fn release_freed() {
-    RELEASE_ON_FREE.store(true, Ordering::Relaxed);
+    let mut region = region();
+    region.list.touched_free().for_each(release);
+    region.written = Range::EMPTY;
+    region.release_on_free = true;
 }
 
 /// From now on keep freed pages for reuse; first hand back those freed so far (what loading used).
 pub(crate) fn keep_freed() {
-    RELEASE_ON_FREE.store(false, Ordering::Relaxed);
+    let mut region = region();
+    region.release_on_free = false;
     PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
-    region().list.touched_free().for_each(release);
+    region.list.touched_free().for_each(release);
+    region.written = Range::EMPTY;
 }
 
 /// What the range holds now.
@@ -249,6 +307,18 @@ mod tests {
         assert!(!list.give(blocks[2], 10), "a third separate range does not fit a list of two");
         assert!(list.give(blocks[1], 10), "merging with a tracked neighbour needs no room");
         assert_eq!(ranges(&list), [(0, 20), (50, 50)]);
+    }
+
+    #[test]
+    fn ranges_join_into_their_hull_and_cut_to_their_overlap() {
+        let (a, b) = (Range { start: 100, len: 50 }, Range { start: 300, len: 10 });
+        assert_eq!(a.hull(b), Range { start: 100, len: 210 });
+        assert_eq!(Range::EMPTY.hull(b), b);
+        assert_eq!(a.hull(Range::EMPTY), a);
+        assert_eq!(Range { start: 120, len: 100 }.within(a), Range { start: 120, len: 30 });
+        assert_eq!(Range { start: 0, len: 120 }.within(a), Range { start: 100, len: 20 });
+        assert_eq!(b.within(a), Range::EMPTY);
+        assert_eq!(a.within(Range::EMPTY), Range::EMPTY);
     }
 
     #[test]

@@ -63,9 +63,9 @@ pub(crate) struct VoxelMap {
     /// Smallest distance between two points of a voxel (m).
     spacing_m: f32,
     index: HashMap<VoxelKey, u32, Build>,
-    /// Each slot's points and how many of them are in use. Both start zeroed (untouched memory:
-    /// only the voxels in use become resident).
-    points: Vec<[[f32; 3]; POINTS_PER_VOXEL]>,
+    /// Each slot's points (`POINTS_PER_VOXEL` from `slot * POINTS_PER_VOXEL`) and how many of them
+    /// are in use. Both are allocated zeroed, untouched: only the voxels in use become resident.
+    points: Vec<[f32; 3]>,
     lens: Vec<u8>,
     free: Vec<u32>,
     /// Points offered to a full arena (not stored).
@@ -80,7 +80,7 @@ impl VoxelMap {
             max_distance_m,
             spacing_m: (voxel_m / (POINTS_PER_VOXEL as f64).sqrt()) as f32,
             index: HashMap::with_capacity_and_hasher(capacity, Build::default()),
-            points: vec![[[0.0; 3]; POINTS_PER_VOXEL]; capacity],
+            points: vec![[0.0; 3]; capacity * POINTS_PER_VOXEL],
             lens: vec![0; capacity],
             free: (0..capacity as u32).rev().collect(),
             refused: 0,
@@ -109,7 +109,7 @@ impl VoxelMap {
         let max2 = self.max_distance_m * self.max_distance_m;
         let (points, lens, free) = (&self.points, &mut self.lens, &mut self.free);
         self.index.retain(|_, slot| {
-            let first = points[*slot as usize][0];
+            let first = points[*slot as usize * POINTS_PER_VOXEL];
             let d = nalgebra::Vector3::new(f64::from(first[0]), f64::from(first[1]), f64::from(first[2])) - origin;
             let keep = d.norm_squared() <= max2;
             if !keep {
@@ -122,7 +122,8 @@ impl VoxelMap {
 
     /// The points in use of slot `slot`.
     fn slot(&self, slot: u32) -> &[[f32; 3]] {
-        &self.points[slot as usize][..usize::from(self.lens[slot as usize])]
+        let start = slot as usize * POINTS_PER_VOXEL;
+        &self.points[start..start + usize::from(self.lens[slot as usize])]
     }
 
     fn add(&mut self, q: &Point3<f64>) {
@@ -134,13 +135,13 @@ impl VoxelMap {
                 let spacing2 = self.spacing_m * self.spacing_m;
                 let crowded = self.slot(slot).iter().any(|m| distance2(m, &point) < spacing2);
                 if len < POINTS_PER_VOXEL && !crowded {
-                    self.points[slot as usize][len] = point;
+                    self.points[slot as usize * POINTS_PER_VOXEL + len] = point;
                     self.lens[slot as usize] += 1;
                 }
             }
             None => match self.free.pop() {
                 Some(slot) => {
-                    self.points[slot as usize][0] = point;
+                    self.points[slot as usize * POINTS_PER_VOXEL] = point;
                     self.lens[slot as usize] = 1;
                     self.index.insert(key, slot);
                 }
