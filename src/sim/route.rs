@@ -2,12 +2,13 @@
 //!
 //! The loop follows street centre lines around a rectangle of blocks, counter-clockwise, with
 //! rounded corners; arc length `s` starts in the middle of its southern edge, heading east.
-//! The drive, at constant speed:
+//! The drive, at constant speed but for the U-turn:
 //!
 //! 1. lap 1: the whole loop on the centre line;
 //! 2. lap 2, first quarter: on the centre line again (same place, same direction);
 //! 3. then a lane change over 30 m to `lateral_offset_m` (positive: left) up to half the loop;
-//! 4. a U-turn (half circle) to `reverse_offset_m`;
+//! 4. a U-turn (half circle) to `reverse_offset_m`, braked into and driven at the speed its radius
+//!    allows (`turn_lateral_accel_mps2`), then accelerating again (`speed_change_mps2`);
 //! 5. back along the first half of the loop in the opposite direction, to the start.
 //!
 //! Poses are planar (x, y, yaw) with z the ground height plus the sensor's mounting height.
@@ -98,6 +99,10 @@ pub(crate) struct RouteConfig {
     pub(crate) lateral_offset_m: f64,
     /// Lateral offset of the return leg driven in the opposite direction (m, left of the loop's direction).
     pub(crate) reverse_offset_m: f64,
+    /// Largest lateral acceleration in the U-turn (m/s^2): its speed is at most sqrt(this x radius).
+    pub(crate) turn_lateral_accel_mps2: f64,
+    /// Braking into the U-turn and accelerating out of it (m/s^2).
+    pub(crate) speed_change_mps2: f64,
 }
 
 impl Default for RouteConfig {
@@ -108,6 +113,9 @@ impl Default for RouteConfig {
             corner_radius_m: 8.0,
             lateral_offset_m: 3.0,
             reverse_offset_m: -1.5,
+            // A car's brisk driving: 0.3 g in the turn, 0.2 g braking and accelerating.
+            turn_lateral_accel_mps2: 3.0,
+            speed_change_mps2: 2.0,
         }
     }
 }
@@ -162,6 +170,79 @@ enum Leg {
     Turn { center: [f64; 2], radius: f64, a0: f64, dir: f64 },
 }
 
+/// A stretch of constant acceleration of the speed profile: from distance `u0` and time `t0` at
+/// speed `v0`, accelerating at `a`, for `len` metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Zone {
+    u0: f64,
+    t0: f64,
+    v0: f64,
+    a: f64,
+    len: f64,
+}
+
+impl Zone {
+    fn duration(&self) -> f64 {
+        if self.a == 0.0 {
+            self.len / self.v0
+        } else {
+            ((self.v0 * self.v0 + 2.0 * self.a * self.len).max(0.0).sqrt() - self.v0) / self.a
+        }
+    }
+
+    /// Distance driven `tau` seconds into the zone (held at its end).
+    fn distance(&self, tau: f64) -> f64 {
+        let tau = tau.clamp(0.0, self.duration());
+        self.u0 + (self.v0 * tau + 0.5 * self.a * tau * tau).clamp(0.0, self.len)
+    }
+}
+
+/// Distance driven over time: cruising, braking into the U-turn between `turn_start` and
+/// `turn_end` (m), through it at the speed its radius allows, accelerating out of it, cruising.
+#[derive(Debug, Clone, PartialEq)]
+struct SpeedProfile {
+    zones: Vec<Zone>,
+}
+
+impl SpeedProfile {
+    fn new(config: &RouteConfig, turn_start: f64, turn_end: f64, radius: f64, total_len: f64) -> Self {
+        let v = config.speed_mps;
+        let v_turn = v.min((config.turn_lateral_accel_mps2 * radius).sqrt());
+        let a = config.speed_change_mps2;
+        let ramp = (v * v - v_turn * v_turn) / (2.0 * a);
+        let brake_start = (turn_start - ramp).max(0.0);
+        let v_entry = (v_turn * v_turn + 2.0 * a * (turn_start - brake_start)).sqrt();
+        let accel_end = (turn_end + ramp).min(total_len);
+        let stretches = [
+            (brake_start, v, 0.0),
+            (turn_start - brake_start, v_entry, -a),
+            (turn_end - turn_start, v_turn, 0.0),
+            (accel_end - turn_end, v_turn, a),
+            (total_len - accel_end, v, 0.0),
+        ];
+        let (mut u0, mut t0, mut zones) = (0.0, 0.0, Vec::with_capacity(stretches.len()));
+        for (len, v0, a) in stretches {
+            if len > 0.0 {
+                let zone = Zone { u0, t0, v0, a, len };
+                t0 += zone.duration();
+                u0 += len;
+                zones.push(zone);
+            }
+        }
+        SpeedProfile { zones }
+    }
+
+    fn duration_s(&self) -> f64 {
+        self.zones.last().map_or(0.0, |z| z.t0 + z.duration())
+    }
+
+    /// Distance driven after `t` seconds.
+    fn distance(&self, t: f64) -> f64 {
+        let zone = self.zones.iter().rev().find(|z| z.t0 <= t).or(self.zones.first());
+        zone.map_or(0.0, |z| z.distance(t - z.t0))
+    }
+}
+
 /// The loop and the drive along it.
 #[derive(Debug, Clone)]
 pub struct Route {
@@ -171,6 +252,7 @@ pub struct Route {
     loop_len: f64,
     legs: Vec<(Leg, f64)>,
     total_len: f64,
+    speed: SpeedProfile,
 }
 
 impl Route {
@@ -223,7 +305,9 @@ impl Route {
             })
             .collect();
         let total_len = legs.iter().map(|l| l.1).sum();
-        Route { config, ground, pieces, loop_len, legs, total_len }
+        let turn_start: f64 = legs[..3].iter().map(|l| l.1).sum();
+        let speed = SpeedProfile::new(&config, turn_start, turn_start + legs[3].1, radius, total_len);
+        Route { config, ground, pieces, loop_len, legs, total_len, speed }
     }
 
     /// Length of the loop (m).
@@ -233,7 +317,7 @@ impl Route {
 
     /// Duration of the whole drive (s).
     pub(crate) fn duration_s(&self) -> f64 {
-        self.total_len / self.config.speed_mps
+        self.speed.duration_s()
     }
 
     /// Point and heading of the loop's centre line at arc length `s` (wrapped).
@@ -279,7 +363,7 @@ impl Route {
 
     /// The pose at time `t` seconds after the start (held at the end after the drive).
     pub(crate) fn pose_at(&self, t: f64) -> Pose {
-        let u = t * self.config.speed_mps;
+        let u = self.speed.distance(t);
         let p = self.position(u);
         let (a, b) = (self.position(u - HEADING_STEP_M), self.position(u + HEADING_STEP_M));
         let yaw = if u <= HEADING_STEP_M {
@@ -363,6 +447,53 @@ mod tests {
         assert!((end.x - 160.0).abs() < 1e-6 && (end.y - 78.5).abs() < 1e-6, "{end:?}");
         assert!((end.yaw.abs() - PI).abs() < 1e-3, "{end:?}");
         assert!((end.z - 1.73).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_u_turn_is_driven_at_the_speed_its_radius_allows() {
+        let r = route();
+        let config = RouteConfig::default();
+        let v_turn = (config.turn_lateral_accel_mps2 * 2.25f64).sqrt();
+        let [_, brake, turn, accel, _] = r.speed.zones[..] else { panic!("{:?}", r.speed.zones) };
+        let speed_at = |t: f64| {
+            let (a, c) = (r.pose_at(t - 0.005), r.pose_at(t + 0.005));
+            let yaw_rate = ((c.yaw - a.yaw + PI).rem_euclid(2.0 * PI) - PI) / 0.01;
+            ((c.x - a.x).hypot(c.y - a.y) / 0.01, yaw_rate)
+        };
+        let mut prev = speed_at(brake.t0).0;
+        assert!((prev - config.speed_mps).abs() < 0.05, "brakes from the cruising speed: {prev}");
+        let (t0, t1) = (brake.t0, accel.t0 + accel.duration());
+        for k in 1..((t1 - t0) / 0.01) as usize {
+            let t = t0 + k as f64 * 0.01;
+            let (speed, yaw_rate) = speed_at(t);
+            assert!((speed - prev).abs() <= config.speed_change_mps2 * 0.01 * 1.5, "speed step at {t} s");
+            if (turn.t0 + 0.05..turn.t0 + turn.duration() - 0.05).contains(&t) {
+                assert!((speed - v_turn).abs() < 0.01, "{speed} m/s in the U-turn, want {v_turn}");
+                assert!(speed * yaw_rate.abs() <= config.turn_lateral_accel_mps2 * 1.01, "{} m/s^2", speed * yaw_rate);
+            }
+            prev = speed;
+        }
+        assert!((prev - config.speed_mps).abs() < 0.05, "back at the cruising speed: {prev}");
+    }
+
+    #[test]
+    fn the_speed_profile_covers_the_drive_once_in_order() {
+        let config = RouteConfig::default();
+        let profile = SpeedProfile::new(&config, 100.0, 107.0, 2.25, 200.0);
+        assert_eq!(profile.zones.len(), 5);
+        assert!((profile.distance(profile.duration_s()) - 200.0).abs() < 1e-9);
+        assert_eq!(profile.distance(0.0), 0.0);
+        let mut last = 0.0;
+        for k in 0..=1000 {
+            let u = profile.distance(profile.duration_s() * k as f64 / 1000.0);
+            assert!(u >= last - 1e-12, "distance goes back at {k}");
+            last = u;
+        }
+        // Cruise, braking from 8 to 2.6 m/s at 2 m/s^2 (14.3 m), the turn, accelerating, cruise.
+        let v_turn = (3.0f64 * 2.25).sqrt();
+        let ramp = (64.0 - v_turn * v_turn) / 4.0;
+        let want = (100.0 - ramp) / 8.0 + 2.0 * (8.0 - v_turn) / 2.0 + 7.0 / v_turn + (93.0 - ramp) / 8.0;
+        assert!((profile.duration_s() - want).abs() < 1e-9, "{} s, want {want}", profile.duration_s());
     }
 
     #[test]

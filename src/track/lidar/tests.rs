@@ -9,14 +9,26 @@ use crate::sim::{SimConfig, Simulation};
 /// The scans (points with their own time, scan time in s) and true planar poses of `frames`
 /// revolutions of `model` in the simulated town of `seed`.
 fn drive(model: SensorModel, seed: u64, frames: usize) -> (Vec<(PointCloud, f64)>, Vec<Pose2>) {
-    drive_from(model, seed, 0, frames)
+    drive_from(model, seed, 0, frames, false)
 }
 
 /// The same from revolution `start` of the drive.
-fn drive_from(model: SensorModel, seed: u64, start: usize, frames: usize) -> (Vec<(PointCloud, f64)>, Vec<Pose2>) {
+/// `frames` revolutions of the drive from `start`; `sharp`: its U-turn (2.25 m radius) taken at
+/// the cruising 8 m/s instead of the speed it allows, 20 degrees a revolution from one revolution
+/// to the next (204 degrees/s, beyond a vehicle: the sharpest turn the odometry is tested on).
+fn drive_from(
+    model: SensorModel,
+    seed: u64,
+    start: usize,
+    frames: usize,
+    sharp: bool,
+) -> (Vec<(PointCloud, f64)>, Vec<Pose2>) {
     let mut config = SimConfig::new(model, seed, "unused");
     config.frames = Some(frames);
     config.start_frame = start;
+    if sharp {
+        config.route.turn_lateral_accel_mps2 = 1e9;
+    }
     let sim = Simulation::new(&config).expect("simulation");
     let decoder = Decoder::new(model, Calibration::builtin(model).unwrap(), DecoderConfig::default()).unwrap();
     let mut assembler = ScanAssembler::new(decoder, AssemblerConfig::for_model(model));
@@ -93,7 +105,7 @@ fn assembled_points_carry_their_time_in_the_scan() {
 /// no velocity yet to deskew with, can still fall short by up to 1.5 m: docs/track.md.)
 #[test]
 fn a_turn_sharper_than_the_prediction_is_followed_or_breaks_the_track() {
-    let (scans, truth) = drive_from(SensorModel::Vlp16, 1, 840, 55);
+    let (scans, truth) = drive_from(SensorModel::Vlp16, 1, 840, 55, true);
     let max_points = scans.iter().map(|s| s.0.len()).max().unwrap();
     let mut odometry = PointOdometry::new(PointParams::default(), Sweep::kitti(), 0.5, max_points).unwrap();
     let mut start = 0;
@@ -124,7 +136,7 @@ fn a_turn_sharper_than_the_prediction_is_followed_or_breaks_the_track() {
 /// and a third of the points land where the local map has none.)
 #[test]
 fn the_turn_with_every_other_scan_dropped_keeps_its_heading() {
-    let (scans, truth) = drive_from(SensorModel::Vlp16, 1, 840, 55);
+    let (scans, truth) = drive_from(SensorModel::Vlp16, 1, 840, 55, true);
     let max_points = scans.iter().map(|s| s.0.len()).max().unwrap();
     let mut odometry = PointOdometry::new(PointParams::default(), Sweep::kitti(), 0.5, max_points).unwrap();
     let (mut start, mut breaks) = (0, 0);
