@@ -19,7 +19,7 @@ pub(crate) struct SimulateArgs {
     /// Seed of the town and of all noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Revolutions (10 Hz) to simulate; default: the whole drive (about 1170).
+    /// Revolutions (10 Hz) to simulate; default: the whole drive (about 1210).
     #[arg(long)]
     frames: Option<usize>,
     /// First revolution written (the poses stay in the whole drive's frame).

@@ -85,7 +85,7 @@ pub struct SimConfig {
     pub(crate) model: SensorModel,
     /// Seed of the town and of all noise (`--seed`).
     pub seed: u64,
-    /// Revolutions to simulate (`--frames`); `None`: the whole drive (about 1170 at the defaults).
+    /// Revolutions to simulate (`--frames`); `None`: the whole drive (about 1210 at the defaults).
     pub frames: Option<usize>,
     /// First revolution written (frames before it are skipped; poses stay in the drive's frame).
     pub(crate) start_frame: usize,
