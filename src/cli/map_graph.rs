@@ -44,6 +44,10 @@ pub(crate) struct GraphArgs {
     /// Without --poses: write the graph's report here (JSON).
     #[arg(long)]
     graph_report: Option<PathBuf>,
+    /// Without --poses: write the graph before optimisation here (g2o's VERTEX_SE2 / EDGE_SE2 text,
+    /// for other solvers; GNSS priors are not written).
+    #[arg(long)]
+    write_g2o: Option<PathBuf>,
     /// Without --poses: write the trajectory before and after the graph, with its loops (SVG).
     #[arg(long)]
     graph_plot: Option<PathBuf>,
@@ -86,6 +90,7 @@ impl GraphArgs {
         self.write_poses.is_some()
             || self.write_odometry.is_some()
             || self.graph_report.is_some()
+            || self.write_g2o.is_some()
             || self.graph_plot.is_some()
             || self.graph_cache.is_some()
             || self.gnss.is_some()
@@ -379,6 +384,15 @@ pub(crate) fn drive_poses(
             information,
             kind: EdgeKind::Loop,
         });
+    }
+    if let Some(path) = &args.write_g2o {
+        let mut out = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        );
+        graph
+            .write_g2o(&mut out)
+            .and_then(|()| std::io::Write::flush(&mut out))
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     let t = Instant::now();
     let solve = SolveParams { cauchy_c: (args.cauchy_c > 0.0).then_some(args.cauchy_c), ..SolveParams::default() };
