@@ -107,8 +107,11 @@ impl InputArgs {
     }
 
     /// The shape of the input's scans: recorded frames, every one used; a capture's revolutions
-    /// are cut at the sensor's `cut_deg`.
+    /// are cut at the sensor's `cut_deg`; a folder of BEV images has no points.
     pub(crate) fn scan_shape(&self) -> anyhow::Result<ScanShape> {
+        if self.bev_dir.is_some() {
+            return Ok(ScanShape::images());
+        }
         if self.pcap.is_some() {
             let sensor = self.decode.sensor_config()?;
             return Ok(ScanShape { min_points: 0, ..ScanShape::of_sensor(&sensor) });

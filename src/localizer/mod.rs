@@ -124,17 +124,29 @@ pub(crate) struct ScanShape {
     /// Scans cut by the assembler at this encoder azimuth (degrees, `sensor.cut_deg`): the sweep
     /// starts there. `None`: recorded frames, whose sweep start is `track.sweep_start_deg`.
     pub(crate) cut_deg: Option<f32>,
+    /// Whether scans come with their points (false: BEV images alone, tracked on the images).
+    pub(crate) points: bool,
 }
 
 impl ScanShape {
     /// Scans assembled from the configured sensor.
     pub(crate) fn of_sensor(sensor: &SensorConfig) -> Self {
-        ScanShape { max_points: sensor.max_points(), min_points: sensor.min_points, cut_deg: Some(sensor.cut_deg) }
+        ScanShape {
+            max_points: sensor.max_points(),
+            min_points: sensor.min_points,
+            cut_deg: Some(sensor.cut_deg),
+            points: true,
+        }
     }
 
     /// Recorded frames of at most `max_points` points (every frame is used).
     pub(crate) fn recorded(max_points: usize) -> Self {
-        ScanShape { max_points, min_points: 0, cut_deg: None }
+        ScanShape { max_points, min_points: 0, cut_deg: None, points: true }
+    }
+
+    /// Recorded BEV images without points.
+    pub(crate) fn images() -> Self {
+        ScanShape { points: false, ..ScanShape::recorded(0) }
     }
 }
 
@@ -294,7 +306,7 @@ impl Setup {
             Some(cut) => s.track.odometry_for_cut(cut),
             None => s.track.odometry(),
         };
-        let points = s.track.point_odometry().map(|p| (p, s.scans.max_points));
+        let points = s.track.point_odometry().filter(|_| s.scans.points).map(|p| (p, s.scans.max_points));
         let tracker = Tracker::new(Geometry::from_bev_params(self.projection()?), odometry, points, s.track.fuse())?;
         Ok(TrackStage { tracker, corrected: None, last: None })
     }

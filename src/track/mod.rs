@@ -37,42 +37,52 @@ pub struct TrackInput<'a> {
     pub points: Option<&'a [Point]>,
 }
 
-/// Odometry and corrections of one sensor.
+/// Odometry and corrections of one sensor: on the scans' points, or on their images.
 pub struct Tracker {
-    odometry: Odometry,
-    points: Option<PointOdometry>,
+    odometry: Odometer,
     fuser: Fuser,
 }
 
+/// The odometry a tracker runs.
+enum Odometer {
+    Points(Box<PointOdometry>),
+    Images(Box<Odometry>),
+}
+
 impl Tracker {
-    /// A tracker for images of `geometry`, and with `points` (its settings and the most points a
-    /// scan has) for scans that have points.
+    /// A tracker of scans with their points, given `points` (its settings and the most points a
+    /// scan has), else of images of `geometry`. A tracker of points takes a scan without points
+    /// as one with none (lost).
     pub fn new(
         geometry: Geometry,
         odometry: OdometryParams,
         points: Option<(PointParams, usize)>,
         fuse: FuseParams,
     ) -> Result<Self, OdometryError> {
-        let points = match points {
-            Some((params, max_points)) => Some(
-                PointOdometry::new(params, odometry.sweep, odometry.max_gap_s, max_points)
-                    .ok_or_else(|| OdometryError::unusable(&params))?,
-            ),
-            None => None,
+        let odometry = match points {
+            Some((params, max_points)) => {
+                Odometry::check(&odometry)?;
+                Odometer::Points(Box::new(
+                    PointOdometry::new(params, odometry.sweep, odometry.max_gap_s, max_points)
+                        .ok_or_else(|| OdometryError::unusable(&params))?,
+                ))
+            }
+            None => Odometer::Images(Box::new(Odometry::new(geometry, odometry)?)),
         };
-        Ok(Tracker { odometry: Odometry::new(geometry, odometry)?, points, fuser: Fuser::new(fuse) })
+        Ok(Tracker { odometry, fuser: Fuser::new(fuse) })
     }
 
     /// Track scan number `scan`, taken at `time_s`: on its points when it has them and the tracker
     /// tracks points, else on its image. Points whose times are all zero have none of their own
     /// (their time follows from the sweep).
     pub fn scan(&mut self, scan: u64, time_s: f64, input: TrackInput) -> Tracked {
-        let result = match (self.points.as_mut(), input.points) {
-            (Some(odometry), Some(points)) => {
+        let result = match &mut self.odometry {
+            Odometer::Points(odometry) => {
+                let points = input.points.unwrap_or_default();
                 let has_time = points.iter().any(|p| p.time != 0.0);
                 odometry.track(points, has_time, time_s)
             }
-            _ => self.odometry.track(input.image, time_s),
+            Odometer::Images(odometry) => odometry.track(input.image, time_s),
         };
         match result {
             Ok(odom) => {
@@ -95,15 +105,18 @@ impl Tracker {
 
     /// The next scan starts a new segment (the caller knows of a gap).
     pub(crate) fn reset_odometry(&mut self) {
-        self.odometry.reset();
-        if let Some(points) = self.points.as_mut() {
-            points.reset();
+        match &mut self.odometry {
+            Odometer::Points(odometry) => odometry.reset(),
+            Odometer::Images(odometry) => odometry.reset(),
         }
     }
 
     /// The point odometry's state (`None`: scans are tracked on their images).
     pub(crate) fn point_stats(&self) -> Option<lidar::PointStats> {
-        self.points.as_ref().map(PointOdometry::stats)
+        match &self.odometry {
+            Odometer::Points(odometry) => Some(odometry.stats()),
+            Odometer::Images(_) => None,
+        }
     }
 
     /// Re-localisations so far.

@@ -262,9 +262,9 @@ struct Last {
 }
 
 impl Odometry {
-    /// A tracker for images of `geometry`.
-    pub(crate) fn new(geometry: Geometry, params: OdometryParams) -> Result<Self, OdometryError> {
-        let p = &params;
+    /// Whether `params` are usable settings.
+    pub(crate) fn check(params: &OdometryParams) -> Result<(), OdometryError> {
+        let p = params;
         let usable =
             [p.window_m, p.window_yaw_rad, p.accept_score, p.keyframe_distance_m, p.keyframe_yaw_rad, p.max_gap_s]
                 .iter()
@@ -278,8 +278,15 @@ impl Odometry {
             || !(0.0..1.0).contains(&p.map_decay)
             || !(p.chain_gain > 0.0 && p.chain_gain <= 1.0)
         {
-            return Err(OdometryError::unusable(&params));
+            return Err(OdometryError::unusable(params));
         }
+        Ok(())
+    }
+
+    /// A tracker for images of `geometry`.
+    pub(crate) fn new(geometry: Geometry, params: OdometryParams) -> Result<Self, OdometryError> {
+        Odometry::check(&params)?;
+        let p = &params;
         let config =
             RegisterConfig { max_translation_m: p.window_m, fine_sigma: p.fine_sigma, ..RegisterConfig::default() };
         let registrar = Registrar::new(geometry, config).map_err(|e| OdometryError(e.to_string()))?;
