@@ -243,8 +243,8 @@ struct GraphReport {
     odometry_only: bool,
     /// Without loops, the tracker's stated drift over the longest segment (m, 1 sigma).
     drift_bound_m: Option<f64>,
-    solver_iterations: usize,
-    solver_cg_iterations: usize,
+    /// Stages of the graduated Cauchy scale the solver ran.
+    solver_stages: usize,
     cost_before: f64,
     cost_after: f64,
     time: Times,
@@ -440,8 +440,7 @@ pub(crate) fn drive_poses(
         loops_rejected_by_loss: loops.iter().filter(|l| l.weight < REJECTED_WEIGHT).count(),
         odometry_only,
         drift_bound_m: odometry_only.then(|| drift.fraction * longest + drift.yaw_rad_per_m * longest * longest / 2.0),
-        solver_iterations: solved.iterations,
-        solver_cg_iterations: solved.cg_iterations,
+        solver_stages: solved.stages,
         cost_before: solved.cost_before,
         cost_after: solved.cost_after,
         gnss,
@@ -456,7 +455,7 @@ pub(crate) fn drive_poses(
     };
     eprintln!(
         "graph: {} frames, {:.0} m, {} segments; loops {} proposed, {} verified, {} accepted, {} rejected by the loss; \
-         graph step {:.1} s (optimisation {:.2} s, {} iterations)",
+         graph step {:.1} s (optimisation {:.2} s, {} stages of the loss)",
         report.frames,
         report.path_m,
         report.segments,
@@ -466,7 +465,7 @@ pub(crate) fn drive_poses(
         report.loops_rejected_by_loss,
         report.time.graph_s,
         report.time.optimisation_s,
-        report.solver_iterations
+        report.solver_stages
     );
     if let Some(g) = &report.gnss {
         eprintln!(

@@ -1,24 +1,37 @@
-//! Sparse Levenberg-Marquardt on an SE(2) pose graph, with a graduated Cauchy loss on the loop edges
-//! and the position priors.
+//! Levenberg-Marquardt on an SE(2) pose graph with factrs (its sparse Cholesky), under a graduated
+//! Cauchy loss on the loop edges and the position priors.
 //!
-//! - **Error** of an edge i -> j measuring Z: `e = (Z^-1 (X_i^-1 X_j))` as (x, y, yaw), cost
-//!   `s = e^T Omega e`; of a prior measuring z at lever l of node i: `e = t_i + R_i l - z`. Odometry
-//!   edges cost `s`; loop edges and priors `c^2 ln(1 + s / c^2)` (Cauchy), solved by reweighting
-//!   (weight `1 / (1 + s / c^2)` at the linearisation point).
+//! - **Terms**: an edge i -> j measuring Z is factrs's between residual of the two poses, with the
+//!   edge's information; a prior measuring z at lever l of node i is `t_i + R_i l - z`
+//!   ([`AntennaPrior`]). Odometry edges are plain least squares, loop edges and priors under
+//!   factrs's Cauchy loss `c^2 ln(1 + s / c^2) / 2` (s: the term's squared Mahalanobis error).
 //! - **Graduated**: c starts where every robust term's initial cost is inside it (the least-squares
-//!   solution) and halves each stage down to `cauchy_c`, so that the loops and positions that agree
-//!   pull the map together first and the one that does not loses its weight as c falls (graduated
-//!   non-convexity).
+//!   solution) and quarters in c^2 each stage down to `cauchy_c`, each stage solved from the last,
+//!   so that the loops and positions that agree pull the map together first and the one that does
+//!   not loses its weight as c falls (graduated non-convexity).
 //! - **Gauge**: without priors node 0 is held where it is; with them they place the graph.
-//! - **Linear step**: the normal equations of all nodes (3 unknowns each, node 0 held), solved by
-//!   conjugate gradients preconditioned with the exact block-tridiagonal solve of the odometry chain
-//!   plus every node's own block. The chain holds most of the information, so a few loops leave few
-//!   distinct eigenvalues and CG needs few iterations; nothing is ever dense.
+//!
+//! factrs replaced the project's own conjugate-gradient solver (docs/map.md, "The solver: factrs
+//! measured": the same solution about 200 times faster on KITTI 00). Costs and weights are reported
+//! with the project's own error of an edge, `Z^-1 (X_i^-1 X_j)` as (x, y, yaw), which equals
+//! factrs's for the small errors of a solution.
 
-use nalgebra::{Matrix2x3, Matrix3, Vector2, Vector3};
+use std::fmt;
+
+use factrs::containers::{Graph, Values};
+use factrs::core::{BetweenResidual, GaussianNoise, LevenMarquardt, PriorResidual, SE2};
+use factrs::linalg::{vectorx, ForwardProp, Numeric, VectorX};
+use factrs::optimizers::LevenParams;
+use factrs::residuals::Residual1;
+use factrs::robust::Cauchy;
+use factrs::traits::{Optimizer, Variable};
+use factrs::{assign_symbols, fac};
+use nalgebra::{Const, Matrix3, Vector2, Vector3};
 
 use super::{EdgeKind, PoseGraph, Prior};
 use crate::register::{wrap_angle, Pose2};
+
+assign_symbols!(N: SE2);
 
 /// Settings of [`optimise`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,7 +45,7 @@ pub(crate) struct SolveParams {
 
 impl Default for SolveParams {
     fn default() -> Self {
-        SolveParams { cauchy_c: Some(DEFAULT_CAUCHY_C), iterations: 30 }
+        SolveParams { cauchy_c: Some(DEFAULT_CAUCHY_C), iterations: 100 }
     }
 }
 
@@ -45,9 +58,8 @@ pub(crate) struct Solved {
     /// Cost (with the final loss) before and after.
     pub(crate) cost_before: f64,
     pub(crate) cost_after: f64,
-    /// Linearisations over all stages, and conjugate-gradient iterations over all of them.
-    pub(crate) iterations: usize,
-    pub(crate) cg_iterations: usize,
+    /// Stages of the Cauchy scale solved.
+    pub(crate) stages: usize,
     /// Per edge, in the graph's order: its final cost `s` and robust weight (1 for odometry).
     pub(crate) edge_cost: Vec<f64>,
     pub(crate) edge_weight: Vec<f64>,
@@ -66,12 +78,18 @@ pub(crate) enum SolveError {
     /// positive definite.
     #[error("graph: {0}")]
     Values(String),
+    /// The solver stopped without a solution.
+    #[error("graph: the solver failed ({0})")]
+    Solver(String),
 }
+
+/// Standard deviation that holds node 0 where it is (without priors the graph's frame is the first
+/// scan's).
+const ANCHOR_SIGMA: f64 = 1e-5;
 
 /// Optimise `graph.poses` in place.
 pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<Solved, SolveError> {
     check(graph)?;
-    let n = graph.poses.len();
     let final_c2 = params.cauchy_c.map(|c| c * c);
     let initial = Costs::of(graph, &graph.poses);
     let cost_before = initial.total(graph, final_c2);
@@ -81,44 +99,24 @@ pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<So
         let loops = graph.edges.iter().zip(&initial.edges).filter(|(e, _)| e.kind == EdgeKind::Loop).map(|(_, s)| *s);
         let mut stage = loops.chain(initial.priors.iter().copied()).fold(c2, f64::max);
         while stage > c2 {
-            stages.push(stage);
+            stages.push(Some(stage));
             stage /= 4.0;
         }
     }
-    stages.push(final_c2.unwrap_or(f64::INFINITY));
-    let mut system = System::new(n);
-    let (mut iterations, mut cg_iterations) = (0, 0);
-    for c2 in stages {
-        let c2 = final_c2.map(|_| c2);
-        let mut lambda = 1e-4;
-        let mut cost = Costs::of(graph, &graph.poses).total(graph, c2);
-        for _ in 0..params.iterations {
-            iterations += 1;
-            system.linearise(graph, c2);
-            let mut improved = false;
-            while lambda < 1e8 {
-                let (step, cg) = system.solve(lambda);
-                cg_iterations += cg;
-                let trial: Vec<Pose2> = graph
-                    .poses
-                    .iter()
-                    .zip(&step)
-                    .map(|(p, d)| Pose2::new(p.x + d[0], p.y + d[1], wrap_angle(p.yaw + d[2])))
-                    .collect();
-                let trial_cost = Costs::of(graph, &trial).total(graph, c2);
-                if trial_cost.is_finite() && trial_cost <= cost {
-                    let converged = cost - trial_cost <= 1e-9 * cost.max(1e-12);
-                    graph.poses = trial;
-                    cost = trial_cost;
-                    lambda = (lambda / 3.0).max(1e-9);
-                    improved = !converged;
-                    break;
-                }
-                lambda *= 4.0;
-            }
-            if !improved {
-                break;
-            }
+    stages.push(final_c2);
+    for &c2 in &stages {
+        let mut values = Values::new();
+        for (k, p) in graph.poses.iter().enumerate() {
+            values.insert(N(k as u32), SE2::new(p.yaw, p.x, p.y));
+        }
+        let mut lm = LevenParams::default();
+        lm.base.max_iterations = params.iterations;
+        let solution = LevenMarquardt::new(lm, factors(graph, c2)?)
+            .optimize(values)
+            .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
+        for (k, p) in graph.poses.iter_mut().enumerate() {
+            let v: &SE2 = solution.get(N(k as u32)).ok_or_else(|| SolveError::Solver(format!("node {k} lost")))?;
+            *p = Pose2::new(v.x(), v.y(), wrap_angle(v.theta()));
         }
     }
     let last = Costs::of(graph, &graph.poses);
@@ -127,13 +125,87 @@ pub(crate) fn optimise(graph: &mut PoseGraph, params: &SolveParams) -> Result<So
     Ok(Solved {
         cost_before,
         cost_after: last.total(graph, final_c2),
-        iterations,
-        cg_iterations,
+        stages: stages.len(),
         edge_cost: last.edges,
         edge_weight,
         prior_cost: last.priors,
         prior_weight,
     })
+}
+
+/// The graph's terms for factrs, the robust ones under the Cauchy scale `c2` (squared).
+fn factors(graph: &PoseGraph, c2: Option<f64>) -> Result<Graph, SolveError> {
+    let not_definite = |what: String| SolveError::Values(format!("{what}: information not positive definite"));
+    let mut factors = Graph::new();
+    if graph.priors.is_empty() {
+        let p = graph.poses[0];
+        let noise = GaussianNoise::<3>::from_scalar_sigma(ANCHOR_SIGMA);
+        factors.add_factor(fac![PriorResidual::new(SE2::new(p.yaw, p.x, p.y)), N(0), noise]);
+    }
+    for (k, e) in graph.edges.iter().enumerate() {
+        // factrs's tangent is (yaw, x, y); the information is (x, y, yaw).
+        let i = e.information;
+        let inf = Matrix3::new(
+            i[(2, 2)],
+            i[(2, 0)],
+            i[(2, 1)],
+            i[(0, 2)],
+            i[(0, 0)],
+            i[(0, 1)],
+            i[(1, 2)],
+            i[(1, 0)],
+            i[(1, 1)],
+        );
+        let noise =
+            GaussianNoise::<3>::from_matrix_inf(inf.as_view()).ok_or_else(|| not_definite(format!("edge {k}")))?;
+        let between = BetweenResidual::new(SE2::new(e.measured.yaw, e.measured.x, e.measured.y));
+        let (from, to) = (N(e.from as u32), N(e.to as u32));
+        match (e.kind, c2) {
+            (EdgeKind::Loop, Some(c2)) => factors.add_factor(fac![between, (from, to), noise, Cauchy::new(c2.sqrt())]),
+            _ => factors.add_factor(fac![between, (from, to), noise]),
+        }
+    }
+    for (k, p) in graph.priors.iter().enumerate() {
+        let noise = GaussianNoise::<2>::from_matrix_inf(p.information.as_view())
+            .ok_or_else(|| not_definite(format!("prior {k}")))?;
+        let prior = AntennaPrior { position: p.position, lever: p.lever };
+        let key = N(p.node as u32);
+        match c2 {
+            Some(c2) => factors.add_factor(fac![prior, key, noise, Cauchy::new(c2.sqrt())]),
+            None => factors.add_factor(fac![prior, key, noise]),
+        }
+    }
+    Ok(factors)
+}
+
+/// A measured position of the point at `lever` in a node's frame (a GNSS antenna).
+#[derive(Clone, Debug)]
+pub(crate) struct AntennaPrior {
+    position: [f64; 2],
+    lever: [f64; 2],
+}
+
+#[factrs::mark]
+impl Residual1 for AntennaPrior {
+    type Differ = ForwardProp<<Self as Residual1>::DimIn>;
+    type V1 = SE2;
+    type DimIn = <SE2 as Variable>::Dim;
+    type DimOut = Const<2>;
+
+    fn residual1<T: Numeric>(&self, v: SE2<T>) -> VectorX<T> {
+        let (s, c) = (v.theta().sin(), v.theta().cos());
+        let [lx, ly] = self.lever.map(T::from);
+        vectorx![
+            v.x() + c * lx - s * ly - T::from(self.position[0]),
+            v.y() + s * lx + c * ly - T::from(self.position[1])
+        ]
+    }
+}
+
+impl fmt::Display for AntennaPrior {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        write!(f, "AntennaPrior({:?} at lever {:?})", self.position, self.lever)
+    }
 }
 
 /// Each edge's and each prior's cost `s` at some poses.
@@ -145,8 +217,8 @@ struct Costs {
 impl Costs {
     fn of(graph: &PoseGraph, poses: &[Pose2]) -> Self {
         Costs {
-            edges: graph.edges.iter().map(|e| edge_error(poses, e).0).collect(),
-            priors: graph.priors.iter().map(|p| prior_error(poses, p).0).collect(),
+            edges: graph.edges.iter().map(|e| edge_cost(poses, e)).collect(),
+            priors: graph.priors.iter().map(|p| prior_cost(poses, p)).collect(),
         }
     }
 
@@ -208,187 +280,21 @@ fn weight(kind: EdgeKind, s: f64, c2: Option<f64>) -> f64 {
     }
 }
 
-/// The cost `s`, the error e and its Jacobians with respect to the `from` and `to` poses.
-fn edge_error(poses: &[Pose2], e: &super::Edge) -> (f64, Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+/// The cost `s` of an edge: its error `Z^-1 (X_i^-1 X_j)` as (x, y, yaw) under its information.
+fn edge_cost(poses: &[Pose2], e: &super::Edge) -> f64 {
     let (pi, pj, z) = (poses[e.from], poses[e.to], e.measured);
-    let (si, ci) = pi.yaw.sin_cos();
-    let (sz, cz) = z.yaw.sin_cos();
-    let (dx, dy) = (pj.x - pi.x, pj.y - pi.y);
-    // X_i^-1 X_j's translation, then Z^-1 applied to it.
-    let (lx, ly) = (ci * dx + si * dy, -si * dx + ci * dy);
-    let (tx, ty) = (lx - z.x, ly - z.y);
-    let error = Vector3::new(cz * tx + sz * ty, -sz * tx + cz * ty, wrap_angle(pj.yaw - pi.yaw - z.yaw));
-    // R_z^T R_i^T and R_z^T dR_i^T/dyaw (t_j - t_i).
-    let (c, s) = (cz * ci - sz * si, cz * si + sz * ci);
-    let rt = [[c, s], [-s, c]];
-    let (dlx, dly) = (-si * dx + ci * dy, -ci * dx - si * dy);
-    let dyaw = [cz * dlx + sz * dly, -sz * dlx + cz * dly];
-    let a = Matrix3::new(-rt[0][0], -rt[0][1], dyaw[0], -rt[1][0], -rt[1][1], dyaw[1], 0.0, 0.0, -1.0);
-    let b = Matrix3::new(rt[0][0], rt[0][1], 0.0, rt[1][0], rt[1][1], 0.0, 0.0, 0.0, 1.0);
-    ((error.transpose() * e.information * error)[0], error, a, b)
+    let step = z.inverse().compose(&pi.inverse().compose(&pj));
+    let error = Vector3::new(step.x, step.y, wrap_angle(step.yaw));
+    (error.transpose() * e.information * error)[0]
 }
 
-/// The cost `s`, the error e and its Jacobian with respect to the node's pose.
-fn prior_error(poses: &[Pose2], p: &Prior) -> (f64, Vector2<f64>, Matrix2x3<f64>) {
+/// The cost `s` of a prior.
+fn prior_cost(poses: &[Pose2], p: &Prior) -> f64 {
     let pose = poses[p.node];
     let (s, c) = pose.yaw.sin_cos();
     let [lx, ly] = p.lever;
     let error = Vector2::new(pose.x + c * lx - s * ly - p.position[0], pose.y + s * lx + c * ly - p.position[1]);
-    let jacobian = Matrix2x3::new(1.0, 0.0, -s * lx - c * ly, 0.0, 1.0, c * lx - s * ly);
-    ((error.transpose() * p.information * error)[0], error, jacobian)
-}
-
-/// The normal equations `H d = -g` in blocks: each node's diagonal block, each edge's off-diagonal
-/// block, and the gradient.
-struct System {
-    diagonal: Vec<Matrix3<f64>>,
-    /// (i, j, H_ij) with i < j.
-    off: Vec<(usize, usize, Matrix3<f64>)>,
-    gradient: Vec<Vector3<f64>>,
-}
-
-/// Information that holds node 0 where it is (without priors the graph's frame is the first scan's).
-const ANCHOR: f64 = 1e9;
-
-impl System {
-    fn new(n: usize) -> Self {
-        System { diagonal: vec![Matrix3::zeros(); n], off: Vec::new(), gradient: vec![Vector3::zeros(); n] }
-    }
-
-    fn linearise(&mut self, graph: &PoseGraph, c2: Option<f64>) {
-        self.diagonal.iter_mut().for_each(|d| *d = Matrix3::zeros());
-        self.gradient.iter_mut().for_each(|g| *g = Vector3::zeros());
-        self.off.clear();
-        for e in &graph.edges {
-            let (s, error, a, b) = edge_error(&graph.poses, e);
-            let omega = e.information * weight(e.kind, s, c2);
-            let (at, bt) = (a.transpose() * omega, b.transpose() * omega);
-            self.diagonal[e.from] += at * a;
-            self.diagonal[e.to] += bt * b;
-            self.gradient[e.from] += at * error;
-            self.gradient[e.to] += bt * error;
-            let (i, j, block) = if e.from < e.to { (e.from, e.to, at * b) } else { (e.to, e.from, bt * a) };
-            self.off.push((i, j, block));
-        }
-        for p in &graph.priors {
-            let (s, error, j) = prior_error(&graph.poses, p);
-            let jt: nalgebra::Matrix3x2<f64> = j.transpose() * (p.information * weight(EdgeKind::Loop, s, c2));
-            self.diagonal[p.node] += jt * j;
-            self.gradient[p.node] += jt * error;
-        }
-        if graph.priors.is_empty() {
-            self.diagonal[0] += Matrix3::identity() * ANCHOR;
-        }
-    }
-
-    /// The step of damping `lambda` (Marquardt: the diagonal scaled by 1 + lambda) and the CG
-    /// iterations it took.
-    fn solve(&self, lambda: f64) -> (Vec<Vector3<f64>>, usize) {
-        let n = self.diagonal.len();
-        let damped: Vec<Matrix3<f64>> = self
-            .diagonal
-            .iter()
-            .map(|d| d + Matrix3::from_diagonal(&d.diagonal()) * lambda + Matrix3::identity() * 1e-12)
-            .collect();
-        let chain = Chain::factor(&damped, &self.off);
-        let apply = |v: &[Vector3<f64>], out: &mut Vec<Vector3<f64>>| {
-            out.clear();
-            out.extend(damped.iter().zip(v).map(|(d, x)| d * x));
-            for (i, j, h) in &self.off {
-                out[*i] += h * v[*j];
-                out[*j] += h.transpose() * v[*i];
-            }
-        };
-        let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| a.iter().zip(b).map(|(x, y)| x.dot(y)).sum::<f64>();
-        let mut x = vec![Vector3::zeros(); n];
-        let mut r: Vec<Vector3<f64>> = self.gradient.iter().map(|g| -g).collect();
-        let target = 1e-20 * dot(&r, &r);
-        let mut z = chain.solve(&r);
-        let mut p = z.clone();
-        let mut rz = dot(&r, &z);
-        let mut q = Vec::with_capacity(n);
-        let mut used = 0;
-        for _ in 0..CG_ITERATIONS {
-            if dot(&r, &r) <= target || rz <= 0.0 {
-                break;
-            }
-            used += 1;
-            apply(&p, &mut q);
-            let alpha = rz / dot(&p, &q);
-            for k in 0..n {
-                x[k] += p[k] * alpha;
-                r[k] -= q[k] * alpha;
-            }
-            z = chain.solve(&r);
-            let rz_next = dot(&r, &z);
-            let beta = rz_next / rz;
-            rz = rz_next;
-            for k in 0..n {
-                p[k] = z[k] + p[k] * beta;
-            }
-        }
-        (x, used)
-    }
-}
-
-/// Most conjugate-gradient iterations of one step.
-const CG_ITERATIONS: usize = 3000;
-
-/// The block-tridiagonal part of the normal matrix (the diagonal blocks and the chain's
-/// (k, k + 1) blocks), factored once per step: the preconditioner.
-struct Chain {
-    /// Inverse of each pivot block.
-    pivots: Vec<Matrix3<f64>>,
-    /// The (k, k + 1) block.
-    upper: Vec<Matrix3<f64>>,
-}
-
-impl Chain {
-    fn factor(diagonal: &[Matrix3<f64>], off: &[(usize, usize, Matrix3<f64>)]) -> Self {
-        let n = diagonal.len();
-        let mut upper = vec![Matrix3::zeros(); n.saturating_sub(1)];
-        for (i, j, h) in off {
-            if *j == i + 1 {
-                upper[*i] += h;
-            }
-        }
-        let mut pivots: Vec<Matrix3<f64>> = Vec::with_capacity(n);
-        for k in 0..n {
-            let mut s = diagonal[k];
-            if k > 0 {
-                s -= upper[k - 1].transpose() * pivots[k - 1] * upper[k - 1];
-            }
-            // The pivot of a positive definite matrix is positive definite; a rounding failure
-            // falls back to the block's own diagonal, which keeps the preconditioner usable.
-            let inverse = s
-                .try_inverse()
-                .filter(|m| m.iter().all(|v| v.is_finite()))
-                .unwrap_or_else(|| Matrix3::from_diagonal(&s.diagonal().map(|v| 1.0 / v.max(1e-12))));
-            pivots.push(inverse);
-        }
-        Chain { pivots, upper }
-    }
-
-    fn solve(&self, r: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-        let n = r.len();
-        let mut y: Vec<Vector3<f64>> = Vec::with_capacity(n);
-        for k in 0..n {
-            let mut v = r[k];
-            if k > 0 {
-                v -= self.upper[k - 1].transpose() * (self.pivots[k - 1] * y[k - 1]);
-            }
-            y.push(v);
-        }
-        let mut x = vec![Vector3::zeros(); n];
-        for k in (0..n).rev() {
-            let mut v = y[k];
-            if k + 1 < n {
-                v -= self.upper[k] * x[k + 1];
-            }
-            x[k] = self.pivots[k] * v;
-        }
-        x
-    }
+    (error.transpose() * p.information * error)[0]
 }
 
 #[cfg(test)]
