@@ -2,6 +2,8 @@
 //! each checked against tract's operator on the same shapes.
 
 pub mod conv5;
+pub mod group;
+pub mod group_swap;
 pub mod swap;
 
 /// Which kernels an optimised graph runs.

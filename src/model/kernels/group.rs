@@ -1,0 +1,518 @@
+//! The group CNN's 3x3 convolution (padding 1, bias, optionally ReLU) on the 5 x 5 (scale x
+//! rotation) maps of n keypoints, channels-last: input [n][25][cin], output [n][25][cout], the
+//! layout the fast export's rows already have, so nothing is sliced, packed or concatenated.
+//!
+//! A tile holds `R` keypoints at one map cell x a block of output channels in registers and adds up
+//! only the taps that fall inside the map (169 of 225 over the map), every keypoint of the tile
+//! reading the same weights: a weight vector is loaded once for `R` keypoints, an input value once
+//! for the block. x86-64 picks AVX-512 (intrinsics) or AVX2 + FMA (the portable code compiled for
+//! it) at run time. Nothing is allocated per run: the tile's sums live on the stack, the last tile's
+//! missing keypoints re-read the last keypoint and are dropped.
+
+use std::fmt;
+use std::sync::Arc;
+
+use super::conv5::Threads;
+
+/// Cells of a keypoint's map (5 scales x 5 rotations).
+pub const CELLS: usize = 25;
+const SIDE: usize = 5;
+/// Output channels of a block: four AVX-512 vectors.
+const BLOCK: usize = 64;
+/// Multiply-adds below which a run stays on the calling thread (as for [`super::conv5`]: handing
+/// work to the pool costs about the time of 2 M multiply-adds).
+const MIN_SPLIT: usize = 1 << 22;
+
+/// A shape, weight or buffer the kernel cannot take.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ShapeError(String);
+
+impl fmt::Display for ShapeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "group conv3x3: {}", self.0)
+    }
+}
+
+impl std::error::Error for ShapeError {}
+
+/// One group convolution of fixed shape, its weights repacked once. Equal: the same shape, ReLU and
+/// packed weights (one packing, shared by clones).
+#[derive(Clone)]
+pub struct GroupConv3x3 {
+    keypoints: usize,
+    cin: usize,
+    cout: usize,
+    relu: bool,
+    /// Weights as [cout blocks][9 taps][cin][BLOCK], zeros past `cout`.
+    packed: Arc<Vec<f32>>,
+    /// Bias, zeros past `cout` up to whole blocks.
+    bias: Arc<Vec<f32>>,
+}
+
+impl fmt::Debug for GroupConv3x3 {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let relu = if self.relu { " + ReLU" } else { "" };
+        write!(f, "GroupConv3x3({} keypoints, {} -> {}{relu})", self.keypoints, self.cin, self.cout)
+    }
+}
+
+impl PartialEq for GroupConv3x3 {
+    fn eq(&self, other: &Self) -> bool {
+        (self.keypoints, self.cin, self.cout, self.relu) == (other.keypoints, other.cin, other.cout, other.relu)
+            && Arc::ptr_eq(&self.packed, &other.packed)
+            && Arc::ptr_eq(&self.bias, &other.bias)
+    }
+}
+
+impl Eq for GroupConv3x3 {}
+
+/// The taps of each cell that fall inside the map: (source cell, tap = kh 3 + kw).
+fn taps(cell: usize) -> impl Iterator<Item = (usize, usize)> {
+    let (s, t) = (cell / SIDE, cell % SIDE);
+    (0..9).filter_map(move |tap| {
+        let (ss, tt) = ((s + tap / 3).checked_sub(1)?, (t + tap % 3).checked_sub(1)?);
+        (ss < SIDE && tt < SIDE).then_some((ss * SIDE + tt, tap))
+    })
+}
+
+impl GroupConv3x3 {
+    /// The convolution of `cin` to `cout` channels on `keypoints` maps, weights `[3 (kh)][3 (kw)][cin][cout]`
+    /// (kh along the scales, kw along the rotations), bias `[cout]`, ReLU after the bias if `relu`.
+    pub fn new(
+        keypoints: usize,
+        cin: usize,
+        cout: usize,
+        weights: &[f32],
+        bias: &[f32],
+        relu: bool,
+    ) -> Result<Self, ShapeError> {
+        if keypoints == 0 || cin == 0 || cout == 0 {
+            return Err(ShapeError(format!("empty shape: {keypoints} keypoints, {cin} -> {cout} channels")));
+        }
+        if weights.len() != 9 * cin * cout || bias.len() != cout {
+            return Err(ShapeError(format!(
+                "{} weights and {} biases, expected 3 x 3 x {cin} x {cout} and {cout}",
+                weights.len(),
+                bias.len()
+            )));
+        }
+        let blocks = cout.div_ceil(BLOCK);
+        let mut packed = vec![0.0; blocks * 9 * cin * BLOCK];
+        for tap in 0..9 {
+            for ci in 0..cin {
+                for co in 0..cout {
+                    let (b, c) = (co / BLOCK, co % BLOCK);
+                    packed[((b * 9 + tap) * cin + ci) * BLOCK + c] = weights[(tap * cin + ci) * cout + co];
+                }
+            }
+        }
+        let mut padded_bias = vec![0.0; blocks * BLOCK];
+        padded_bias[..cout].copy_from_slice(bias);
+        Ok(GroupConv3x3 { keypoints, cin, cout, relu, packed: Arc::new(packed), bias: Arc::new(padded_bias) })
+    }
+
+    /// Keypoints, input channels, output channels, ReLU.
+    pub fn shape(&self) -> (usize, usize, usize, bool) {
+        (self.keypoints, self.cin, self.cout, self.relu)
+    }
+
+    /// Multiply-adds of one run (the taps inside the map only).
+    pub fn multiply_adds(&self) -> usize {
+        self.keypoints * (0..CELLS).map(|c| taps(c).count()).sum::<usize>() * self.cin * self.cout
+    }
+
+    /// The same convolution with every weight's and bias's magnitude and no ReLU: run on |x| it
+    /// gives each output's sum of |w x| and |b|, the scale of its rounding error.
+    pub fn magnitudes(&self) -> GroupConv3x3 {
+        GroupConv3x3 {
+            relu: false,
+            packed: Arc::new(self.packed.iter().map(|w| w.abs()).collect()),
+            bias: Arc::new(self.bias.iter().map(|b| b.abs()).collect()),
+            ..self.clone()
+        }
+    }
+
+    /// `input` [keypoints][25][cin] -> `output` [keypoints][25][cout], the keypoints shared as
+    /// `threads` says. Allocates nothing ([`Threads::Spawn`] starts its threads every call).
+    pub fn run(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>) -> Result<(), ShapeError> {
+        self.run_on(input, output, threads, Path::best())
+    }
+
+    fn run_on(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>, path: Path) -> Result<(), ShapeError> {
+        let (n, cin, cout) = (self.keypoints, self.cin, self.cout);
+        if input.len() != n * CELLS * cin || output.len() != n * CELLS * cout {
+            return Err(ShapeError(format!(
+                "buffers of {} and {} values, expected {} and {}",
+                input.len(),
+                output.len(),
+                n * CELLS * cin,
+                n * CELLS * cout
+            )));
+        }
+        let count = match threads {
+            Threads::One => 1,
+            Threads::Pool(pool) => pool.current_num_threads(),
+            Threads::Spawn(n) => n,
+        };
+        let parts = if self.multiply_adds() < MIN_SPLIT { 1 } else { count.clamp(1, n) };
+        if parts == 1 {
+            self.run_keypoints(path, input, output);
+            return Ok(());
+        }
+        let per_part = n.div_ceil(parts);
+        let run_part = |i: usize, out: &mut [f32]| {
+            let first = i * per_part;
+            let count = out.len() / (CELLS * cout);
+            self.run_keypoints(path, &input[first * CELLS * cin..(first + count) * CELLS * cin], out)
+        };
+        let part_len = per_part * CELLS * cout;
+        match threads {
+            Threads::One => unreachable!("one part"),
+            Threads::Pool(pool) => {
+                use rayon::prelude::*;
+                pool.install(|| output.par_chunks_mut(part_len).enumerate().for_each(|(i, out)| run_part(i, out)));
+            }
+            Threads::Spawn(_) => std::thread::scope(|scope| {
+                let mut parts = output.chunks_mut(part_len).enumerate();
+                let mine = parts.next();
+                for (i, out) in parts {
+                    scope.spawn(move || run_part(i, out));
+                }
+                if let Some((i, out)) = mine {
+                    run_part(i, out);
+                }
+            }),
+        }
+        Ok(())
+    }
+
+    /// The keypoints of `input` (whole maps) into `output` on `path`.
+    fn run_keypoints(&self, path: Path, input: &[f32], output: &mut [f32]) {
+        let g = Job { cin: self.cin, cout: self.cout, relu: self.relu, packed: &self.packed, bias: &self.bias };
+        match path {
+            // SAFETY: the CPU has AVX-512F (Path::best, Path::here).
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx512 => unsafe { avx512::run(&g, input, output) },
+            // SAFETY: the CPU has AVX2 and FMA (Path::best, Path::here).
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx2 => unsafe { run_avx2(&g, input, output) },
+            Path::Portable => portable::<{ cfg!(target_arch = "aarch64") }>(&g, input, output),
+        }
+    }
+}
+
+/// What a run's tiles read: the shape and the packed weights.
+struct Job<'a> {
+    cin: usize,
+    cout: usize,
+    relu: bool,
+    packed: &'a [f32],
+    bias: &'a [f32],
+}
+
+impl Job<'_> {
+    /// Every tile of `R` keypoints (the first of them `k0`) x one cell x one channel block:
+    /// `tile(rows, cell, block, sums)` fills `sums` (bias and ReLU applied) for the keypoints at
+    /// offsets `rows` of `input`, which then go to `output`.
+    #[inline(always)]
+    fn for_each_tile<const R: usize>(
+        &self,
+        input: &[f32],
+        output: &mut [f32],
+        mut tile: impl FnMut([usize; R], usize, usize, &mut [[f32; BLOCK]; R]),
+    ) {
+        let (cin, cout) = (self.cin, self.cout);
+        let n = input.len() / (CELLS * cin);
+        let mut sums = [[0.0f32; BLOCK]; R];
+        for k0 in (0..n).step_by(R) {
+            let rows: [usize; R] = std::array::from_fn(|r| (k0 + r).min(n - 1) * CELLS * cin);
+            let live = R.min(n - k0);
+            for cell in 0..CELLS {
+                for block in 0..cout.div_ceil(BLOCK) {
+                    tile(rows, cell, block, &mut sums);
+                    let c0 = block * BLOCK;
+                    let width = BLOCK.min(cout - c0);
+                    for (r, values) in sums.iter().enumerate().take(live) {
+                        output[((k0 + r) * CELLS + cell) * cout + c0..][..width].copy_from_slice(&values[..width]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The kernel's vector paths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Path {
+    /// AVX-512F intrinsics ([`avx512`]).
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    /// The portable code compiled for AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    /// The portable code for the compiled target (fused multiply-adds on aarch64).
+    Portable,
+}
+
+impl Path {
+    /// The fastest path this CPU has.
+    fn best() -> Path {
+        Path::here()[0]
+    }
+
+    /// Every path this CPU has, fastest first.
+    fn here() -> Vec<Path> {
+        let mut paths = vec![];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                paths.push(Path::Avx512);
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                paths.push(Path::Avx2);
+            }
+        }
+        paths.push(Path::Portable);
+        paths
+    }
+}
+
+/// Whether this CPU takes the AVX-512 path (the one measured against tract's products).
+pub fn avx512_here() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        Path::best() == Path::Avx512
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{taps, Job, BLOCK, CELLS};
+
+    /// Keypoints of a tile with four vectors of output channels (24 sums in registers), and with
+    /// one (a block of up to 16 channels).
+    const R4: usize = 6;
+    const R1: usize = 12;
+
+    /// # Safety
+    /// The CPU has AVX-512F; `input` holds whole maps of `job.cin` channels and `output` the same
+    /// keypoints' maps of `job.cout`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn run(job: &Job<'_>, input: &[f32], output: &mut [f32]) {
+        if job.cout <= 16 {
+            // SAFETY: AVX-512F (caller).
+            job.for_each_tile::<R1>(input, output, |rows, cell, block, sums| unsafe {
+                tile::<1, R1>(job, input, rows, cell, block, sums)
+            });
+        } else {
+            // SAFETY: AVX-512F (caller).
+            job.for_each_tile::<R4>(input, output, |rows, cell, block, sums| unsafe {
+                tile::<4, R4>(job, input, rows, cell, block, sums)
+            });
+        }
+    }
+
+    /// The sums of `R` keypoints (at offsets `rows` of `input`) at `cell` for the first 16 `V`
+    /// channels of `block`.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; `rows[r] + CELLS cin <= input.len()`; `block` is a block of the
+    /// packed weights.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tile<const V: usize, const R: usize>(
+        job: &Job<'_>,
+        input: &[f32],
+        rows: [usize; R],
+        cell: usize,
+        block: usize,
+        sums: &mut [[f32; BLOCK]; R],
+    ) {
+        let cin = job.cin;
+        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        debug_assert!(rows.iter().all(|&r| r + CELLS * cin <= input.len()));
+        // SAFETY: the bias holds whole blocks.
+        let bias: [__m512; V] =
+            std::array::from_fn(|j| unsafe { _mm512_loadu_ps(job.bias[block * BLOCK + 16 * j..].as_ptr()) });
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
+        for a in acc.iter_mut() {
+            *a = bias;
+        }
+        for (source, tap) in taps(cell) {
+            let w = weights[tap * cin * BLOCK..][..cin * BLOCK].as_ptr();
+            // SAFETY: a source cell's cin values lie inside each keypoint's map (caller).
+            let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
+            for ci in 0..cin {
+                // SAFETY: ci < cin and 16 V <= BLOCK: inside the tap's [cin][BLOCK] weights.
+                let wv: [__m512; V] = std::array::from_fn(|j| unsafe { _mm512_loadu_ps(w.add(ci * BLOCK + 16 * j)) });
+                for r in 0..R {
+                    // SAFETY: ci < cin, inside the source cell (above).
+                    let xv = _mm512_set1_ps(unsafe { *x[r].add(ci) });
+                    for j in 0..V {
+                        acc[r][j] = _mm512_fmadd_ps(xv, wv[j], acc[r][j]);
+                    }
+                }
+            }
+        }
+        let zero = _mm512_setzero_ps();
+        for r in 0..R {
+            for j in 0..V {
+                let v = if job.relu { _mm512_max_ps(acc[r][j], zero) } else { acc[r][j] };
+                // SAFETY: sums[r] holds BLOCK >= 16 V values.
+                unsafe { _mm512_storeu_ps(sums[r][16 * j..].as_mut_ptr(), v) };
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx2(job: &Job<'_>, input: &[f32], output: &mut [f32]) {
+    portable::<true>(job, input, output)
+}
+
+/// Keypoints and channels the portable tile adds up at a time: 6 x 16 sums fit the 16 AVX2 or
+/// 32 NEON registers as 12 or 24 vectors.
+const P_ROWS: usize = 6;
+const P_LANES: usize = 16;
+
+/// `FUSED`: multiply-adds as fused instructions (where the target has them; a library call
+/// elsewhere).
+#[inline(always)]
+fn portable<const FUSED: bool>(job: &Job<'_>, input: &[f32], output: &mut [f32]) {
+    let cin = job.cin;
+    let width = job.cout.min(BLOCK);
+    job.for_each_tile::<P_ROWS>(input, output, |rows, cell, block, sums| {
+        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        for l0 in (0..width).step_by(P_LANES) {
+            let mut acc = [[0.0f32; P_LANES]; P_ROWS];
+            let bias: &[f32; P_LANES] = job.bias[block * BLOCK + l0..][..P_LANES].try_into().unwrap();
+            for a in acc.iter_mut() {
+                *a = *bias;
+            }
+            for (source, tap) in taps(cell) {
+                let w = &weights[tap * cin * BLOCK..][..cin * BLOCK];
+                for ci in 0..cin {
+                    let wv: &[f32; P_LANES] = w[ci * BLOCK + l0..][..P_LANES].try_into().unwrap();
+                    for r in 0..P_ROWS {
+                        let x = input[rows[r] + source * cin + ci];
+                        for l in 0..P_LANES {
+                            acc[r][l] = if FUSED { x.mul_add(wv[l], acc[r][l]) } else { acc[r][l] + x * wv[l] };
+                        }
+                    }
+                }
+            }
+            for r in 0..P_ROWS {
+                for l in 0..P_LANES {
+                    sums[r][l0 + l] = if job.relu { acc[r][l].max(0.0) } else { acc[r][l] };
+                }
+            }
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Values in -1..1 from a fixed linear congruential sequence.
+    pub(crate) fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// The convolution in f64, straight from its definition (zero padding 1 on the 5 x 5 map).
+    fn reference(n: usize, cin: usize, cout: usize, w: &[f32], b: &[f32], relu: bool, x: &[f32]) -> Vec<f64> {
+        let mut out = vec![0.0f64; n * CELLS * cout];
+        for k in 0..n {
+            for s in 0..SIDE {
+                for t in 0..SIDE {
+                    for co in 0..cout {
+                        let mut sum = b[co] as f64;
+                        for kh in 0..3 {
+                            for kw in 0..3 {
+                                let (ss, tt) = (s as isize + kh as isize - 1, t as isize + kw as isize - 1);
+                                if !(0..5).contains(&ss) || !(0..5).contains(&tt) {
+                                    continue;
+                                }
+                                let q = ss as usize * SIDE + tt as usize;
+                                for ci in 0..cin {
+                                    sum += w[((kh * 3 + kw) * cin + ci) * cout + co] as f64
+                                        * x[(k * CELLS + q) * cin + ci] as f64;
+                                }
+                            }
+                        }
+                        out[(k * CELLS + s * SIDE + t) * cout + co] = if relu { sum.max(0.0) } else { sum };
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Every path and split against the f64 definition: tails of a tile, channel counts not a
+    /// multiple of a vector or block, the group CNN's shapes.
+    #[test]
+    fn equals_the_definition_on_every_path() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().expect("pool");
+        for (n, cin, cout, relu) in [
+            (1, 1, 1, false),
+            (7, 3, 5, true),
+            (13, 32, 64, true),
+            (25, 64, 8, false),
+            (5, 9, 70, true),
+            (40, 64, 64, false),
+        ] {
+            let (w, b, x) =
+                (values(9 * cin * cout, 1 + cin as u64), values(cout, 7), values(n * CELLS * cin, 2 + n as u64));
+            let conv = GroupConv3x3::new(n, cin, cout, &w, &b, relu).expect("kernel");
+            let want = reference(n, cin, cout, &w, &b, relu, &x);
+            let abs = |v: &[f32]| v.iter().map(|a| a.abs()).collect::<Vec<f32>>();
+            let scale = reference(n, cin, cout, &abs(&w), &abs(&b), false, &abs(&x)).into_iter().fold(0.0, f64::max);
+            for path in Path::here() {
+                for threads in [Threads::One, Threads::Spawn(2), Threads::Pool(&pool)] {
+                    let mut ours = vec![f32::NAN; n * CELLS * cout];
+                    conv.run_on(&x, &mut ours, threads, path).expect("run");
+                    let diff = ours.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, |m: f64, d| {
+                        if d.is_nan() {
+                            f64::INFINITY
+                        } else {
+                            m.max(d)
+                        }
+                    });
+                    // f32 sums of up to 577 terms: a few ulp of the terms' scale.
+                    assert!(
+                        diff <= 1e-5 * scale,
+                        "{n} x {cin} -> {cout} {path:?} {threads:?}: max abs diff {diff}, scale {scale}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn refuses_wrong_shapes() {
+        assert!(GroupConv3x3::new(2, 3, 4, &[0.0; 107], &[0.0; 4], false).is_err());
+        assert!(GroupConv3x3::new(2, 3, 4, &[0.0; 108], &[0.0; 3], false).is_err());
+        assert!(GroupConv3x3::new(0, 3, 4, &[], &[0.0; 4], false).is_err());
+        let conv = GroupConv3x3::new(1, 1, 1, &[0.0; 9], &[0.0], true).expect("kernel");
+        assert!(conv.run(&[0.0; 24], &mut [0.0; 25], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 25], &mut [0.0; 26], Threads::One).is_err());
+    }
+
+    #[test]
+    fn counts_the_taps_inside_the_map() {
+        assert_eq!((0..CELLS).map(|c| taps(c).count()).sum::<usize>(), 169);
+        assert_eq!(taps(0).collect::<Vec<_>>(), [(0, 4), (1, 5), (5, 7), (6, 8)]);
+    }
+}

@@ -1,0 +1,481 @@
+//! The group CNN's convolutions behind tract's operator interface: [`swap_group_convolutions`]
+//! replaces each 3x3 convolution the fast export writes as row products (tools/export/graph_fast.py:
+//! per output map row and column group a `Slice` of the rows it reads, a `MatMul` with a Toeplitz
+//! weight, the bias `Add`, maybe a `Relu`, all `Concat`ed) with one [`ProjectGroupConv3x3`] node
+//! that reads the rows in place ([`GroupConv3x3`]).
+//!
+//! It matches the decluttered typed graph, recovers the 3 x 3 kernel from the products' weights and
+//! checks every weight value against it (the taps outside the kernel must be zeros): a graph that
+//! is not such a convolution is left alone.
+
+use tract_core::internal::*;
+use tract_core::ops::array::{Slice, TypedConcat};
+use tract_core::ops::binary::TypedBinOp;
+use tract_core::ops::einsum::EinSum;
+use tract_core::ops::math::{Add, Max};
+
+use tract_linalg::multithread::Executor;
+
+use super::conv5::Threads;
+use super::group::{GroupConv3x3, CELLS};
+
+/// A tract operator that runs [`GroupConv3x3`] on [n, 5, 5, cin] f32 rows into [n, 25 cout], on
+/// the threads of the plan's executor, or on the calling thread where the plan is single-threaded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProjectGroupConv3x3 {
+    conv: GroupConv3x3,
+}
+
+impl Op for ProjectGroupConv3x3 {
+    fn name(&self) -> StaticName {
+        "ProjectGroupConv3x3".into()
+    }
+
+    op_as_typed_op!();
+}
+
+impl EvalOp for ProjectGroupConv3x3 {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let input = inputs[0].try_as_plain_ram()?;
+        let input = input.as_slice::<f32>()?;
+        let (n, _, cout, _) = self.conv.shape();
+        // SAFETY: f32 has no invalid bit patterns, and the kernel writes every output value.
+        let mut output = unsafe { Tensor::uninitialized::<f32>(&[n, CELLS * cout])? };
+        {
+            let mut view = output.try_as_plain_ram_mut()?;
+            let executor = tract_linalg::multithread::current_tract_executor();
+            let threads = match &executor {
+                Executor::MultiThread(pool) if pool.current_num_threads() > 1 => Threads::Pool(pool),
+                _ => Threads::One,
+            };
+            self.conv.run(input, view.as_slice_mut::<f32>()?, threads)?;
+        }
+        Ok(tvec!(output.into_tvalue()))
+    }
+}
+
+impl TypedOp for ProjectGroupConv3x3 {
+    fn output_facts(&self, _inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let (n, _, cout, _) = self.conv.shape();
+        Ok(tvec!(f32::fact([n, CELLS * cout])))
+    }
+
+    fn cost(&self, _inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
+        Ok(tvec!((Cost::FMA(f32::datum_type()), self.conv.multiply_adds().into())))
+    }
+
+    as_op!();
+}
+
+/// A constant's shape and values.
+type Konst = (Vec<usize>, Vec<f32>);
+
+/// The concrete f32 values of a constant outlet.
+fn konst(model: &TypedModel, outlet: OutletId) -> TractResult<Option<Konst>> {
+    let fact = model.outlet_fact(outlet)?;
+    let Some(value) = &fact.konst else { return Ok(None) };
+    if value.datum_type() != f32::datum_type() {
+        return Ok(None);
+    }
+    let plain = value.try_as_plain_ram()?;
+    Ok(Some((value.shape().to_vec(), plain.as_slice::<f32>()?.to_vec())))
+}
+
+/// `node` as a binary op of kind `M` with a constant second operand: (first operand, constant).
+fn bin_with_const<M: tract_core::ops::binary::BinMiniOp>(
+    model: &TypedModel,
+    node: &TypedNode,
+) -> TractResult<Option<(OutletId, Konst)>> {
+    let Some(op) = node.op_as::<TypedBinOp>() else { return Ok(None) };
+    if !op.0.is::<M>() || node.inputs.len() != 2 {
+        return Ok(None);
+    }
+    Ok(konst(model, node.inputs[1])?.map(|k| (node.inputs[0], k)))
+}
+
+/// One product of a convolution: output cells `first..first + count` of one map row.
+struct Part {
+    /// The rows' outlet before the slices: [n, 5, 5, cin].
+    source: OutletId,
+    /// Map rows and columns the product reads.
+    rows: (usize, usize),
+    cols: (usize, usize),
+    /// [rows, cols, cin, count cout] weights.
+    weights: Vec<f32>,
+    bias: Vec<f32>,
+    relu: bool,
+}
+
+/// The product feeding `outlet`: `(Max(0))? <- (Add(bias))? <- EinSum mbak,bakn->mn (Slice rows (Slice
+/// cols)? source, const weights)`, or `None`.
+fn part(model: &TypedModel, outlet: OutletId) -> TractResult<Option<Part>> {
+    let mut node = model.node(outlet.node);
+    let mut relu = false;
+    if let Some((input, (_, zero))) = bin_with_const::<Max>(model, node)? {
+        if zero.len() != 1 || zero[0] != 0.0 {
+            return Ok(None);
+        }
+        relu = true;
+        node = model.node(input.node);
+    }
+    // tract drops a zero bias's Add.
+    let bias = bin_with_const::<Add>(model, node)?;
+    if let Some((input, ..)) = &bias {
+        node = model.node(input.node);
+    }
+    let Some(einsum) = node.op_as::<EinSum>() else { return Ok(None) };
+    if einsum.q_params.is_some()
+        || einsum.operating_dt != f32::datum_type()
+        || einsum.axes.to_string() != "mbak,bakn->mn"
+        || node.inputs.len() != 2
+    {
+        return Ok(None);
+    }
+    let Some((w_shape, weights)) = konst(model, node.inputs[1])? else { return Ok(None) };
+    if w_shape.len() != 4 {
+        return Ok(None);
+    }
+    let bias = match bias {
+        Some((_, (shape, values))) if shape[..] == [1, w_shape[3]] => values,
+        Some(_) => return Ok(None),
+        None => vec![0.0; w_shape[3]],
+    };
+    let (mut rows, mut cols) = (None, None);
+    let mut source = node.inputs[0];
+    while let Some(slice) = model.node(source.node).op_as::<Slice>() {
+        let (Ok(start), Ok(end)) = (slice.start.to_usize(), slice.end.to_usize()) else { return Ok(None) };
+        let range = match slice.axis {
+            1 => &mut rows,
+            2 => &mut cols,
+            _ => return Ok(None),
+        };
+        if range.replace((start, end)).is_some() {
+            return Ok(None);
+        }
+        source = model.node(source.node).inputs[0];
+    }
+    let (rows, cols) = (rows.unwrap_or((0, 5)), cols.unwrap_or((0, 5)));
+    if [rows.1 - rows.0, cols.1 - cols.0] != w_shape[..2] {
+        return Ok(None);
+    }
+    Ok(Some(Part { source, rows, cols, weights, bias, relu }))
+}
+
+/// The [`GroupConv3x3`] that the `Concat` `node` and the products it joins compute, and the rows
+/// it reads, or `None`.
+fn project_group_conv(model: &TypedModel, node: &TypedNode) -> TractResult<Option<(OutletId, GroupConv3x3)>> {
+    let Some(concat) = node.op_as::<TypedConcat>() else { return Ok(None) };
+    let Some(out_shape) = node.outputs[0].fact.shape.as_concrete() else { return Ok(None) };
+    if concat.axis != 1
+        || out_shape.len() != 2
+        || out_shape[1] % CELLS != 0
+        || node.outputs[0].fact.datum_type != f32::datum_type()
+    {
+        return Ok(None);
+    }
+    let (n, cout) = (out_shape[0], out_shape[1] / CELLS);
+    let mut parts = vec![];
+    for &input in &node.inputs {
+        let Some(p) = part(model, input)? else { return Ok(None) };
+        parts.push(p);
+    }
+    let Some(first) = parts.first() else { return Ok(None) };
+    let source_fact = model.outlet_fact(first.source)?;
+    let Some(in_shape) = source_fact.shape.as_concrete() else { return Ok(None) };
+    if in_shape.len() != 4 || in_shape[..3] != [n, 5, 5] || source_fact.datum_type != f32::datum_type() {
+        return Ok(None);
+    }
+    let cin = in_shape[3];
+    let relu = first.relu;
+    // Each kernel value and bias once found, then checked against every other place it appears.
+    let mut weights: Vec<Option<f32>> = vec![None; 9 * cin * cout];
+    let mut bias: Vec<Option<f32>> = vec![None; cout];
+    let agree = |slot: &mut Option<f32>, v: f32| slot.replace(v).is_none_or(|old| old.to_bits() == v.to_bits());
+    let mut cell = 0;
+    for p in &parts {
+        let width = p.bias.len();
+        if p.source != first.source || p.relu != relu || width % cout != 0 {
+            return Ok(None);
+        }
+        let count = width / cout;
+        let (s, t0) = (cell / 5, cell % 5);
+        // The product's cells lie in one map row and it reads every map value their taps reach.
+        if count == 0
+            || t0 + count > 5
+            || p.rows.0 > s.saturating_sub(1)
+            || p.rows.1 < (s + 2).min(5)
+            || p.cols.0 > t0.saturating_sub(1)
+            || p.cols.1 < (t0 + count + 1).min(5)
+        {
+            return Ok(None);
+        }
+        let (rr, cc) = (p.rows.1 - p.rows.0, p.cols.1 - p.cols.0);
+        if p.weights.len() != rr * cc * cin * width {
+            return Ok(None);
+        }
+        for r in 0..rr {
+            for c in 0..cc {
+                for ci in 0..cin {
+                    for j in 0..count {
+                        let kh = (p.rows.0 + r + 1).checked_sub(s).filter(|&k| k < 3);
+                        let kw = (p.cols.0 + c + 1).checked_sub(t0 + j).filter(|&k| k < 3);
+                        let row = &p.weights[((r * cc + c) * cin + ci) * width + j * cout..][..cout];
+                        match (kh, kw) {
+                            (Some(kh), Some(kw)) => {
+                                let slots = &mut weights[((kh * 3 + kw) * cin + ci) * cout..][..cout];
+                                if !slots.iter_mut().zip(row).all(|(slot, &v)| agree(slot, v)) {
+                                    return Ok(None);
+                                }
+                            }
+                            _ if row.iter().any(|&v| v != 0.0) => return Ok(None),
+                            _ => {}
+                        }
+                    }
+                }
+            }
+        }
+        for j in 0..count {
+            if !bias.iter_mut().zip(&p.bias[j * cout..][..cout]).all(|(slot, &v)| agree(slot, v)) {
+                return Ok(None);
+            }
+        }
+        cell += count;
+    }
+    if cell != CELLS {
+        return Ok(None);
+    }
+    let (Some(weights), Some(bias)) =
+        (weights.into_iter().collect::<Option<Vec<f32>>>(), bias.into_iter().collect::<Option<Vec<f32>>>())
+    else {
+        return Ok(None);
+    };
+    Ok(Some((first.source, GroupConv3x3::new(n, cin, cout, &weights, &bias, relu)?)))
+}
+
+/// The group convolutions of the decluttered `model` that [`GroupConv3x3`] computes: the id of
+/// each one's `Concat` and the kernel, in evaluation order.
+pub fn group_convolutions(model: &TypedModel) -> TractResult<Vec<(usize, GroupConv3x3)>> {
+    let mut found = vec![];
+    for id in model.eval_order()? {
+        if let Some((_, conv)) = project_group_conv(model, &model.nodes[id])? {
+            found.push((id, conv));
+        }
+    }
+    Ok(found)
+}
+
+/// Replaces the group convolutions of the decluttered `model` that `choose` picks with a
+/// [`ProjectGroupConv3x3`] reading their rows; returns how many. The products, slices and
+/// concatenations it bypasses are left without consumers (tract's optimisation drops them).
+pub fn swap_group_where(model: &mut TypedModel, choose: impl Fn(&GroupConv3x3) -> bool) -> TractResult<usize> {
+    let mut swapped = 0;
+    for id in model.eval_order()? {
+        let node = &model.nodes[id];
+        let Some((source, conv)) = project_group_conv(model, node)? else { continue };
+        if !choose(&conv) {
+            continue;
+        }
+        let mut patch = TypedModelPatch::default();
+        let rows = patch.tap_model(model, source)?;
+        let y = patch.wire_node(format!("{}.project", node.name), ProjectGroupConv3x3 { conv }, &[rows])?;
+        patch.shunt_outside(model, OutletId::new(id, 0), y[0])?;
+        patch.apply(model)?;
+        swapped += 1;
+    }
+    Ok(swapped)
+}
+
+/// A graph of one group convolution as the fast export writes it (tools/export/graph_fast.py
+/// `conv3`, decluttered): rows [25 n, cin] -> [25 n, cout], one product per output map row and
+/// column group of `columns` (e.g. `[&[0, 1], &[2], &[3, 4]]`), with weights `[3][3][cin][cout]`
+/// and bias `[cout]`: tract's own operators for what [`GroupConv3x3`] computes, the baseline of
+/// the equality tests and of `examples/group_bench`.
+pub fn group_conv3x3_model(
+    keypoints: usize,
+    cin: usize,
+    cout: usize,
+    weights: &[f32],
+    bias: &[f32],
+    relu: bool,
+    columns: &[&[usize]],
+) -> TractResult<TypedModel> {
+    use tract_core::ops::change_axes::AxisOp;
+    let n = keypoints;
+    ensure!(weights.len() == 9 * cin * cout && bias.len() == cout, "weights or bias of the wrong size");
+    let mut model = TypedModel::default();
+    let x = model.add_source("rows", f32::fact([CELLS * n, cin]))?;
+    let map = tvec![n.to_dim(), 5.to_dim(), 5.to_dim()];
+    let x4 = model.wire_node("map", AxisOp::Reshape(0, tvec![(CELLS * n).to_dim()], map), &[x])?[0];
+    let span = |cols: &[usize]| (cols[0].saturating_sub(1), (cols[cols.len() - 1] + 2).min(5));
+    let mut col_parts = vec![];
+    for (g, cols) in columns.iter().enumerate() {
+        let (lo, hi) = span(cols);
+        col_parts.push(if (lo, hi) == (0, 5) {
+            x4
+        } else {
+            model.wire_node(format!("cols{g}"), Slice::new(2, lo, hi), &[x4])?[0]
+        });
+    }
+    let zero = model.add_const("zero", tensor2(&[[0.0f32]]))?;
+    let mut outs = vec![];
+    for s in 0..5usize {
+        let (lo, hi) = (s.saturating_sub(1), (s + 2).min(5));
+        for (g, (cols, &col_part)) in columns.iter().zip(&col_parts).enumerate() {
+            let (tlo, thi) = span(cols);
+            let name = format!("row{s}.{g}");
+            let part = model.wire_node(format!("{name}.rows"), Slice::new(1, lo, hi), &[col_part])?[0];
+            let (rr, cc, width) = (hi - lo, thi - tlo, cols.len() * cout);
+            let mut mat = vec![0.0f32; rr * cc * cin * width];
+            for r in 0..rr {
+                for c in 0..cc {
+                    for (j, &t) in cols.iter().enumerate() {
+                        let (Some(kh), Some(kw)) = ((lo + r + 1).checked_sub(s), (tlo + c + 1).checked_sub(t)) else {
+                            continue;
+                        };
+                        if kh >= 3 || kw >= 3 {
+                            continue;
+                        }
+                        for ci in 0..cin {
+                            let dst = ((r * cc + c) * cin + ci) * width + j * cout;
+                            mat[dst..dst + cout].copy_from_slice(&weights[((kh * 3 + kw) * cin + ci) * cout..][..cout]);
+                        }
+                    }
+                }
+            }
+            let mat = model.add_const(format!("{name}.w"), Tensor::from_shape(&[rr, cc, cin, width], &mat)?)?;
+            let axes = "mbak,bakn->mn".parse()?;
+            let y = model.wire_node(format!("{name}.mm"), EinSum::new(axes, f32::datum_type()), &[part, mat])?[0];
+            let tiled: Vec<f32> = (0..cols.len()).flat_map(|_| bias.iter().copied()).collect();
+            let b = model.add_const(format!("{name}.b"), Tensor::from_shape(&[1, width], &tiled)?)?;
+            let mut y = model.wire_node(format!("{name}.bias"), tract_core::ops::math::add(), &[y, b])?[0];
+            if relu {
+                y = model.wire_node(format!("{name}.relu"), tract_core::ops::math::max(), &[y, zero])?[0];
+            }
+            outs.push(y);
+        }
+    }
+    let y = model.wire_node("concat", TypedConcat::new(1), &outs)?[0];
+    let shape = (tvec![n.to_dim(), (CELLS * cout).to_dim()], tvec![(CELLS * n).to_dim(), cout.to_dim()]);
+    let y = model.wire_node("out", AxisOp::Reshape(0, shape.0, shape.1), &[y])?;
+    model.select_output_outlets(&y)?;
+    Ok(model)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::kernels::Kernels;
+    use tract_onnx::prelude::*;
+
+    /// Values in -1..1 from a fixed linear congruential sequence.
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    fn run(model: TypedModel, input: &Tensor, threads: usize) -> Vec<f32> {
+        let plan = crate::model::kernels::conv5::plan_with_threads(model, threads).expect("plan");
+        let out = plan.run(tvec![input.clone().into()]).expect("run").remove(0);
+        out.try_as_plain_ram().expect("plain").as_slice::<f32>().expect("f32").to_vec()
+    }
+
+    /// The swapped graph against tract's products on random inputs, for each column grouping the
+    /// exporter writes, 1 and 2 threads; the recovered kernel equals the one the graph was built from.
+    #[test]
+    fn swapped_graph_equals_tracts_products() {
+        let groupings: [&[&[usize]]; 3] = [&[&[0, 1, 2, 3, 4]], &[&[0, 1, 2], &[3, 4]], &[&[0, 1], &[2], &[3, 4]]];
+        for (n, cin, cout, relu) in [(211, 32, 64, true), (9, 64, 8, false), (5, 3, 17, true)] {
+            let (w, b) = (values(9 * cin * cout, cin as u64), values(cout, 3));
+            let x = values(CELLS * n * cin, n as u64);
+            let input = Tensor::from_shape(&[CELLS * n, cin], &x).expect("input");
+            for columns in groupings {
+                let model = group_conv3x3_model(n, cin, cout, &w, &b, relu, columns).expect("model");
+                let found = group_convolutions(&model).expect("match");
+                assert_eq!(found.len(), 1, "{columns:?}");
+                let conv = &found[0].1;
+                assert_eq!(conv.shape(), (n, cin, cout, relu));
+                let abs_x: Vec<f32> = x.iter().map(|v| v.abs()).collect();
+                let mut scale = vec![0.0; CELLS * n * cout];
+                conv.magnitudes().run(&abs_x, &mut scale, Threads::One).expect("scale");
+                let scale = scale.iter().copied().fold(0.0f32, f32::max);
+                let mut swapped = model.clone();
+                assert_eq!(swap_group_where(&mut swapped, |_| true).expect("swap"), 1);
+                for threads in [1, 2] {
+                    let theirs = run(model.clone(), &input, threads);
+                    let ours = run(swapped.clone(), &input, threads);
+                    let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, d| {
+                        if d.is_nan() {
+                            f32::INFINITY
+                        } else {
+                            m.max(d)
+                        }
+                    });
+                    // f32 sums of up to 577 terms in two orders: a few ulp of the terms' scale.
+                    assert!(
+                        diff <= 1e-5 * scale,
+                        "{n} x {cin} -> {cout} {columns:?}, {threads} threads: max abs diff {diff}, scale {scale}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A product whose weight is not a 3x3 convolution's (one zero tap made non-zero) is left to tract.
+    #[test]
+    fn leaves_other_products_alone() {
+        let (n, cin, cout) = (4, 2, 3);
+        let model =
+            group_conv3x3_model(n, cin, cout, &values(9 * cin * cout, 1), &values(cout, 2), true, &[&[0, 1, 2, 3, 4]])
+                .expect("model");
+        let mut changed = model.clone();
+        let w = changed.node_by_name("row0.0.w").expect("weight").id;
+        let mut value = changed.outlet_fact(OutletId::new(w, 0)).unwrap().konst.clone().unwrap().into_tensor();
+        // Row 0's product reads map rows 0 and 1; its output column 0 never reads column 4.
+        value.try_as_plain_ram_mut().unwrap().as_slice_mut::<f32>().unwrap()[4 * cin * 5 * cout] = 0.5;
+        let konst = changed.add_const("bad", value).unwrap();
+        let mm = changed.node_by_name("row0.0.mm").unwrap().id;
+        changed.add_edge(konst, InletId::new(mm, 1)).unwrap();
+        assert_eq!(group_convolutions(&model).unwrap().len(), 1);
+        assert_eq!(group_convolutions(&changed).unwrap().len(), 0);
+    }
+
+    /// The shipped seeded fast model: its 12 group convolutions found (6 a branch), and the model
+    /// with them swapped against tract's own products, on one input of values 0..255.
+    #[test]
+    fn swapped_model_gives_tracts_descriptor() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/bevplace-ref-fast.onnx");
+        let typed = tract_onnx::onnx().model_for_path(&path).expect("model").into_typed().expect("typed");
+        let typed = typed.into_decluttered().expect("decluttered");
+        let found = group_convolutions(&typed).expect("match");
+        assert_eq!(found.len(), 12, "3 blocks x 2 convolutions x 2 branches");
+        let mut swapped = typed.clone();
+        assert_eq!(swap_group_where(&mut swapped, |_| true).expect("swap"), 12);
+        let mut s = 1u32;
+        let pixels: Vec<f32> = (0..151 * 151)
+            .map(|_| {
+                s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+                (s >> 24) as f32
+            })
+            .collect();
+        let input = Tensor::from_shape(&[1, 1, 151, 151], &pixels).expect("input");
+        let run = |m: TypedModel| -> Vec<f32> {
+            let plan = crate::model::optimize_with(m, Kernels::Tract).expect("optimize").into_runnable().expect("plan");
+            let out = plan.run(tvec![input.clone().into()]).expect("run").remove(0);
+            out.try_as_plain_ram().expect("plain").as_slice::<f32>().expect("f32").to_vec()
+        };
+        let (ours, theirs) = (run(swapped), run(typed));
+        let dot: f64 = ours.iter().zip(&theirs).map(|(a, b)| *a as f64 * *b as f64).sum();
+        let norm = |v: &[f32]| v.iter().map(|a| (*a as f64).powi(2)).sum::<f64>().sqrt();
+        let cosine = dot / (norm(&ours) * norm(&theirs));
+        let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        println!("swapped vs tract's group products: cosine {cosine:.10}, max abs diff {diff:.2e}");
+        assert!(cosine >= 0.99999 && diff <= 1e-4, "cosine {cosine}, max abs diff {diff}");
+    }
+}
