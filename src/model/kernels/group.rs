@@ -5,8 +5,8 @@
 //! A tile holds `R` keypoints at one map cell x a block of output channels in registers and adds up
 //! only the taps that fall inside the map (169 of 225 over the map), every keypoint of the tile
 //! reading the same weights: a weight vector is loaded once for `R` keypoints, an input value once
-//! for the block. x86-64 picks AVX-512 (intrinsics) or AVX2 + FMA (the portable code compiled for
-//! it) at run time. Nothing is allocated per run: the tile's sums live on the stack, the last tile's
+//! for the block. x86-64 picks AVX-512 or AVX2 + FMA (intrinsics both) at run time, other targets
+//! get the portable code compiled for them. Nothing is allocated per run: the tile's sums live on the stack, the last tile's
 //! missing keypoints re-read the last keypoint and are dropped.
 
 use std::fmt;
@@ -22,6 +22,9 @@ const BLOCK: usize = 64;
 /// Multiply-adds below which a run stays on the calling thread (as for [`super::conv5`]: handing
 /// work to the pool costs about the time of 2 M multiply-adds).
 const MIN_SPLIT: usize = 1 << 22;
+
+/// Keypoints of the smallest run measured faster than tract's ([`GroupConv3x3::faster_than_tract`]).
+const MIN_KEYPOINTS: usize = 211;
 
 /// A shape, weight or buffer the kernel cannot take.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -116,6 +119,18 @@ impl GroupConv3x3 {
         (self.keypoints, self.cin, self.cout, self.relu)
     }
 
+    /// Whether this kernel measured faster than tract's products on this shape at `threads`
+    /// threads on this CPU (`examples/group_bench`, docs/model.md "Group CNN products"): with
+    /// AVX-512F on every group convolution of the fast graph (841 keypoints) and of a split lane
+    /// (211), at 1 and 2 threads alike. tract's stays below 211 keypoints (not measured) and without
+    /// AVX-512F (the AVX2 path measured slower than tract's products on this AVX-512 CPU; not
+    /// measured on one without).
+    pub fn faster_than_tract(&self, threads: usize) -> bool {
+        // The line measured the same at 1 and 2 threads.
+        let _ = threads;
+        avx512_here() && self.keypoints >= MIN_KEYPOINTS
+    }
+
     /// Multiply-adds of one run (the taps inside the map only).
     pub fn multiply_adds(&self) -> usize {
         self.keypoints * (0..CELLS).map(|c| taps(c).count()).sum::<usize>() * self.cin * self.cout
@@ -195,7 +210,7 @@ impl GroupConv3x3 {
             Path::Avx512 => unsafe { avx512::run(&g, input, output) },
             // SAFETY: the CPU has AVX2 and FMA (Path::best, Path::here).
             #[cfg(target_arch = "x86_64")]
-            Path::Avx2 => unsafe { run_avx2(&g, input, output) },
+            Path::Avx2 => unsafe { avx2::run(&g, input, output) },
             Path::Portable => portable::<{ cfg!(target_arch = "aarch64") }>(&g, input, output),
         }
     }
@@ -247,7 +262,7 @@ enum Path {
     /// AVX-512F intrinsics ([`avx512`]).
     #[cfg(target_arch = "x86_64")]
     Avx512,
-    /// The portable code compiled for AVX2 and FMA.
+    /// AVX2 and FMA intrinsics ([`avx2`]).
     #[cfg(target_arch = "x86_64")]
     Avx2,
     /// The portable code for the compiled target (fused multiply-adds on aarch64).
@@ -371,13 +386,80 @@ mod avx512 {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn run_avx2(job: &Job<'_>, input: &[f32], output: &mut [f32]) {
-    portable::<true>(job, input, output)
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{taps, Job, BLOCK, CELLS};
+
+    /// Keypoints of a tile: 6 x 16 channels, 12 sums in the 16 AVX2 registers.
+    const R: usize = 6;
+
+    /// # Safety
+    /// The CPU has AVX2 and FMA; `input` holds whole maps of `job.cin` channels and `output` the
+    /// same keypoints' maps of `job.cout`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn run(job: &Job<'_>, input: &[f32], output: &mut [f32]) {
+        // SAFETY: AVX2 and FMA (caller).
+        job.for_each_tile::<R>(input, output, |rows, cell, block, sums| unsafe {
+            tile(job, input, rows, cell, block, sums)
+        });
+    }
+
+    /// The sums of `R` keypoints (at offsets `rows` of `input`) at `cell` for the channels of
+    /// `block`, 16 at a time.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; `rows[r] + CELLS cin <= input.len()`; `block` is a block of the
+    /// packed weights.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile(
+        job: &Job<'_>,
+        input: &[f32],
+        rows: [usize; R],
+        cell: usize,
+        block: usize,
+        sums: &mut [[f32; BLOCK]; R],
+    ) {
+        let cin = job.cin;
+        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        debug_assert!(rows.iter().all(|&r| r + CELLS * cin <= input.len()));
+        let width = (job.cout - block * BLOCK).min(BLOCK);
+        for l0 in (0..width).step_by(16) {
+            // SAFETY: the bias holds whole blocks and l0 + 16 <= BLOCK.
+            let b = job.bias[block * BLOCK + l0..][..16].as_ptr();
+            let bias = unsafe { [_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8))] };
+            let mut acc = [bias; R];
+            for (source, tap) in taps(cell) {
+                let w = weights[tap * cin * BLOCK..][..cin * BLOCK].as_ptr();
+                // SAFETY: a source cell's cin values lie inside each keypoint's map (caller).
+                let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
+                for ci in 0..cin {
+                    // SAFETY: ci < cin and l0 + 16 <= BLOCK: inside the tap's [cin][BLOCK] weights.
+                    let wv = unsafe {
+                        [_mm256_loadu_ps(w.add(ci * BLOCK + l0)), _mm256_loadu_ps(w.add(ci * BLOCK + l0 + 8))]
+                    };
+                    for r in 0..R {
+                        // SAFETY: ci < cin, inside the source cell (above).
+                        let xv = _mm256_set1_ps(unsafe { *x[r].add(ci) });
+                        acc[r][0] = _mm256_fmadd_ps(xv, wv[0], acc[r][0]);
+                        acc[r][1] = _mm256_fmadd_ps(xv, wv[1], acc[r][1]);
+                    }
+                }
+            }
+            let zero = _mm256_setzero_ps();
+            for r in 0..R {
+                for (j, &a) in acc[r].iter().enumerate() {
+                    let v = if job.relu { _mm256_max_ps(a, zero) } else { a };
+                    // SAFETY: l0 + 16 <= BLOCK values of sums[r].
+                    unsafe { _mm256_storeu_ps(sums[r][l0 + 8 * j..].as_mut_ptr(), v) };
+                }
+            }
+        }
+    }
 }
 
-/// Keypoints and channels the portable tile adds up at a time: 6 x 16 sums fit the 16 AVX2 or
-/// 32 NEON registers as 12 or 24 vectors.
+/// Keypoints and channels the portable tile adds up at a time: 6 x 16 sums fit the 32 NEON
+/// registers as 24 vectors.
 const P_ROWS: usize = 6;
 const P_LANES: usize = 16;
 
@@ -514,5 +596,40 @@ mod tests {
     fn counts_the_taps_inside_the_map() {
         assert_eq!((0..CELLS).map(|c| taps(c).count()).sum::<usize>(), 169);
         assert_eq!(taps(0).collect::<Vec<_>>(), [(0, 4), (1, 5), (5, 7), (6, 8)]);
+    }
+
+    /// Rate of every vector path this CPU has, and of tract's products (as the export writes them,
+    /// on this CPU's best kernels), on the costliest shape of the fast graph, one thread (run with
+    /// `--ignored --nocapture`; prints, asserts nothing about time).
+    #[test]
+    #[ignore]
+    fn rate_of_each_path() {
+        use tract_onnx::prelude::*;
+        let (n, cin, cout) = (841, 64, 64);
+        let (w, b, x) = (values(9 * cin * cout, 3), values(cout, 4), values(n * CELLS * cin, 5));
+        let conv = GroupConv3x3::new(n, cin, cout, &w, &b, true).expect("kernel");
+        let mut out = vec![0.0f32; n * CELLS * cout];
+        let gflop = 2.0 * conv.multiply_adds() as f64 / 1e9;
+        let median = |mut run: Box<dyn FnMut() + '_>| {
+            let mut times: Vec<f64> = (0..7)
+                .map(|_| {
+                    let start = std::time::Instant::now();
+                    run();
+                    start.elapsed().as_secs_f64()
+                })
+                .collect();
+            times.sort_by(f64::total_cmp);
+            times[3]
+        };
+        let model =
+            super::super::group_swap::group_conv3x3_model(n, cin, cout, &w, &b, true, &[&[0, 1], &[2], &[3, 4]]);
+        let plan = super::super::conv5::plan_with_threads(model.expect("model"), 1).expect("plan");
+        let input: TValue = Tensor::from_shape(&[CELLS * n, cin], &x).expect("input").into();
+        let t = median(Box::new(|| drop(plan.run(tvec![input.clone()]).expect("run"))));
+        println!("tract's products: median {:.2} ms, {:.0} GFLOP/s", t * 1e3, gflop / t);
+        for path in Path::here() {
+            let t = median(Box::new(|| conv.run_on(&x, &mut out, Threads::One, path).expect("run")));
+            println!("{path:?}: median {:.2} ms, {:.0} GFLOP/s", t * 1e3, gflop / t);
+        }
     }
 }
