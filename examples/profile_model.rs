@@ -1,6 +1,7 @@
-//! Per-operator time of a descriptor model in tract: `cargo run --release --example profile_model -- MODEL.onnx [RUNS] [TOP] [THREADS] [tract]`
+//! Per-operator time of a descriptor model in tract: `cargo run --release --example profile_model -- MODEL.onnx [RUNS] [TOP] [THREADS] [tract|conv5]`
 //! (TOP: how many of the slowest nodes to list, default 40; THREADS: default 1; `tract`: tract's own
-//! kernels everywhere, without the project's, `model::kernels`). The inputs are
+//! kernels everywhere, without the project's, `model::kernels`; `conv5`: the project's 5x5
+//! convolutions only, tract's products in the group CNN). The inputs are
 //! zeros of the shapes the model declares (a split model's parts too); the graph is optimised as the
 //! loader does (`model::optimize_with`, `model::run_options`). First a table per operator kind: time a
 //! run, share, nodes, the multiply-adds tract's cost model gives the kind's nodes (GFLOP = 2 x FMA)
@@ -33,11 +34,11 @@ fn stem(name: &str) -> &str {
 
 fn main() -> TractResult<()> {
     let args: Vec<String> = std::env::args().collect();
-    let path = args.get(1).expect("usage: profile_model MODEL.onnx [RUNS] [TOP] [THREADS] [tract]");
+    let path = args.get(1).expect("usage: profile_model MODEL.onnx [RUNS] [TOP] [THREADS] [tract|conv5]");
     let runs: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3).max(2);
     let top: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(40);
     let threads: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
-    let project_kernels = args.get(5).is_none_or(|s| s != "tract");
+    let which = args.get(5).map_or("project", |s| s.as_str());
     let model = tract_onnx::onnx().model_for_path(path)?.into_typed()?;
     let inputs = (0..model.inputs.len())
         .map(|i| {
@@ -45,8 +46,15 @@ fn main() -> TractResult<()> {
             Ok(Tensor::zero::<f32>(&shape.ok_or_else(|| anyhow::anyhow!("input {i} has no concrete shape"))?)?.into())
         })
         .collect::<TractResult<TVec<TValue>>>()?;
-    let kernels = if project_kernels { Kernels::Project { threads } } else { Kernels::Tract };
-    let model = bevplace_edge::model::optimize_with(model, kernels)?;
+    let model = match which {
+        "tract" => bevplace_edge::model::optimize_with(model, Kernels::Tract)?,
+        "conv5" => {
+            let mut model = model;
+            bevplace_edge::model::kernels::swap::swap_convolutions(&mut model, threads)?;
+            bevplace_edge::model::optimize_with(model, Kernels::Tract)?
+        }
+        _ => bevplace_edge::model::optimize_with(model, Kernels::Project { threads })?,
+    };
     let fma: Vec<f64> = model.nodes.iter().map(|n| node_fma(&model, n)).collect::<TractResult<_>>()?;
     let options = RunOptions {
         executor: (threads > 1).then(|| multithread::Executor::multithread(threads)),
@@ -84,7 +92,11 @@ fn main() -> TractResult<()> {
     }
     let mut kinds: Vec<_> = kinds.into_iter().collect();
     kinds.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
-    let kernels = if project_kernels { "with the project's kernels" } else { "tract's kernels only" };
+    let kernels = match which {
+        "tract" => "tract's kernels only",
+        "conv5" => "with the project's 5x5 convolutions only",
+        _ => "with the project's kernels",
+    };
     println!("{path}: {threads} thread(s), {kernels}, run totals (ms): {totals:.1?}");
     println!("| kind | ms a run | share | nodes | GFLOP | GFLOP/s |");
     println!("|---|---|---|---|---|---|");

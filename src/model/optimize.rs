@@ -11,12 +11,16 @@ use tract_onnx::prelude::*;
 use super::kernels::Kernels;
 
 /// tract's optimised form of `typed`, its equal packed weights shared ([`share_packed_weights`]);
-/// with [`Kernels::Project`] its 5x5 convolutions are first given to the project's kernel where that
-/// measured faster ([`super::kernels::swap::swap_convolutions`]).
+/// with [`Kernels::Project`] its 5x5 convolutions and then (in the decluttered graph) the group
+/// CNN's convolutions are first given to the project's kernels where those measured faster
+/// ([`super::kernels::swap::swap_convolutions`], [`super::kernels::group_swap::swap_group_convolutions`]).
 pub fn optimize_with(mut typed: TypedModel, kernels: Kernels) -> TractResult<TypedModel> {
     if let Kernels::Project { threads } = kernels {
         let swapped = super::kernels::swap::swap_convolutions(&mut typed, threads)?;
         log::debug!("{swapped} convolutions run by the project's kernel");
+        typed.declutter()?;
+        let swapped = super::kernels::group_swap::swap_group_convolutions(&mut typed, threads)?;
+        log::debug!("{swapped} group convolutions run by the project's kernel");
     }
     let mut optimized = typed.into_optimized()?;
     let dropped = share_packed_weights(&mut optimized);

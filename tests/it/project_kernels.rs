@@ -1,5 +1,6 @@
 //! The project's kernels (issue #28) against tract's own operators on real inputs: every 5x5
-//! convolution of the fast graph on its input from a KITTI image, and the whole descriptor with and
+//! convolution and every group convolution of the fast graph on its input from a KITTI image, and
+//! the whole descriptor with and
 //! without the project's kernels over the 41 + 41 reference images (when ../shared is there; the
 //! paper checkpoint's fast export, made into the ignored target/models/).
 
@@ -7,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::kernels::conv5::Threads;
+use bevplace_edge::model::kernels::group_swap::group_convolutions;
 use bevplace_edge::model::kernels::swap::convolutions;
 use bevplace_edge::model::kernels::Kernels;
 use bevplace_edge::model::{Descriptor, DescriptorModel, ModelSpec};
@@ -77,6 +79,62 @@ fn every_convolution_equals_tracts_on_a_kitti_image() {
     }
     println!(
         "{}: 100 convolutions on KITTI 00 {}: max abs diff {worst:.2e}, at most {worst_relative:.2e} of the largest sum of |w x|",
+        path.display(),
+        images[0].display()
+    );
+}
+
+/// Every group convolution of the paper checkpoint's fast graph, run by our kernel on the rows tract
+/// computes for it from KITTI 00 000000, against tract's products for the same node in the same run.
+#[test]
+fn every_group_convolution_equals_tracts_on_a_kitti_image() {
+    let test = "every_group_convolution_equals_tracts_on_a_kitti_image";
+    let Some(reference) = common::shared_path(test, "reference/manifest.json") else { return };
+    let shared = reference.parent().and_then(Path::parent).expect("../shared").to_path_buf();
+    let (images, _) = common::reference_set(&shared, "KITTI");
+    let image = BevImage::read_png(&images[0]).unwrap();
+    let Some(path) = paper_fast(test, &shared) else { return };
+    let mut model = tract_onnx::onnx()
+        .model_for_path(&path)
+        .unwrap()
+        .with_input_fact(0, f32::fact([1, 1, 151, 151]).into())
+        .unwrap()
+        .into_typed()
+        .unwrap()
+        .into_decluttered()
+        .unwrap();
+    let convs = group_convolutions(&model).unwrap();
+    assert_eq!(convs.len(), 12, "3 blocks x 2 convolutions x 2 branches");
+    let outlets: Vec<OutletId> = convs.iter().flat_map(|(id, rows, _)| [*rows, OutletId::new(*id, 0)]).collect();
+    model.select_output_outlets(&outlets).unwrap();
+    let plan = bevplace_edge::model::optimize_with(model, Kernels::Tract)
+        .unwrap()
+        .into_runnable_with_options(&bevplace_edge::model::run_options())
+        .unwrap();
+    let pixels: Vec<f32> = image.pixels().iter().map(|&p| p as f32).collect();
+    let input = Tensor::from_shape(&[1, 1, 151, 151], &pixels).unwrap();
+    let values = plan.run(tvec![input.into()]).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let (mut worst, mut worst_relative) = (0.0f32, 0.0f32);
+    for (k, (_, _, conv)) in convs.iter().enumerate() {
+        let (x, theirs) = (plain(&values[2 * k]), plain(&values[2 * k + 1]));
+        let mut scale = vec![0.0; theirs.len()];
+        let abs_x: Vec<f32> = x.iter().map(|v| v.abs()).collect();
+        conv.magnitudes().run(&abs_x, &mut scale, Threads::One).unwrap();
+        let scale = scale.iter().copied().fold(0.0f32, f32::max);
+        for threads in [Threads::One, Threads::Pool(&pool)] {
+            let mut ours = vec![f32::NAN; theirs.len()];
+            conv.run(&x, &mut ours, threads).unwrap();
+            let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, d| m.max(d));
+            assert!(ours.iter().all(|v| v.is_finite()), "group convolution {k} {conv:?}: a value is not finite");
+            // Sums of up to 577 f32 terms in two orders: a few ulp of the terms' scale.
+            assert!(diff <= 1e-5 * scale, "group convolution {k} {conv:?}: max abs diff {diff}, scale {scale}");
+            worst = worst.max(diff);
+            worst_relative = worst_relative.max(diff / scale);
+        }
+    }
+    println!(
+        "{}: 12 group convolutions on KITTI 00 {}: max abs diff {worst:.2e}, at most {worst_relative:.2e} of the largest sum of |w x| + |b|",
         path.display(),
         images[0].display()
     );

@@ -255,15 +255,22 @@ fn project_group_conv(model: &TypedModel, node: &TypedNode) -> TractResult<Optio
 }
 
 /// The group convolutions of the decluttered `model` that [`GroupConv3x3`] computes: the id of
-/// each one's `Concat` and the kernel, in evaluation order.
-pub fn group_convolutions(model: &TypedModel) -> TractResult<Vec<(usize, GroupConv3x3)>> {
+/// each one's `Concat`, the rows it reads ([n, 5, 5, cin]) and the kernel, in evaluation order.
+pub fn group_convolutions(model: &TypedModel) -> TractResult<Vec<(usize, OutletId, GroupConv3x3)>> {
     let mut found = vec![];
     for id in model.eval_order()? {
-        if let Some((_, conv)) = project_group_conv(model, &model.nodes[id])? {
-            found.push((id, conv));
+        if let Some((rows, conv)) = project_group_conv(model, &model.nodes[id])? {
+            found.push((id, rows, conv));
         }
     }
     Ok(found)
+}
+
+/// Replaces the group convolutions of the decluttered `model` that [`GroupConv3x3`] computes and
+/// that it measured faster than tract's at `threads` threads ([`GroupConv3x3::faster_than_tract`])
+/// with a [`ProjectGroupConv3x3`]; returns how many.
+pub fn swap_group_convolutions(model: &mut TypedModel, threads: usize) -> TractResult<usize> {
+    swap_group_where(model, |conv| conv.faster_than_tract(threads))
 }
 
 /// Replaces the group convolutions of the decluttered `model` that `choose` picks with a
@@ -399,7 +406,7 @@ mod tests {
                 let model = group_conv3x3_model(n, cin, cout, &w, &b, relu, columns).expect("model");
                 let found = group_convolutions(&model).expect("match");
                 assert_eq!(found.len(), 1, "{columns:?}");
-                let conv = &found[0].1;
+                let conv = &found[0].2;
                 assert_eq!(conv.shape(), (n, cin, cout, relu));
                 let abs_x: Vec<f32> = x.iter().map(|v| v.abs()).collect();
                 let mut scale = vec![0.0; CELLS * n * cout];
@@ -477,5 +484,32 @@ mod tests {
         let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         println!("swapped vs tract's group products: cosine {cosine:.10}, max abs diff {diff:.2e}");
         assert!(cosine >= 0.99999 && diff <= 1e-4, "cosine {cosine}, max abs diff {diff}");
+    }
+
+    /// The gate: with AVX-512F the shipped fast graph's 12 group convolutions (841 keypoints) go to
+    /// the project's kernel at 1 and 2 threads, and one on 210 keypoints does not; without, none.
+    #[test]
+    fn swaps_only_where_ours_measured_faster() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/bevplace-ref-fast.onnx");
+        let typed = tract_onnx::onnx().model_for_path(&path).expect("model").into_typed().expect("typed");
+        let typed = typed.into_decluttered().expect("decluttered");
+        let avx512 = crate::model::kernels::group::avx512_here();
+        for threads in [1, 2] {
+            assert_eq!(
+                swap_group_convolutions(&mut typed.clone(), threads).expect("swap"),
+                if avx512 { 12 } else { 0 }
+            );
+        }
+        let (cin, cout) = (4, 8);
+        let small = group_conv3x3_model(
+            210,
+            cin,
+            cout,
+            &values(9 * cin * cout, 1),
+            &values(cout, 2),
+            true,
+            &[&[0, 1], &[2], &[3, 4]],
+        );
+        assert_eq!(swap_group_convolutions(&mut small.expect("model"), 2).expect("swap"), 0);
     }
 }

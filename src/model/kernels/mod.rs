@@ -12,7 +12,7 @@ pub enum Kernels {
     /// tract's own everywhere.
     Tract,
     /// The project's where they measured faster than tract's at this many inference threads
-    /// ([`swap::swap_convolutions`]), tract's elsewhere.
+    /// ([`swap::swap_convolutions`], [`group_swap::swap_group_convolutions`]), tract's elsewhere.
     Project {
         /// Threads of one inference call (the plan's executor).
         threads: usize,
