@@ -7,6 +7,7 @@ mod common;
 
 mod alloc_run;
 mod alloc_steady_state;
+mod group_kernel_alloc;
 mod kernel_alloc;
 mod live_udp_silence;
 mod register_alloc;

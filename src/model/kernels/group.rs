@@ -272,10 +272,20 @@ enum Path {
 impl Path {
     /// The fastest path this CPU has.
     fn best() -> Path {
-        Path::here()[0]
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Path::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                return Path::Avx2;
+            }
+        }
+        Path::Portable
     }
 
     /// Every path this CPU has, fastest first.
+    #[cfg(test)]
     fn here() -> Vec<Path> {
         let mut paths = vec![];
         #[cfg(target_arch = "x86_64")]
