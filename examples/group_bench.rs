@@ -32,8 +32,8 @@ fn main() -> TractResult<()> {
     let reps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
     let model = tract_onnx::onnx().model_for_path(path)?.into_typed()?.into_decluttered()?;
     let mut counts: BTreeMap<(usize, usize, usize, bool), usize> = BTreeMap::new();
-    for (_, _, conv) in group_convolutions(&model)? {
-        *counts.entry(conv.shape()).or_default() += 1;
+    for found in group_convolutions(&model)? {
+        *counts.entry(found.conv.shape()).or_default() += 1;
     }
     println!(
         "{path}: {} group convolutions, {} shapes; {rounds} rounds of {reps} runs",

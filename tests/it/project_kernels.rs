@@ -84,8 +84,9 @@ fn every_convolution_equals_tracts_on_a_kitti_image() {
     );
 }
 
-/// Every group convolution of the paper checkpoint's fast graph, run by our kernel on the rows tract
-/// computes for it from KITTI 00 000000, against tract's products for the same node in the same run.
+/// Every group convolution of the paper checkpoint's fast graph (4 with their block's shortcut and
+/// residual sum), run by our kernel on the rows tract computes for it from KITTI 00 000000, against
+/// tract's output of the same node in the same run.
 #[test]
 fn every_group_convolution_equals_tracts_on_a_kitti_image() {
     let test = "every_group_convolution_equals_tracts_on_a_kitti_image";
@@ -105,7 +106,7 @@ fn every_group_convolution_equals_tracts_on_a_kitti_image() {
         .unwrap();
     let convs = group_convolutions(&model).unwrap();
     assert_eq!(convs.len(), 12, "3 blocks x 2 convolutions x 2 branches");
-    let outlets: Vec<OutletId> = convs.iter().flat_map(|(id, rows, _)| [*rows, OutletId::new(*id, 0)]).collect();
+    let outlets: Vec<OutletId> = convs.iter().flat_map(|c| c.inputs.iter().copied().chain([c.output])).collect();
     model.select_output_outlets(&outlets).unwrap();
     let plan = bevplace_edge::model::optimize_with(model, Kernels::Tract)
         .unwrap()
@@ -116,15 +117,20 @@ fn every_group_convolution_equals_tracts_on_a_kitti_image() {
     let values = plan.run(tvec![input.into()]).unwrap();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let (mut worst, mut worst_relative) = (0.0f32, 0.0f32);
-    for (k, (_, _, conv)) in convs.iter().enumerate() {
-        let (x, theirs) = (plain(&values[2 * k]), plain(&values[2 * k + 1]));
+    let mut values = values.iter();
+    for (k, found) in convs.iter().enumerate() {
+        let conv = &found.conv;
+        let mut next = || plain(values.next().unwrap());
+        let (x, shortcut) = (next(), (found.inputs.len() == 2).then(&mut next));
+        let theirs = next();
+        let abs = |v: &[f32]| v.iter().map(|v| v.abs()).collect::<Vec<f32>>();
+        let abs_shortcut = shortcut.as_deref().map(abs);
         let mut scale = vec![0.0; theirs.len()];
-        let abs_x: Vec<f32> = x.iter().map(|v| v.abs()).collect();
-        conv.magnitudes().run(&abs_x, &mut scale, Threads::One).unwrap();
+        conv.magnitudes().run(&abs(&x), abs_shortcut.as_deref(), &mut scale, Threads::One).unwrap();
         let scale = scale.iter().copied().fold(0.0f32, f32::max);
         for threads in [Threads::One, Threads::Pool(&pool)] {
             let mut ours = vec![f32::NAN; theirs.len()];
-            conv.run(&x, &mut ours, threads).unwrap();
+            conv.run(&x, shortcut.as_deref(), &mut ours, threads).unwrap();
             let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, d| m.max(d));
             assert!(ours.iter().all(|v| v.is_finite()), "group convolution {k} {conv:?}: a value is not finite");
             // Sums of up to 577 f32 terms in two orders: a few ulp of the terms' scale.

@@ -21,13 +21,13 @@ fn a_group_convolution_run_does_not_allocate() {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let workers = || pool.broadcast(|_| crate::allocations()).iter().sum::<usize>();
     for (conv, input, output) in &mut convs {
-        conv.run(input, output, Threads::Pool(&pool)).unwrap();
+        conv.run(input, None, output, Threads::Pool(&pool)).unwrap();
     }
     let runs = 50;
     let before = allocations();
     for _ in 0..runs {
         for (conv, input, output) in &mut convs {
-            conv.run(input, output, Threads::One).unwrap();
+            conv.run(input, None, output, Threads::One).unwrap();
         }
     }
     let alone_on_caller = allocations() - before;
@@ -35,7 +35,7 @@ fn a_group_convolution_run_does_not_allocate() {
     let before = allocations();
     for _ in 0..runs {
         for (conv, input, output) in &mut convs {
-            conv.run(input, output, Threads::Pool(&pool)).unwrap();
+            conv.run(input, None, output, Threads::Pool(&pool)).unwrap();
         }
     }
     let (on_caller, on_workers) = (allocations() - before, workers() - workers_before);

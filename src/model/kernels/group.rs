@@ -48,14 +48,24 @@ pub struct GroupConv3x3 {
     relu: bool,
     /// Weights as [cout blocks][9 taps][cin][BLOCK], zeros past `cout`.
     packed: Arc<Vec<f32>>,
-    /// Bias, zeros past `cout` up to whole blocks.
+    /// Bias, zeros past `cout` up to whole blocks (with a shortcut, the sum of both biases).
     bias: Arc<Vec<f32>>,
+    /// A 1x1 convolution of a second input added before the ReLU (the residual block's shortcut).
+    shortcut: Option<Shortcut>,
+}
+
+/// A residual block's 1x1 shortcut: input channels and weights as [cout blocks][cin][BLOCK].
+#[derive(Clone)]
+struct Shortcut {
+    cin: usize,
+    packed: Arc<Vec<f32>>,
 }
 
 impl fmt::Debug for GroupConv3x3 {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let shortcut = self.shortcut.as_ref().map_or(String::new(), |s| format!(" + 1x1 of {}", s.cin));
         let relu = if self.relu { " + ReLU" } else { "" };
-        write!(f, "GroupConv3x3({} keypoints, {} -> {}{relu})", self.keypoints, self.cin, self.cout)
+        write!(f, "GroupConv3x3({} keypoints, {} -> {}{shortcut}{relu})", self.keypoints, self.cin, self.cout)
     }
 }
 
@@ -64,6 +74,11 @@ impl PartialEq for GroupConv3x3 {
         (self.keypoints, self.cin, self.cout, self.relu) == (other.keypoints, other.cin, other.cout, other.relu)
             && Arc::ptr_eq(&self.packed, &other.packed)
             && Arc::ptr_eq(&self.bias, &other.bias)
+            && match (&self.shortcut, &other.shortcut) {
+                (None, None) => true,
+                (Some(a), Some(b)) => a.cin == b.cin && Arc::ptr_eq(&a.packed, &b.packed),
+                _ => false,
+            }
     }
 }
 
@@ -111,7 +126,45 @@ impl GroupConv3x3 {
         }
         let mut padded_bias = vec![0.0; blocks * BLOCK];
         padded_bias[..cout].copy_from_slice(bias);
-        Ok(GroupConv3x3 { keypoints, cin, cout, relu, packed: Arc::new(packed), bias: Arc::new(padded_bias) })
+        Ok(GroupConv3x3 {
+            keypoints,
+            cin,
+            cout,
+            relu,
+            packed: Arc::new(packed),
+            bias: Arc::new(padded_bias),
+            shortcut: None,
+        })
+    }
+
+    /// The residual block's end: this convolution (without its ReLU) plus a 1x1 convolution of a
+    /// second input [keypoints][25][cin] with weights `[cin][cout]` and bias `[cout]`, then ReLU if
+    /// `relu`.
+    pub fn with_shortcut(self, cin: usize, weights: &[f32], bias: &[f32], relu: bool) -> Result<Self, ShapeError> {
+        let cout = self.cout;
+        if cin == 0 || weights.len() != cin * cout || bias.len() != cout || self.relu {
+            return Err(ShapeError(format!(
+                "shortcut of {} weights and {} biases, expected {cin} x {cout} and {cout}, on a convolution without ReLU",
+                weights.len(),
+                bias.len()
+            )));
+        }
+        let blocks = cout.div_ceil(BLOCK);
+        let mut packed = vec![0.0; blocks * cin * BLOCK];
+        for ci in 0..cin {
+            for co in 0..cout {
+                packed[((co / BLOCK) * cin + ci) * BLOCK + co % BLOCK] = weights[ci * cout + co];
+            }
+        }
+        let mut sum = self.bias.to_vec();
+        sum.iter_mut().zip(bias).for_each(|(a, b)| *a += b);
+        let shortcut = Some(Shortcut { cin, packed: Arc::new(packed) });
+        Ok(GroupConv3x3 { relu, bias: Arc::new(sum), shortcut, ..self })
+    }
+
+    /// The shortcut's input channels, if it has one ([`GroupConv3x3::with_shortcut`]).
+    pub fn shortcut_channels(&self) -> Option<usize> {
+        self.shortcut.as_ref().map(|s| s.cin)
     }
 
     /// Keypoints, input channels, output channels, ReLU.
@@ -131,29 +184,50 @@ impl GroupConv3x3 {
         avx512_here() && self.keypoints >= MIN_KEYPOINTS
     }
 
-    /// Multiply-adds of one run (the taps inside the map only).
+    /// Multiply-adds of one run (the taps inside the map only, and the shortcut's).
     pub fn multiply_adds(&self) -> usize {
-        self.keypoints * (0..CELLS).map(|c| taps(c).count()).sum::<usize>() * self.cin * self.cout
+        let taps: usize = (0..CELLS).map(|c| taps(c).count()).sum();
+        let shortcut = self.shortcut_channels().map_or(0, |cin| CELLS * cin);
+        self.keypoints * (taps * self.cin + shortcut) * self.cout
     }
 
-    /// The same convolution with every weight's and bias's magnitude and no ReLU: run on |x| it
-    /// gives each output's sum of |w x| and |b|, the scale of its rounding error.
+    /// The same convolution with every weight's and bias's magnitude and no ReLU: run on |x| (and
+    /// the shortcut's |x|) it gives each output's sum of |w x| and |b|, the scale of its rounding
+    /// error. (With a shortcut, |b| is the magnitude of the biases' sum.)
     pub fn magnitudes(&self) -> GroupConv3x3 {
         GroupConv3x3 {
             relu: false,
             packed: Arc::new(self.packed.iter().map(|w| w.abs()).collect()),
             bias: Arc::new(self.bias.iter().map(|b| b.abs()).collect()),
+            shortcut: self
+                .shortcut
+                .as_ref()
+                .map(|s| Shortcut { cin: s.cin, packed: Arc::new(s.packed.iter().map(|w| w.abs()).collect()) }),
             ..self.clone()
         }
     }
 
-    /// `input` [keypoints][25][cin] -> `output` [keypoints][25][cout], the keypoints shared as
-    /// `threads` says. Allocates nothing ([`Threads::Spawn`] starts its threads every call).
-    pub fn run(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>) -> Result<(), ShapeError> {
-        self.run_on(input, output, threads, Path::best())
+    /// `input` [keypoints][25][cin] (and, with a shortcut, `shortcut` [keypoints][25][its cin])
+    /// -> `output` [keypoints][25][cout], the keypoints shared as `threads` says. Allocates nothing
+    /// ([`Threads::Spawn`] starts its threads every call).
+    pub fn run(
+        &self,
+        input: &[f32],
+        shortcut: Option<&[f32]>,
+        output: &mut [f32],
+        threads: Threads<'_>,
+    ) -> Result<(), ShapeError> {
+        self.run_on(input, shortcut, output, threads, Path::best())
     }
 
-    fn run_on(&self, input: &[f32], output: &mut [f32], threads: Threads<'_>, path: Path) -> Result<(), ShapeError> {
+    fn run_on(
+        &self,
+        input: &[f32],
+        shortcut: Option<&[f32]>,
+        output: &mut [f32],
+        threads: Threads<'_>,
+        path: Path,
+    ) -> Result<(), ShapeError> {
         let (n, cin, cout) = (self.keypoints, self.cin, self.cout);
         if input.len() != n * CELLS * cin || output.len() != n * CELLS * cout {
             return Err(ShapeError(format!(
@@ -164,6 +238,15 @@ impl GroupConv3x3 {
                 n * CELLS * cout
             )));
         }
+        let sc = self.shortcut_channels();
+        if shortcut.map(|s| s.len()) != sc.map(|c| n * CELLS * c) {
+            return Err(ShapeError(format!(
+                "a shortcut input of {:?} values, expected {:?}",
+                shortcut.map(|s| s.len()),
+                sc.map(|c| n * CELLS * c)
+            )));
+        }
+        let sc = sc.unwrap_or(0);
         let count = match threads {
             Threads::One => 1,
             Threads::Pool(pool) => pool.current_num_threads(),
@@ -171,14 +254,14 @@ impl GroupConv3x3 {
         };
         let parts = if self.multiply_adds() < MIN_SPLIT { 1 } else { count.clamp(1, n) };
         if parts == 1 {
-            self.run_keypoints(path, input, output);
+            self.run_keypoints(path, input, shortcut, output);
             return Ok(());
         }
         let per_part = n.div_ceil(parts);
         let run_part = |i: usize, out: &mut [f32]| {
-            let first = i * per_part;
-            let count = out.len() / (CELLS * cout);
-            self.run_keypoints(path, &input[first * CELLS * cin..(first + count) * CELLS * cin], out)
+            // The part's cells: those of keypoints i per_part ...
+            let (a, b) = (i * per_part * CELLS, i * per_part * CELLS + out.len() / cout);
+            self.run_keypoints(path, &input[a * cin..b * cin], shortcut.map(|s| &s[a * sc..b * sc]), out)
         };
         let part_len = per_part * CELLS * cout;
         match threads {
@@ -201,9 +284,18 @@ impl GroupConv3x3 {
         Ok(())
     }
 
-    /// The keypoints of `input` (whole maps) into `output` on `path`.
-    fn run_keypoints(&self, path: Path, input: &[f32], output: &mut [f32]) {
-        let g = Job { cin: self.cin, cout: self.cout, relu: self.relu, packed: &self.packed, bias: &self.bias };
+    /// The keypoints of `input` (whole maps; the same keypoints of `shortcut`) into `output` on
+    /// `path`.
+    fn run_keypoints(&self, path: Path, input: &[f32], shortcut: Option<&[f32]>, output: &mut [f32]) {
+        let shortcut = self.shortcut.as_ref().zip(shortcut);
+        let g = Job {
+            cin: self.cin,
+            cout: self.cout,
+            relu: self.relu,
+            packed: &self.packed,
+            bias: &self.bias,
+            shortcut: shortcut.map(|(s, input)| ShortcutJob { input, cin: s.cin, packed: &s.packed }),
+        };
         match path {
             // SAFETY: the CPU has AVX-512F (Path::best, Path::here).
             #[cfg(target_arch = "x86_64")]
@@ -223,6 +315,14 @@ struct Job<'a> {
     relu: bool,
     packed: &'a [f32],
     bias: &'a [f32],
+    shortcut: Option<ShortcutJob<'a>>,
+}
+
+/// The shortcut's input (the run's keypoints), channels and packed weights.
+struct ShortcutJob<'a> {
+    input: &'a [f32],
+    cin: usize,
+    packed: &'a [f32],
 }
 
 impl Job<'_> {
@@ -368,21 +468,31 @@ mod avx512 {
         for a in acc.iter_mut() {
             *a = bias;
         }
-        for (source, tap) in taps(cell) {
-            let w = weights[tap * cin * BLOCK..][..cin * BLOCK].as_ptr();
-            // SAFETY: a source cell's cin values lie inside each keypoint's map (caller).
-            let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
-            for ci in 0..cin {
-                // SAFETY: ci < cin and 16 V <= BLOCK: inside the tap's [cin][BLOCK] weights.
+        // Adds `channels` values at each of `x` times the [channels][BLOCK] weights at `w`.
+        let mut add = |x: [*const f32; R], w: *const f32, channels: usize| {
+            for ci in 0..channels {
+                // SAFETY: ci < channels and 16 V <= BLOCK: inside the [channels][BLOCK] weights.
                 let wv: [__m512; V] = std::array::from_fn(|j| unsafe { _mm512_loadu_ps(w.add(ci * BLOCK + 16 * j)) });
                 for r in 0..R {
-                    // SAFETY: ci < cin, inside the source cell (above).
+                    // SAFETY: ci < channels, inside the cell (the callers below).
                     let xv = _mm512_set1_ps(unsafe { *x[r].add(ci) });
                     for j in 0..V {
                         acc[r][j] = _mm512_fmadd_ps(xv, wv[j], acc[r][j]);
                     }
                 }
             }
+        };
+        for (source, tap) in taps(cell) {
+            let w = weights[tap * cin * BLOCK..][..cin * BLOCK].as_ptr();
+            // SAFETY: a source cell's cin values lie inside each keypoint's map (caller).
+            let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
+            add(x, w, cin);
+        }
+        if let Some(s) = &job.shortcut {
+            let w = s.packed[block * s.cin * BLOCK..][..s.cin * BLOCK].as_ptr();
+            // The keypoint's cell in the shortcut's input: rows[r] / cin = 25 k.
+            let x: [&[f32]; R] = std::array::from_fn(|r| &s.input[(rows[r] / cin + cell) * s.cin..][..s.cin]);
+            add(x.map(|x| x.as_ptr()), w, s.cin);
         }
         let zero = _mm512_setzero_ps();
         for r in 0..R {
@@ -439,22 +549,32 @@ mod avx2 {
             let b = job.bias[block * BLOCK + l0..][..16].as_ptr();
             let bias = unsafe { [_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8))] };
             let mut acc = [bias; R];
-            for (source, tap) in taps(cell) {
-                let w = weights[tap * cin * BLOCK..][..cin * BLOCK].as_ptr();
-                // SAFETY: a source cell's cin values lie inside each keypoint's map (caller).
-                let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
-                for ci in 0..cin {
-                    // SAFETY: ci < cin and l0 + 16 <= BLOCK: inside the tap's [cin][BLOCK] weights.
+            // Adds `channels` values at each of `x` times the [channels][BLOCK] weights at `w`.
+            let mut add = |x: [*const f32; R], w: *const f32, channels: usize| {
+                for ci in 0..channels {
+                    // SAFETY: ci < channels and l0 + 16 <= BLOCK: inside the [channels][BLOCK] weights.
                     let wv = unsafe {
                         [_mm256_loadu_ps(w.add(ci * BLOCK + l0)), _mm256_loadu_ps(w.add(ci * BLOCK + l0 + 8))]
                     };
                     for r in 0..R {
-                        // SAFETY: ci < cin, inside the source cell (above).
+                        // SAFETY: ci < channels, inside the cell (the callers below).
                         let xv = _mm256_set1_ps(unsafe { *x[r].add(ci) });
                         acc[r][0] = _mm256_fmadd_ps(xv, wv[0], acc[r][0]);
                         acc[r][1] = _mm256_fmadd_ps(xv, wv[1], acc[r][1]);
                     }
                 }
+            };
+            for (source, tap) in taps(cell) {
+                let w = weights[tap * cin * BLOCK..][..cin * BLOCK].as_ptr();
+                // SAFETY: a source cell's cin values lie inside each keypoint's map (caller).
+                let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
+                add(x, w, cin);
+            }
+            if let Some(s) = &job.shortcut {
+                let w = s.packed[block * s.cin * BLOCK..][..s.cin * BLOCK].as_ptr();
+                // The keypoint's cell in the shortcut's input: rows[r] / cin = 25 k.
+                let x: [&[f32]; R] = std::array::from_fn(|r| &s.input[(rows[r] / cin + cell) * s.cin..][..s.cin]);
+                add(x.map(|x| x.as_ptr()), w, s.cin);
             }
             let zero = _mm256_setzero_ps();
             for r in 0..R {
@@ -487,17 +607,25 @@ fn portable<const FUSED: bool>(job: &Job<'_>, input: &[f32], output: &mut [f32])
             for a in acc.iter_mut() {
                 *a = *bias;
             }
-            for (source, tap) in taps(cell) {
-                let w = &weights[tap * cin * BLOCK..][..cin * BLOCK];
-                for ci in 0..cin {
+            // Adds the `channels` values at offsets `x` of `input` times the weights `w`.
+            let mut add = |input: &[f32], x: [usize; P_ROWS], w: &[f32], channels: usize| {
+                for ci in 0..channels {
                     let wv: &[f32; P_LANES] = w[ci * BLOCK + l0..][..P_LANES].try_into().unwrap();
                     for r in 0..P_ROWS {
-                        let x = input[rows[r] + source * cin + ci];
+                        let x = input[x[r] + ci];
                         for l in 0..P_LANES {
                             acc[r][l] = if FUSED { x.mul_add(wv[l], acc[r][l]) } else { acc[r][l] + x * wv[l] };
                         }
                     }
                 }
+            };
+            for (source, tap) in taps(cell) {
+                let w = &weights[tap * cin * BLOCK..][..cin * BLOCK];
+                add(input, rows.map(|r| r + source * cin), w, cin);
+            }
+            if let Some(s) = &job.shortcut {
+                let w = &s.packed[block * s.cin * BLOCK..][..s.cin * BLOCK];
+                add(s.input, rows.map(|r| (r / cin + cell) * s.cin), w, s.cin);
             }
             for r in 0..P_ROWS {
                 for l in 0..P_LANES {
@@ -552,8 +680,20 @@ mod tests {
         out
     }
 
+    /// The 1x1 shortcut in f64 added to `out` (before a ReLU, which `out` must not have had).
+    fn add_shortcut(out: &mut [f64], cin: usize, cout: usize, w: &[f32], b: &[f32], relu: bool, x: &[f32]) {
+        for (p, o) in out.chunks_mut(cout).enumerate() {
+            for (co, v) in o.iter_mut().enumerate() {
+                *v += b[co] as f64 + (0..cin).map(|ci| w[ci * cout + co] as f64 * x[p * cin + ci] as f64).sum::<f64>();
+                if relu {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+    }
+
     /// Every path and split against the f64 definition: tails of a tile, channel counts not a
-    /// multiple of a vector or block, the group CNN's shapes.
+    /// multiple of a vector or block, the group CNN's shapes, with and without a shortcut.
     #[test]
     fn equals_the_definition_on_every_path() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().expect("pool");
@@ -567,26 +707,37 @@ mod tests {
         ] {
             let (w, b, x) =
                 (values(9 * cin * cout, 1 + cin as u64), values(cout, 7), values(n * CELLS * cin, 2 + n as u64));
-            let conv = GroupConv3x3::new(n, cin, cout, &w, &b, relu).expect("kernel");
-            let want = reference(n, cin, cout, &w, &b, relu, &x);
             let abs = |v: &[f32]| v.iter().map(|a| a.abs()).collect::<Vec<f32>>();
-            let scale = reference(n, cin, cout, &abs(&w), &abs(&b), false, &abs(&x)).into_iter().fold(0.0, f64::max);
-            for path in Path::here() {
-                for threads in [Threads::One, Threads::Spawn(2), Threads::Pool(&pool)] {
-                    let mut ours = vec![f32::NAN; n * CELLS * cout];
-                    conv.run_on(&x, &mut ours, threads, path).expect("run");
-                    let diff = ours.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, |m: f64, d| {
-                        if d.is_nan() {
-                            f64::INFINITY
-                        } else {
-                            m.max(d)
-                        }
-                    });
-                    // f32 sums of up to 577 terms: a few ulp of the terms' scale.
-                    assert!(
-                        diff <= 1e-5 * scale,
-                        "{n} x {cin} -> {cout} {path:?} {threads:?}: max abs diff {diff}, scale {scale}"
-                    );
+            // The shortcut's channels are the convolution's; its weights and input a second draw.
+            let (ws, bs, xs) = (values(cin * cout, 11), values(cout, 12), values(n * CELLS * cin, 13));
+            let plain = GroupConv3x3::new(n, cin, cout, &w, &b, relu).expect("kernel");
+            let unrelu = GroupConv3x3::new(n, cin, cout, &w, &b, false).expect("kernel");
+            let residual = unrelu.with_shortcut(cin, &ws, &bs, relu).expect("shortcut");
+            for (conv, shortcut) in [(plain, None), (residual, Some(&xs[..]))] {
+                let mut want = reference(n, cin, cout, &w, &b, relu && shortcut.is_none(), &x);
+                let mut scale = reference(n, cin, cout, &abs(&w), &abs(&b), false, &abs(&x));
+                if let Some(xs) = shortcut {
+                    add_shortcut(&mut want, cin, cout, &ws, &bs, relu, xs);
+                    add_shortcut(&mut scale, cin, cout, &abs(&ws), &abs(&bs), false, &abs(xs));
+                }
+                let scale = scale.into_iter().fold(0.0, f64::max);
+                for path in Path::here() {
+                    for threads in [Threads::One, Threads::Spawn(2), Threads::Pool(&pool)] {
+                        let mut ours = vec![f32::NAN; n * CELLS * cout];
+                        conv.run_on(&x, shortcut, &mut ours, threads, path).expect("run");
+                        let diff = ours.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, |m: f64, d| {
+                            if d.is_nan() {
+                                f64::INFINITY
+                            } else {
+                                m.max(d)
+                            }
+                        });
+                        // f32 sums of up to 577 terms: a few ulp of the terms' scale.
+                        assert!(
+                            diff <= 1e-5 * scale,
+                            "{conv:?} {path:?} {threads:?}: max abs diff {diff}, scale {scale}"
+                        );
+                    }
                 }
             }
         }
@@ -598,8 +749,15 @@ mod tests {
         assert!(GroupConv3x3::new(2, 3, 4, &[0.0; 108], &[0.0; 3], false).is_err());
         assert!(GroupConv3x3::new(0, 3, 4, &[], &[0.0; 4], false).is_err());
         let conv = GroupConv3x3::new(1, 1, 1, &[0.0; 9], &[0.0], true).expect("kernel");
-        assert!(conv.run(&[0.0; 24], &mut [0.0; 25], Threads::One).is_err());
-        assert!(conv.run(&[0.0; 25], &mut [0.0; 26], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 24], None, &mut [0.0; 25], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 25], None, &mut [0.0; 26], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 25], Some(&[0.0; 25]), &mut [0.0; 25], Threads::One).is_err());
+        assert!(conv.clone().with_shortcut(2, &[0.0; 2], &[0.0], false).is_err(), "after a ReLU");
+        let conv = GroupConv3x3::new(1, 1, 1, &[0.0; 9], &[0.0], false).expect("kernel");
+        let conv = conv.with_shortcut(2, &[0.0; 2], &[0.0], true).expect("shortcut");
+        assert!(conv.run(&[0.0; 25], None, &mut [0.0; 25], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 25], Some(&[0.0; 25]), &mut [0.0; 25], Threads::One).is_err());
+        assert!(conv.run(&[0.0; 25], Some(&[0.0; 50]), &mut [0.0; 25], Threads::One).is_ok());
     }
 
     #[test]
@@ -638,7 +796,7 @@ mod tests {
         let t = median(Box::new(|| drop(plan.run(tvec![input.clone()]).expect("run"))));
         println!("tract's products: median {:.2} ms, {:.0} GFLOP/s", t * 1e3, gflop / t);
         for path in Path::here() {
-            let t = median(Box::new(|| conv.run_on(&x, &mut out, Threads::One, path).expect("run")));
+            let t = median(Box::new(|| conv.run_on(&x, None, &mut out, Threads::One, path).expect("run")));
             println!("{path:?}: median {:.2} ms, {:.0} GFLOP/s", t * 1e3, gflop / t);
         }
     }

@@ -19,11 +19,13 @@ use tract_linalg::multithread::Executor;
 use super::conv5::Threads;
 use super::group::{GroupConv3x3, CELLS};
 
-/// A tract operator that runs [`GroupConv3x3`] on [n, 5, 5, cin] f32 rows into [n, 25 cout], on
-/// the threads of the plan's executor, or on the calling thread where the plan is single-threaded.
+/// A tract operator that runs [`GroupConv3x3`] on [n, 5, 5, cin] f32 rows (and, with a shortcut,
+/// its input [25 n, cin']) into `output_shape` ([n, 25 cout] or [25 n, cout]), on the threads of the
+/// plan's executor, or on the calling thread where the plan is single-threaded.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ProjectGroupConv3x3 {
     conv: GroupConv3x3,
+    output_shape: [usize; 2],
 }
 
 impl Op for ProjectGroupConv3x3 {
@@ -40,9 +42,10 @@ impl EvalOp for ProjectGroupConv3x3 {
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let input = inputs[0].try_as_plain_ram()?;
         let input = input.as_slice::<f32>()?;
-        let (n, _, cout, _) = self.conv.shape();
+        let shortcut = inputs.get(1).map(|s| s.try_as_plain_ram()).transpose()?;
+        let shortcut = shortcut.as_ref().map(|s| s.as_slice::<f32>()).transpose()?;
         // SAFETY: f32 has no invalid bit patterns, and the kernel writes every output value.
-        let mut output = unsafe { Tensor::uninitialized::<f32>(&[n, CELLS * cout])? };
+        let mut output = unsafe { Tensor::uninitialized::<f32>(&self.output_shape)? };
         {
             let mut view = output.try_as_plain_ram_mut()?;
             let executor = tract_linalg::multithread::current_tract_executor();
@@ -50,7 +53,7 @@ impl EvalOp for ProjectGroupConv3x3 {
                 Executor::MultiThread(pool) if pool.current_num_threads() > 1 => Threads::Pool(pool),
                 _ => Threads::One,
             };
-            self.conv.run(input, view.as_slice_mut::<f32>()?, threads)?;
+            self.conv.run(input, shortcut, view.as_slice_mut::<f32>()?, threads)?;
         }
         Ok(tvec!(output.into_tvalue()))
     }
@@ -58,8 +61,7 @@ impl EvalOp for ProjectGroupConv3x3 {
 
 impl TypedOp for ProjectGroupConv3x3 {
     fn output_facts(&self, _inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
-        let (n, _, cout, _) = self.conv.shape();
-        Ok(tvec!(f32::fact([n, CELLS * cout])))
+        Ok(tvec!(f32::fact(self.output_shape)))
     }
 
     fn cost(&self, _inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
@@ -254,14 +256,96 @@ fn project_group_conv(model: &TypedModel, node: &TypedNode) -> TractResult<Optio
     Ok(Some((first.source, GroupConv3x3::new(n, cin, cout, &weights, &bias, relu)?)))
 }
 
-/// The group convolutions of the decluttered `model` that [`GroupConv3x3`] computes: the id of
-/// each one's `Concat`, the rows it reads ([n, 5, 5, cin]) and the kernel, in evaluation order.
-pub fn group_convolutions(model: &TypedModel) -> TractResult<Vec<(usize, OutletId, GroupConv3x3)>> {
+/// The only consumer of `outlet`, if it has one and is not a model output.
+fn only_successor(model: &TypedModel, outlet: OutletId) -> Option<&TypedNode> {
+    match model.outlet_successors(outlet) {
+        [inlet] if !model.outputs.contains(&outlet) => Some(model.node(inlet.node)),
+        _ => None,
+    }
+}
+
+/// The residual end of a block after the convolution `conv` (no ReLU) whose `Concat` is `concat`:
+/// `Max(Add(Reshape(concat) [25 n, cout], Add(EinSum mk,kn->mn (x, W), b)), 0)` (the ReLU and the
+/// shortcut's bias may be missing): the outlet it ends in, x, and the fused kernel.
+fn residual(
+    model: &TypedModel,
+    concat: &TypedNode,
+    conv: &GroupConv3x3,
+) -> TractResult<Option<(OutletId, OutletId, GroupConv3x3)>> {
+    use tract_core::ops::change_axes::AxisOp;
+    let (n, _, cout, relu) = conv.shape();
+    let Some(reshape) = only_successor(model, OutletId::new(concat.id, 0)) else { return Ok(None) };
+    let rows = [CELLS * n, cout];
+    if relu || !reshape.op_is::<AxisOp>() || reshape.outputs[0].fact.shape.as_concrete() != Some(&rows[..]) {
+        return Ok(None);
+    }
+    let Some(add) = only_successor(model, OutletId::new(reshape.id, 0)) else { return Ok(None) };
+    let is_add = add.op_as::<TypedBinOp>().is_some_and(|op| op.0.is::<Add>());
+    if !is_add || add.inputs.len() != 2 || add.outputs[0].fact.shape.as_concrete() != Some(&rows[..]) {
+        return Ok(None);
+    }
+    let other = if add.inputs[0].node == reshape.id { add.inputs[1] } else { add.inputs[0] };
+    let mut node = model.node(other.node);
+    let bias = bin_with_const::<Add>(model, node)?;
+    if let Some((input, ..)) = &bias {
+        node = model.node(input.node);
+    }
+    let Some(einsum) = node.op_as::<EinSum>() else { return Ok(None) };
+    if einsum.q_params.is_some()
+        || einsum.operating_dt != f32::datum_type()
+        || einsum.axes.to_string() != "mk,kn->mn"
+        || node.inputs.len() != 2
+    {
+        return Ok(None);
+    }
+    let Some((w_shape, weights)) = konst(model, node.inputs[1])? else { return Ok(None) };
+    let x = node.inputs[0];
+    let cin = w_shape[0];
+    if w_shape[..] != [cin, cout] || model.outlet_fact(x)?.shape.as_concrete() != Some(&[CELLS * n, cin][..]) {
+        return Ok(None);
+    }
+    let bias = match bias {
+        Some((_, (shape, values))) if shape[..] == [1, cout] => values,
+        Some(_) => return Ok(None),
+        None => vec![0.0; cout],
+    };
+    let mut end = OutletId::new(add.id, 0);
+    let mut relu = false;
+    if let Some(max) = only_successor(model, end) {
+        if let Some((_, (_, zero))) = bin_with_const::<Max>(model, max)? {
+            if zero.len() == 1 && zero[0] == 0.0 {
+                (end, relu) = (OutletId::new(max.id, 0), true);
+            }
+        }
+    }
+    Ok(Some((end, x, conv.clone().with_shortcut(cin, &weights, &bias, relu)?)))
+}
+
+/// A group convolution found in a graph: the outlet it computes, its inputs (the rows it reads, [n,
+/// 5, 5, cin], and a shortcut's input) and the kernel.
+#[derive(Debug, Clone)]
+pub struct GroupConvolution {
+    pub output: OutletId,
+    pub inputs: TVec<OutletId>,
+    pub conv: GroupConv3x3,
+}
+
+/// The group convolution whose `Concat` is `node`, with the residual end of its block fused in
+/// where there is one.
+fn find(model: &TypedModel, node: &TypedNode) -> TractResult<Option<GroupConvolution>> {
+    let Some((rows, conv)) = project_group_conv(model, node)? else { return Ok(None) };
+    Ok(Some(match residual(model, node, &conv)? {
+        Some((output, x, conv)) => GroupConvolution { output, inputs: tvec![rows, x], conv },
+        None => GroupConvolution { output: OutletId::new(node.id, 0), inputs: tvec![rows], conv },
+    }))
+}
+
+/// The group convolutions of the decluttered `model` that [`GroupConv3x3`] computes, in
+/// evaluation order.
+pub fn group_convolutions(model: &TypedModel) -> TractResult<Vec<GroupConvolution>> {
     let mut found = vec![];
     for id in model.eval_order()? {
-        if let Some((rows, conv)) = project_group_conv(model, &model.nodes[id])? {
-            found.push((id, rows, conv));
-        }
+        found.extend(find(model, &model.nodes[id])?);
     }
     Ok(found)
 }
@@ -273,21 +357,25 @@ pub fn swap_group_convolutions(model: &mut TypedModel, threads: usize) -> TractR
     swap_group_where(model, |conv| conv.faster_than_tract(threads))
 }
 
-/// Replaces the group convolutions of the decluttered `model` that `choose` picks with a
-/// [`ProjectGroupConv3x3`] reading their rows; returns how many. The products, slices and
-/// concatenations it bypasses are left without consumers (tract's optimisation drops them).
+/// Replaces the group convolutions of the decluttered `model` that `choose` picks (with the
+/// residual end of their block) with a [`ProjectGroupConv3x3`] reading their rows; returns how
+/// many. The products, slices, concatenations and additions it bypasses are left without
+/// consumers (tract's optimisation drops them).
 pub fn swap_group_where(model: &mut TypedModel, choose: impl Fn(&GroupConv3x3) -> bool) -> TractResult<usize> {
     let mut swapped = 0;
     for id in model.eval_order()? {
         let node = &model.nodes[id];
-        let Some((source, conv)) = project_group_conv(model, node)? else { continue };
-        if !choose(&conv) {
+        let Some(found) = find(model, node)? else { continue };
+        if !choose(&found.conv) {
             continue;
         }
+        let shape = model.outlet_fact(found.output)?.shape.as_concrete().map(|s| s.to_vec());
+        let Some(&[a, b]) = shape.as_deref() else { continue };
         let mut patch = TypedModelPatch::default();
-        let rows = patch.tap_model(model, source)?;
-        let y = patch.wire_node(format!("{}.project", node.name), ProjectGroupConv3x3 { conv }, &[rows])?;
-        patch.shunt_outside(model, OutletId::new(id, 0), y[0])?;
+        let inputs = found.inputs.iter().map(|&i| patch.tap_model(model, i)).collect::<TractResult<TVec<_>>>()?;
+        let op = ProjectGroupConv3x3 { conv: found.conv, output_shape: [a, b] };
+        let y = patch.wire_node(format!("{}.project", node.name), op, &inputs)?;
+        patch.shunt_outside(model, found.output, y[0])?;
         patch.apply(model)?;
         swapped += 1;
     }
@@ -370,6 +458,34 @@ pub fn group_conv3x3_model(
     Ok(model)
 }
 
+/// `model` (a [`group_conv3x3_model`] without ReLU) as the end of a residual block: its output
+/// plus a 1x1 convolution (weights `[cin][cout]`, bias `[cout]`) of a second input [25 n, cin], then
+/// ReLU if `relu` (graph_fast.py `branch`).
+pub fn add_shortcut_model(
+    mut model: TypedModel,
+    cin: usize,
+    weights: &[f32],
+    bias: &[f32],
+    relu: bool,
+) -> TractResult<TypedModel> {
+    let y = model.output_outlets()?[0];
+    let shape = model.outlet_fact(y)?.shape.as_concrete().map(|s| s.to_vec());
+    let Some(&[rows, cout]) = shape.as_deref() else { bail!("the output is not [25 n, cout]") };
+    ensure!(weights.len() == cin * cout && bias.len() == cout, "shortcut weights or bias of the wrong size");
+    let x = model.add_source("x", f32::fact([rows, cin]))?;
+    let w = model.add_const("short.w", Tensor::from_shape(&[cin, cout], weights)?)?;
+    let s = model.wire_node("short.mm", EinSum::new("mk,kn->mn".parse()?, f32::datum_type()), &[x, w])?[0];
+    let b = model.add_const("short.b", Tensor::from_shape(&[1, cout], bias)?)?;
+    let s = model.wire_node("short.bias", tract_core::ops::math::add(), &[s, b])?[0];
+    let mut y = model.wire_node("residual", tract_core::ops::math::add(), &[y, s])?[0];
+    if relu {
+        let zero = model.add_const("residual.zero", tensor2(&[[0.0f32]]))?;
+        y = model.wire_node("residual.relu", tract_core::ops::math::max(), &[y, zero])?[0];
+    }
+    model.select_output_outlets(&[y])?;
+    Ok(model)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -387,9 +503,9 @@ mod tests {
             .collect()
     }
 
-    fn run(model: TypedModel, input: &Tensor, threads: usize) -> Vec<f32> {
+    fn run(model: TypedModel, inputs: &TVec<TValue>, threads: usize) -> Vec<f32> {
         let plan = crate::model::kernels::conv5::plan_with_threads(model, threads).expect("plan");
-        let out = plan.run(tvec![input.clone().into()]).expect("run").remove(0);
+        let out = plan.run(inputs.clone()).expect("run").remove(0);
         out.try_as_plain_ram().expect("plain").as_slice::<f32>().expect("f32").to_vec()
     }
 
@@ -402,21 +518,35 @@ mod tests {
             let (w, b) = (values(9 * cin * cout, cin as u64), values(cout, 3));
             let x = values(CELLS * n * cin, n as u64);
             let input = Tensor::from_shape(&[CELLS * n, cin], &x).expect("input");
-            for columns in groupings {
-                let model = group_conv3x3_model(n, cin, cout, &w, &b, relu, columns).expect("model");
+            let (ws, bs, xs) = (values(cin * cout, 5), values(cout, 6), values(CELLS * n * cin, 7));
+            let shortcut_input = Tensor::from_shape(&[CELLS * n, cin], &xs).expect("input");
+            for (columns, shortcut) in groupings.iter().flat_map(|c| [(c, false), (c, true)]) {
+                let model = if shortcut {
+                    let conv = group_conv3x3_model(n, cin, cout, &w, &b, false, columns).expect("model");
+                    add_shortcut_model(conv, cin, &ws, &bs, relu).expect("residual model")
+                } else {
+                    group_conv3x3_model(n, cin, cout, &w, &b, relu, columns).expect("model")
+                };
                 let found = group_convolutions(&model).expect("match");
                 assert_eq!(found.len(), 1, "{columns:?}");
-                let conv = &found[0].2;
+                let conv = &found[0].conv;
                 assert_eq!(conv.shape(), (n, cin, cout, relu));
-                let abs_x: Vec<f32> = x.iter().map(|v| v.abs()).collect();
+                assert_eq!(conv.shortcut_channels(), shortcut.then_some(cin));
+                let abs = |v: &[f32]| v.iter().map(|v| v.abs()).collect::<Vec<f32>>();
+                let abs_xs = shortcut.then(|| abs(&xs));
                 let mut scale = vec![0.0; CELLS * n * cout];
-                conv.magnitudes().run(&abs_x, &mut scale, Threads::One).expect("scale");
+                conv.magnitudes().run(&abs(&x), abs_xs.as_deref(), &mut scale, Threads::One).expect("scale");
                 let scale = scale.iter().copied().fold(0.0f32, f32::max);
                 let mut swapped = model.clone();
                 assert_eq!(swap_group_where(&mut swapped, |_| true).expect("swap"), 1);
+                let inputs: TVec<TValue> = if shortcut {
+                    tvec![input.clone().into(), shortcut_input.clone().into()]
+                } else {
+                    tvec![input.clone().into()]
+                };
                 for threads in [1, 2] {
-                    let theirs = run(model.clone(), &input, threads);
-                    let ours = run(swapped.clone(), &input, threads);
+                    let theirs = run(model.clone(), &inputs, threads);
+                    let ours = run(swapped.clone(), &inputs, threads);
                     let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, d| {
                         if d.is_nan() {
                             f32::INFINITY
@@ -462,6 +592,8 @@ mod tests {
         let typed = typed.into_decluttered().expect("decluttered");
         let found = group_convolutions(&typed).expect("match");
         assert_eq!(found.len(), 12, "3 blocks x 2 convolutions x 2 branches");
+        let residual = found.iter().filter(|f| f.conv.shortcut_channels().is_some()).count();
+        assert_eq!(residual, 4, "the ends of embed1 and embed2 with their shortcuts, 2 branches");
         let mut swapped = typed.clone();
         assert_eq!(swap_group_where(&mut swapped, |_| true).expect("swap"), 12);
         let mut s = 1u32;
