@@ -34,7 +34,9 @@ fn main() -> TractResult<()> {
     let rounds: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
     let reps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
     let model = tract_onnx::onnx().model_for_path(path)?.into_typed()?.into_decluttered()?;
-    let mut counts: BTreeMap<((usize, usize, usize, bool), Option<usize>), usize> = BTreeMap::new();
+    // (keypoints, cin, cout, ReLU), the shortcut's channels -> count.
+    type Shape = ((usize, usize, usize, bool), Option<usize>);
+    let mut counts: BTreeMap<Shape, usize> = BTreeMap::new();
     for found in group_convolutions(&model)? {
         *counts.entry((found.conv.shape(), found.conv.shortcut_channels())).or_default() += 1;
     }
