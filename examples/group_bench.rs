@@ -14,9 +14,8 @@ use std::time::Instant;
 
 use bevplace_edge::model::kernels::conv5::plan_with_threads;
 use bevplace_edge::model::kernels::group::GroupConv3x3;
-use bevplace_edge::model::kernels::group_swap::{
-    add_shortcut_model, group_conv3x3_model, group_convolutions, swap_group_where,
-};
+use bevplace_edge::model::kernels::group_graph::{add_shortcut_model, group_conv3x3_model};
+use bevplace_edge::model::kernels::group_swap::{group_convolutions, swap_group_where};
 use tract_onnx::prelude::*;
 
 fn median(mut v: Vec<f64>) -> f64 {

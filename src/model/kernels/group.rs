@@ -790,7 +790,7 @@ mod tests {
             times[3]
         };
         let model =
-            super::super::group_swap::group_conv3x3_model(n, cin, cout, &w, &b, true, &[&[0, 1], &[2], &[3, 4]]);
+            super::super::group_graph::group_conv3x3_model(n, cin, cout, &w, &b, true, &[&[0, 1], &[2], &[3, 4]]);
         let plan = super::super::conv5::plan_with_threads(model.expect("model"), 1).expect("plan");
         let input: TValue = Tensor::from_shape(&[CELLS * n, cin], &x).expect("input").into();
         let t = median(Box::new(|| drop(plan.run(tvec![input.clone()]).expect("run"))));

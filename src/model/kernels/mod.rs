@@ -3,6 +3,7 @@
 
 pub mod conv5;
 pub mod group;
+pub mod group_graph;
 pub mod group_swap;
 pub mod swap;
 
