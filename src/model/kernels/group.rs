@@ -387,18 +387,16 @@ impl Path {
     /// Every path this CPU has, fastest first.
     #[cfg(test)]
     fn here() -> Vec<Path> {
-        let mut paths = vec![];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                paths.push(Path::Avx512);
-            }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                paths.push(Path::Avx2);
-            }
-        }
-        paths.push(Path::Portable);
-        paths
+        [
+            #[cfg(target_arch = "x86_64")]
+            (Path::Avx512, std::arch::is_x86_feature_detected!("avx512f")),
+            #[cfg(target_arch = "x86_64")]
+            (Path::Avx2, std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")),
+            (Path::Portable, true),
+        ]
+        .into_iter()
+        .filter_map(|(path, here)| here.then_some(path))
+        .collect()
     }
 }
 
