@@ -2,6 +2,9 @@
 //! each checked against tract's operator on the same shapes.
 
 pub mod conv5;
+pub mod group;
+pub mod group_graph;
+pub mod group_swap;
 pub mod swap;
 
 /// Which kernels an optimised graph runs.
@@ -10,7 +13,7 @@ pub enum Kernels {
     /// tract's own everywhere.
     Tract,
     /// The project's where they measured faster than tract's at this many inference threads
-    /// ([`swap::swap_convolutions`]), tract's elsewhere.
+    /// ([`swap::swap_convolutions`], [`group_swap::swap_group_convolutions`]), tract's elsewhere.
     Project {
         /// Threads of one inference call (the plan's executor).
         threads: usize,
