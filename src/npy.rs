@@ -76,7 +76,7 @@ pub fn read_f32(path: &Path) -> Result<NpyF32, NpyError> {
 }
 
 /// Write a float32 C-order `.npy` file (format version 1.0).
-pub(crate) fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
+pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
     let name = path.display().to_string();
     let count: usize = shape.iter().product();
     if count != data.len() {

@@ -1,0 +1,99 @@
+//! Marked work for counting guest instructions under qemu-user (tools/bench/qemu_insn): between
+//! two `getpid` calls whose first argument is a label, the plugin's `mark=` option prints the count
+//! so far. One thread throughout (the plugin's count is exact for a single-threaded guest).
+//!
+//! `qemu_count describe MODEL OUT.npy [--tract-kernels] IMAGE...`: the model loaded once
+//! (`model.threads = 1`), then for image i marks 2i, its descriptor, mark 2i + 1; writes the
+//! descriptors as float32 [N, D].
+//!
+//! `qemu_count convs MODEL [REPS]`: every distinct shape of the model's 5x5 convolutions, random
+//! input and weights, as a one-node graph planned with tract's `Conv` and with `ProjectConv5x5`,
+//! each run once unmarked, then REPS (default 1) runs between marks 4s, 4s + 1 (tract's) and
+//! 4s + 2, 4s + 3 (the project's) for shape s; prints one line per shape naming its marks.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use bevplace_edge::bev::BevImage;
+use bevplace_edge::model::kernels::conv5::{conv5x5_model, plan_with_threads};
+use bevplace_edge::model::kernels::swap::{convolutions, swap_where};
+use bevplace_edge::model::{DescriptorModel, ModelSpec};
+use tract_onnx::prelude::*;
+
+/// The marker the plugin reports: `getpid` with `label` as its (ignored) first argument.
+fn mark(label: u64) {
+    // SAFETY: getpid takes no arguments and cannot fail; the extra register is ignored.
+    unsafe { libc::syscall(libc::SYS_getpid, label) };
+}
+
+fn describe(model: &Path, out: &Path, tract_kernels: bool, images: &[PathBuf]) -> anyhow::Result<()> {
+    let spec = ModelSpec { threads: 1, project_kernels: !tract_kernels, ..ModelSpec::default() };
+    let mut model = DescriptorModel::load(model, &spec)?;
+    let mut values = vec![];
+    for (i, path) in images.iter().enumerate() {
+        let image = BevImage::read_png(path)?;
+        mark(2 * i as u64);
+        let descriptor = model.describe(&image)?;
+        mark(2 * i as u64 + 1);
+        values.extend_from_slice(descriptor.values());
+        println!("image {i}: {}", path.display());
+    }
+    bevplace_edge::npy::write_f32(out, &[images.len(), spec.descriptor_dim], &values)?;
+    Ok(())
+}
+
+fn convs(model: &Path, reps: usize) -> TractResult<()> {
+    let model = tract_onnx::onnx().model_for_path(model)?.with_input_fact(0, f32::fact([1, 1, 151, 151]).into())?;
+    let mut counts: BTreeMap<(usize, usize, usize, usize), usize> = BTreeMap::new();
+    for (_, conv) in convolutions(&model.into_typed()?)? {
+        *counts.entry(conv.shape()).or_default() += 1;
+    }
+    let mut seed = 0x2545F4914F6CDD1Du64;
+    let mut random = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+            })
+            .collect()
+    };
+    for (s, (&(cin, cout, h, w), &count)) in counts.iter().enumerate() {
+        let weights = random(cout * cin * 25);
+        let x: TValue = Tensor::from_shape(&[1, cin, h, w], &random(cin * h * w))?.into();
+        let mut swapped = conv5x5_model(cin, cout, h, w, &weights)?;
+        assert_eq!(swap_where(&mut swapped, |_| true)?, 1);
+        let plans = [plan_with_threads(conv5x5_model(cin, cout, h, w, &weights)?, 1)?, plan_with_threads(swapped, 1)?];
+        for (k, plan) in plans.iter().enumerate() {
+            let mut state = TypedSimpleState::new(plan)?;
+            state.run(tvec![x.clone()])?;
+            let first = 4 * s as u64 + 2 * k as u64;
+            mark(first);
+            for _ in 0..reps {
+                state.run(tvec![x.clone()])?;
+            }
+            mark(first + 1);
+        }
+        println!("shape {cin} {cout} {h} {w} count {count} reps {reps} marks {} {}", 4 * s, 4 * s + 2);
+    }
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let usage = "usage: qemu_count describe MODEL OUT.npy [--tract-kernels] IMAGE... | convs MODEL [REPS]";
+    match args.first().map(String::as_str) {
+        Some("describe") if args.len() >= 4 => {
+            let tract_kernels = args[3] == "--tract-kernels";
+            let images: Vec<PathBuf> = args[3 + tract_kernels as usize..].iter().map(PathBuf::from).collect();
+            anyhow::ensure!(!images.is_empty(), "{usage}");
+            describe(Path::new(&args[1]), Path::new(&args[2]), tract_kernels, &images)
+        }
+        Some("convs") if args.len() >= 2 => {
+            let reps = args.get(2).map_or(Ok(1), |s| s.parse())?;
+            convs(Path::new(&args[1]), reps).map_err(|e| anyhow::anyhow!("{e:?}"))
+        }
+        _ => anyhow::bail!("{usage}"),
+    }
+}
