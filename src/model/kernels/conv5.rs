@@ -102,14 +102,20 @@ impl Conv5x5 {
     }
 
     /// Whether this kernel measured faster than tract's convolution on this shape at `threads`
-    /// threads on this CPU (`examples/conv_bench`, docs/model.md "Project kernels (issue #28)"):
-    /// with AVX-512F on every shape of the extractor from 6 x 6 pixels up, at 1 and 2 threads alike;
-    /// tract's stays on the 4 x 4 images of the smallest warp (one tile, three quarters of it
-    /// dropped) and without AVX-512F (the AVX2 and portable paths are not measured to be faster).
+    /// threads on this CPU (docs/model.md "Project kernels (issue #28)"). x86-64
+    /// (`examples/conv_bench`): with AVX-512F on every shape of the extractor from 6 x 6 pixels up,
+    /// at 1 and 2 threads alike; tract's stays on the 4 x 4 images of the smallest warp (one tile,
+    /// three quarters of it dropped) and without AVX-512F (the AVX2 and portable paths are not
+    /// measured to be faster). aarch64 (guest instructions under qemu, one thread,
+    /// `tools/bench/qemu_insn.py`): [`NEON_MIN_PIXELS`] and [`NEON_MAX_CIN_ANY_SIZE`].
     pub fn faster_than_tract(&self, threads: usize) -> bool {
-        // The line measured the same at 1 and 2 threads.
+        // The x86-64 line measured the same at 1 and 2 threads; aarch64 counted at 1 only.
         let _ = threads;
-        avx512_here() && self.height * self.width >= MIN_PIXELS
+        let pixels = self.height * self.width;
+        if cfg!(target_arch = "aarch64") {
+            return self.cin <= NEON_MAX_CIN_ANY_SIZE || pixels >= NEON_MIN_PIXELS;
+        }
+        avx512_here() && pixels >= MIN_PIXELS
     }
 
     /// `input` [cin, height, width] -> `output` [cout, height, width], the output channel blocks
@@ -256,6 +262,18 @@ impl Geometry {
 /// slower: [`Conv5x5::faster_than_tract`]).
 const MIN_PIXELS: usize = 32;
 
+/// aarch64: pixels of the smallest image on which the NEON kernel runs the extractor's 16- and
+/// 32-channel inputs. It counted 11 % to 22 % fewer instructions than tract's from 38 x 38 up,
+/// 1 % to 2 % fewer on 19 x 19 to 27 x 27 (left to tract: a margin that another core's or
+/// compiler's code could turn) and more from 13 x 13 down (0.34x to 0.88x tract's count: the 4
+/// columns computed and dropped per row; on 4 x 4 and 6 x 6 one tile of 64 positions for 16 or 36).
+const NEON_MIN_PIXELS: usize = 38 * 38;
+
+/// aarch64: input channels up to which the NEON kernel runs at every image size: on the
+/// extractor's first layer (2 channels) it counted 13 % to 93 % fewer instructions than tract's
+/// from 9 x 9 up (3 to 15 channels not measured).
+const NEON_MAX_CIN_ANY_SIZE: usize = 2;
+
 /// Multiply-adds below which a run stays on the calling thread: handing work to the pool and
 /// waiting for it costs about 0.02 ms (`examples/conv_bench`), the time of about 2 M multiply-adds.
 const MIN_SPLIT: usize = 1 << 22;
@@ -269,6 +287,9 @@ enum Path {
     /// The portable code compiled for AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     Avx2,
+    /// NEON intrinsics ([`neon::tile`]; NEON is baseline on aarch64).
+    #[cfg(target_arch = "aarch64")]
+    Neon,
     /// The portable code for the compiled target (fused multiply-adds on aarch64).
     Portable,
 }
@@ -285,6 +306,9 @@ impl Path {
                 return Path::Avx2;
             }
         }
+        #[cfg(target_arch = "aarch64")]
+        return Path::Neon;
+        #[cfg(not(target_arch = "aarch64"))]
         Path::Portable
     }
 
@@ -301,6 +325,8 @@ impl Path {
                 paths.push(Path::Avx2);
             }
         }
+        #[cfg(target_arch = "aarch64")]
+        paths.push(Path::Neon);
         paths.push(Path::Portable);
         paths
     }
@@ -328,6 +354,8 @@ fn run_blocks(
         // SAFETY: the CPU has AVX2 and FMA (Path::here).
         #[cfg(target_arch = "x86_64")]
         Path::Avx2 => unsafe { run_blocks_avx2(g, padded, packed, blocks, out) },
+        #[cfg(target_arch = "aarch64")]
+        Path::Neon => run_blocks_neon(g, padded, packed, blocks, out),
         Path::Portable => run_blocks_generic::<{ cfg!(target_arch = "aarch64") }>(g, padded, packed, blocks, out),
     }
 }
@@ -438,6 +466,134 @@ mod avx512 {
             }
         }
     }
+}
+
+/// The NEON path: each tile 16 positions at a time in 16 vector registers ([`neon::tile`]).
+#[cfg(target_arch = "aarch64")]
+fn run_blocks_neon(g: &Geometry, padded: &[f32], packed: &[f32], blocks: std::ops::Range<usize>, out: &mut [f32]) {
+    assert!(padded.len() >= g.cin * g.plane);
+    for_each_tile(g, packed, blocks, out, |p0, weights, acc| {
+        // The same reads as the AVX-512 tile's: inside `padded` (asserted above).
+        debug_assert!(p0 < g.span && weights.len() == g.cin * K * K * CO_BLOCK);
+        // SAFETY: the reads are in bounds (above).
+        unsafe { neon::tile(padded.as_ptr().add(p0), weights, g.plane, g.row, acc) };
+    });
+}
+
+#[cfg(target_arch = "aarch64")]
+mod neon {
+    use std::arch::aarch64::*;
+
+    use super::{CO_BLOCK, K, X_TILE};
+
+    /// Positions one pass holds: 4 vectors for each of the `CO_BLOCK` channels, 16 of the 32
+    /// registers; with two taps' 4 input vectors and a row's 5 tap vectors 29 are live.
+    const SUB: usize = 16;
+    const VECTORS: usize = SUB / 4;
+
+    /// The 4 vectors at `$p` in one `ld1` (the consecutive registers it needs named), `$p` then
+    /// advanced by `$step` bytes. LLVM splits `vld1q_f32_x4` into single loads.
+    macro_rules! load4 {
+        ($p:ident, $step:expr, $a:tt, $b:tt, $c:tt, $d:tt) => {{
+            let (a, b, c, d): (float32x4_t, float32x4_t, float32x4_t, float32x4_t);
+            std::arch::asm!(
+                concat!("ld1 {{", $a, ".4s, ", $b, ".4s, ", $c, ".4s, ", $d, ".4s}}, [{p}], {step}"),
+                p = inout(reg) $p,
+                step = in(reg) $step,
+                out($a) a, out($b) b, out($c) c, out($d) d,
+                options(readonly, nostack, preserves_flags),
+            );
+            [a, b, c, d]
+        }};
+    }
+
+    /// One tile of `CO_BLOCK` x `X_TILE` outputs into `acc`, `SUB` positions a pass: `src` points
+    /// at the tile's first tap of input channel 0, `weights` holds the block's [cin][25][CO_BLOCK]
+    /// taps (one vector per tap: each multiply-add takes its channel's lane).
+    ///
+    /// # Safety
+    /// For every input channel ci < weights.len() / (25 CO_BLOCK), `src + ci * plane + ky * row +
+    /// x` is readable for ky < 5, x < X_TILE + 4.
+    pub(super) unsafe fn tile(
+        src: *const f32,
+        weights: &[f32],
+        plane: usize,
+        row: usize,
+        acc: &mut [[f32; X_TILE]; CO_BLOCK],
+    ) {
+        for s in (0..X_TILE).step_by(SUB) {
+            // SAFETY: the pass reads x < s + SUB + 4 <= X_TILE + 4 (caller's contract).
+            let sums = unsafe { pass(src.add(s), weights, plane, row) };
+            for (c, sum) in sums.iter().enumerate() {
+                for (j, v) in sum.iter().enumerate() {
+                    // SAFETY: acc[c] holds X_TILE >= s + 4 j + 4 values.
+                    unsafe { vst1q_f32(acc[c][s + 4 * j..].as_mut_ptr(), *v) };
+                }
+            }
+        }
+    }
+
+    /// `SUB` positions from `src` of the `CO_BLOCK` channels. One `ld1` loads a tap's 16 inputs,
+    /// one the first 4 of a row's 5 tap vectors.
+    ///
+    /// # Safety
+    /// As [`tile`]'s, for x < SUB + 4.
+    #[inline(always)]
+    unsafe fn pass(src: *const f32, weights: &[f32], plane: usize, row: usize) -> [[float32x4_t; VECTORS]; CO_BLOCK] {
+        // SAFETY: no memory access.
+        let zero = unsafe { vdupq_n_f32(0.0) };
+        let mut sum = [[zero; VECTORS]; CO_BLOCK];
+        for (ci, taps) in weights.chunks_exact(K * K * CO_BLOCK).enumerate() {
+            for ky in 0..K {
+                let row_taps = &taps[ky * K * CO_BLOCK..][..K * CO_BLOCK];
+                let mut w = row_taps.as_ptr();
+                // SAFETY: the row's 5 taps are the 5 vectors of `row_taps`.
+                let t = unsafe {
+                    let [a, b, c, d] = load4!(w, 64usize, "v24", "v25", "v26", "v27");
+                    [a, b, c, d, vld1q_f32(w)]
+                };
+                // SAFETY: in bounds by the caller's contract.
+                let mut r = unsafe { src.add(ci * plane + ky * row) };
+                let [t0, t1, t2, t3, t4] = t;
+                // SAFETY: r is src + ci plane + ky row + kx for tap kx (one step a tap), its SUB
+                // values in bounds by the caller's contract. The two register sets alternate, so
+                // that no load overwrites the inputs of the tap before it (which LLVM would copy).
+                unsafe {
+                    let x = load4!(r, 4usize, "v28", "v29", "v30", "v31");
+                    multiply_add(&mut sum, &x, t0);
+                    let x = load4!(r, 4usize, "v20", "v21", "v22", "v23");
+                    multiply_add(&mut sum, &x, t1);
+                    let x = load4!(r, 4usize, "v28", "v29", "v30", "v31");
+                    multiply_add(&mut sum, &x, t2);
+                    let x = load4!(r, 4usize, "v20", "v21", "v22", "v23");
+                    multiply_add(&mut sum, &x, t3);
+                    let x = load4!(r, 4usize, "v28", "v29", "v30", "v31");
+                    multiply_add(&mut sum, &x, t4);
+                }
+            }
+        }
+        sum
+    }
+
+    /// `sum[c][j] += x[j] * t[c]`.
+    #[inline(always)]
+    fn multiply_add(sum: &mut [[float32x4_t; VECTORS]; CO_BLOCK], x: &[float32x4_t; VECTORS], t: float32x4_t) {
+        lane::<0>(&mut sum[0], x, t);
+        lane::<1>(&mut sum[1], x, t);
+        lane::<2>(&mut sum[2], x, t);
+        lane::<3>(&mut sum[3], x, t);
+    }
+
+    /// `sum[j] += x[j] * t[LANE]`.
+    #[inline(always)]
+    fn lane<const LANE: i32>(sum: &mut [float32x4_t; VECTORS], x: &[float32x4_t; VECTORS], t: float32x4_t) {
+        for (s, x) in sum.iter_mut().zip(x) {
+            // SAFETY: no memory access; NEON is baseline on aarch64.
+            *s = unsafe { vfmaq_laneq_f32::<LANE>(*s, *x, t) };
+        }
+    }
+
+    const _: () = assert!(CO_BLOCK == 4 && VECTORS == 4, "a lane of a tap's vector per channel, 4-vector loads");
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -179,7 +179,8 @@ mod tests {
     }
 
     /// The gate: with AVX-512F every convolution of the shipped fast graph but the six on 4 x 4
-    /// images goes to the project's kernel, without it none.
+    /// images goes to the project's kernel; on aarch64 the first layer's 25 and the 35 of the
+    /// others on images of 38 x 38 and more (15 of 16 -> 32, 20 of 32 -> 32); elsewhere none.
     #[test]
     fn swaps_only_where_ours_measured_faster() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/bevplace-ref-fast.onnx");
@@ -190,10 +191,22 @@ mod tests {
         let avx512 = std::arch::is_x86_feature_detected!("avx512f");
         #[cfg(not(target_arch = "x86_64"))]
         let avx512 = false;
+        let expected = if cfg!(target_arch = "aarch64") {
+            60
+        } else if avx512 {
+            100 - small
+        } else {
+            0
+        };
         for threads in [1, 2] {
             let swapped = swap_convolutions(&mut typed.clone(), threads).expect("swap");
-            assert_eq!(swapped, if avx512 { 100 - small } else { 0 }, "{threads} threads");
+            assert_eq!(swapped, expected, "{threads} threads");
         }
-        assert_eq!(swap_convolutions(&mut typed, 2).expect("swap"), if avx512 { 94 } else { 0 });
+        let first_layer =
+            |m: &TypedModel| convolutions(m).expect("convolutions").iter().filter(|(_, c)| c.shape().0 == 2).count();
+        let before = first_layer(&typed);
+        swap_convolutions(&mut typed, 2).expect("swap");
+        // The first layer stays tract's only where no convolution is swapped (x86-64 without AVX-512F).
+        assert_eq!(first_layer(&typed), if expected == 0 { before } else { 0 }, "first layer left to tract");
     }
 }
