@@ -2,8 +2,9 @@
 //! image in NCHW ([C, H, W] rows). Blocked over output channels: each step keeps a tile of
 //! `CO_BLOCK` output channels x `X_TILE` consecutive output positions (of rows laid end to end,
 //! [`Geometry`]) in registers and adds every input channel's 25 taps to it, so an input vector is loaded once for `CO_BLOCK` channels and a weight
-//! once for `X_TILE` columns. The compiler vectorises the tile; x86-64 picks AVX-512 or AVX2 + FMA
-//! at run time, other targets get what they were compiled for. The zero-padded input is a
+//! once for `X_TILE` columns. x86-64 picks AVX-512 intrinsics or the portable tile compiled for
+//! AVX2 + FMA at run time; aarch64 runs NEON intrinsics (baseline there, no detection); other
+//! targets the portable tile as compiled. The zero-padded input is a
 //! thread's scratch, grown to the largest shape: no allocation once every shape has run.
 
 use std::cell::RefCell;
