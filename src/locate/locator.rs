@@ -132,6 +132,7 @@ impl Locator {
         if !usable || !(1..=2).contains(&pose.threads) {
             return Err(LocatorError(format!("unusable settings {pose:?}")));
         }
+        crate::map::int8_distance::start_threads_for(map.descriptors().values());
         let side = map.images().side();
         let geometry = Geometry::from_bev_params(projection);
         if geometry.rows != side || geometry.cols != side {

@@ -43,8 +43,12 @@ impl QuantisedQuery {
 pub(crate) fn distances_squared(query: &QuantisedQuery, codes: &[i8], scales: &[f32], out: &mut [f32]) {
     use rayon::prelude::*;
     let dim = query.codes.len().max(1);
+    // A small map never asks for rayon's pool: its first use starts the pool's threads (allocating).
+    if codes.len() < PARALLEL_MIN_VALUES {
+        return distances_one_thread(query, codes, scales, out);
+    }
     let threads = rayon::current_num_threads();
-    if codes.len() < PARALLEL_MIN_VALUES || threads < 2 {
+    if threads < 2 {
         return distances_one_thread(query, codes, scales, out);
     }
     let rows = out.len().div_ceil(threads).max(1);
@@ -52,6 +56,14 @@ pub(crate) fn distances_squared(query: &QuantisedQuery, codes: &[i8], scales: &[
         .zip(codes.par_chunks(rows * dim))
         .zip(scales.par_chunks(rows))
         .for_each(|((o, c), s)| distances_one_thread(query, c, s, o));
+}
+
+/// Start rayon's pool now when a map of `values` stored values will split its distances over it,
+/// so that the pool's one-time start (its threads, allocating) comes before the first query.
+pub(crate) fn start_threads_for(values: usize) {
+    if values >= PARALLEL_MIN_VALUES {
+        rayon::current_num_threads();
+    }
 }
 
 /// [`distances_squared`] on the calling thread.

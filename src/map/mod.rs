@@ -5,7 +5,7 @@ mod compress;
 mod encoding;
 mod file;
 mod images;
-mod int8_distance;
+pub(crate) mod int8_distance;
 mod mapping;
 pub mod synthetic;
 mod wire;
