@@ -11,6 +11,10 @@ use std::cell::RefCell;
 use std::fmt;
 use std::sync::Arc;
 
+#[cfg(target_arch = "x86_64")]
+use super::avx2_fma_here;
+use super::{avx512f_here, MIN_SPLIT};
+
 /// Output channels a tile holds.
 const CO_BLOCK: usize = 4;
 /// Output positions a tile holds (four AVX-512 vectors).
@@ -116,7 +120,7 @@ impl Conv5x5 {
         if cfg!(target_arch = "aarch64") {
             return self.cin <= NEON_MAX_CIN_ANY_SIZE || pixels >= NEON_MIN_PIXELS;
         }
-        avx512_here() && pixels >= MIN_PIXELS
+        avx512f_here() && pixels >= MIN_PIXELS
     }
 
     /// `input` [cin, height, width] -> `output` [cout, height, width], the output channel blocks
@@ -219,18 +223,6 @@ impl Threads<'_> {
     }
 }
 
-/// Whether this CPU has AVX-512F (the kernel's fast path).
-fn avx512_here() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// Where the zero-padded input of one convolution lies in the scratch, and which output
 /// positions a tile covers. Each input channel is a plane of h + 4 rows of w + 4 values (two zeros
 /// on every side) and a tail of zeros. Output (y, x) is then position p = y (w + 4) + x of the
@@ -275,10 +267,6 @@ const NEON_MIN_PIXELS: usize = 38 * 38;
 /// from 9 x 9 up (3 to 15 channels not measured).
 const NEON_MAX_CIN_ANY_SIZE: usize = 2;
 
-/// Multiply-adds below which a run stays on the calling thread: handing work to the pool and
-/// waiting for it costs about 0.02 ms (`examples/conv_bench`), the time of about 2 M multiply-adds.
-const MIN_SPLIT: usize = 1 << 22;
-
 /// The kernel's vector paths.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Path {
@@ -300,7 +288,7 @@ impl Path {
     fn best() -> Path {
         #[cfg(target_arch = "x86_64")]
         {
-            if avx512_here() {
+            if avx512f_here() {
                 return Path::Avx512;
             }
             if avx2_fma_here() {
@@ -319,7 +307,7 @@ impl Path {
         let mut paths = vec![];
         #[cfg(target_arch = "x86_64")]
         {
-            if avx512_here() {
+            if avx512f_here() {
                 paths.push(Path::Avx512);
             }
             if avx2_fma_here() {
@@ -331,12 +319,6 @@ impl Path {
         paths.push(Path::Portable);
         paths
     }
-}
-
-/// Whether this CPU has AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-fn avx2_fma_here() -> bool {
-    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }
 
 /// Output channel blocks `blocks` into `out` (their channels' planes, in order) on `path`.

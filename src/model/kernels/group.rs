@@ -13,15 +13,15 @@ use std::fmt;
 use std::sync::Arc;
 
 use super::conv5::Threads;
+use super::MIN_SPLIT;
+#[cfg(target_arch = "x86_64")]
+use super::{avx2_fma_here, avx512f_here};
 
 /// Cells of a keypoint's map (5 scales x 5 rotations).
 pub const CELLS: usize = 25;
 const SIDE: usize = 5;
 /// Output channels of a block: four AVX-512 vectors.
 const BLOCK: usize = 64;
-/// Multiply-adds below which a run stays on the calling thread (as for [`super::conv5`]: handing
-/// work to the pool costs about the time of 2 M multiply-adds).
-const MIN_SPLIT: usize = 1 << 22;
 
 /// Keypoints of the smallest run measured faster than tract's ([`GroupConv3x3::faster_than_tract`]).
 const MIN_KEYPOINTS: usize = 211;
@@ -374,10 +374,10 @@ impl Path {
     fn best() -> Path {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if avx512f_here() {
                 return Path::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if avx2_fma_here() {
                 return Path::Avx2;
             }
         }
@@ -389,9 +389,9 @@ impl Path {
     fn here() -> Vec<Path> {
         [
             #[cfg(target_arch = "x86_64")]
-            (Path::Avx512, std::arch::is_x86_feature_detected!("avx512f")),
+            (Path::Avx512, avx512f_here()),
             #[cfg(target_arch = "x86_64")]
-            (Path::Avx2, std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")),
+            (Path::Avx2, avx2_fma_here()),
             (Path::Portable, true),
         ]
         .into_iter()

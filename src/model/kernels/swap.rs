@@ -187,10 +187,7 @@ mod tests {
         let mut typed = tract_onnx::onnx().model_for_path(&path).expect("model").into_typed().expect("typed");
         let small = convolutions(&typed).expect("convolutions").iter().filter(|(_, c)| c.shape().2 == 4).count();
         assert_eq!(small, 6);
-        #[cfg(target_arch = "x86_64")]
-        let avx512 = std::arch::is_x86_feature_detected!("avx512f");
-        #[cfg(not(target_arch = "x86_64"))]
-        let avx512 = false;
+        let avx512 = crate::model::kernels::avx512f_here();
         let expected = if cfg!(target_arch = "aarch64") {
             60
         } else if avx512 {
