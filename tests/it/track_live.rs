@@ -46,10 +46,13 @@ fn every_scan_gets_a_fix_once_localised_and_odometry_carries_velocity() {
     let pty = open_pty().unwrap();
     let reader = drain(pty.master.try_clone().unwrap());
     // Half the recorded pace: the first global fix (one inference, about 0.4-1 s) comes back well
-    // before the last scan even on a slow machine; the tracker goes by the capture's own clock.
+    // before the last scan even on a slow machine; the tracker goes by the capture's own clock. A
+    // global query each half second of that clock: the 4 s capture has room for seven after the first,
+    // so two corrections are applied however the first query's return falls between scans.
     let overrides = vec![
         format!("outputs.mavlink={{device=\"{}\", baud=921600, messages=[\"odometry\"], rate_hz=1e6}}", pty.path),
         "source.speed=0.5".into(),
+        "track.global_interval_s=0.5".into(),
     ];
     let config = Config::load(&root().join("config/replay-demo.toml"), &overrides).unwrap();
     let localizer = Pipeline::new(config.clone()).unwrap();
