@@ -10,6 +10,12 @@
 //! input and weights, as a one-node graph planned with tract's `Conv` and with `ProjectConv5x5`,
 //! each run once unmarked, then REPS (default 1) runs between marks 4s, 4s + 1 (tract's) and
 //! 4s + 2, 4s + 3 (the project's) for shape s; prints one line per shape naming its marks.
+//!
+//! `qemu_count profile MODEL [--tract-kernels]`: the ONNX file optimised as the loader does
+//! (`model::optimize_with`, one thread), zeros of its declared input shapes, one run unmarked,
+//! then one run with marks 2n, 2n + 1 around node n's evaluation; prints `node n KIND FMA NAME`
+//! for each node (FMA: multiply-adds by tract's cost model) and `empty 2m 2m+1` for a pair of
+//! marks with nothing between (the marks' own cost).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,7 +23,9 @@ use std::path::{Path, PathBuf};
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::kernels::conv5::{conv5x5_model, plan_with_threads};
 use bevplace_edge::model::kernels::swap::{convolutions, swap_where};
+use bevplace_edge::model::kernels::Kernels;
 use bevplace_edge::model::{DescriptorModel, ModelSpec};
+use tract_core::ops::Cost;
 use tract_onnx::prelude::*;
 
 /// The marker the plugin reports: `getpid` with `label` as its (ignored) first argument.
@@ -80,9 +88,52 @@ fn convs(model: &Path, reps: usize) -> TractResult<()> {
     Ok(())
 }
 
+/// Multiply-adds of one node, by tract's cost model on its input facts (0 where it has none).
+fn node_fma(model: &TypedModel, node: &TypedNode) -> TractResult<i64> {
+    let facts = model.node_input_facts(node.id)?;
+    let mut fma = 0;
+    for (cost, count) in node.op.cost(&facts)? {
+        if let Cost::FMA(_) = cost {
+            fma += count.to_i64()?;
+        }
+    }
+    Ok(fma)
+}
+
+fn profile(path: &Path, tract_kernels: bool) -> TractResult<()> {
+    let model = tract_onnx::onnx().model_for_path(path)?.into_typed()?;
+    let inputs = (0..model.inputs.len())
+        .map(|i| {
+            let shape = model.input_fact(i)?.shape.as_concrete().map(|s| s.to_vec());
+            Ok(Tensor::zero::<f32>(&shape.ok_or_else(|| anyhow::anyhow!("input {i} has no concrete shape"))?)?.into())
+        })
+        .collect::<TractResult<TVec<TValue>>>()?;
+    let kernels = if tract_kernels { Kernels::Tract } else { Kernels::Project { threads: 1 } };
+    let model = bevplace_edge::model::optimize_with(model, kernels)?;
+    let plan = model.into_runnable_with_options(&bevplace_edge::model::run_options())?;
+    let mut state = TypedSimpleState::new(&plan)?;
+    state.run(inputs.clone())?;
+    state.run_plan_with_eval(inputs, |ctx, op_state, node, inputs| {
+        mark(2 * node.id as u64);
+        let outputs = tract_core::plan::eval(ctx, op_state, node, inputs);
+        mark(2 * node.id as u64 + 1);
+        outputs
+    })?;
+    let empty = 2 * plan.model().nodes.len() as u64;
+    mark(empty);
+    mark(empty + 1);
+    for node in &plan.model().nodes {
+        let fma = node_fma(plan.model(), node)?;
+        println!("node {} {} {fma} {}", node.id, node.op().name(), node.name);
+    }
+    println!("empty {empty} {}", empty + 1);
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: qemu_count describe MODEL OUT.npy [--tract-kernels] IMAGE... | convs MODEL [REPS]";
+    let usage = "usage: qemu_count describe MODEL OUT.npy [--tract-kernels] IMAGE... | convs MODEL [REPS] \
+                 | profile MODEL [--tract-kernels]";
     match args.first().map(String::as_str) {
         Some("describe") if args.len() >= 4 => {
             let tract_kernels = args[3] == "--tract-kernels";
@@ -93,6 +144,10 @@ fn main() -> anyhow::Result<()> {
         Some("convs") if args.len() >= 2 => {
             let reps = args.get(2).map_or(Ok(1), |s| s.parse())?;
             convs(Path::new(&args[1]), reps).map_err(|e| anyhow::anyhow!("{e:?}"))
+        }
+        Some("profile") if args.len() >= 2 => {
+            let tract_kernels = args.get(2).is_some_and(|a| a == "--tract-kernels");
+            profile(Path::new(&args[1]), tract_kernels).map_err(|e| anyhow::anyhow!("{e:?}"))
         }
         _ => anyhow::bail!("{usage}"),
     }

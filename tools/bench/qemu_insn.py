@@ -35,10 +35,10 @@ def plugin(folder):
     return lib
 
 
-def under_qemu(lib, cpu, folder, name, args):
-    """Runs the aarch64 example under qemu with the plugin; returns {mark: count} and stdout."""
+def under_qemu(lib, cpu, folder, name, args, qemu="qemu-aarch64", mark=GETPID_AARCH64):
+    """Runs the example under `qemu` with the plugin; returns {mark: count} and stdout."""
     log = Path(folder) / f"{name}.log"
-    cmd = ["qemu-aarch64", "-cpu", cpu, "-plugin", f"{lib},mark={GETPID_AARCH64}", "-d", "plugin", "-D", str(log)]
+    cmd = [qemu, "-cpu", cpu, "-plugin", f"{lib},mark={mark}", "-d", "plugin", "-D", str(log)]
     out = subprocess.run(cmd + args, check=True, capture_output=True, text=True, cwd=ROOT).stdout
     marks = {int(a): int(b) for a, b in re.findall(r"^insn mark (\d+) (\d+)$", log.read_text(), re.M)}
     return marks, out
