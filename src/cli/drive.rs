@@ -26,17 +26,21 @@ pub(crate) struct DriveStep {
 }
 
 /// Track frames `indices` of the input (their `images`, and their points from `clouds` when the
-/// input has points) with `localizer`'s tracker, a step per frame. `progress(done)` is called
-/// after each frame.
+/// input has points) with `localizer`'s tracker, a step per frame; the track starts anew at each
+/// of `drive_starts` (positions in `indices`). `progress(done)` is called after each frame.
 pub(crate) fn track_drive(
     localizer: &mut Localizer,
     clouds: &mut Option<FrameClouds>,
     indices: &[usize],
     images: &[BevImage],
+    drive_starts: &[usize],
     mut progress: impl FnMut(usize),
 ) -> anyhow::Result<Vec<DriveStep>> {
     let mut out = Vec::with_capacity(indices.len());
     for (k, (&frame, image)) in indices.iter().zip(images).enumerate() {
+        if k > 0 && drive_starts.contains(&k) {
+            localizer.break_track();
+        }
         let t = Instant::now();
         let input = TrackInput { image, points: frame_points(clouds, frame)? };
         let tracked = localizer.track(k as u64, k as f64 * FRAME_S, input).context("tracking is on")?;

@@ -31,9 +31,11 @@ pub(crate) struct InputArgs {
     /// Folder of PCD scans (sorted by name = frame order).
     #[arg(long)]
     pcd_dir: Option<PathBuf>,
-    /// A capture (pcap, pcapng or raw payloads): one frame per revolution.
+    /// A capture (pcap, pcapng or raw payloads): one frame per revolution. Given again, the next
+    /// drive: its frames follow the previous one's, and its track starts anew (docs/map.md,
+    /// "Extending a map with a second drive").
     #[arg(long)]
-    pcap: Option<PathBuf>,
+    pcap: Vec<PathBuf>,
     #[command(flatten)]
     projection: ProjectionArgs,
     #[command(flatten)]
@@ -54,6 +56,8 @@ pub(crate) struct Frames {
     pub(crate) source: String,
     /// Their times (s), as [`Images::times_s`].
     pub(crate) times_s: Vec<f64>,
+    /// Where each drive begins, as [`Images::drive_starts`].
+    pub(crate) drive_starts: Vec<usize>,
 }
 
 /// PNG files of a folder, sorted by name.
@@ -112,7 +116,7 @@ impl InputArgs {
         if self.bev_dir.is_some() {
             return Ok(ScanShape::images());
         }
-        if self.pcap.is_some() {
+        if !self.pcap.is_empty() {
             let sensor = self.decode.sensor_config()?;
             return Ok(ScanShape { min_points: 0, ..ScanShape::of_sensor(&sensor) });
         }
@@ -145,32 +149,42 @@ impl InputArgs {
             let images = paths.iter().map(|p| BevImage::read_png(p)).collect::<Result<_, _>>()?;
             let source = format!("--bev-dir {}", dir.display());
             let times_s = indices.iter().map(|&i| i as f64 * FRAME_S).collect();
-            return Ok(Images { indices, images, paths: Some(paths), source, times_s });
+            return Ok(Images { indices, images, paths: Some(paths), source, times_s, drive_starts: vec![0] });
         }
         let max_points = self.scan_shape()?.max_points;
-        let (mut scans, source) =
-            self.scans()?.context("one of --bev-dir, --bin-dir, --pcd-dir, --pcap is required")?;
-        let (all, stamps) = project_all(scans.as_mut(), localizer, max_points)?;
+        let (drives, source) = self.scans()?.context("one of --bev-dir, --bin-dir, --pcd-dir, --pcap is required")?;
+        let (mut all, mut times, mut firsts) = (Vec::new(), Vec::new(), Vec::new());
+        for mut scans in drives {
+            let (images, stamps) = project_all(scans.as_mut(), localizer, max_points)?;
+            firsts.push(all.len());
+            times.extend(match self.pcap.is_empty() {
+                false => revolution_middles(&stamps),
+                true => (0..images.len()).map(|i| i as f64 * FRAME_S).collect(),
+            });
+            all.extend(images);
+        }
         let indices = select(all.len())?;
         let images = indices.iter().map(|&i| all[i].clone()).collect();
-        let times: Vec<f64> = match self.pcap {
-            Some(_) => revolution_middles(&stamps),
-            None => (0..all.len()).map(|i| i as f64 * FRAME_S).collect(),
-        };
         let times_s = indices.iter().map(|&i| times[i]).collect();
-        Ok(Images { indices, images, paths: None, source, times_s })
+        let drive_starts = drive_starts(&indices, &firsts);
+        Ok(Images { indices, images, paths: None, source, times_s, drive_starts })
     }
 
-    /// The input's point clouds in frame order, and the input as a command-line fragment (`None`
-    /// for BEV PNGs).
-    fn scans(&self) -> anyhow::Result<Option<(Box<dyn ScanSource>, String)>> {
-        let source: (Box<dyn ScanSource>, String) = if let Some(dir) = &self.bin_dir {
-            (Box::new(PointFolder::open(dir)?), format!("--bin-dir {}", dir.display()))
+    /// The input's point clouds in frame order, a source per drive, and the input as a
+    /// command-line fragment (`None` for BEV PNGs).
+    fn scans(&self) -> anyhow::Result<Option<(Drives, String)>> {
+        let source: (Drives, String) = if let Some(dir) = &self.bin_dir {
+            (vec![Box::new(PointFolder::open(dir)?)], format!("--bin-dir {}", dir.display()))
         } else if let Some(dir) = &self.pcd_dir {
-            (Box::new(PointFolder::open_pcd(dir)?), format!("--pcd-dir {}", dir.display()))
-        } else if let Some(path) = &self.pcap {
-            let scans = PacketScans::new(Capture::open(path, self.decode.port)?, self.decode.assembler()?);
-            (Box::new(scans), format!("--pcap {}", path.display()))
+            (vec![Box::new(PointFolder::open_pcd(dir)?)], format!("--pcd-dir {}", dir.display()))
+        } else if !self.pcap.is_empty() {
+            let mut drives: Vec<Box<dyn ScanSource>> = Vec::new();
+            for path in &self.pcap {
+                let capture = Capture::open(path, self.decode.port)?;
+                drives.push(Box::new(PacketScans::new(capture, self.decode.assembler()?)));
+            }
+            let names: Vec<String> = self.pcap.iter().map(|p| format!("--pcap {}", p.display())).collect();
+            (drives, names.join(" "))
         } else {
             return Ok(None);
         };
@@ -180,8 +194,8 @@ impl InputArgs {
     /// The point clouds of the input's frames, read again in order (`None` for BEV PNGs).
     pub(crate) fn clouds(&self) -> anyhow::Result<Option<FrameClouds>> {
         let max_points = self.scan_shape()?.max_points;
-        Ok(self.scans()?.map(|(source, _)| FrameClouds {
-            source,
+        Ok(self.scans()?.map(|(drives, _)| FrameClouds {
+            drives: drives.into(),
             cloud: PointCloud::with_capacity(max_points),
             next: 0,
         }))
@@ -199,7 +213,8 @@ impl InputArgs {
         progress: impl FnMut(usize, usize),
     ) -> anyhow::Result<Frames> {
         let mut localizer = setup.localizer()?;
-        let Images { indices, images, paths, source, times_s } = self.images(&mut localizer, frames, step, poses)?;
+        let Images { indices, images, paths, source, times_s, drive_starts } =
+            self.images(&mut localizer, frames, step, poses)?;
         let model = &setup.sections().model;
         let spec = setup.spec();
         let mut cache = open_cache(cache_dir, &model.path, spec.descriptor_dim)?;
@@ -207,7 +222,7 @@ impl InputArgs {
             Some(paths) => describe_paths(&model.path, &spec, paths, &mut cache, false, progress)?,
             None => describe_images(&model.path, &spec, &images, &mut cache, progress)?,
         };
-        Ok(Frames { indices, described, images, projection: setup.bev().cloned(), source, times_s })
+        Ok(Frames { indices, described, images, projection: setup.bev().cloned(), source, times_s, drive_starts })
     }
 }
 
@@ -224,11 +239,29 @@ pub(crate) struct Images {
     /// Their times (s): for a capture the middle of each revolution on the capture's clock (pcap
     /// record times: Unix seconds), for a folder the frame's index times the 10 Hz period.
     pub(crate) times_s: Vec<f64>,
+    /// The position in `indices` where each drive's frames begin (`[0]` for one drive; a drive
+    /// with no frame in the selection has none).
+    pub(crate) drive_starts: Vec<usize>,
 }
 
-/// An input's point clouds, read in frame order.
+/// The point clouds of each drive of an input, in order.
+type Drives = Vec<Box<dyn ScanSource>>;
+
+/// The positions in `indices` (sorted frame numbers) of the first selected frame of each drive,
+/// the drives beginning at frames `firsts`.
+fn drive_starts(indices: &[usize], firsts: &[usize]) -> Vec<usize> {
+    let mut starts: Vec<usize> = firsts.iter().map(|&f| indices.partition_point(|&i| i < f)).collect();
+    starts.dedup();
+    starts.retain(|&s| s < indices.len());
+    if starts.first() != Some(&0) {
+        starts.insert(0, 0);
+    }
+    starts
+}
+
+/// An input's point clouds, read in frame order, drive after drive.
 pub(crate) struct FrameClouds {
-    source: Box<dyn ScanSource>,
+    drives: std::collections::VecDeque<Box<dyn ScanSource>>,
     cloud: PointCloud,
     next: usize,
 }
@@ -246,7 +279,11 @@ impl FrameClouds {
     pub(crate) fn get(&mut self, index: usize) -> anyhow::Result<&[crate::scan::Point]> {
         anyhow::ensure!(index + 1 >= self.next, "frame {index} asked for after frame {}", self.next - 1);
         while self.next <= index {
-            let info = self.source.next_scan(&mut self.cloud)?.with_context(|| format!("no frame {index}"))?;
+            let drive = self.drives.front_mut().with_context(|| format!("no frame {index}"))?;
+            let Some(info) = drive.next_scan(&mut self.cloud)? else {
+                self.drives.pop_front();
+                continue;
+            };
             anyhow::ensure!(info.dropped_points == 0, "scan {} has more points than the buffer", info.index);
             self.next += 1;
         }

@@ -180,6 +180,9 @@ struct Cached {
     odometry: Vec<Option<Step>>,
     candidates: Vec<Candidate>,
     registrations: Vec<Option<Registered>>,
+    /// Where each drive begins (frames of the range; caches of one drive have none).
+    #[serde(default)]
+    drive_starts: Vec<usize>,
 }
 
 /// One loop of the graph, as the report lists it.
@@ -227,6 +230,9 @@ struct GraphReport {
     /// Odometry segments (a break starts one) and frames without odometry.
     segments: usize,
     untracked_frames: usize,
+    /// Drives (`--pcap` given more than once), and the accepted loops between two of them.
+    drives: usize,
+    loops_between_drives: usize,
     loop_window_frames: usize,
     loop_top_k: usize,
     /// Candidates by descriptor retrieval.
@@ -315,7 +321,9 @@ pub(crate) fn drive_poses(
                 && stages.frames == n
                 && stages.loop_window == params.window_frames
                 && stages.loop_top_k == params.top_k
-                && stages.window_m == window_m;
+                && stages.window_m == window_m
+                && (stages.drive_starts == frames.drive_starts
+                    || stages.drive_starts.is_empty() && frames.drive_starts == [0]);
             anyhow::ensure!(
                 same,
                 "{} holds another input or loop search ({}, {} frames from {}, --loop-window {}, --loop-top-k {}, \
@@ -345,7 +353,6 @@ pub(crate) fn drive_poses(
     let registrations: Vec<Option<Registration>> =
         stages.registrations.iter().map(|r| r.as_ref().map(Registered::registration)).collect();
     let mut graph = odometry_graph(odom, drift);
-    let initial = graph.poses.clone();
 
     let mut refused = Refused::default();
     let mut verified = 0;
@@ -375,6 +382,8 @@ pub(crate) fn drive_poses(
     refused.unsupported = support.iter().filter(|s| !**s).count();
     let accepted: Vec<(Candidate, Registration)> =
         verified_best.into_iter().zip(support).filter(|(_, s)| *s).map(|(l, _)| l).collect();
+    place_pieces(&mut graph, odom, &accepted);
+    let initial = graph.poses.clone();
     for (c, reg) in &accepted {
         let information = loop_information(reg)?;
         graph.edges.push(Edge {
@@ -423,7 +432,9 @@ pub(crate) fn drive_poses(
             weight,
         })
         .collect();
-    let path_m: f64 = initial.windows(2).map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y)).sum();
+    let path_m: f64 = segment_lengths(odom).iter().sum();
+    let drive_of = |frame: usize| frames.drive_starts.partition_point(|&s| s <= frame);
+    let loops_between_drives = accepted.iter().filter(|(c, _)| drive_of(c.reference) != drive_of(c.query)).count();
     let longest = segment_lengths(odom).into_iter().fold(0.0, f64::max);
     let odometry_only = accepted.is_empty();
     let report = GraphReport {
@@ -431,6 +442,8 @@ pub(crate) fn drive_poses(
         path_m,
         segments: segment_lengths(odom).len(),
         untracked_frames: odom.iter().filter(|o| o.is_none()).count(),
+        drives: frames.drive_starts.len(),
+        loops_between_drives,
         loop_window_frames: params.window_frames,
         loop_top_k: params.top_k,
         loops_proposed: candidates.len(),
@@ -606,13 +619,17 @@ fn slow_stages(
     let mut localizer = setup.localizer()?;
     let mut clouds = input.clouds()?;
     let bar = stage_bar(n, "odometry");
-    let drive =
-        track_drive(&mut localizer, &mut clouds, &frames.indices, &frames.images, |k| bar.set_position(k as u64))?;
+    let drive = track_drive(&mut localizer, &mut clouds, &frames.indices, &frames.images, &frames.drive_starts, |k| {
+        bar.set_position(k as u64)
+    })?;
     bar.finish_and_clear();
     let odometry_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let candidates =
-        if params.top_k == 0 { Vec::new() } else { loops::candidates(&frames.described.descriptors, params) };
+    let candidates = if params.top_k == 0 {
+        Vec::new()
+    } else {
+        loops::candidates(&frames.described.descriptors, &frames.drive_starts, params)
+    };
     let candidates_s = t.elapsed().as_secs_f64();
     eprintln!("loops: {} candidates in {candidates_s:.1} s; registering them", candidates.len());
     let t = Instant::now();
@@ -634,6 +651,7 @@ fn slow_stages(
         odometry,
         candidates,
         registrations: registrations.iter().map(|r| r.as_ref().map(Registered::of)).collect(),
+        drive_starts: frames.drive_starts.clone(),
     })
 }
 
@@ -679,6 +697,52 @@ fn odometry_graph(odom: &[Option<Step>], drift: Drift) -> PoseGraph {
         poses.push(poses[k - 1].compose(&steps[k].0));
     }
     PoseGraph::chain(poses, |k| steps[k].1)
+}
+
+/// Each frame's piece of the odometry's chain: a break (or an untracked frame) starts the next.
+fn pieces(odom: &[Option<Step>]) -> Vec<usize> {
+    let mut piece = vec![0; odom.len()];
+    for k in 1..odom.len() {
+        let linked = matches!((odom[k - 1], odom[k]), (Some(a), Some(b)) if a.segment == b.segment);
+        piece[k] = piece[k - 1] + usize::from(!linked);
+    }
+    piece
+}
+
+/// The graph's start for pieces after the first: each moved rigidly onto the earlier pieces by the
+/// motion most of its loops to them agree with (where they put its first frame: within 2 m and 5
+/// degrees; ties: the best score). A
+/// second drive starts anywhere, and the weak link across its break says nothing of where; a
+/// piece without such a loop stays where the chain put it. Each weak link then measures the
+/// start's own relative pose: it keeps the problem posed without pulling.
+fn place_pieces(graph: &mut PoseGraph, odom: &[Option<Step>], loops: &[(Candidate, Registration)]) {
+    let piece = pieces(odom);
+    let poses = &mut graph.poses;
+    let count = piece.last().map_or(0, |p| p + 1);
+    for p in 1..count {
+        let motions: Vec<(Pose2, f64)> = loops
+            .iter()
+            .filter(|(c, _)| piece[c.query] == p && piece[c.reference] < p)
+            .map(|(c, reg)| (poses[c.reference].compose(&reg.pose).compose(&poses[c.query].inverse()), reg.score))
+            .collect();
+        let first = poses[piece.partition_point(|&q| q < p)];
+        let agree = |a: &Pose2, b: &Pose2| {
+            let (a, b) = (a.compose(&first), b.compose(&first));
+            (a.x - b.x).hypot(a.y - b.y) < 2.0 && crate::register::wrap_angle(a.yaw - b.yaw).abs() < 5f64.to_radians()
+        };
+        let best = motions
+            .iter()
+            .map(|(m, score)| (motions.iter().filter(|(o, _)| agree(m, o)).count(), *score, *m))
+            .max_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        let Some((_, _, moved)) = best else { continue };
+        for (pose, _) in poses.iter_mut().zip(&piece).filter(|(_, q)| **q == p) {
+            *pose = moved.compose(pose);
+        }
+    }
+    // The chain's edge k - 1 links frame k - 1 to frame k.
+    for k in (1..piece.len()).filter(|&k| piece[k] != piece[k - 1]) {
+        graph.edges[k - 1].measured = graph.poses[k - 1].inverse().compose(&graph.poses[k]);
+    }
 }
 
 /// The odometry from frame `i` to frame `j` when both lie in one segment.
@@ -789,5 +853,49 @@ mod tests {
         assert_eq!(between(&odom, 0, 2).map(|b| b.distance_m), Some(2.0));
         assert_eq!(between(&odom, 1, 4), None, "frames of two segments have no odometry between them");
         assert_eq!(segment_lengths(&odom), [2.0, 52.0]);
+    }
+
+    #[test]
+    fn a_second_drive_is_placed_by_the_loops_most_of_it_agree_with() {
+        let drift = Drift { fraction: 0.03, yaw_rad_per_m: 0.001 };
+        // Drive 1: frames 0..5 along x. Drive 2 (frames 5..10, its own segment and frame) drives
+        // the same road the other way, 3 m to the left: in the map, frame 5 + k is at x = 4 - k.
+        let mut odom: Vec<Option<Step>> = (0..5).map(|k| step(0, k as f64, 0.0)).collect();
+        odom.extend((0..5).map(|k| step(1, k as f64, 0.0)));
+        let truth = |k: usize| {
+            if k < 5 {
+                Pose2::new(k as f64, 0.0, 0.0)
+            } else {
+                Pose2::new(4.0 - (k - 5) as f64, 3.0, std::f64::consts::PI)
+            }
+        };
+        let registered = |pose: Pose2, score: f64| Registration {
+            pose,
+            score,
+            runner_up: None,
+            covariance: [[0.01, 0.0, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 1e-5]],
+            overlap: 1.0,
+        };
+        let candidate = |query: usize, reference: usize| Candidate { query, reference, feature_distance: 0.1 };
+        let mut loops: Vec<(Candidate, Registration)> =
+            (5..9).map(|q| (candidate(q, 9 - q), registered(truth(9 - q).inverse().compose(&truth(q)), 0.8))).collect();
+        // A look-alike with the best score, 20 m off.
+        loops.push((candidate(9, 0), registered(Pose2::new(20.0, 3.0, std::f64::consts::PI), 0.95)));
+        let mut graph = odometry_graph(&odom, drift);
+        place_pieces(&mut graph, &odom, &loops);
+        for (k, pose) in graph.poses.iter().enumerate() {
+            let t = truth(k);
+            assert!((pose.x - t.x).hypot(pose.y - t.y) < 1e-9, "frame {k}: {pose:?} vs {t:?}");
+            assert!(crate::register::wrap_angle(pose.yaw - t.yaw).abs() < 1e-9, "frame {k}");
+        }
+        // The weak link across the break now states the start's relative pose: no pull.
+        let link = graph.edges[4].measured;
+        let placed = graph.poses[4].inverse().compose(&graph.poses[5]);
+        assert!(
+            (link.x - placed.x).abs() < 1e-9
+                && (link.y - placed.y).abs() < 1e-9
+                && (link.yaw - placed.yaw).abs() < 1e-9
+        );
+        assert_eq!(pieces(&odom), [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]);
     }
 }

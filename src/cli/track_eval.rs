@@ -191,7 +191,7 @@ pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
     anyhow::ensure!(setup.sections().track.enabled, "track.enabled=false: nothing to evaluate");
     let map = setup.map().context("a map")?.clone();
     let poses = read_poses(&args.poses)?;
-    let Frames { indices, described, images, .. } =
+    let Frames { indices, described, images, drive_starts, .. } =
         args.input.describe(&setup, &args.cache_dir, args.frames, 1, Some(poses.len()), |_, _| {})?;
     let inference_ms = inference_ms(&args.model, &described.times_ms, &images)?;
     let mut localizer = setup.localizer()?;
@@ -226,6 +226,9 @@ pub(crate) fn run(args: &TrackEvalArgs) -> anyhow::Result<()> {
                 }
                 None => outcomes.no_pose += 1,
             }
+        }
+        if k > 0 && drive_starts.contains(&k) {
+            localizer.break_track();
         }
         let t = Instant::now();
         let input = TrackInput { image, points: frame_points(&mut clouds, frame)? };
@@ -380,7 +383,8 @@ fn odometry_only(args: &TrackEvalArgs) -> anyhow::Result<()> {
     let poses = read_poses(&args.poses)?;
     let frames = args.input.images(&mut localizer, args.frames, 1, Some(poses.len()))?;
     let mut clouds = args.input.clouds()?;
-    let drive = track_drive(&mut localizer, &mut clouds, &frames.indices, &frames.images, |_| {})?;
+    let drive =
+        track_drive(&mut localizer, &mut clouds, &frames.indices, &frames.images, &frames.drive_starts, |_| {})?;
     let (mut truth, mut odom, mut track_ms, mut rows) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut iterations = Vec::new();
     let mut scores = Vec::new();

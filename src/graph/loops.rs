@@ -37,10 +37,11 @@ pub(crate) struct Candidate {
     pub(crate) feature_distance: f32,
 }
 
-/// For each frame, the `top_k` older frames (by at least the window) nearest in descriptor distance
-/// within `max_feature_distance`. Distances go through a PCA of the drive's own descriptors with
-/// each one's residual, as a map's (docs/map.md), when the drive is long enough to fit one.
-pub(crate) fn candidates(descriptors: &[Descriptor], params: &LoopParams) -> Vec<Candidate> {
+/// For each frame, the `top_k` older frames nearest in descriptor distance within
+/// `max_feature_distance`: those of earlier drives (the drives begin at `drive_starts`) and those
+/// of its own drive older by at least the window. Distances go through a PCA of the drives' own
+/// descriptors with each one's residual, as a map's (docs/map.md), when there are enough to fit one.
+pub(crate) fn candidates(descriptors: &[Descriptor], drive_starts: &[usize], params: &LoopParams) -> Vec<Candidate> {
     let n = descriptors.len();
     let projected: Vec<(Vec<f32>, f32)> = match Compression::fit(descriptors, DEFAULT_DIMS) {
         Ok(c) if n > 4 * DEFAULT_DIMS => descriptors
@@ -53,12 +54,14 @@ pub(crate) fn candidates(descriptors: &[Descriptor], params: &LoopParams) -> Vec
         _ => descriptors.iter().map(|d| (d.values().to_vec(), 0.0)).collect(),
     };
     let limit = (params.max_feature_distance * params.max_feature_distance) as f32;
-    (params.window_frames..n)
+    (0..n)
         .into_par_iter()
         .flat_map_iter(|j| {
             let (q, rq) = &projected[j];
+            let drive_start = drive_starts.iter().rev().find(|&&s| s <= j).copied().unwrap_or(0);
+            let older = drive_start.max((j + 1).saturating_sub(params.window_frames));
             let mut best: Vec<(f32, usize)> = Vec::with_capacity(params.top_k + 1);
-            for (i, (e, re)) in projected[..=j - params.window_frames].iter().enumerate() {
+            for (i, (e, re)) in projected[..older].iter().enumerate() {
                 let d: f32 = q.iter().zip(e).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() + rq + re;
                 if d > limit || best.len() == params.top_k && best.last().is_some_and(|w| d >= w.0) {
                     continue;
@@ -246,10 +249,16 @@ mod tests {
             Descriptor::from_values(v)
         };
         let descriptors: Vec<Descriptor> = (0..8).map(|k| unit(if k == 5 { 0 } else { k })).collect();
-        let found = candidates(&descriptors, &params());
+        let found = candidates(&descriptors, &[0], &params());
         assert_eq!(found, vec![Candidate { query: 5, reference: 0, feature_distance: 0.0 }]);
         let narrow = LoopParams { window_frames: 6, ..params() };
-        assert!(candidates(&descriptors, &narrow).is_empty(), "frame 0 is within 6 frames of frame 5");
+        assert!(candidates(&descriptors, &[0], &narrow).is_empty(), "frame 0 is within 6 frames of frame 5");
+        // With a second drive from frame 3, frame 0 is an earlier drive's for frame 5: no window.
+        let found = candidates(&descriptors, &[0, 3], &narrow);
+        assert_eq!(found, vec![Candidate { query: 5, reference: 0, feature_distance: 0.0 }]);
+        // ... but frames of its own drive stay behind the window.
+        let alike_in_drive: Vec<Descriptor> = (0..8).map(|k| unit(if k == 5 { 3 } else { k })).collect();
+        assert!(candidates(&alike_in_drive, &[0, 3], &narrow).is_empty(), "frame 3 is within 6 frames of 5");
     }
 
     #[test]

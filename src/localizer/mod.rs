@@ -459,6 +459,13 @@ impl Localizer {
         self.track.as_mut().and_then(|track| track.correct(scan, time_s, global))
     }
 
+    /// The next scan starts a new track (another drive follows, or the caller knows of a gap).
+    pub(crate) fn break_track(&mut self) {
+        if let Some(track) = self.track.as_mut() {
+            track.break_track();
+        }
+    }
+
     /// The tracking stage, when tracking is on.
     pub(crate) fn tracking(&self) -> Option<&TrackStage> {
         self.track.as_ref()

@@ -60,3 +60,70 @@ fn a_drive_without_a_loop_is_mapped_from_its_odometry() {
     assert!(std::fs::read_to_string(dir.join("graph.svg")).unwrap().starts_with("<svg"));
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// A second drive (`--pcap` again): the demo capture (the second lap, frames 600..640) after 55
+/// revolutions of the first lap over the same road (frames 10..65), mapped together: the second
+/// drive's track starts anew, its loops to the first place it, and every pose of both follows the
+/// simulator's truth under one alignment.
+#[test]
+fn a_second_drive_is_added_through_the_same_graph() {
+    let dir = std::env::temp_dir().join(format!("bev-map-drives-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let bin = env!("CARGO_BIN_EXE_bevplace-edge");
+    let (first, first_truth) = (dir.join("lap1.pcap"), dir.join("lap1_poses.txt"));
+    let out = Command::new(bin)
+        .current_dir(root())
+        .args(["simulate", "--seed", "1", "--start-frame", "10", "--frames", "55", "-o"])
+        .arg(&first)
+        .arg("--poses")
+        .arg(&first_truth)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (poses, report) = (dir.join("poses.txt"), dir.join("report.json"));
+    let out = Command::new(bin)
+        .current_dir(root())
+        .args(["map", "build", "--threads", "2", "--preset", "kitti-published", "--pcap"])
+        .arg(&first)
+        .args(["--pcap", "models/demo/sim-vlp16.pcap", "--cache-dir"])
+        .arg(dir.join("cache"))
+        .arg("-o")
+        .arg(dir.join("both.map"))
+        .arg("--write-poses")
+        .arg(&poses)
+        .arg("--graph-report")
+        .arg(&report)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    println!(
+        "drives {} segments {} loops accepted {} between drives {}",
+        report["drives"], report["segments"], report["loops_accepted"], report["loops_between_drives"]
+    );
+    assert_eq!(report["drives"], 2);
+    assert_eq!(report["segments"], 2, "the second drive starts a segment, nothing else breaks");
+    assert!(report["loops_between_drives"].as_u64().is_some_and(|n| n >= 10), "{report}");
+
+    let mut truth = read_poses(&first_truth).unwrap();
+    truth.extend(read_poses(&root().join("models/demo/sim-vlp16_poses.txt")).unwrap());
+    let built = read_poses(&poses).unwrap();
+    assert_eq!(built.len(), 95, "a pose per revolution of both drives");
+    // The built frame is the first scan's: carry it onto the truth's first pose.
+    let pose = |p: &bevplace_edge::dataset::Pose| Pose2::new(p.position[0], p.position[1], p.yaw);
+    let start = pose(&truth[0]);
+    let errors: Vec<f64> = truth
+        .iter()
+        .zip(&built)
+        .map(|(t, b)| {
+            let b = start.compose(&pose(b));
+            (b.x - t.position[0]).hypot(b.y - t.position[1])
+        })
+        .collect();
+    let worst = errors.iter().fold(0.0f64, |a, &e| a.max(e));
+    println!("worst error {worst:.3} m (second drive {:.3} m)", errors[55..].iter().fold(0.0f64, |a, &e| a.max(e)));
+    assert!(worst < 0.5, "poses up to {worst} m from the truth");
+    std::fs::remove_dir_all(dir).unwrap();
+}

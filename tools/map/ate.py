@@ -12,6 +12,9 @@ truth's; the loops the robust loss kept (weight >= 0.5) and all of them are coun
     tools/map/ate.py --truth pose.txt --poses built.txt [--odometry odom.txt] [--report r.json] [--first N] [--json]
                      [--truth-in-map OUT]
 
+`--drive-starts 0,N,...` (a build from several `--pcap` drives, their first lines): also the RMSE
+of each drive's lines under the one alignment of all of them.
+
 `--truth-in-map OUT` writes every line of the truth carried into the built poses' frame by the
 inverse of the alignment (z 0): the poses `eval` scores queries with against a map built without
 poses.
@@ -50,10 +53,14 @@ def align(est, truth):
     return a, (tx - (c * mx - s * my), ty - (s * mx + c * my))
 
 
-def ate(est, truth):
+def squared_errors(est, truth):
     a, (dx, dy) = align(est, truth)
     c, s = math.cos(a), math.sin(a)
-    sq = [(c * e[0] - s * e[1] + dx - t[0]) ** 2 + (s * e[0] + c * e[1] + dy - t[1]) ** 2 for e, t in zip(est, truth)]
+    return [(c * e[0] - s * e[1] + dx - t[0]) ** 2 + (s * e[0] + c * e[1] + dy - t[1]) ** 2 for e, t in zip(est, truth)]
+
+
+def ate(est, truth):
+    sq = squared_errors(est, truth)
     errors = sorted(math.sqrt(v) for v in sq)
     return math.sqrt(sum(sq) / len(sq)), errors[len(errors) // 2], errors[-1]
 
@@ -77,6 +84,7 @@ def main():
     ap.add_argument("--first", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--truth-in-map")
+    ap.add_argument("--drive-starts", type=lambda s: [int(x) for x in s.split(",")])
     args = ap.parse_args()
     truth_all = read(args.truth)
     out = {}
@@ -89,6 +97,11 @@ def main():
             sys.exit(f"{path}: {len(est)} poses, the truth has {len(truth)} from line {args.first}")
         rmse, median, worst = ate(est, truth)
         out[key] = {"frames": len(est), "ate_rmse_m": rmse, "ate_median_m": median, "ate_max_m": worst}
+        if args.drive_starts:
+            sq = squared_errors(est, truth)
+            ends = args.drive_starts[1:] + [len(est)]
+            for d, (a, b) in enumerate(zip(args.drive_starts, ends)):
+                out[key][f"drive{d + 1}_rmse_m"] = math.sqrt(sum(sq[a:b]) / max(b - a, 1))
     if args.truth_in_map:
         est = read(args.poses)
         a, (dx, dy) = align(est, truth_all[args.first:args.first + len(est)])
