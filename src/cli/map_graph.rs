@@ -32,6 +32,11 @@ pub(crate) struct GraphArgs {
     /// Without --poses: loop candidates per frame, best by descriptor distance.
     #[arg(long, default_value_t = 2)]
     loop_top_k: usize,
+    /// Without --poses: a loop's registration window and gate (m), default the map's reference
+    /// radius: the two frames may lie this far apart (25 for the far side of a divided road;
+    /// docs/map.md "The loop radius").
+    #[arg(long)]
+    loop_radius_m: Option<f64>,
     /// Without --poses: the loops' final Cauchy scale (standard deviations); 0: plain least squares.
     #[arg(long, default_value_t = DEFAULT_CAUCHY_C)]
     cauchy_c: f64,
@@ -216,7 +221,9 @@ struct Times {
     odometry_s: f64,
     candidates_s: f64,
     registration_s: f64,
-    /// With --gnss both solves (without the priors, then with them).
+    /// The second pass: loops sought by proximity on the first solution.
+    proximity_s: f64,
+    /// Every solve (the first, the one with the proximity loops, with --gnss the one with the priors).
     optimisation_s: f64,
     /// Loops (candidates, registration, verification) and optimisation.
     graph_s: f64,
@@ -241,8 +248,13 @@ struct GraphReport {
     loops_verified: usize,
     refused: Refused,
     /// Verified, consistent with the odometry, the best of its frame and supported by its
-    /// neighbours: the graph's loops.
+    /// neighbours: the graph's loops (the proximity pass's among them).
     loops_accepted: usize,
+    /// The second pass: frames paired with their nearest on the first solution, those that passed
+    /// the score and the gate, and those also supported (in the graph).
+    proximity_proposed: usize,
+    proximity_verified: usize,
+    proximity_accepted: usize,
     /// Of those, the ones the robust loss took out (final weight below 0.5).
     loops_rejected_by_loss: usize,
     /// No loop in the graph: the map is the odometry's.
@@ -290,17 +302,20 @@ struct GnssReport {
 }
 
 /// The poses of the drive `frames` (every frame of the range, in order) from its odometry and loops.
-/// `window_m` is the map's reference radius (the registration's window and gate).
+/// `reference_radius_m` is the map's (the loops' registration window and gate unless
+/// `--loop-radius-m` says otherwise).
 pub(crate) fn drive_poses(
     args: &GraphArgs,
     setup: &crate::localizer::Setup,
     input: &InputArgs,
     frames: &Frames,
-    window_m: f64,
+    reference_radius_m: f64,
 ) -> anyhow::Result<DrivePoses> {
     let n = frames.indices.len();
     anyhow::ensure!(n >= 2, "a drive of {n} frames: nothing to track");
     anyhow::ensure!(args.cauchy_c >= 0.0 && args.cauchy_c.is_finite(), "--cauchy-c must be a number >= 0");
+    let window_m = args.loop_radius_m.unwrap_or(reference_radius_m);
+    anyhow::ensure!(window_m > 0.0 && window_m.is_finite(), "--loop-radius-m must be a number above 0");
 
     let fuse = setup.sections().track.fuse();
     let drift = Drift { fraction: fuse.drift_fraction, yaw_rad_per_m: fuse.yaw_drift_rad_per_m };
@@ -380,7 +395,7 @@ pub(crate) fn drive_poses(
         .collect();
     let support = loops::supported(&as_loops, |i, j| between(odom, i, j), drift, &params);
     refused.unsupported = support.iter().filter(|s| !**s).count();
-    let accepted: Vec<(Candidate, Registration)> =
+    let mut accepted: Vec<(Candidate, Registration)> =
         verified_best.into_iter().zip(support).filter(|(_, s)| *s).map(|(l, _)| l).collect();
     place_pieces(&mut graph, odom, &accepted);
     let initial = graph.poses.clone();
@@ -394,19 +409,38 @@ pub(crate) fn drive_poses(
             kind: EdgeKind::Loop,
         });
     }
-    if let Some(path) = &args.write_g2o {
-        let mut out = std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        graph
-            .write_g2o(&mut out)
-            .and_then(|()| std::io::Write::flush(&mut out))
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
     let t = Instant::now();
     let solve = SolveParams { cauchy_c: (args.cauchy_c > 0.0).then_some(args.cauchy_c), ..SolveParams::default() };
     let mut solved = optimise(&mut graph, &solve)?;
     let mut optimisation_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let nearby = proximity_loops(setup, frames, &graph.poses, &accepted, odom, drift, &params)?;
+    let proximity_s = t.elapsed().as_secs_f64();
+    if !nearby.accepted.is_empty() {
+        for (c, reg) in &nearby.accepted {
+            graph.edges.push(Edge {
+                from: c.reference,
+                to: c.query,
+                measured: reg.pose,
+                information: loop_information(reg)?,
+                kind: EdgeKind::Loop,
+            });
+        }
+        accepted.extend(nearby.accepted.iter().copied());
+        let t = Instant::now();
+        solved = optimise(&mut graph, &solve)?;
+        optimisation_s += t.elapsed().as_secs_f64();
+    }
+    if let Some(path) = &args.write_g2o {
+        let mut out = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        );
+        let start = PoseGraph { poses: initial.clone(), edges: graph.edges.clone(), priors: Vec::new() };
+        start
+            .write_g2o(&mut out)
+            .and_then(|()| std::io::Write::flush(&mut out))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let mut before = initial.clone();
     let (mut gnss, mut origin) = (None, None);
     if let Some(path) = &args.gnss {
@@ -450,6 +484,9 @@ pub(crate) fn drive_poses(
         loops_verified: verified,
         refused,
         loops_accepted: accepted.len(),
+        proximity_proposed: nearby.proposed,
+        proximity_verified: nearby.verified,
+        proximity_accepted: nearby.accepted.len(),
         loops_rejected_by_loss: loops.iter().filter(|l| l.weight < REJECTED_WEIGHT).count(),
         odometry_only,
         drift_bound_m: odometry_only.then(|| drift.fraction * longest + drift.yaw_rad_per_m * longest * longest / 2.0),
@@ -461,8 +498,9 @@ pub(crate) fn drive_poses(
             odometry_s,
             candidates_s,
             registration_s,
+            proximity_s,
             optimisation_s,
-            graph_s: candidates_s + registration_s + optimisation_s,
+            graph_s: candidates_s + registration_s + proximity_s + optimisation_s,
         },
         loops,
     };
@@ -697,6 +735,57 @@ fn odometry_graph(odom: &[Option<Step>], drift: Drift) -> PoseGraph {
         poses.push(poses[k - 1].compose(&steps[k].0));
     }
     PoseGraph::chain(poses, |k| steps[k].1)
+}
+
+/// Every this many frames, a loop is sought by proximity on the first solution.
+const PROXIMITY_EVERY: usize = 2;
+/// The window of a proximity loop's registration around the first solution's relative pose: m, rad.
+const PROXIMITY_WINDOW: (f64, f64) = (5.0, 0.2);
+
+/// The second pass of the loop search ([`loops::proximity_pairs`]) and what came of it.
+struct Proximity {
+    proposed: usize,
+    /// Registered with the loops' score and gate.
+    verified: usize,
+    accepted: Vec<(Candidate, Registration)>,
+}
+
+/// Loops sought near each frame on the first solution `poses`, registered and verified as the
+/// retrieved ones (score, gate, and the support of neighbouring loops, the retrieved ones counted).
+fn proximity_loops(
+    setup: &crate::localizer::Setup,
+    frames: &Frames,
+    poses: &[Pose2],
+    retrieved: &[(Candidate, Registration)],
+    odom: &[Option<Step>],
+    drift: Drift,
+    params: &LoopParams,
+) -> anyhow::Result<Proximity> {
+    let projection = setup.bev().context("the projection of the images is needed to register them")?;
+    let geometry = Geometry::from_bev_params(projection);
+    let linked: std::collections::HashSet<(usize, usize)> =
+        retrieved.iter().map(|(c, _)| (c.query, c.reference)).collect();
+    let pairs = loops::proximity_pairs(poses, &frames.drive_starts, &linked, PROXIMITY_EVERY, PROXIMITY_WINDOW, params);
+    let registrations = loops::register(&geometry, &frames.images, &pairs, params).map_err(anyhow::Error::msg)?;
+    let descriptors = &frames.described.descriptors;
+    let verified: Vec<(Candidate, Registration)> = pairs
+        .iter()
+        .zip(registrations)
+        .filter_map(|(&(query, reference, _), reg)| {
+            let reg = reg?;
+            loops::verify(Some(&reg), None, drift, params).ok()?;
+            let feature_distance = descriptors[query].distance_squared(&descriptors[reference]).sqrt();
+            Some((Candidate { query, reference, feature_distance }, reg))
+        })
+        .collect();
+    let all: Vec<loops::Loop> = retrieved
+        .iter()
+        .chain(&verified)
+        .map(|(c, reg)| loops::Loop { from: c.reference, to: c.query, measured: reg.pose })
+        .collect();
+    let support = loops::supported(&all, |i, j| between(odom, i, j), drift, params);
+    let accepted = verified.iter().zip(&support[retrieved.len()..]).filter(|(_, s)| **s).map(|(l, _)| *l).collect();
+    Ok(Proximity { proposed: pairs.len(), verified: verified.len(), accepted })
 }
 
 /// Each frame's piece of the odometry's chain: a break (or an untracked frame) starts the next.

@@ -79,6 +79,39 @@ pub(crate) fn candidates(descriptors: &[Descriptor], drive_starts: &[usize], par
         .collect()
 }
 
+/// For every `every`-th frame, the nearest frame by the positions `poses` (the graph's first
+/// solution) within `params.window_m` among those that may close a loop with it (as
+/// [`candidates`]) and are not in `linked` (query, reference), with a window of `window_m` and
+/// `window_yaw_rad` around the relative pose the solution gives: the loops retrieval missed (a
+/// parallel lane, the far side of a street, whose images share less), sought where the graph now
+/// puts the frames.
+pub(crate) fn proximity_pairs(
+    poses: &[Pose2],
+    drive_starts: &[usize],
+    linked: &std::collections::HashSet<(usize, usize)>,
+    every: usize,
+    (window_m, window_yaw_rad): (f64, f64),
+    params: &LoopParams,
+) -> Vec<(usize, usize, SearchWindow)> {
+    (0..poses.len())
+        .step_by(every.max(1))
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .filter_map(|j| {
+            let drive_start = drive_starts.iter().rev().find(|&&s| s <= j).copied().unwrap_or(0);
+            let older = drive_start.max((j + 1).saturating_sub(params.window_frames));
+            let p = poses[j];
+            let (i, _) = (0..older)
+                .filter(|&i| !linked.contains(&(j, i)))
+                .map(|i| (i, (poses[i].x - p.x).hypot(poses[i].y - p.y)))
+                .filter(|&(_, d)| d <= params.window_m)
+                .min_by(|a, b| a.1.total_cmp(&b.1))?;
+            let prior = poses[i].inverse().compose(&p);
+            Some((j, i, SearchWindow::around(prior, window_m, window_yaw_rad)))
+        })
+        .collect()
+}
+
 /// Register each pair's query image against its reference image within its window (query,
 /// reference, window): the pose of the query in the reference's frame, or `None` when the
 /// registration fails. The engine's translation limit is `params.window_m`.
@@ -259,6 +292,34 @@ mod tests {
         // ... but frames of its own drive stay behind the window.
         let alike_in_drive: Vec<Descriptor> = (0..8).map(|k| unit(if k == 5 { 3 } else { k })).collect();
         assert!(candidates(&alike_in_drive, &[0, 3], &narrow).is_empty(), "frame 3 is within 6 frames of 5");
+    }
+
+    #[test]
+    fn proximity_pairs_each_frame_with_its_nearest_eligible_one() {
+        // Frames 0..4 along y = 0; frames 4..8 back along y = 8 (a parallel lane), x = 7 - k.
+        let poses: Vec<Pose2> = (0..8)
+            .map(|k| {
+                if k < 4 {
+                    Pose2::new(k as f64, 0.0, 0.0)
+                } else {
+                    Pose2::new((7 - k) as f64, 8.0, std::f64::consts::PI)
+                }
+            })
+            .collect();
+        let params = LoopParams { window_frames: 4, window_m: 10.0, ..params() };
+        let linked = std::collections::HashSet::from([(7, 0)]);
+        let pairs = proximity_pairs(&poses, &[0], &linked, 1, (2.0, 0.1), &params);
+        let found: Vec<(usize, usize)> = pairs.iter().map(|p| (p.0, p.1)).collect();
+        // Frame j takes the nearest of frames 0..=j-4: 4 -> 0 (8.5 m), 5 -> 1, 6 -> 1 (8 m); 7 is
+        // linked to 0 already, so it takes 1 (8.06 m).
+        assert_eq!(found, [(4, 0), (5, 1), (6, 1), (7, 1)]);
+        let (_, _, window) = pairs[0];
+        assert_eq!(window, SearchWindow::around(poses[0].inverse().compose(&poses[4]), 2.0, 0.1));
+        // Nothing within 5 m across the lanes; a second drive from frame 4 has no window.
+        let near = LoopParams { window_m: 5.0, ..params };
+        assert!(proximity_pairs(&poses, &[0], &linked, 1, (2.0, 0.1), &near).is_empty());
+        let drives = proximity_pairs(&poses, &[0, 4], &std::collections::HashSet::new(), 2, (2.0, 0.1), &params);
+        assert_eq!(drives.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>(), [(4, 3), (6, 1)]);
     }
 
     #[test]
