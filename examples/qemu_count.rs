@@ -10,12 +10,19 @@
 //! input and weights, as a one-node graph planned with tract's `Conv` and with `ProjectConv5x5`,
 //! each run once unmarked, then REPS (default 1) runs between marks 4s, 4s + 1 (tract's) and
 //! 4s + 2, 4s + 3 (the project's) for shape s; prints one line per shape naming its marks.
+//!
+//! `qemu_count groups MODEL [REPS]`: the same for every distinct shape of the model's group
+//! convolutions (keypoints, channels, ReLU, fused shortcut): tract's slices, products and
+//! concatenation as the fast export writes them, and the same graph with `ProjectGroupConv3x3`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use bevplace_edge::bev::BevImage;
 use bevplace_edge::model::kernels::conv5::{conv5x5_model, plan_with_threads};
+use bevplace_edge::model::kernels::group::GroupConv3x3;
+use bevplace_edge::model::kernels::group_graph::{add_shortcut_model, group_conv3x3_model};
+use bevplace_edge::model::kernels::group_swap::{group_convolutions, swap_group_where};
 use bevplace_edge::model::kernels::swap::{convolutions, swap_where};
 use bevplace_edge::model::{DescriptorModel, ModelSpec};
 use tract_onnx::prelude::*;
@@ -80,9 +87,69 @@ fn convs(model: &Path, reps: usize) -> TractResult<()> {
     Ok(())
 }
 
+/// Values in -0.5..0.5 from a xorshift sequence.
+fn random_values(seed: &mut u64, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            *seed ^= *seed << 13;
+            *seed ^= *seed >> 7;
+            *seed ^= *seed << 17;
+            (*seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        })
+        .collect()
+}
+
+fn groups(model: &Path, reps: usize) -> TractResult<()> {
+    let model = tract_onnx::onnx().model_for_path(model)?.into_typed()?.into_decluttered()?;
+    // (keypoints, cin, cout, ReLU), the shortcut's channels -> count.
+    type Shape = ((usize, usize, usize, bool), Option<usize>);
+    let mut counts: BTreeMap<Shape, usize> = BTreeMap::new();
+    for found in group_convolutions(&model)? {
+        *counts.entry((found.conv.shape(), found.conv.shortcut_channels())).or_default() += 1;
+    }
+    let mut seed = 0x2545F4914F6CDD1Du64;
+    for (s, (&((n, cin, cout, relu), shortcut), &count)) in counts.iter().enumerate() {
+        let (weights, bias) = (random_values(&mut seed, 9 * cin * cout), random_values(&mut seed, cout));
+        let rows = random_values(&mut seed, 25 * n * cin);
+        let mut inputs: TVec<TValue> = tvec![Tensor::from_shape(&[25 * n, cin], &rows)?.into()];
+        let conv_relu = relu && shortcut.is_none();
+        let mut graph = group_conv3x3_model(n, cin, cout, &weights, &bias, conv_relu, &[&[0, 1], &[2], &[3, 4]])?;
+        if let Some(cs) = shortcut {
+            let (w, b) = (random_values(&mut seed, cs * cout), random_values(&mut seed, cout));
+            inputs.push(Tensor::from_shape(&[25 * n, cs], &random_values(&mut seed, 25 * n * cs))?.into());
+            graph = add_shortcut_model(graph, cs, &w, &b, relu)?;
+        }
+        let mut swapped = graph.clone();
+        let swaps = swap_group_where(&mut swapped, |_: &GroupConv3x3| true)?;
+        assert_eq!(swaps, 1);
+        let mut outputs = vec![];
+        for (k, plan) in [plan_with_threads(graph, 1)?, plan_with_threads(swapped, 1)?].iter().enumerate() {
+            let mut state = TypedSimpleState::new(plan)?;
+            state.run(inputs.clone())?;
+            let first = 4 * s as u64 + 2 * k as u64;
+            mark(first);
+            for _ in 0..reps {
+                state.run(inputs.clone())?;
+            }
+            mark(first + 1);
+            outputs.push(state.run(inputs.clone())?.remove(0).try_as_plain_ram()?.as_slice::<f32>()?.to_vec());
+        }
+        let diff = outputs[0].iter().zip(&outputs[1]).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        println!(
+            "group {n} {cin} {cout} relu {} shortcut {} count {count} reps {reps} marks {} {} diff {diff:.1e}",
+            relu as u8,
+            shortcut.unwrap_or(0),
+            4 * s,
+            4 * s + 2
+        );
+    }
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: qemu_count describe MODEL OUT.npy [--tract-kernels] IMAGE... | convs MODEL [REPS]";
+    let usage =
+        "usage: qemu_count describe MODEL OUT.npy [--tract-kernels] IMAGE... | convs MODEL [REPS] | groups MODEL [REPS]";
     match args.first().map(String::as_str) {
         Some("describe") if args.len() >= 4 => {
             let tract_kernels = args[3] == "--tract-kernels";
@@ -93,6 +160,10 @@ fn main() -> anyhow::Result<()> {
         Some("convs") if args.len() >= 2 => {
             let reps = args.get(2).map_or(Ok(1), |s| s.parse())?;
             convs(Path::new(&args[1]), reps).map_err(|e| anyhow::anyhow!("{e:?}"))
+        }
+        Some("groups") if args.len() >= 2 => {
+            let reps = args.get(2).map_or(Ok(1), |s| s.parse())?;
+            groups(Path::new(&args[1]), reps).map_err(|e| anyhow::anyhow!("{e:?}"))
         }
         _ => anyhow::bail!("{usage}"),
     }

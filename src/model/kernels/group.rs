@@ -303,6 +303,8 @@ impl GroupConv3x3 {
             // SAFETY: the CPU has AVX2 and FMA (Path::best, Path::here).
             #[cfg(target_arch = "x86_64")]
             Path::Avx2 => unsafe { avx2::run(&g, input, output) },
+            #[cfg(target_arch = "aarch64")]
+            Path::Neon => neon::run(&g, input, output),
             Path::Portable => portable::<{ cfg!(target_arch = "aarch64") }>(&g, input, output),
         }
     }
@@ -365,7 +367,12 @@ enum Path {
     /// AVX2 and FMA intrinsics ([`avx2`]).
     #[cfg(target_arch = "x86_64")]
     Avx2,
-    /// The portable code for the compiled target (fused multiply-adds on aarch64).
+    /// NEON intrinsics ([`neon`]; NEON is baseline on aarch64).
+    #[cfg(target_arch = "aarch64")]
+    Neon,
+    /// The portable code for the compiled target (fused multiply-adds on aarch64, where only the
+    /// tests take it).
+    #[cfg_attr(all(target_arch = "aarch64", not(test)), allow(dead_code))]
     Portable,
 }
 
@@ -381,7 +388,14 @@ impl Path {
                 return Path::Avx2;
             }
         }
-        Path::Portable
+        #[cfg(target_arch = "aarch64")]
+        {
+            Path::Neon
+        }
+        #[cfg(not(target_arch = "aarch64"))]
+        {
+            Path::Portable
+        }
     }
 
     /// Every path this CPU has, fastest first.
@@ -392,6 +406,8 @@ impl Path {
             (Path::Avx512, avx512f_here()),
             #[cfg(target_arch = "x86_64")]
             (Path::Avx2, avx2_fma_here()),
+            #[cfg(target_arch = "aarch64")]
+            (Path::Neon, true),
             (Path::Portable, true),
         ]
         .into_iter()
@@ -581,6 +597,180 @@ mod avx2 {
                     // SAFETY: l0 + 16 <= BLOCK values of sums[r].
                     unsafe { _mm256_storeu_ps(sums[r][l0 + 8 * j..].as_mut_ptr(), v) };
                 }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "aarch64")]
+mod neon {
+    use std::arch::aarch64::*;
+
+    use super::{taps, Job, BLOCK, CELLS};
+
+    /// Keypoints of a tile with 4 vectors (16 channels) of a block: 20 sums, with the 5 keypoints'
+    /// input vectors and an input channel's 4 weight vectors 29 of the 32 registers live.
+    const R4: usize = 5;
+    /// Keypoints of a tile with 2 vectors (outputs of up to 8 channels): 16 sums, 8 input vectors.
+    const R2: usize = 8;
+
+    /// Bytes from one input channel's weights to the next one's (a [cin][BLOCK] row).
+    const STEP: usize = 4 * BLOCK;
+
+    /// The 4 vectors at `$p` in one `ld1` into v24-v27, `$p` then advanced by `STEP` bytes (LLVM
+    /// splits `vld1q_f32_x4` into single loads).
+    macro_rules! load4 {
+        ($p:ident) => {{
+            let (a, b, c, d): (float32x4_t, float32x4_t, float32x4_t, float32x4_t);
+            std::arch::asm!(
+                "ld1 {{v24.4s, v25.4s, v26.4s, v27.4s}}, [{p}], {step}",
+                p = inout(reg) $p,
+                step = in(reg) STEP,
+                out("v24") a, out("v25") b, out("v26") c, out("v27") d,
+                options(readonly, nostack, preserves_flags),
+            );
+            [a, b, c, d]
+        }};
+    }
+
+    /// The tiles of `input` (whole maps of `job.cin` channels) into `output` (the same keypoints'
+    /// maps of `job.cout`).
+    pub(super) fn run(job: &Job<'_>, input: &[f32], output: &mut [f32]) {
+        if job.cout <= 8 {
+            job.for_each_tile::<R2>(input, output, |rows, cell, block, sums| {
+                tile::<2, R2>(job, input, rows, cell, block, sums)
+            });
+        } else {
+            job.for_each_tile::<R4>(input, output, |rows, cell, block, sums| {
+                tile::<4, R4>(job, input, rows, cell, block, sums)
+            });
+        }
+    }
+
+    /// The sums of `R` keypoints (at offsets `rows` of `input`, each followed by its whole map) at
+    /// `cell` for the channels of `block`, 4 `V` at a time.
+    #[inline(always)]
+    fn tile<const V: usize, const R: usize>(
+        job: &Job<'_>,
+        input: &[f32],
+        rows: [usize; R],
+        cell: usize,
+        block: usize,
+        sums: &mut [[f32; BLOCK]; R],
+    ) {
+        let cin = job.cin;
+        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        assert!(rows.iter().all(|&r| r + CELLS * cin <= input.len()));
+        let width = (job.cout - block * BLOCK).min(BLOCK);
+        for l0 in (0..width).step_by(4 * V) {
+            let b = &job.bias[block * BLOCK + l0..][..4 * V];
+            // SAFETY: 4 V values of the bias from 4 j.
+            let bias: [float32x4_t; V] = std::array::from_fn(|j| unsafe { vld1q_f32(b[4 * j..].as_ptr()) });
+            let mut acc = [bias; R];
+            for (source, tap) in taps(cell) {
+                let w = &weights[tap * cin * BLOCK..][..cin * BLOCK];
+                let x: [&[f32]; R] = std::array::from_fn(|r| &input[rows[r] + source * cin..][..cin]);
+                // SAFETY: `cin` values at each of `x`; [cin][BLOCK] weights from `w`, l0 + 4 V <= BLOCK.
+                unsafe { add::<V, R>(&mut acc, x.map(|x| x.as_ptr()), w[l0..].as_ptr(), cin) };
+            }
+            if let Some(s) = &job.shortcut {
+                let w = &s.packed[block * s.cin * BLOCK..][..s.cin * BLOCK];
+                // The keypoint's cell in the shortcut's input: rows[r] / cin = 25 k.
+                let x: [&[f32]; R] = std::array::from_fn(|r| &s.input[(rows[r] / cin + cell) * s.cin..][..s.cin]);
+                // SAFETY: as above, with the shortcut's channels.
+                unsafe { add::<V, R>(&mut acc, x.map(|x| x.as_ptr()), w[l0..].as_ptr(), s.cin) };
+            }
+            // SAFETY: no memory access.
+            let zero = unsafe { vdupq_n_f32(0.0) };
+            for r in 0..R {
+                for j in 0..V {
+                    // SAFETY: no memory access.
+                    let v = if job.relu { unsafe { vmaxq_f32(acc[r][j], zero) } } else { acc[r][j] };
+                    // SAFETY: l0 + 4 V <= BLOCK values of sums[r].
+                    unsafe { vst1q_f32(sums[r][l0 + 4 * j..].as_mut_ptr(), v) };
+                }
+            }
+        }
+    }
+
+    /// Adds `channels` values at each of `x` times the weights at `w` (one row of 4 `V` for each
+    /// channel, `BLOCK` apart): 4 channels at a time, a keypoint's 4 values in one vector and each
+    /// multiply-add taking its channel's lane.
+    ///
+    /// # Safety
+    /// `channels` values are readable at each of `x`, and 4 `V` at `w + ci BLOCK` for ci < `channels`.
+    #[inline(always)]
+    unsafe fn add<const V: usize, const R: usize>(
+        acc: &mut [[float32x4_t; V]; R],
+        mut x: [*const f32; R],
+        mut w: *const f32,
+        channels: usize,
+    ) {
+        for _ in 0..channels / 4 {
+            // SAFETY: 4 more of the `channels` values at each x[r] (caller).
+            let xv: [float32x4_t; R] = std::array::from_fn(|r| unsafe { vld1q_f32(x[r]) });
+            for x in x.iter_mut() {
+                // SAFETY: at most one past the keypoint's values.
+                *x = unsafe { x.add(4) };
+            }
+            // SAFETY: 4 input channels' weight rows from w (caller).
+            unsafe {
+                let wv = weights::<V>(&mut w);
+                lane::<0, V, R>(acc, &xv, &wv);
+                let wv = weights::<V>(&mut w);
+                lane::<1, V, R>(acc, &xv, &wv);
+                let wv = weights::<V>(&mut w);
+                lane::<2, V, R>(acc, &xv, &wv);
+                let wv = weights::<V>(&mut w);
+                lane::<3, V, R>(acc, &xv, &wv);
+            }
+        }
+        for _ in 0..channels % 4 {
+            // SAFETY: one input channel's weight row from w and one value at each x[r] (caller).
+            unsafe {
+                let wv = weights::<V>(&mut w);
+                for (a, x) in acc.iter_mut().zip(x.iter_mut()) {
+                    let xv = vld1q_dup_f32(*x);
+                    *x = x.add(1);
+                    for (s, w) in a.iter_mut().zip(&wv) {
+                        *s = vfmaq_f32(*s, *w, xv);
+                    }
+                }
+            }
+        }
+    }
+
+    /// One input channel's `V` weight vectors at `w`, which then moves to the next channel's.
+    ///
+    /// # Safety
+    /// 4 `V` values readable at `w`.
+    #[inline(always)]
+    unsafe fn weights<const V: usize>(w: &mut *const f32) -> [float32x4_t; V] {
+        if V == 4 {
+            let mut p = *w;
+            // SAFETY: 16 values at p (caller).
+            let v = unsafe { load4!(p) };
+            *w = p;
+            std::array::from_fn(|j| v[j])
+        } else {
+            // SAFETY: 4 V values at w (caller).
+            let v = std::array::from_fn(|j| unsafe { vld1q_f32(w.add(4 * j)) });
+            *w = w.wrapping_add(BLOCK);
+            v
+        }
+    }
+
+    /// `acc[r][j] += w[j] x[r][LANE]`.
+    #[inline(always)]
+    fn lane<const LANE: i32, const V: usize, const R: usize>(
+        acc: &mut [[float32x4_t; V]; R],
+        x: &[float32x4_t; R],
+        w: &[float32x4_t; V],
+    ) {
+        for (a, x) in acc.iter_mut().zip(x) {
+            for (s, w) in a.iter_mut().zip(w) {
+                // SAFETY: no memory access; NEON is baseline on aarch64.
+                *s = unsafe { vfmaq_laneq_f32::<LANE>(*s, *w, *x) };
             }
         }
     }
