@@ -1,7 +1,7 @@
 """Guest instruction counts of the aarch64 build under qemu-user, project's kernels vs tract's.
 
     python3 tools/bench/qemu_insn.py --arm ARM_qemu_count --x86 X86_qemu_count \
-        [--model M ...] [--image IMG.png ...] [--convs MODEL] [--reps R] [--jobs 2] [--cpu cortex-a72] \
+        [--model M ...] [--image IMG.png ...] [--convs MODEL] [--groups MODEL ...] [--reps R] [--jobs 2] [--cpu cortex-a72] \
         [--kernels both|project|tract] [--keep DIR]
 
 ARM_qemu_count / X86_qemu_count: `examples/qemu_count` built for aarch64 (run under qemu) and for
@@ -13,6 +13,8 @@ under qemu with one thread; printed: guest instructions of each scan (between th
 marks, loading excluded), and the cosine of every aarch64 descriptor with the x86 one of the same
 image and kernels. `--convs`: per distinct shape of that model's 5x5 convolutions, instructions of
 one run with tract's `Conv` and with the project's kernel, and the ratio (the aarch64 gate's data).
+`--groups`: the same for every distinct shape of that model's group convolutions (tract's slices,
+products and concatenation against `ProjectGroupConv3x3`).
 """
 
 import argparse
@@ -75,6 +77,34 @@ def convs(args, lib, folder):
     return rows
 
 
+def groups(args, lib, folder, model):
+    name = f"groups-{Path(model).stem}"
+    marks, out = under_qemu(lib, args.cpu, folder, name, [str(args.arm), "groups", model, str(args.reps)])
+    rows = []
+    pattern = r"group (\d+) (\d+) (\d+) relu (\d) shortcut (\d+) count (\d+) reps (\d+) marks (\d+) (\d+) diff (\S+)$"
+    for line in out.splitlines():
+        m = re.match(pattern, line)
+        if m:
+            n, cin, cout, relu, short, count, reps, t, o = map(int, m.groups()[:9])
+            tract = (marks[t + 1] - marks[t]) / reps
+            ours = (marks[o + 1] - marks[o]) / reps
+            rows.append((n, cin, cout, relu, short, count, tract, ours, m.group(10)))
+    return model, rows
+
+
+def print_groups(args, model, rows):
+    print(f"\n{model}: one run of each group convolution shape ({args.reps} counted), guest instructions")
+    print("| keypoints, cin -> cout (count) | tract | project | tract / project | max abs diff |")
+    print("|---|---|---|---|---|")
+    sums = [0.0, 0.0]
+    for n, cin, cout, relu, short, count, tract, ours, diff in rows:
+        sums[0] += tract * count
+        sums[1] += ours * count
+        what = f"{n}, {cin} -> {cout}" + (f" + 1x1 of {short}" if short else "") + (" + ReLU" if relu else "")
+        print(f"| {what} ({count}) | {tract / 1e6:.2f} M | {ours / 1e6:.2f} M | {tract / ours:.2f}x | {diff} |")
+    print(f"| all (each shape x its count) | {sums[0] / 1e9:.3f} G | {sums[1] / 1e9:.3f} G | {sums[0] / sums[1]:.2f}x | |")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arm", type=Path, required=True)
@@ -82,6 +112,7 @@ def main():
     p.add_argument("--model", action="append", default=[])
     p.add_argument("--image", action="append", type=Path, default=[])
     p.add_argument("--convs")
+    p.add_argument("--groups", action="append", default=[])
     p.add_argument("--reps", type=int, default=1)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--cpu", default="cortex-a72")
@@ -96,6 +127,7 @@ def main():
         lib = plugin(folder)
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
             conv_job = pool.submit(convs, args, lib, folder) if args.convs else None
+            group_jobs = [pool.submit(groups, args, lib, folder, m) for m in args.groups]
             jobs = [pool.submit(describe, args, lib, folder, m, t) for m in args.model for t in choices]
             if args.model:
                 print(f"{len(args.image)} images, qemu-aarch64 -cpu {args.cpu}, 1 thread")
@@ -116,6 +148,8 @@ def main():
                     sums[1] += ours * count
                     print(f"| {cin} -> {cout}, {h} x {w} ({count}) | {tract / 1e6:.2f} M | {ours / 1e6:.2f} M | {tract / ours:.2f}x |")
                 print(f"| all (each shape x its count) | {sums[0] / 1e9:.3f} G | {sums[1] / 1e9:.3f} G | {sums[0] / sums[1]:.2f}x |")
+            for job in group_jobs:
+                print_groups(args, *job.result())
 
 
 if __name__ == "__main__":

@@ -23,7 +23,8 @@ const SIDE: usize = 5;
 /// Output channels of a block: four AVX-512 vectors.
 const BLOCK: usize = 64;
 
-/// Keypoints of the smallest run measured faster than tract's ([`GroupConv3x3::faster_than_tract`]).
+/// Keypoints of the smallest run measured faster than tract's ([`GroupConv3x3::faster_than_tract`];
+/// on aarch64 counted in fewer instructions).
 const MIN_KEYPOINTS: usize = 211;
 
 /// A shape, weight or buffer the kernel cannot take.
@@ -177,10 +178,16 @@ impl GroupConv3x3 {
     /// AVX-512F on every group convolution of the fast graph (841 keypoints) and of a split lane
     /// (211), at 1 and 2 threads alike. tract's stays below 211 keypoints (not measured) and without
     /// AVX-512F (the AVX2 path measured slower than tract's products on this AVX-512 CPU; not
-    /// measured on one without).
+    /// measured on one without). aarch64 (guest instructions under qemu, one thread,
+    /// `tools/bench/qemu_insn.py --groups`; docs/model.md "aarch64: NEON and instruction counts"):
+    /// the NEON path counted fewer instructions than tract's products on every group convolution
+    /// of both graphs, so it takes them from 211 keypoints up as well.
     pub fn faster_than_tract(&self, threads: usize) -> bool {
-        // The line measured the same at 1 and 2 threads.
+        // The x86-64 line measured the same at 1 and 2 threads; aarch64 counted at 1 only.
         let _ = threads;
+        if cfg!(target_arch = "aarch64") {
+            return self.keypoints >= MIN_KEYPOINTS;
+        }
         avx512_here() && self.keypoints >= MIN_KEYPOINTS
     }
 
@@ -669,9 +676,10 @@ mod neon {
             let mut acc = [bias; R];
             for (source, tap) in taps(cell) {
                 let w = &weights[tap * cin * BLOCK..][..cin * BLOCK];
-                let x: [&[f32]; R] = std::array::from_fn(|r| &input[rows[r] + source * cin..][..cin]);
+                // SAFETY: a source cell's cin values lie inside each keypoint's map (the assert).
+                let x: [*const f32; R] = std::array::from_fn(|r| unsafe { input.as_ptr().add(rows[r] + source * cin) });
                 // SAFETY: `cin` values at each of `x`; [cin][BLOCK] weights from `w`, l0 + 4 V <= BLOCK.
-                unsafe { add::<V, R>(&mut acc, x.map(|x| x.as_ptr()), w[l0..].as_ptr(), cin) };
+                unsafe { add::<V, R>(&mut acc, x, w[l0..].as_ptr(), cin) };
             }
             if let Some(s) = &job.shortcut {
                 let w = &s.packed[block * s.cin * BLOCK..][..s.cin * BLOCK];

@@ -518,19 +518,17 @@ mod tests {
         assert!(cosine >= 0.99999 && diff <= 1e-4, "cosine {cosine}, max abs diff {diff}");
     }
 
-    /// The gate: with AVX-512F the shipped fast graph's 12 group convolutions (841 keypoints) go to
-    /// the project's kernel at 1 and 2 threads, and one on 210 keypoints does not; without, none.
+    /// The gate: with AVX-512F or on aarch64 the shipped fast graph's 12 group convolutions (841
+    /// keypoints) go to the project's kernel at 1 and 2 threads, and one on 210 keypoints does not;
+    /// elsewhere none.
     #[test]
     fn swaps_only_where_ours_measured_faster() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/bevplace-ref-fast.onnx");
         let typed = tract_onnx::onnx().model_for_path(&path).expect("model").into_typed().expect("typed");
         let typed = typed.into_decluttered().expect("decluttered");
-        let avx512 = crate::model::kernels::group::avx512_here();
+        let ours = crate::model::kernels::group::avx512_here() || cfg!(target_arch = "aarch64");
         for threads in [1, 2] {
-            assert_eq!(
-                swap_group_convolutions(&mut typed.clone(), threads).expect("swap"),
-                if avx512 { 12 } else { 0 }
-            );
+            assert_eq!(swap_group_convolutions(&mut typed.clone(), threads).expect("swap"), if ours { 12 } else { 0 });
         }
         let (cin, cout) = (4, 8);
         let small = group_conv3x3_model(
