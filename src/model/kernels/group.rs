@@ -5,8 +5,8 @@
 //! A tile holds `R` keypoints at one map cell x a block of output channels in registers and adds up
 //! only the taps that fall inside the map (169 of 225 over the map), every keypoint of the tile
 //! reading the same weights: a weight vector is loaded once for `R` keypoints, an input value once
-//! for the block. x86-64 picks AVX-512 or AVX2 + FMA (intrinsics both) at run time, other targets
-//! get the portable code compiled for them. Nothing is allocated per run: the tile's sums live on the stack, the last tile's
+//! for the block. x86-64 picks AVX-512 or AVX2 + FMA (intrinsics both) at run time, aarch64 runs
+//! NEON intrinsics (baseline there), other targets get the portable code compiled for them. Nothing is allocated per run: the tile's sums live on the stack, the last tile's
 //! missing keypoints re-read the last keypoint and are dropped.
 
 use std::fmt;
