@@ -11,20 +11,11 @@ use std::collections::HashMap;
 use std::time::Instant;
 
 use bevplace_edge::model::kernels::Kernels;
-use tract_core::ops::Cost;
 use tract_onnx::prelude::*;
 
-/// Multiply-adds of one node, by tract's cost model on its input facts (0 where it has none).
-fn node_fma(model: &TypedModel, node: &TypedNode) -> TractResult<f64> {
-    let facts = model.node_input_facts(node.id)?;
-    let mut fma = 0.0;
-    for (cost, count) in node.op.cost(&facts)? {
-        if let Cost::FMA(_) = cost {
-            fma += count.to_i64()? as f64;
-        }
-    }
-    Ok(fma)
-}
+#[path = "support/graph_costs.rs"]
+mod graph_costs;
+use graph_costs::{node_fma, zero_inputs};
 
 /// A node name's stem: up to its first digit, `_` or `.` (`conv_100.matmatmul` -> `conv`): what the
 /// exporter named the node, so that the extractor's convolutions and the group CNN's products part.
@@ -40,12 +31,7 @@ fn main() -> TractResult<()> {
     let threads: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
     let which = args.get(5).map_or("project", |s| s.as_str());
     let model = tract_onnx::onnx().model_for_path(path)?.into_typed()?;
-    let inputs = (0..model.inputs.len())
-        .map(|i| {
-            let shape = model.input_fact(i)?.shape.as_concrete().map(|s| s.to_vec());
-            Ok(Tensor::zero::<f32>(&shape.ok_or_else(|| anyhow::anyhow!("input {i} has no concrete shape"))?)?.into())
-        })
-        .collect::<TractResult<TVec<TValue>>>()?;
+    let inputs = zero_inputs(&model)?;
     let model = match which {
         "tract" => bevplace_edge::model::optimize_with(model, Kernels::Tract)?,
         "conv5" => {
@@ -55,7 +41,8 @@ fn main() -> TractResult<()> {
         }
         _ => bevplace_edge::model::optimize_with(model, Kernels::Project { threads })?,
     };
-    let fma: Vec<f64> = model.nodes.iter().map(|n| node_fma(&model, n)).collect::<TractResult<_>>()?;
+    let fma: Vec<f64> =
+        model.nodes.iter().map(|n| node_fma(&model, n).map(|f| f as f64)).collect::<TractResult<_>>()?;
     let options = RunOptions {
         executor: (threads > 1).then(|| multithread::Executor::multithread(threads)),
         ..bevplace_edge::model::run_options()

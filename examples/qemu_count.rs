@@ -32,8 +32,11 @@ use bevplace_edge::model::kernels::group_swap::{group_convolutions, swap_group_w
 use bevplace_edge::model::kernels::swap::{convolutions, swap_where};
 use bevplace_edge::model::kernels::Kernels;
 use bevplace_edge::model::{DescriptorModel, ModelSpec};
-use tract_core::ops::Cost;
 use tract_onnx::prelude::*;
+
+#[path = "support/graph_costs.rs"]
+mod graph_costs;
+use graph_costs::{node_fma, zero_inputs};
 
 /// The marker the plugin reports: `getpid` with `label` as its (ignored) first argument.
 fn mark(label: u64) {
@@ -95,26 +98,9 @@ fn convs(model: &Path, reps: usize) -> TractResult<()> {
     Ok(())
 }
 
-/// Multiply-adds of one node, by tract's cost model on its input facts (0 where it has none).
-fn node_fma(model: &TypedModel, node: &TypedNode) -> TractResult<i64> {
-    let facts = model.node_input_facts(node.id)?;
-    let mut fma = 0;
-    for (cost, count) in node.op.cost(&facts)? {
-        if let Cost::FMA(_) = cost {
-            fma += count.to_i64()?;
-        }
-    }
-    Ok(fma)
-}
-
 fn profile(path: &Path, tract_kernels: bool) -> TractResult<()> {
     let model = tract_onnx::onnx().model_for_path(path)?.into_typed()?;
-    let inputs = (0..model.inputs.len())
-        .map(|i| {
-            let shape = model.input_fact(i)?.shape.as_concrete().map(|s| s.to_vec());
-            Ok(Tensor::zero::<f32>(&shape.ok_or_else(|| anyhow::anyhow!("input {i} has no concrete shape"))?)?.into())
-        })
-        .collect::<TractResult<TVec<TValue>>>()?;
+    let inputs = zero_inputs(&model)?;
     let kernels = if tract_kernels { Kernels::Tract } else { Kernels::Project { threads: 1 } };
     let model = bevplace_edge::model::optimize_with(model, kernels)?;
     let plan = model.into_runnable_with_options(&bevplace_edge::model::run_options())?;
