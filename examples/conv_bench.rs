@@ -15,6 +15,10 @@ use bevplace_edge::model::kernels::conv5::{conv5x5_model, plan_with_threads, Con
 use bevplace_edge::model::kernels::swap::{convolutions, swap_where};
 use tract_onnx::prelude::*;
 
+#[path = "support/values.rs"]
+mod values;
+use values::Values;
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -41,22 +45,12 @@ fn main() -> TractResult<()> {
     );
     println!("| cin -> cout, rows x cols (count) | threads | tract ms | ours ms | ours, thread spawned per call, ms | tract GFLOP/s | ours GFLOP/s | tract / ours | max abs diff / max abs |");
     println!("|---|---|---|---|---|---|---|---|---|");
-    let mut seed = 0x2545F4914F6CDD1Du64;
-    let mut random = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect()
-    };
+    let mut draw = Values::new();
     // Per thread count: summed ms over the model's convolutions (tract, ours, spawned).
     let mut sums: BTreeMap<usize, [f64; 3]> = BTreeMap::new();
     for (&(cin, cout, h, w), &count) in &counts {
-        let weights = random(cout * cin * 25);
-        let input = random(cin * h * w);
+        let weights = draw.take(cout * cin * 25);
+        let input = draw.take(cin * h * w);
         let x: TValue = Tensor::from_shape(&[1, cin, h, w], &input)?.into();
         let gflop = 2.0 * (cout * cin * 25 * h * w) as f64 / 1e9;
         for threads in [1, 2] {

@@ -18,6 +18,10 @@ use bevplace_edge::model::kernels::group_graph::{add_shortcut_model, group_conv3
 use bevplace_edge::model::kernels::group_swap::{group_convolutions, swap_group_where};
 use tract_onnx::prelude::*;
 
+#[path = "support/values.rs"]
+mod values;
+use values::Values;
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -46,26 +50,16 @@ fn main() -> TractResult<()> {
     );
     println!("| keypoints, cin -> cout (count) | threads | tract ms | ours ms | tract GFLOP/s | ours GFLOP/s | tract / ours | max abs diff / max abs |");
     println!("|---|---|---|---|---|---|---|---|");
-    let mut seed = 0x2545F4914F6CDD1Du64;
-    let mut random = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect()
-    };
+    let mut draw = Values::new();
     let columns: &[&[usize]] = &[&[0, 1], &[2], &[3, 4]];
     let mut sums: BTreeMap<usize, [f64; 2]> = BTreeMap::new();
     for (&((n, cin, cout, relu), shortcut), &count) in &counts {
-        let (weights, bias) = (random(9 * cin * cout), random(cout));
-        let mut inputs: TVec<TValue> = tvec![Tensor::from_shape(&[25 * n, cin], &random(25 * n * cin))?.into()];
-        let short = shortcut.map(|cs| (cs, random(cs * cout), random(cout)));
+        let (weights, bias) = (draw.take(9 * cin * cout), draw.take(cout));
+        let mut inputs: TVec<TValue> = tvec![Tensor::from_shape(&[25 * n, cin], &draw.take(25 * n * cin))?.into()];
+        let short = shortcut.map(|cs| (cs, draw.take(cs * cout), draw.take(cout)));
         let mut conv = GroupConv3x3::new(n, cin, cout, &weights, &bias, relu && short.is_none())?;
         if let Some((cs, w, b)) = &short {
-            inputs.push(Tensor::from_shape(&[25 * n, *cs], &random(25 * n * cs))?.into());
+            inputs.push(Tensor::from_shape(&[25 * n, *cs], &draw.take(25 * n * cs))?.into());
             conv = conv.with_shortcut(*cs, w, b, relu)?;
         }
         let gflop = 2.0 * conv.multiply_adds() as f64 / 1e9;

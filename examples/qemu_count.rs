@@ -38,6 +38,10 @@ use tract_onnx::prelude::*;
 mod graph_costs;
 use graph_costs::{node_fma, zero_inputs};
 
+#[path = "support/values.rs"]
+mod values;
+use values::Values;
+
 /// The marker the plugin reports: `getpid` with `label` as its (ignored) first argument.
 fn mark(label: u64) {
     // SAFETY: getpid takes no arguments and cannot fail; the extra register is ignored.
@@ -66,20 +70,10 @@ fn convs(model: &Path, reps: usize) -> TractResult<()> {
     for (_, conv) in convolutions(&model.into_typed()?)? {
         *counts.entry(conv.shape()).or_default() += 1;
     }
-    let mut seed = 0x2545F4914F6CDD1Du64;
-    let mut random = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect()
-    };
+    let mut draw = Values::new();
     for (s, (&(cin, cout, h, w), &count)) in counts.iter().enumerate() {
-        let weights = random(cout * cin * 25);
-        let x: TValue = Tensor::from_shape(&[1, cin, h, w], &random(cin * h * w))?.into();
+        let weights = draw.take(cout * cin * 25);
+        let x: TValue = Tensor::from_shape(&[1, cin, h, w], &draw.take(cin * h * w))?.into();
         let mut swapped = conv5x5_model(cin, cout, h, w, &weights)?;
         assert_eq!(swap_where(&mut swapped, |_| true)?, 1);
         let plans = [plan_with_threads(conv5x5_model(cin, cout, h, w, &weights)?, 1)?, plan_with_threads(swapped, 1)?];
@@ -123,18 +117,6 @@ fn profile(path: &Path, tract_kernels: bool) -> TractResult<()> {
     Ok(())
 }
 
-/// Values in -0.5..0.5 from a xorshift sequence.
-fn random_values(seed: &mut u64, n: usize) -> Vec<f32> {
-    (0..n)
-        .map(|_| {
-            *seed ^= *seed << 13;
-            *seed ^= *seed >> 7;
-            *seed ^= *seed << 17;
-            (*seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-        })
-        .collect()
-}
-
 fn groups(model: &Path, reps: usize) -> TractResult<()> {
     let model = tract_onnx::onnx().model_for_path(model)?.into_typed()?.into_decluttered()?;
     // (keypoints, cin, cout, ReLU), the shortcut's channels -> count.
@@ -143,16 +125,16 @@ fn groups(model: &Path, reps: usize) -> TractResult<()> {
     for found in group_convolutions(&model)? {
         *counts.entry((found.conv.shape(), found.conv.shortcut_channels())).or_default() += 1;
     }
-    let mut seed = 0x2545F4914F6CDD1Du64;
+    let mut draw = Values::new();
     for (s, (&((n, cin, cout, relu), shortcut), &count)) in counts.iter().enumerate() {
-        let (weights, bias) = (random_values(&mut seed, 9 * cin * cout), random_values(&mut seed, cout));
-        let rows = random_values(&mut seed, 25 * n * cin);
+        let (weights, bias) = (draw.take(9 * cin * cout), draw.take(cout));
+        let rows = draw.take(25 * n * cin);
         let mut inputs: TVec<TValue> = tvec![Tensor::from_shape(&[25 * n, cin], &rows)?.into()];
         let conv_relu = relu && shortcut.is_none();
         let mut graph = group_conv3x3_model(n, cin, cout, &weights, &bias, conv_relu, &[&[0, 1], &[2], &[3, 4]])?;
         if let Some(cs) = shortcut {
-            let (w, b) = (random_values(&mut seed, cs * cout), random_values(&mut seed, cout));
-            inputs.push(Tensor::from_shape(&[25 * n, cs], &random_values(&mut seed, 25 * n * cs))?.into());
+            let (w, b) = (draw.take(cs * cout), draw.take(cout));
+            inputs.push(Tensor::from_shape(&[25 * n, cs], &draw.take(25 * n * cs))?.into());
             graph = add_shortcut_model(graph, cs, &w, &b, relu)?;
         }
         let mut swapped = graph.clone();
