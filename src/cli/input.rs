@@ -157,10 +157,11 @@ impl InputArgs {
         for mut scans in drives {
             let (images, stamps) = project_all(scans.as_mut(), localizer, max_points)?;
             firsts.push(all.len());
-            times.extend(match self.pcap.is_empty() {
-                false => revolution_middles(&stamps),
-                true => (0..images.len()).map(|i| i as f64 * FRAME_S).collect(),
-            });
+            if self.pcap.is_empty() {
+                times.extend((0..images.len()).map(|i| i as f64 * FRAME_S));
+            } else {
+                times.extend(revolution_middles(&stamps));
+            }
             all.extend(images);
         }
         let indices = select(all.len())?;

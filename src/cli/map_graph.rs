@@ -315,6 +315,9 @@ pub(crate) fn drive_poses(
     anyhow::ensure!(n >= 2, "a drive of {n} frames: nothing to track");
     anyhow::ensure!(args.cauchy_c >= 0.0 && args.cauchy_c.is_finite(), "--cauchy-c must be a number >= 0");
     let window_m = args.loop_radius_m.unwrap_or(reference_radius_m);
+    let projection =
+        setup.bev().context("the projection of the images (--preset or --params) is needed to track them")?;
+    let geometry = Geometry::from_bev_params(projection);
     anyhow::ensure!(window_m > 0.0 && window_m.is_finite(), "--loop-radius-m must be a number above 0");
 
     let fuse = setup.sections().track.fuse();
@@ -355,7 +358,7 @@ pub(crate) fn drive_poses(
             stages
         }
         _ => {
-            let stages = slow_stages(setup, input, frames, &params)?;
+            let stages = slow_stages(setup, &geometry, input, frames, &params)?;
             if let Some(path) = &args.graph_cache {
                 std::fs::write(path, serde_json::to_vec(&stages)?)
                     .with_context(|| format!("writing {}", path.display()))?;
@@ -414,7 +417,7 @@ pub(crate) fn drive_poses(
     let mut solved = optimise(&mut graph, &solve)?;
     let mut optimisation_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let nearby = proximity_loops(setup, frames, &graph.poses, &accepted, odom, drift, &params)?;
+    let nearby = proximity_loops(&geometry, frames, &graph.poses, &accepted, odom, drift, &params)?;
     let proximity_s = t.elapsed().as_secs_f64();
     if !nearby.accepted.is_empty() {
         for (c, reg) in &nearby.accepted {
@@ -645,14 +648,12 @@ fn anchor_to_gnss(
 /// The odometry over the drive, the loop candidates and their registrations.
 fn slow_stages(
     setup: &crate::localizer::Setup,
+    geometry: &Geometry,
     input: &InputArgs,
     frames: &Frames,
     params: &LoopParams,
 ) -> anyhow::Result<Cached> {
     let n = frames.indices.len();
-    let projection =
-        setup.bev().context("the projection of the images (--preset or --params) is needed to track them")?;
-    let geometry = Geometry::from_bev_params(projection);
     let t = Instant::now();
     let mut localizer = setup.localizer()?;
     let mut clouds = input.clouds()?;
@@ -673,7 +674,7 @@ fn slow_stages(
     let t = Instant::now();
     let window = loops::loop_window(params);
     let pairs: Vec<_> = candidates.iter().map(|c| (c.query, c.reference, window)).collect();
-    let registrations = loops::register(&geometry, &frames.images, &pairs, params).map_err(anyhow::Error::msg)?;
+    let registrations = loops::register(geometry, &frames.images, &pairs, params).map_err(anyhow::Error::msg)?;
     let odometry: Vec<Option<Step>> = drive.iter().map(|s| s.tracked.odom.as_ref().map(Step::of)).collect();
     let registration_s = t.elapsed().as_secs_f64();
     Ok(Cached {
@@ -753,7 +754,7 @@ struct Proximity {
 /// Loops sought near each frame on the first solution `poses`, registered and verified as the
 /// retrieved ones (score, gate, and the support of neighbouring loops, the retrieved ones counted).
 fn proximity_loops(
-    setup: &crate::localizer::Setup,
+    geometry: &Geometry,
     frames: &Frames,
     poses: &[Pose2],
     retrieved: &[(Candidate, Registration)],
@@ -761,12 +762,10 @@ fn proximity_loops(
     drift: Drift,
     params: &LoopParams,
 ) -> anyhow::Result<Proximity> {
-    let projection = setup.bev().context("the projection of the images is needed to register them")?;
-    let geometry = Geometry::from_bev_params(projection);
     let linked: std::collections::HashSet<(usize, usize)> =
         retrieved.iter().map(|(c, _)| (c.query, c.reference)).collect();
     let pairs = loops::proximity_pairs(poses, &frames.drive_starts, &linked, PROXIMITY_EVERY, PROXIMITY_WINDOW, params);
-    let registrations = loops::register(&geometry, &frames.images, &pairs, params).map_err(anyhow::Error::msg)?;
+    let registrations = loops::register(geometry, &frames.images, &pairs, params).map_err(anyhow::Error::msg)?;
     let descriptors = &frames.described.descriptors;
     let verified: Vec<(Candidate, Registration)> = pairs
         .iter()

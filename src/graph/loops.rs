@@ -37,6 +37,14 @@ pub(crate) struct Candidate {
     pub(crate) feature_distance: f32,
 }
 
+/// The frames that may close a loop with frame `j` are those before this one: every frame of an
+/// earlier drive (the drives begin at `drive_starts`), and those of its own drive older by at least
+/// the window.
+fn partners_end(j: usize, drive_starts: &[usize], params: &LoopParams) -> usize {
+    let drive_start = drive_starts.iter().rev().find(|&&s| s <= j).copied().unwrap_or(0);
+    drive_start.max((j + 1).saturating_sub(params.window_frames))
+}
+
 /// For each frame, the `top_k` older frames nearest in descriptor distance within
 /// `max_feature_distance`: those of earlier drives (the drives begin at `drive_starts`) and those
 /// of its own drive older by at least the window. Distances go through a PCA of the drives' own
@@ -58,8 +66,7 @@ pub(crate) fn candidates(descriptors: &[Descriptor], drive_starts: &[usize], par
         .into_par_iter()
         .flat_map_iter(|j| {
             let (q, rq) = &projected[j];
-            let drive_start = drive_starts.iter().rev().find(|&&s| s <= j).copied().unwrap_or(0);
-            let older = drive_start.max((j + 1).saturating_sub(params.window_frames));
+            let older = partners_end(j, drive_starts, params);
             let mut best: Vec<(f32, usize)> = Vec::with_capacity(params.top_k + 1);
             for (i, (e, re)) in projected[..older].iter().enumerate() {
                 let d: f32 = q.iter().zip(e).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() + rq + re;
@@ -98,8 +105,7 @@ pub(crate) fn proximity_pairs(
         .collect::<Vec<_>>()
         .into_par_iter()
         .filter_map(|j| {
-            let drive_start = drive_starts.iter().rev().find(|&&s| s <= j).copied().unwrap_or(0);
-            let older = drive_start.max((j + 1).saturating_sub(params.window_frames));
+            let older = partners_end(j, drive_starts, params);
             let p = poses[j];
             let (i, _) = (0..older)
                 .filter(|&i| !linked.contains(&(j, i)))
