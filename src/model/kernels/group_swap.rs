@@ -100,6 +100,36 @@ fn bin_with_const<M: tract_core::ops::binary::BinMiniOp>(
     Ok(konst(model, node.inputs[1])?.map(|k| (node.inputs[0], k)))
 }
 
+/// `(Add(bias))? <- EinSum axes (x, const weights)` ending in `node`: the product's node, its weights
+/// and the bias (zeros where tract dropped a zero bias's Add), or `None` when `node` is not that or
+/// the bias is not [1, the weights' last axis].
+fn biased_product<'m>(
+    model: &'m TypedModel,
+    mut node: &'m TypedNode,
+    axes: &str,
+) -> TractResult<Option<(&'m TypedNode, Konst, Vec<f32>)>> {
+    let bias = bin_with_const::<Add>(model, node)?;
+    if let Some((input, ..)) = &bias {
+        node = model.node(input.node);
+    }
+    let Some(einsum) = node.op_as::<EinSum>() else { return Ok(None) };
+    if einsum.q_params.is_some()
+        || einsum.operating_dt != f32::datum_type()
+        || einsum.axes.to_string() != axes
+        || node.inputs.len() != 2
+    {
+        return Ok(None);
+    }
+    let Some((w_shape, weights)) = konst(model, node.inputs[1])? else { return Ok(None) };
+    let Some(&cout) = w_shape.last() else { return Ok(None) };
+    let bias = match bias {
+        Some((_, (shape, values))) if shape[..] == [1, cout] => values,
+        Some(_) => return Ok(None),
+        None => vec![0.0; cout],
+    };
+    Ok(Some((node, (w_shape, weights), bias)))
+}
+
 /// One product of a convolution: output cells `first..first + count` of one map row.
 struct Part {
     /// The rows' outlet before the slices: [n, 5, 5, cin].
@@ -125,28 +155,12 @@ fn part(model: &TypedModel, outlet: OutletId) -> TractResult<Option<Part>> {
         relu = true;
         node = model.node(input.node);
     }
-    // tract drops a zero bias's Add.
-    let bias = bin_with_const::<Add>(model, node)?;
-    if let Some((input, ..)) = &bias {
-        node = model.node(input.node);
-    }
-    let Some(einsum) = node.op_as::<EinSum>() else { return Ok(None) };
-    if einsum.q_params.is_some()
-        || einsum.operating_dt != f32::datum_type()
-        || einsum.axes.to_string() != "mbak,bakn->mn"
-        || node.inputs.len() != 2
-    {
+    let Some((node, (w_shape, weights), bias)) = biased_product(model, node, "mbak,bakn->mn")? else {
         return Ok(None);
-    }
-    let Some((w_shape, weights)) = konst(model, node.inputs[1])? else { return Ok(None) };
+    };
     if w_shape.len() != 4 {
         return Ok(None);
     }
-    let bias = match bias {
-        Some((_, (shape, values))) if shape[..] == [1, w_shape[3]] => values,
-        Some(_) => return Ok(None),
-        None => vec![0.0; w_shape[3]],
-    };
     let (mut rows, mut cols) = (None, None);
     let mut source = node.inputs[0];
     while let Some(slice) = model.node(source.node).op_as::<Slice>() {
@@ -288,30 +302,14 @@ fn residual(
         return Ok(None);
     }
     let other = if add.inputs[0].node == reshape.id { add.inputs[1] } else { add.inputs[0] };
-    let mut node = model.node(other.node);
-    let bias = bin_with_const::<Add>(model, node)?;
-    if let Some((input, ..)) = &bias {
-        node = model.node(input.node);
-    }
-    let Some(einsum) = node.op_as::<EinSum>() else { return Ok(None) };
-    if einsum.q_params.is_some()
-        || einsum.operating_dt != f32::datum_type()
-        || einsum.axes.to_string() != "mk,kn->mn"
-        || node.inputs.len() != 2
-    {
+    let Some((node, (w_shape, weights), bias)) = biased_product(model, model.node(other.node), "mk,kn->mn")? else {
         return Ok(None);
-    }
-    let Some((w_shape, weights)) = konst(model, node.inputs[1])? else { return Ok(None) };
+    };
     let x = node.inputs[0];
     let cin = w_shape[0];
     if w_shape[..] != [cin, cout] || model.outlet_fact(x)?.shape.as_concrete() != Some(&[CELLS * n, cin][..]) {
         return Ok(None);
     }
-    let bias = match bias {
-        Some((_, (shape, values))) if shape[..] == [1, cout] => values,
-        Some(_) => return Ok(None),
-        None => vec![0.0; cout],
-    };
     let mut end = OutletId::new(add.id, 0);
     let mut relu = false;
     if let Some(max) = only_successor(model, end) {
