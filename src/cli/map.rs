@@ -66,6 +66,11 @@ pub(crate) struct BuildArgs {
     /// WGS84 tie of the map frame: LAT,LON,ALT,HEADING_DEG (with --gnss it comes from the positions).
     #[arg(long, value_parser = parse_origin)]
     origin: Option<GeodeticOrigin>,
+    /// A `[model]` or `[track]` setting, `section.key=value` (repeatable): without --poses the
+    /// odometry and its stated drift are the tracker's (docs/map.md; a --reuse keeps the cached
+    /// odometry).
+    #[arg(long = "set")]
+    set: Vec<String>,
     /// Descriptor cache folder.
     #[arg(long, default_value = crate::eval::DEFAULT_CACHE_DIR)]
     cache_dir: PathBuf,
@@ -149,11 +154,15 @@ fn build(args: &BuildArgs) -> anyhow::Result<()> {
         "--origin and --gnss: with GNSS the map's origin comes from the positions"
     );
     // Without poses the odometry tracks every frame of the range; the map takes every step-th.
-    let (sets, step): (&[String], usize) = match poses {
-        Some(_) => (&[], args.step),
-        None => (&[String::from("track.enabled=true")], 1),
+    let mut sets = args.set.clone();
+    let step = match poses {
+        Some(_) => args.step,
+        None => {
+            sets.push("track.enabled=true".into());
+            1
+        }
     };
-    let setup = super::offline_setup(&args.model, None, &args.input, sets, Inference::Cached)?;
+    let setup = super::offline_setup(&args.model, None, &args.input, &sets, Inference::Cached)?;
     let model_sha256 = *setup.model_sha256().context("the model's identity")?;
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template("descriptors {bar:40} {pos}/{len} images, {eta} left").expect("valid template"),

@@ -188,6 +188,15 @@ struct Cached {
     /// Where each drive begins (frames of the range; caches of one drive have none).
     #[serde(default)]
     drive_starts: Vec<usize>,
+    /// The odometry's settings it was tracked with ([`odometry_settings`]; older caches: empty).
+    #[serde(default)]
+    tracker: String,
+}
+
+/// The settings the odometry of a build depends on, as a cache records them.
+fn odometry_settings(setup: &crate::localizer::Setup) -> String {
+    let track = &setup.sections().track;
+    format!("{:?} {:?}", track.odometry(), track.point_odometry())
 }
 
 /// One loop of the graph, as the report lists it.
@@ -340,19 +349,21 @@ pub(crate) fn drive_poses(
                 && stages.loop_window == params.window_frames
                 && stages.loop_top_k == params.top_k
                 && stages.window_m == window_m
+                && (stages.tracker.is_empty() || stages.tracker == odometry_settings(setup))
                 && (stages.drive_starts == frames.drive_starts
                     || stages.drive_starts.is_empty() && frames.drive_starts == [0]);
             anyhow::ensure!(
                 same,
-                "{} holds another input or loop search ({}, {} frames from {}, --loop-window {}, --loop-top-k {}, \
-                 radius {} m): build without --reuse",
+                "{} holds another input, loop search or odometry ({}, {} frames from {}, --loop-window {}, \
+                 --loop-top-k {}, radius {} m, tracked with {}): build without --reuse",
                 path.display(),
                 stages.source,
                 stages.frames,
                 stages.first,
                 stages.loop_window,
                 stages.loop_top_k,
-                stages.window_m
+                stages.window_m,
+                stages.tracker
             );
             eprintln!("odometry and loop registrations from {}", path.display());
             stages
@@ -691,6 +702,7 @@ fn slow_stages(
         candidates,
         registrations: registrations.iter().map(|r| r.as_ref().map(Registered::of)).collect(),
         drive_starts: frames.drive_starts.clone(),
+        tracker: odometry_settings(setup),
     })
 }
 

@@ -127,3 +127,58 @@ fn a_second_drive_is_added_through_the_same_graph() {
     assert!(worst < 0.5, "poses up to {worst} m from the truth");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// `--graph-cache` and `--reuse`: the graph step alone runs again from the cache and gives the same
+/// poses; a cache tracked with other odometry settings (`--set track.*`) is refused, not reused.
+#[test]
+fn the_graph_step_runs_again_from_its_cache_and_only_for_the_same_odometry() {
+    let dir = std::env::temp_dir().join(format!("bev-map-reuse-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let build = |poses: &str, extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_bevplace-edge"))
+            .current_dir(root())
+            .args([
+                "map",
+                "build",
+                "--threads",
+                "2",
+                "--preset",
+                "kitti-published",
+                "--pcap",
+                "models/demo/sim-vlp16.pcap",
+            ])
+            .arg("--cache-dir")
+            .arg(dir.join("cache"))
+            .arg("-o")
+            .arg(dir.join("demo.map"))
+            .arg("--write-poses")
+            .arg(dir.join(poses))
+            .arg("--graph-cache")
+            .arg(dir.join("graph.json"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let first = build("first.txt", &[]);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let again = build("again.txt", &["--reuse"]);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success(), "{stderr}");
+    assert!(stderr.contains("odometry and loop registrations from"), "{stderr}");
+    let (a, b) = (read_poses(&dir.join("first.txt")).unwrap(), read_poses(&dir.join("again.txt")).unwrap());
+    assert_eq!(a.len(), b.len());
+    assert!(
+        a.iter().zip(&b).all(|(a, b)| a.position == b.position && a.yaw == b.yaw),
+        "the same graph, the same poses"
+    );
+
+    let other = build("other.txt", &["--reuse", "--set", "track.keyframe_distance_m=3"]);
+    let stderr = String::from_utf8_lossy(&other.stderr);
+    assert!(!other.status.success(), "a cache of other odometry settings was reused");
+    assert!(stderr.contains("build without --reuse") && stderr.contains("keyframe_distance_m: 6.0"), "{stderr}");
+    let unknown = build("other.txt", &["--set", "sensor.cut_deg=10"]);
+    assert!(!unknown.status.success());
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("only model.*, map.* and track.* settings"));
+    std::fs::remove_dir_all(dir).unwrap();
+}
