@@ -67,8 +67,8 @@ pub(crate) struct BuildArgs {
     #[arg(long, value_parser = parse_origin)]
     origin: Option<GeodeticOrigin>,
     /// A `[model]` or `[track]` setting, `section.key=value` (repeatable): without --poses the
-    /// odometry and its stated drift are the tracker's (docs/map.md; a --reuse keeps the cached
-    /// odometry).
+    /// odometry and its stated drift are the tracker's (docs/map.md; with --reuse only the drift,
+    /// which weighs the graph's edges, may differ from the cached run's).
     #[arg(long = "set")]
     set: Vec<String>,
     /// Descriptor cache folder.
