@@ -279,7 +279,9 @@ enum Path {
     /// NEON intrinsics ([`neon::tile`]; NEON is baseline on aarch64).
     #[cfg(target_arch = "aarch64")]
     Neon,
-    /// The portable code for the compiled target (fused multiply-adds on aarch64).
+    /// The portable code for the compiled target (fused multiply-adds on aarch64, where only the
+    /// tests take it).
+    #[cfg_attr(all(target_arch = "aarch64", not(test)), allow(dead_code))]
     Portable,
 }
 

@@ -335,6 +335,18 @@ struct ShortcutJob<'a> {
 }
 
 impl Job<'_> {
+    /// The packed weights of channel block `block`: [9 taps][cin][BLOCK].
+    #[inline(always)]
+    fn block_weights(&self, block: usize) -> &[f32] {
+        &self.packed[block * 9 * self.cin * BLOCK..][..9 * self.cin * BLOCK]
+    }
+
+    /// The output channels block `block` holds (BLOCK but in the last one).
+    #[inline(always)]
+    fn block_width(&self, block: usize) -> usize {
+        (self.cout - block * BLOCK).min(BLOCK)
+    }
+
     /// Every tile of `R` keypoints (the first of them `k0`) x one cell x one channel block:
     /// `tile(rows, cell, block, sums)` fills `sums` (bias and ReLU applied) for the keypoints at
     /// offsets `rows` of `input`, which then go to `output`.
@@ -480,7 +492,7 @@ mod avx512 {
         sums: &mut [[f32; BLOCK]; R],
     ) {
         let cin = job.cin;
-        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        let weights = job.block_weights(block);
         debug_assert!(rows.iter().all(|&r| r + CELLS * cin <= input.len()));
         // SAFETY: the bias holds whole blocks.
         let bias: [__m512; V] =
@@ -562,9 +574,9 @@ mod avx2 {
         sums: &mut [[f32; BLOCK]; R],
     ) {
         let cin = job.cin;
-        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        let weights = job.block_weights(block);
         debug_assert!(rows.iter().all(|&r| r + CELLS * cin <= input.len()));
-        let width = (job.cout - block * BLOCK).min(BLOCK);
+        let width = job.block_width(block);
         for l0 in (0..width).step_by(16) {
             // SAFETY: the bias holds whole blocks and l0 + 16 <= BLOCK.
             let b = job.bias[block * BLOCK + l0..][..16].as_ptr();
@@ -666,9 +678,9 @@ mod neon {
         sums: &mut [[f32; BLOCK]; R],
     ) {
         let cin = job.cin;
-        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        let weights = job.block_weights(block);
         assert!(rows.iter().all(|&r| r + CELLS * cin <= input.len()));
-        let width = (job.cout - block * BLOCK).min(BLOCK);
+        let width = job.block_width(block);
         for l0 in (0..width).step_by(4 * V) {
             let b = &job.bias[block * BLOCK + l0..][..4 * V];
             // SAFETY: 4 V values of the bias from 4 j.
@@ -796,7 +808,7 @@ fn portable<const FUSED: bool>(job: &Job<'_>, input: &[f32], output: &mut [f32])
     let cin = job.cin;
     let width = job.cout.min(BLOCK);
     job.for_each_tile::<P_ROWS>(input, output, |rows, cell, block, sums| {
-        let weights = &job.packed[block * 9 * cin * BLOCK..][..9 * cin * BLOCK];
+        let weights = job.block_weights(block);
         for l0 in (0..width).step_by(P_LANES) {
             let mut acc = [[0.0f32; P_LANES]; P_ROWS];
             let bias: &[f32; P_LANES] = job.bias[block * BLOCK + l0..][..P_LANES].try_into().unwrap();
