@@ -19,6 +19,7 @@ products and concatenation against `ProjectGroupConv3x3`).
 
 import argparse
 import concurrent.futures
+import contextlib
 import re
 import subprocess
 import tempfile
@@ -35,6 +36,25 @@ def plugin(folder):
     src = ROOT / "tools/bench/qemu_insn/insn.c"
     subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(lib), str(src)], check=True)
     return lib
+
+
+def common_arguments(p, keep_help):
+    """The options of both qemu scripts: the aarch64 binary, jobs, CPU model, kernels, log folder."""
+    p.add_argument("--arm", type=Path, required=True)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--cpu", default="cortex-a72")
+    p.add_argument("--kernels", choices=["both", "project", "tract"], default="both")
+    p.add_argument("--keep", type=Path, help=keep_help)
+
+
+@contextlib.contextmanager
+def workspace(keep):
+    """The folder for the qemu logs (`keep`, else a temporary one) and the plugin built in it."""
+    if keep:
+        keep.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as temporary:
+        folder = str(keep or temporary)
+        yield folder, plugin(folder)
 
 
 def under_qemu(lib, cpu, folder, name, args, qemu="qemu-aarch64", mark=GETPID_AARCH64):
@@ -107,24 +127,16 @@ def print_groups(args, model, rows):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--arm", type=Path, required=True)
+    common_arguments(p, "folder for the qemu logs and descriptors (default: a temporary one)")
     p.add_argument("--x86", type=Path, required=True)
     p.add_argument("--model", action="append", default=[])
     p.add_argument("--image", action="append", type=Path, default=[])
     p.add_argument("--convs")
     p.add_argument("--groups", action="append", default=[])
     p.add_argument("--reps", type=int, default=1)
-    p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--cpu", default="cortex-a72")
-    p.add_argument("--kernels", choices=["both", "project", "tract"], default="both")
-    p.add_argument("--keep", type=Path, help="folder for the qemu logs and descriptors (default: a temporary one)")
     args = p.parse_args()
     choices = {"both": (False, True), "project": (False,), "tract": (True,)}[args.kernels]
-    if args.keep:
-        args.keep.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as temporary:
-        folder = str(args.keep or temporary)
-        lib = plugin(folder)
+    with workspace(args.keep) as (folder, lib):
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
             conv_job = pool.submit(convs, args, lib, folder) if args.convs else None
             group_jobs = [pool.submit(groups, args, lib, folder, m) for m in args.groups]

@@ -16,11 +16,10 @@ checks the script on this machine (counts of the x86 code, not aarch64's).
 import argparse
 import concurrent.futures
 import re
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-from qemu_insn import GETPID_AARCH64, plugin, under_qemu
+from qemu_insn import GETPID_AARCH64, common_arguments, under_qemu, workspace
 
 
 def stem(name):
@@ -72,21 +71,13 @@ def report(tag, nodes, empty):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--arm", type=Path, required=True)
+    common_arguments(p, "folder for the qemu logs (default: a temporary one)")
     p.add_argument("--model", action="append", required=True)
-    p.add_argument("--kernels", choices=["both", "project", "tract"], default="both")
-    p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--cpu", default="cortex-a72")
     p.add_argument("--qemu", default="qemu-aarch64")
     p.add_argument("--mark", type=int, default=GETPID_AARCH64)
-    p.add_argument("--keep", type=Path, help="folder for the qemu logs (default: a temporary one)")
     args = p.parse_args()
     choices = {"both": (True, False), "project": (False,), "tract": (True,)}[args.kernels]
-    if args.keep:
-        args.keep.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as temporary:
-        folder = str(args.keep or temporary)
-        lib = plugin(folder)
+    with workspace(args.keep) as (folder, lib):
         print(f"{args.qemu} -cpu {args.cpu}, 1 thread, one run of each model after an unmarked one")
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
             jobs = [pool.submit(profile, args, lib, folder, m, t) for m in args.model for t in choices]
