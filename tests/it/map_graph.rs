@@ -10,18 +10,23 @@ use bevplace_edge::register::Pose2;
 
 use crate::common::root;
 
+/// `map build` of the demo projection on 2 threads, its descriptor cache in `dir`; the inputs and
+/// outputs are the caller's.
+fn map_build(dir: &std::path::Path) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_bevplace-edge"));
+    command.current_dir(root()).args(["map", "build", "--threads", "2", "--preset", "kitti-published", "--cache-dir"]);
+    command.arg(dir.join("cache"));
+    command
+}
+
 #[test]
 fn a_drive_without_a_loop_is_mapped_from_its_odometry() {
     let dir = std::env::temp_dir().join(format!("bev-map-graph-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let (map, poses, report) = (dir.join("town.map"), dir.join("poses.txt"), dir.join("report.json"));
-    let out = Command::new(env!("CARGO_BIN_EXE_bevplace-edge"))
-        .current_dir(root())
-        .args(["map", "build", "--threads", "2", "--preset", "kitti-published", "--pcap", "models/demo/sim-vlp16.pcap"])
-        .arg("--cache-dir")
-        .arg(dir.join("cache"))
-        .arg("-o")
+    let out = map_build(&dir)
+        .args(["--pcap", "models/demo/sim-vlp16.pcap", "-o"])
         .arg(&map)
         .arg("--write-poses")
         .arg(&poses)
@@ -82,13 +87,10 @@ fn a_second_drive_is_added_through_the_same_graph() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (poses, report) = (dir.join("poses.txt"), dir.join("report.json"));
-    let out = Command::new(bin)
-        .current_dir(root())
-        .args(["map", "build", "--threads", "2", "--preset", "kitti-published", "--pcap"])
+    let out = map_build(&dir)
+        .arg("--pcap")
         .arg(&first)
-        .args(["--pcap", "models/demo/sim-vlp16.pcap", "--cache-dir"])
-        .arg(dir.join("cache"))
-        .arg("-o")
+        .args(["--pcap", "models/demo/sim-vlp16.pcap", "-o"])
         .arg(dir.join("both.map"))
         .arg("--write-poses")
         .arg(&poses)
@@ -136,21 +138,8 @@ fn the_graph_step_runs_again_from_its_cache_and_only_for_the_same_odometry() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let build = |poses: &str, extra: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_bevplace-edge"))
-            .current_dir(root())
-            .args([
-                "map",
-                "build",
-                "--threads",
-                "2",
-                "--preset",
-                "kitti-published",
-                "--pcap",
-                "models/demo/sim-vlp16.pcap",
-            ])
-            .arg("--cache-dir")
-            .arg(dir.join("cache"))
-            .arg("-o")
+        map_build(&dir)
+            .args(["--pcap", "models/demo/sim-vlp16.pcap", "-o"])
             .arg(dir.join("demo.map"))
             .arg("--write-poses")
             .arg(dir.join(poses))
