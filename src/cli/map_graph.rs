@@ -414,14 +414,7 @@ pub(crate) fn drive_poses(
     place_pieces(&mut graph, odom, &accepted);
     let initial = graph.poses.clone();
     for (c, reg) in &accepted {
-        let information = loop_information(reg)?;
-        graph.edges.push(Edge {
-            from: c.reference,
-            to: c.query,
-            measured: reg.pose,
-            information,
-            kind: EdgeKind::Loop,
-        });
+        graph.edges.push(loop_edge(c, reg)?);
     }
     let t = Instant::now();
     let solve = SolveParams { cauchy_c: (args.cauchy_c > 0.0).then_some(args.cauchy_c), ..SolveParams::default() };
@@ -432,13 +425,7 @@ pub(crate) fn drive_poses(
     let proximity_s = t.elapsed().as_secs_f64();
     if !nearby.accepted.is_empty() {
         for (c, reg) in &nearby.accepted {
-            graph.edges.push(Edge {
-                from: c.reference,
-                to: c.query,
-                measured: reg.pose,
-                information: loop_information(reg)?,
-                kind: EdgeKind::Loop,
-            });
+            graph.edges.push(loop_edge(c, reg)?);
         }
         accepted.extend(nearby.accepted.iter().copied());
         let t = Instant::now();
@@ -480,15 +467,16 @@ pub(crate) fn drive_poses(
             weight,
         })
         .collect();
-    let path_m: f64 = segment_lengths(odom).iter().sum();
+    let lengths = segment_lengths(odom);
+    let path_m: f64 = lengths.iter().sum();
     let drive_of = |frame: usize| frames.drive_starts.partition_point(|&s| s <= frame);
     let loops_between_drives = accepted.iter().filter(|(c, _)| drive_of(c.reference) != drive_of(c.query)).count();
-    let longest = segment_lengths(odom).into_iter().fold(0.0, f64::max);
+    let longest = lengths.iter().copied().fold(0.0, f64::max);
     let odometry_only = accepted.is_empty();
     let report = GraphReport {
         frames: n,
         path_m,
-        segments: segment_lengths(odom).len(),
+        segments: lengths.len(),
         untracked_frames: odom.iter().filter(|o| o.is_none()).count(),
         drives: frames.drive_starts.len(),
         loops_between_drives,
@@ -716,6 +704,17 @@ fn stage_bar(len: usize, stage: &str) -> ProgressBar {
         ProgressStyle::with_template(&format!("{stage} {{bar:40}} {{pos}}/{{len}}, {{eta}} left"))
             .expect("valid template"),
     )
+}
+
+/// The graph's edge of the loop `c`, older frame first.
+fn loop_edge(c: &Candidate, reg: &Registration) -> anyhow::Result<Edge> {
+    Ok(Edge {
+        from: c.reference,
+        to: c.query,
+        measured: reg.pose,
+        information: loop_information(reg)?,
+        kind: EdgeKind::Loop,
+    })
 }
 
 /// A loop's information: the inverse of its registration's covariance plus the floor.
